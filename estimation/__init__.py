@@ -1,0 +1,1 @@
+"""Sensor models and the orbital unscented Kalman filter (filterpy)."""

@@ -1,0 +1,48 @@
+"""What a controller may know at a decision: the navigation estimate (own state and debris tracks).
+
+Every controller sees the world only through this record, produced by `estimation` (or by a
+perfect-knowledge adapter in tests), so that learned and classic controllers are judged on the
+same information.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def _empty(shape: tuple[int, ...]) -> Array:
+    return np.zeros(shape)
+
+
+@dataclass(frozen=True)
+class NavigationEstimate:
+    """Estimated own state and debris tracks at time ``t_s``.
+
+    Debris quantities are relative to the spacecraft (object minus spacecraft), ECI axes, for
+    the K objects currently tracked; ``debris_ids`` says which mission object each row is.
+    """
+
+    t_s: float
+    """Mission time of the estimate [s]."""
+    state: Array
+    """Own state (7,) = r m, v m/s (ECI), mass kg."""
+    covariance: Array
+    """Own r, v covariance (6, 6) [m^2, m^2/s, m^2/s^2]."""
+    debris_ids: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Mission object index of each track (K,)."""
+    debris_rel_position: Array = field(default_factory=lambda: _empty((0, 3)))
+    """Relative positions (K, 3) m, ECI."""
+    debris_rel_velocity: Array = field(default_factory=lambda: _empty((0, 3)))
+    """Relative velocities (K, 3) m/s, ECI."""
+    debris_covariance: Array = field(default_factory=lambda: _empty((0, 6, 6)))
+    """Relative state covariances (K, 6, 6), own uncertainty included."""
+
+    @property
+    def n_debris(self) -> int:
+        """Number of tracked objects K."""
+        return int(self.debris_ids.shape[0])

@@ -1,0 +1,1 @@
+"""Controllers behind one Policy protocol: SAC, DDPG, LQR, classic planners, MPC."""

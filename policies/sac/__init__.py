@@ -1,0 +1,1 @@
+"""Soft Actor-Critic agent: attention + residual networks, replay, curriculum."""

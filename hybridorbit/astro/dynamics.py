@@ -203,7 +203,7 @@ def rk4_step(
 
 
 def validate_states(state: ArrayLike) -> Array:
-    """Return states as (N, 7) float64, raising ValueError for NaN/inf, mass <= 0, altitude < 100 km."""
+    """States as (N, 7) float64; ValueError for NaN/inf, mass <= 0 or altitude < 100 km."""
     s = np.asarray(state, dtype=np.float64)
     if s.ndim == 1:
         s = s[None, :]

@@ -250,7 +250,7 @@ def raan_rate_j2(
 def sun_synchronous_inclination(
     a: float, ecc: float = 0.0, mu: float = MU_EARTH, j2: float = J2_EARTH, r_body: float = R_EARTH
 ) -> float:
-    """Inclination [rad] whose J2 RAAN drift equals the mean motion of the Sun (360 deg/365.2422 d)."""
+    """Inclination [rad] whose J2 RAAN drift matches the Sun (360 deg per 365.2422 d)."""
     sun_rate = TWO_PI / (365.2422 * 86400.0)
     p = a * (1 - ecc**2)
     n = np.sqrt(mu / a**3)

@@ -1,0 +1,239 @@
+"""Barrier kernels: pure numpy functions returning linear constraint rows on the thrust.
+
+Every barrier here is turned into one linear inequality on the ECI thrust F [N] held over
+the control period dt (zero-order hold),
+
+    g . F >= b,
+
+using the discrete-time CBF condition h(x_{k+1}) >= (1 - gamma) h(x_k), gamma in (0, 1]
+(Agrawal & Sreenath 2017, "Discrete control barrier functions for safety-critical control
+of discrete systems with application to bipedal robot navigation", RSS), the discrete
+counterpart of the continuous condition dh/dt >= -alpha(h) of Ames et al. 2019 ("Control
+barrier functions: theory and applications", ECC). h(x_{k+1}) is linearised in F about
+the drift-only prediction, which is exact in the drift and first order in the thrust.
+
+Shapes: rows are batched over a leading axis (K,); nothing loops over it in Python.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "braking_barrier",
+    "braking_rows",
+    "crossing_rows",
+    "fibonacci_directions",
+    "polytope_circumradius",
+    "rtn_basis",
+]
+
+_TINY = 1e-12
+
+
+def rtn_basis(r: FloatArray, v: FloatArray) -> FloatArray:
+    """Rows R, T, N of the spacecraft's RTN frame expressed in ECI (Vallado sec. 3.3).
+
+    R = r/|r|, N = (r x v)/|r x v|, T = N x R. Then x_rtn = C @ x_eci, x_eci = C.T @ x_rtn.
+    Shapes: r (3,) m, v (3,) m/s -> C (3, 3). Raises ValueError when r x v = 0 (no frame).
+    """
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
+    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+    # Scalar arithmetic: np.cross costs tens of microseconds on (3,) arrays.
+    hx, hy, hz = ry * vz - rz * vy, rz * vx - rx * vz, rx * vy - ry * vx
+    rn = (rx * rx + ry * ry + rz * rz) ** 0.5
+    hn = (hx * hx + hy * hy + hz * hz) ** 0.5
+    vn = (vx * vx + vy * vy + vz * vz) ** 0.5
+    if rn <= 0.0 or hn <= 1e-9 * rn * max(vn, 1.0):
+        raise ValueError("r and v are (anti)parallel or zero: the RTN frame is undefined")
+    rx, ry, rz = rx / rn, ry / rn, rz / rn
+    hx, hy, hz = hx / hn, hy / hn, hz / hn
+    return np.array(
+        (
+            (rx, ry, rz),
+            (hy * rz - hz * ry, hz * rx - hx * rz, hx * ry - hy * rx),
+            (hx, hy, hz),
+        )
+    )
+
+
+def _twice(x: FloatArray | float) -> FloatArray | float:
+    return np.concatenate((x, x)) if isinstance(x, np.ndarray) else x
+
+
+def braking_barrier(
+    p: FloatArray,
+    w: FloatArray,
+    c: FloatArray | float,
+    sigma: FloatArray | float,
+    a_brake: FloatArray | float,
+    v0: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Braking-distance barrier and its gradients.
+
+    With D = sigma (|p| - c) the signed distance to the boundary (sigma = +1 keeps |p| >= c,
+    sigma = -1 keeps |p| <= c) and the range rate projected the same way,
+
+        h = sigma (p_hat . w) + phi(D),   phi(D) = sign(D) (sqrt(2 a |D| + v0^2) - v0).
+
+    h >= 0 says the closing speed can still be cancelled with deceleration a before the
+    boundary: v_close^2 <= 2 a D, the stopping-distance barrier of Ames et al. 2014 (adaptive
+    cruise control, CDC) applied to the range. It turns h0 = |p|^2 - c^2, of relative degree 2
+    in the thrust (Nguyen & Sreenath 2016; Xiao & Belta 2019, high-order CBFs), into a
+    relative-degree-1 barrier that stays feasible whenever deceleration a is available (the
+    input-constrained construction). v0 > 0 bounds phi' = a / sqrt(2 a |D| + v0^2) by a / v0.
+
+    Shapes: p, w (K, 3); c, sigma, a_brake (K,) or scalars -> h (K,), dh/dp (K, 3), dh/dw (K, 3).
+    """
+    pn = np.sqrt(np.einsum("ki,ki->k", p, p))
+    np.maximum(pn, _TINY, out=pn)
+    ph = p / pn[:, None]
+    rdot = np.einsum("ki,ki->k", ph, w)
+    dist = sigma * (pn - c)
+    root = np.sqrt(2.0 * a_brake * np.abs(dist) + v0 * v0)
+    h = sigma * rdot + np.sign(dist) * (root - v0)
+    dphi = a_brake / root
+    # d(p_hat . w)/dp = (w - (p_hat . w) p_hat) / |p|: the rotation of the line of sight.
+    dh_dp = (w - rdot[:, None] * ph) / pn[:, None] + dphi[:, None] * ph
+    s_col = sigma[:, None] if isinstance(sigma, np.ndarray) else sigma
+    return h, s_col * dh_dp, s_col * ph
+
+
+def braking_rows(
+    p: FloatArray,
+    w: FloatArray,
+    acc: FloatArray,
+    c: FloatArray | float,
+    sigma: FloatArray | float,
+    a_brake: FloatArray | float,
+    v0: float,
+    dt: float,
+    gain: float,
+    control_sign: float,
+    mass: float,
+    p_pred: FloatArray | None = None,
+    w_pred: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Discrete braking-barrier constraint rows g . F >= b.
+
+    The state (p, w) evolves over dt under the drift acceleration acc plus
+    control_sign * F / mass (control_sign = -1 for the relative motion of an object,
+    object minus spacecraft; +1 for the spacecraft's own position):
+
+        p+ = p + w dt + (acc + s F/m) dt^2 / 2,   w+ = w + (acc + s F/m) dt.
+
+    Linearising h(p+, w+) about F = 0 and asking h(k+1) >= (1 - gain) h(k) gives
+    g = s (dt^2/2 dh/dp + dt dh/dw) / m and b = (1 - gain) h(k) - h_pred.
+
+    A better drift-only prediction (e.g. an RK4 step of point-mass gravity for the
+    spacecraft's own orbit) can be passed as p_pred, w_pred; the thrust's effect stays the
+    constant-acceleration one above.
+
+    Shapes: as :func:`braking_barrier`, acc (K, 3) -> g (K, 3) [1/N], b (K,), h (K,).
+    """
+    p1 = p + w * dt + 0.5 * dt * dt * acc if p_pred is None else p_pred
+    w1 = w + dt * acc if w_pred is None else w_pred
+    k = p.shape[0]
+    # One call on the stacked (now, predicted) states halves numpy's per-call overhead.
+    h, dh_dp, dh_dw = braking_barrier(
+        np.concatenate((p, p1)),
+        np.concatenate((w, w1)),
+        _twice(c),
+        _twice(sigma),
+        _twice(a_brake),
+        v0,
+    )
+    h_now, h_pred = h[:k], h[k:]
+    g = (control_sign / mass) * (0.5 * dt * dt * dh_dp[k:] + dt * dh_dw[k:])
+    b = (1.0 - gain) * h_now - h_pred
+    return g, b, h_now
+
+
+def crossing_rows(
+    rho: FloatArray,
+    nu: FloatArray,
+    acc: FloatArray,
+    d_req: FloatArray,
+    fallback_dir: FloatArray,
+    dt: float,
+    gain: float,
+    mass: float,
+    horizon: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, FloatArray]:
+    """Miss-distance barrier rows g . F >= b for crossing conjunctions.
+
+    Linearised (straight-line) relative motion rho(t) = rho + nu t reaches its closest
+    approach at t_go = -(rho . nu) / |nu|^2 with miss vector m = rho + nu t_go, which is
+    perpendicular to nu (Alfriend et al. 1999, the short-encounter model behind 2-D Pc).
+    A relative acceleration a held for dt displaces the relative position at t_go by
+    dt (t_go - dt/2) a (or t_go^2 / 2 a when t_go < dt); to first order only the part
+    perpendicular to nu changes the miss (the along-nu part shifts the time of closest
+    approach). With the spacecraft's thrust, a = -F/m, so
+
+        m+ = m + P_perp (t_go^2/2 acc) - B F / m,   B = beta(t_go, dt) P_perp.
+
+    The barrier h = |m| - d_req is linearised about the current miss direction m_hat
+    (|m+| >= m_hat . m+, so the half-space is sufficient for |m+| >= d_req), and the
+    discrete class-K condition h(k+1) >= (1 - gain) h(k) (Agrawal & Sreenath 2017) asks that a
+    fraction ``gain`` of a deficit be removed each period: small commands, early, since the
+    lever arm beta grows with the time to go.
+
+    A head-on geometry (|m| ~ 0) has no miss direction; ``fallback_dir`` (K, 3), e.g. the
+    radial unit vector, projected perpendicular to nu, is used instead.
+
+    Shapes: rho, nu, acc (K, 3) m, m/s, m/s^2; d_req (K,) m. Returns g (K, 3) [m/N],
+    b (K,) m, h (K,) m, active (K,) bool (0 < t_go < horizon), t_go (K,) s, m_hat (K, 3).
+    """
+    nn = np.maximum(np.einsum("ki,ki->k", nu, nu), _TINY)
+    t_go = -np.einsum("ki,ki->k", rho, nu) / nn
+    nu_hat = nu / np.sqrt(nn)[:, None]
+    t_pos = np.maximum(t_go, 0.0)
+    drift = 0.5 * t_pos[:, None] ** 2 * acc
+    drift -= np.einsum("ki,ki->k", drift, nu_hat)[:, None] * nu_hat
+    miss = rho + nu * t_go[:, None] + drift
+    mn = np.sqrt(np.einsum("ki,ki->k", miss, miss))
+    fb = fallback_dir - np.einsum("ki,ki->k", fallback_dir, nu_hat)[:, None] * nu_hat
+    fbn = np.sqrt(np.einsum("ki,ki->k", fb, fb))
+    # A fallback parallel to nu: use any perpendicular (nu x e_k for the smallest |nu_k|).
+    bad = fbn < 1e-6
+    if np.any(bad):
+        axis = np.argmin(np.abs(nu_hat[bad]), axis=1)
+        e = np.zeros((int(bad.sum()), 3))
+        e[np.arange(e.shape[0]), axis] = 1.0
+        fb[bad] = np.cross(nu_hat[bad], e)
+        fbn[bad] = np.sqrt(np.einsum("ki,ki->k", fb[bad], fb[bad]))
+    degenerate = mn < 1e-6 * np.maximum(np.sqrt(np.einsum("ki,ki->k", rho, rho)), 1.0)
+    m_hat = np.where(degenerate[:, None], fb / fbn[:, None], miss / np.maximum(mn, _TINY)[:, None])
+    beta = np.where(t_pos >= dt, dt * (t_pos - 0.5 * dt), 0.5 * t_pos**2)
+    g = -(beta / mass)[:, None] * m_hat
+    h = mn - d_req
+    b = -gain * h
+    active = (t_go > 0.0) & (t_go < horizon)
+    return g, b, h, active, t_go, m_hat
+
+
+def fibonacci_directions(n: int) -> FloatArray:
+    """n nearly uniform unit vectors (Fibonacci sphere lattice, Gonzalez 2010). Shape (n, 3)."""
+    i = np.arange(n, dtype=np.float64) + 0.5
+    z = 1.0 - 2.0 * i / n
+    rho = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack((rho * np.cos(phi), rho * np.sin(phi), z), axis=1)
+
+
+def polytope_circumradius(normals: FloatArray) -> float:
+    """Largest vertex norm of the polytope {x : n_j . x <= 1} (unit normals n_j).
+
+    The polytope contains the unit ball and lies inside the ball of this radius R, so
+    {n_j . x <= L / R} is an inner approximation of the ball of radius L that loses at most a
+    fraction 1 - 1/R of the radius (in the directions of its vertices). Vertices from
+    scipy.spatial.HalfspaceIntersection (Qhull).
+    """
+    from scipy.spatial import HalfspaceIntersection
+
+    halfspaces = np.hstack((normals, -np.ones((normals.shape[0], 1))))
+    hs = HalfspaceIntersection(halfspaces, np.zeros(3))
+    return float(np.max(np.linalg.norm(hs.intersections, axis=1)))

@@ -1,0 +1,712 @@
+"""The CBF-QP safety filter (OSQP, built once and updated per call) and its pass-through twin.
+
+The QP, in the normalised RTN command a (F_rtn = f_max a) and one slack s_i >= 0 per barrier:
+
+    minimise   1/2 sum_j w_j (a_j - a_nom_j)^2 + sum_i (rho1 s_i + 1/2 rho2 s_i^2)
+    subject to -1 <= a_j <= 1                          (per-axis thrust box, paper eq. 3)
+               g_i . a + s_i >= b_i                    (barrier rows, see ``safety.barriers``)
+               n_f . a <= L / (R f_max)                (optional polyhedral norm limit)
+
+The barrier rows are built in ECI newtons (g . F >= b) and mapped to a with the RTN basis
+(F_eci = f_max C^T a); each row is scaled to unit norm so that tolerances mean the same
+for every row. The linear slack penalty is exact (Nocedal & Wright, Numerical Optimization,
+sec. 17.2): when the barriers can all hold, the slacks are zero.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from .barriers import (
+    braking_rows,
+    crossing_rows,
+    fibonacci_directions,
+    polytope_circumradius,
+    rtn_basis,
+)
+from .config import SafetyConfig
+from .obstacles import KIND_AUTO, KIND_CROSSING, Obstacles
+from .records import SafetyRecord
+
+__all__ = ["CBFSafetyFilter", "PassThroughFilter", "QPData"]
+
+_LOG = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+_INF = 1.0e30  # OSQP_INFTY: OSQP treats bounds beyond it as infinite
+_AXES = ("R", "T", "N")
+_GROUP_PROX, _GROUP_CROSS, _GROUP_CORR = 0, 1, 2
+_ROW_SCALE_MIN = 1.0e-12  # a barrier row this small has no control authority
+
+
+class QPData:
+    """The QP of the last call in OSQP form: min 1/2 x'Px + q'x s.t. l <= Ax <= u.
+
+    x = (a (3), s (n_barrier)); dense copies, for cross-checks with other solvers.
+    """
+
+    def __init__(self, P: FloatArray, q: FloatArray, A: FloatArray, l: FloatArray, u: FloatArray):
+        self.P, self.q, self.A, self.l, self.u = P, q, A, l, u
+
+
+def _vec3(name: str, value: Any) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} has shape {arr.shape}; expected (3,)")
+    return arr
+
+
+def _check_state(r: FloatArray, v: FloatArray, mass: float) -> float:
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
+        raise ValueError("r and v must be finite")
+    m = float(mass)
+    if not (np.isfinite(m) and m > 0.0):
+        raise ValueError(f"mass = {mass!r}; must be finite and > 0 kg")
+    return m
+
+
+def _kepler_rk4(r: FloatArray, v: FloatArray, dt: float, mu: float, a_extra: FloatArray):
+    """One RK4 step (Butcher tableau, Curtis sec. 1.8) of point-mass gravity plus a constant
+    extra acceleration; used for the spacecraft's own drift in the corridor barrier."""
+
+    def acc(x: FloatArray) -> FloatArray:
+        return -mu * x / float(x @ x) ** 1.5 + a_extra
+
+    k1r, k1v = v, acc(r)
+    k2r, k2v = v + 0.5 * dt * k1v, acc(r + 0.5 * dt * k1r)
+    k3r, k3v = v + 0.5 * dt * k2v, acc(r + 0.5 * dt * k2r)
+    k4r, k4v = v + dt * k3v, acc(r + dt * k3r)
+    r1 = r + dt / 6.0 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
+    v1 = v + dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+    return r1, v1
+
+
+class CBFSafetyFilter:
+    """Control-barrier-function QP safety filter (OSQP), see the module docstring.
+
+    Barriers (all discrete-time, one linear row each, ``safety.barriers``):
+
+    * proximity objects: keep-out sphere |rho| >= d_safe_proximity + radius + k sigma,
+      through a braking-distance barrier (relative degree 1, feasible under bounded thrust);
+    * crossing conjunctions: predicted miss distance at closest approach
+      >= d_safe_crossing + radius + k sigma + buffer, while 0 < t_go < horizon;
+    * optional altitude corridor (two braking barriers on |r|).
+
+    The QP is set up once with a fixed sparsity pattern (``max_obstacles`` rows; unused rows
+    get inert bounds) and updated per call with warm start. Each solution is checked against
+    the constraints; a failed check is re-solved cold, then replaced by a closed-form
+    fallback. The command is always finite and inside the box.
+    """
+
+    def __init__(self, config: SafetyConfig | None = None) -> None:
+        self.config = config if config is not None else SafetyConfig()
+        cfg = self.config
+        self._w = np.asarray(cfg.deviation_weights_rtn, dtype=np.float64)
+        if cfg.norm_limit_n is not None:
+            dirs = fibonacci_directions(cfg.norm_facets)
+            circ = polytope_circumradius(dirs)
+            self._norm_dirs: FloatArray = dirs
+            self.norm_inner_radius_n: float = cfg.norm_limit_n / circ
+            self.norm_conservatism: float = 1.0 - 1.0 / circ
+            self._norm_bound = self.norm_inner_radius_n / cfg.f_max_n
+        else:
+            self._norm_dirs = np.zeros((0, 3))
+            self.norm_inner_radius_n = float("inf")
+            self.norm_conservatism = 0.0
+            self._norm_bound = _INF
+        # Thrust acceleration guaranteed in every direction: the box gives f_max along any
+        # unit vector e (max of e . a over the box is |e|_1 >= 1), the norm polytope its inradius.
+        self._f_guaranteed = min(cfg.f_max_n, self.norm_inner_radius_n)
+        self._qpsolver: str | None = (
+            cfg.backend.split(":", 1)[1] if cfg.backend.startswith("qpsolvers:") else None
+        )
+        self._build(cfg.max_obstacles)
+
+    # ------------------------------------------------------------------ QP structure
+    def _build(self, cap: int) -> None:
+        """Set up the fixed-pattern QP for ``cap`` obstacle rows plus two corridor rows."""
+        cfg = self.config
+        nb = cap + 2
+        nf = self._norm_dirs.shape[0]
+        n = 3 + nb
+        m = 3 + 2 * nb + nf
+        self._cap, self._nb, self._nf, self._n, self._m = cap, nb, nf, n, m
+        indptr = [0]
+        indices: list[int] = []
+        data: list[float] = []
+        self._g_slices: list[slice] = []
+        for j in range(3):
+            indices.append(j)
+            data.append(1.0)
+            start = len(data)
+            indices.extend(range(3, 3 + nb))
+            data.extend([1.0] * nb)  # placeholders: real values come with every update
+            self._g_slices.append(slice(start, start + nb))
+            indices.extend(range(3 + 2 * nb, m))
+            data.extend(self._norm_dirs[:, j].tolist())
+            indptr.append(len(data))
+        for i in range(nb):
+            indices.extend((3 + i, 3 + nb + i))
+            data.extend((1.0, 1.0))
+            indptr.append(len(data))
+        self._Ax = np.asarray(data, dtype=np.float64)
+        self._A_indices = np.asarray(indices, dtype=np.int64)
+        self._A_indptr = np.asarray(indptr, dtype=np.int64)
+        a_csc = sp.csc_matrix((self._Ax.copy(), self._A_indices, self._A_indptr), shape=(m, n))
+        p_diag = np.concatenate((self._w, np.full(nb, cfg.slack_penalty_quadratic)))
+        self._P = sp.diags(p_diag).tocsc()
+        self._q = np.concatenate((np.zeros(3), np.full(nb, cfg.slack_penalty_linear)))
+        self._l = np.concatenate(
+            (-np.ones(3), np.full(nb, -_INF), np.zeros(nb), np.full(nf, -_INF))
+        )
+        self._u = np.concatenate(
+            (np.ones(3), np.full(nb, _INF), np.full(nb, _INF), np.full(nf, self._norm_bound))
+        )
+        self._G = np.zeros((nb, 3))
+        self._b = np.full(nb, -_INF)
+        self._act = np.zeros(nb, dtype=bool)
+        self._scale = np.ones(nb)
+        self._group = np.full(nb, -1, dtype=np.int64)
+        self._uncontrollable = np.zeros(nb)
+        self._uncontrollable_any = False
+        self._zero_slack = np.zeros(nb)
+        self._solver: Any = None
+        self._ext: Any = None
+        if self._qpsolver is None:
+            self._solver = osqp.OSQP()
+            self._solver.setup(
+                self._P,
+                self._q,
+                a_csc,
+                self._l,
+                self._u,
+                verbose=False,
+                eps_abs=cfg.eps_abs,
+                eps_rel=cfg.eps_rel,
+                max_iter=cfg.max_iter,
+                polishing=cfg.polish,
+                warm_starting=True,
+            )
+            # osqp 1.x's Python wrapper spends ~10 us per call on bookkeeping for derivatives
+            # that we never use; go to the extension object when it has the expected verbs.
+            ext = getattr(self._solver, "_solver", None)
+            self._ext = (
+                ext
+                if all(hasattr(ext, k) for k in ("update_data_vec", "update_data_mat", "solve"))
+                else None
+            )
+
+    def qp_data(self) -> QPData:
+        """The QP assembled by the last call (dense copies), for cross-checks."""
+        a = sp.csc_matrix(
+            (self._Ax.copy(), self._A_indices, self._A_indptr), shape=(self._m, self._n)
+        )
+        return QPData(
+            self._P.toarray(), self._q.copy(), a.toarray(), self._l.copy(), self._u.copy()
+        )
+
+    # ------------------------------------------------------------------ public verbs
+    def filter(
+        self,
+        u_nominal_rtn: Any,
+        r: Any,
+        v: Any,
+        mass: float,
+        obstacles: Obstacles | None = None,
+        *,
+        accel_drift: Any = None,
+        dt: float | None = None,
+        no_thrust: bool = False,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """Certify a normalised RTN thrust command.
+
+        :param u_nominal_rtn: controller command a in [-1, 1]^3 (RTN, F = a f_max), (3,).
+        :param r: spacecraft ECI position [m], (3,).
+        :param v: spacecraft ECI velocity [m/s], (3,).
+        :param mass: spacecraft mass [kg].
+        :param obstacles: objects relative to the spacecraft, or None.
+        :param accel_drift: spacecraft drift acceleration (gravity, J2, drag) [m/s^2], (3,);
+            None means point-mass gravity.
+        :param dt: hold time of the command [s]; None uses ``config.dt_s``.
+        :param no_thrust: a no-thrust window: the command is forced to zero.
+        :return: (a_safe (3,) normalised RTN in [-1, 1]^3, record).
+        """
+        t0 = time.perf_counter()
+        r_ = _vec3("r", r)
+        v_ = _vec3("v", v)
+        m = _check_state(r_, v_, mass)
+        a_nom = _vec3("u_nominal_rtn", u_nominal_rtn)
+        c = rtn_basis(r_, v_)
+        return self._run(a_nom, c, r_, v_, m, obstacles, accel_drift, dt, no_thrust, t0)
+
+    def filter_eci(
+        self,
+        f_nominal_eci: Any,
+        r: Any,
+        v: Any,
+        mass: float,
+        obstacles: Obstacles | None = None,
+        *,
+        accel_drift: Any = None,
+        dt: float | None = None,
+        no_thrust: bool = False,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """As :meth:`filter`, with the nominal and the result as ECI forces [N], (3,).
+
+        The per-axis limit stays the RTN box of the thrusters, so r and v are still needed.
+        """
+        t0 = time.perf_counter()
+        r_ = _vec3("r", r)
+        v_ = _vec3("v", v)
+        m = _check_state(r_, v_, mass)
+        f_nom = _vec3("f_nominal_eci", f_nominal_eci)
+        c = rtn_basis(r_, v_)
+        a_nom = (c @ f_nom) / self.config.f_max_n
+        a, rec = self._run(a_nom, c, r_, v_, m, obstacles, accel_drift, dt, no_thrust, t0)
+        return self.config.f_max_n * (c.T @ a), rec
+
+    # ------------------------------------------------------------------ internals
+    def _assemble(
+        self,
+        c: FloatArray,
+        r: FloatArray,
+        v: FloatArray,
+        mass: float,
+        obstacles: Obstacles | None,
+        accel_drift: Any,
+        dt: float,
+    ) -> tuple[int, int]:
+        """Fill the barrier rows self._G (normalised a units), self._b, self._act."""
+        cfg = self.config
+        k = 0 if obstacles is None else obstacles.count
+        if k > self._cap:
+            _LOG.info("safety: %d obstacles exceed the QP pattern (%d); rebuilding", k, self._cap)
+            self._build(max(k, 2 * self._cap))
+        nb, cap = self._nb, self._cap
+        g_eci = np.zeros((nb, 3))
+        b = np.full(nb, -_INF)
+        act = np.zeros(nb, dtype=bool)
+        group = np.full(nb, -1, dtype=np.int64)
+        need_sc_drift = cfg.corridor_alt_min_m is not None or cfg.corridor_alt_max_m is not None
+        a_sc: FloatArray | None = None
+        if accel_drift is not None:
+            a_sc = _vec3("accel_drift", accel_drift)
+            if not np.all(np.isfinite(a_sc)):
+                raise ValueError("accel_drift must be finite")
+        a_guar = self._f_guaranteed / mass
+        n_prox = n_cross = 0
+        if k > 0:
+            assert obstacles is not None
+            rho, nu = obstacles.rel_position, obstacles.rel_velocity
+            if obstacles.accel_drift is not None:
+                if a_sc is None:
+                    a_sc = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
+                dacc = obstacles.accel_drift - a_sc
+            else:
+                dacc = np.zeros((k, 3))
+            kind = obstacles.kind
+            speed = np.sqrt(np.einsum("ki,ki->k", nu, nu))
+            crossing = np.where(
+                kind == KIND_AUTO, speed > cfg.crossing_speed_threshold_mps, kind == KIND_CROSSING
+            )
+            prox = ~crossing
+            cov = obstacles.covariance
+            all_prox = not crossing.any()
+            if all_prox or prox.any():
+                # Plain slices when every object is of one kind: fancy indexing costs time.
+                idx = slice(0, k) if all_prox else np.flatnonzero(prox)
+                rp = rho[idx]
+                d_req = cfg.d_safe_proximity_m + obstacles.radius[idx]
+                if cov is not None:
+                    e = rp / np.maximum(np.sqrt(np.einsum("ki,ki->k", rp, rp)), 1e-12)[:, None]
+                    var = np.einsum("ki,kij,kj->k", e, cov[idx], e)
+                    d_req = d_req + cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
+                dacc_p = dacc[idx]
+                frac_a = cfg.braking_fraction * a_guar
+                if obstacles.accel_drift is None:
+                    a_brake: FloatArray | float = frac_a
+                else:
+                    a_brake = np.maximum(
+                        frac_a - np.sqrt(np.einsum("ki,ki->k", dacc_p, dacc_p)), 0.1 * frac_a
+                    )
+                g, bb, _ = braking_rows(
+                    rp,
+                    nu[idx],
+                    dacc_p,
+                    d_req,
+                    1.0,
+                    a_brake,
+                    cfg.braking_v0_mps,
+                    dt,
+                    cfg.gamma_proximity,
+                    -1.0,
+                    mass,
+                )
+                g_eci[idx], b[idx], act[idx], group[idx] = g, bb, True, _GROUP_PROX
+                n_prox = rp.shape[0]
+            if not all_prox:
+                idx = slice(0, k) if not prox.any() else np.flatnonzero(crossing)
+                d_req = cfg.d_safe_crossing_m + cfg.crossing_buffer_m + obstacles.radius[idx]
+                g, bb, _, on, _, m_hat = crossing_rows(
+                    rho[idx],
+                    nu[idx],
+                    dacc[idx],
+                    d_req,
+                    np.broadcast_to(c[0], (d_req.shape[0], 3)),
+                    dt,
+                    cfg.gamma_crossing,
+                    mass,
+                    cfg.crossing_horizon_s,
+                )
+                if cov is not None:
+                    var = np.einsum("ki,kij,kj->k", m_hat, cov[idx], m_hat)
+                    bb = bb + cfg.gamma_crossing * cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
+                g_eci[idx], b[idx], act[idx], group[idx] = g, bb, on, _GROUP_CROSS
+                n_cross = int(on.sum())
+        if need_sc_drift:
+            extra = np.zeros(3)
+            grav = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
+            if a_sc is not None:
+                extra = a_sc - grav
+            r1, v1 = _kepler_rk4(r, v, dt, cfg.mu_m3ps2, extra)
+            for row, alt, sigma in (
+                (cap, cfg.corridor_alt_min_m, 1.0),
+                (cap + 1, cfg.corridor_alt_max_m, -1.0),
+            ):
+                if alt is None:
+                    continue
+                g, bb, _ = braking_rows(
+                    r[None, :],
+                    v[None, :],
+                    (grav + extra)[None, :],
+                    np.array([cfg.r_earth_m + alt]),
+                    np.array([sigma]),
+                    np.array([cfg.braking_fraction * a_guar]),
+                    cfg.braking_v0_mps,
+                    dt,
+                    cfg.gamma_corridor,
+                    1.0,
+                    mass,
+                    p_pred=r1[None, :],
+                    w_pred=v1[None, :],
+                )
+                g_eci[row], b[row], act[row], group[row] = g[0], bb[0], True, _GROUP_CORR
+        # Map to the normalised RTN command: g . F = f_max (C g) . a; unit-norm rows.
+        g_a = g_eci @ (cfg.f_max_n * c.T)
+        scale = np.sqrt(np.einsum("ki,ki->k", g_a, g_a))
+        weak = act & (scale < _ROW_SCALE_MIN)
+        if weak.any():
+            # A row without control authority cannot be helped by thrust: leave it out of
+            # the QP (it would only add slack) but keep its deficit for the record.
+            self._uncontrollable = np.where(weak & (b > 0.0), b, 0.0)
+            act &= ~weak
+            g_a[weak] = 0.0
+        elif self._uncontrollable_any:
+            self._uncontrollable = np.zeros(nb)
+        self._uncontrollable_any = bool(weak.any())
+        scale[~act] = 1.0
+        # Inactive rows have g = 0 and b = -inf: inert bounds in the fixed pattern.
+        self._G = g_a / scale[:, None]
+        b /= scale
+        b[~act] = -_INF
+        self._b = b
+        self._act, self._scale, self._group = act, scale, group
+        return n_prox, n_cross
+
+    def _run(
+        self,
+        a_nom: FloatArray,
+        c: FloatArray,
+        r: FloatArray,
+        v: FloatArray,
+        mass: float,
+        obstacles: Obstacles | None,
+        accel_drift: Any,
+        dt: float | None,
+        no_thrust: bool,
+        t0: float,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        cfg = self.config
+        step = cfg.dt_s if dt is None else float(dt)
+        if not (np.isfinite(step) and step > 0.0):
+            raise ValueError(f"dt = {dt!r}; must be finite and > 0 s")
+        if obstacles is not None and not isinstance(obstacles, Obstacles):
+            raise ValueError(f"obstacles must be a safety.Obstacles, got {type(obstacles)!r}")
+        finite = bool(np.isfinite(a_nom).all())
+        if not finite:
+            a_nom = np.zeros(3)
+        a_clip = np.minimum(np.maximum(a_nom, -1.0), 1.0)
+        if no_thrust:
+            dev = float(np.sqrt(a_clip @ a_clip))
+            return np.zeros(3), self._record(
+                dev > 0.0, dev, None, not finite, "no_thrust", 0, t0, (), 0, 0
+            )
+        n_prox, n_cross = self._assemble(c, r, v, mass, obstacles, accel_drift, step)
+        G, b, act = self._G, self._b, self._act
+        for j in range(3):
+            self._Ax[self._g_slices[j]] = G[:, j]
+        self._q[:3] = -self._w * a_nom
+        self._l[3 : 3 + self._nb] = b
+
+        status0 = "nominal_safe" if finite else "nonfinite_nominal"
+        if self._nominal_safe(a_clip):
+            dev = float(np.sqrt((a_clip - a_nom) @ (a_clip - a_nom)))
+            return a_clip, self._record(
+                False, dev, self._zero_slack, not finite, status0, 0, t0, (), n_prox, n_cross
+            )
+
+        x, status, iters = self._solve(warm=True)
+        fallback = not finite
+        if x is None or not self._feasible(x[:3], x[3:]):
+            x, status, iters2 = self._solve(warm=False)
+            iters += iters2
+            if x is None or not self._feasible(x[:3], x[3:]):
+                _LOG.warning("safety: QP check failed after cold re-solve (%s); fallback", status)
+                x = np.concatenate((self._closed_form(a_clip), np.zeros(self._nb)))
+                status, fallback = "fallback", True
+            else:
+                status = "solved_cold" if status == "solved" else status
+        if not finite:
+            status = "nonfinite_nominal"
+        a = np.minimum(np.maximum(x[:3], -1.0), 1.0)
+        slack = np.where(act, np.maximum(b - G @ a, 0.0), 0.0)
+        d = a - a_clip
+        active = bool(np.sqrt(d @ d) > 1e-9)
+        dev = float(np.sqrt((a - a_nom) @ (a - a_nom)))
+        names = self._active_names(a, a_nom, slack) if active else ()
+        return a, self._record(
+            active, dev, slack, fallback, status, iters, t0, names, n_prox, n_cross
+        )
+
+    def _feasible(self, a: FloatArray, s: FloatArray) -> bool:
+        """Constraint check at the scaled tolerance ``check_tol`` (rows are unit-norm;
+        inactive rows carry b = -inf and pass)."""
+        tol = self.config.check_tol
+        if (np.abs(a) > 1.0 + tol).any() or (s < -tol).any():
+            return False
+        b = self._b
+        if (self._G @ a + s < b - tol * np.maximum(1.0, np.abs(b))).any():
+            return False
+        return not (self._nf and (self._norm_dirs @ a > self._norm_bound + tol).any())
+
+    def _nominal_safe(self, a: FloatArray) -> bool:
+        """Exact check (no tolerance) that the box-clipped nominal satisfies every row."""
+        if (self._G @ a < self._b).any():
+            return False
+        return not (self._nf and (self._norm_dirs @ a > self._norm_bound).any())
+
+    def _solve(self, warm: bool) -> tuple[FloatArray | None, str, int]:
+        if self._qpsolver is not None:
+            return self._solve_qpsolvers()
+        s = self._solver
+        try:
+            if not warm:
+                s.warm_start(x=np.zeros(self._n), y=np.zeros(self._m))
+            if self._ext is not None:
+                ext = self._ext
+                ext.update_data_vec(q=self._q, l=self._l, u=None)
+                ext.update_data_mat(P_x=None, P_i=None, A_x=self._Ax, A_i=None)
+                ext.solve()
+                info = ext.info
+                x = np.array(ext.solution.x, dtype=np.float64)
+            else:
+                s.update(q=self._q, l=self._l, Ax=self._Ax)
+                res = s.solve(raise_error=False)
+                info = res.info
+                x = np.array(res.x, dtype=np.float64)
+        except Exception as exc:  # a solver error must not take the spacecraft down
+            _LOG.warning("safety: OSQP raised %r", exc)
+            return None, "error", 0
+        status = str(info.status)
+        iters = int(info.iter)
+        if x.shape != (self._n,) or not np.isfinite(x).all():
+            return None, status, iters
+        return x, status, iters
+
+    def _solve_qpsolvers(self) -> tuple[FloatArray | None, str, int]:
+        """The same QP through qpsolvers (lazy import): inactive rows dropped."""
+        import qpsolvers
+
+        cfg = self.config
+        act = np.flatnonzero(self._act)
+        na = act.size
+        n = 3 + na
+        p = sp.diags(np.concatenate((self._w, np.full(na, cfg.slack_penalty_quadratic)))).tocsc()
+        q = np.concatenate((self._q[:3], np.full(na, cfg.slack_penalty_linear)))
+        rows = [np.hstack((-self._G[act], -np.eye(na)))]
+        h = [-self._b[act]]
+        if self._nf:
+            rows.append(np.hstack((self._norm_dirs, np.zeros((self._nf, na)))))
+            h.append(np.full(self._nf, self._norm_bound))
+        g_mat = sp.csc_matrix(np.vstack(rows)) if rows[0].size or self._nf else None
+        h_vec = np.concatenate(h) if g_mat is not None else None
+        lb = np.concatenate((-np.ones(3), np.zeros(na)))
+        ub = np.concatenate((np.ones(3), np.full(na, np.inf)))
+        assert self._qpsolver is not None
+        try:
+            x = qpsolvers.solve_qp(p, q, g_mat, h_vec, lb=lb, ub=ub, solver=self._qpsolver)
+        except Exception as exc:
+            _LOG.warning("safety: qpsolvers/%s raised %r", self._qpsolver, exc)
+            return None, "error", 0
+        if x is None or not np.all(np.isfinite(x)):
+            return None, "failed", 0
+        full = np.zeros(self._n)
+        full[:3] = x[:3]
+        full[3 + act] = x[3:n]
+        return full, "solved", 0
+
+    def _closed_form(self, a_clip: FloatArray) -> FloatArray:
+        """Conservative closed-form command: among the nominal, zero thrust, the box vertex
+        that best serves each violated barrier, and the one serving their sum, the one with
+        the smallest worst violation (then the smallest deviation)."""
+        act = self._act
+        G, b = self._G[act], self._b[act]
+        viol = b - G @ a_clip
+        bad = viol > 0.0
+        cands = [a_clip, np.zeros(3)]
+        if np.any(bad):
+            cands.extend(np.sign(G[bad]))
+            cands.append(np.sign((viol[bad, None] * G[bad]).sum(axis=0)))
+        cand = np.asarray(cands, dtype=np.float64)
+        if self._nf:
+            worst = np.max(cand @ self._norm_dirs.T, axis=1)
+            shrink = np.where(
+                worst > self._norm_bound, self._norm_bound / np.maximum(worst, 1e-300), 1.0
+            )
+            cand = cand * shrink[:, None]
+        worst_v = np.max(b[None, :] - cand @ G.T, axis=1, initial=0.0)
+        dev = np.linalg.norm(cand - a_clip, axis=1)
+        best = np.lexsort((dev, np.round(worst_v, 12)))[0]
+        return np.asarray(cand[best], dtype=np.float64)
+
+    def _active_names(self, a: FloatArray, a_nom: FloatArray, slack: FloatArray) -> tuple[str, ...]:
+        names: list[str] = []
+        resid = self._G @ a - self._b
+        binding = self._act & ((resid <= 1e-7) | (slack > self.config.relax_tol))
+        for i in np.flatnonzero(binding):
+            grp = self._group[i]
+            if grp == _GROUP_CORR:
+                names.append("corridor_low" if i == self._cap else "corridor_high")
+            else:
+                names.append(f"{'proximity' if grp == _GROUP_PROX else 'crossing'}[{i}]")
+        for j in range(3):
+            if abs(a[j]) >= 1.0 - 1e-9 and abs(a_nom[j]) >= 1.0 - 1e-9 and a[j] != a_nom[j]:
+                names.append(f"box_{_AXES[j]}")
+        if self._nf and np.max(self._norm_dirs @ a) >= self._norm_bound - 1e-7:
+            names.append("norm")
+        return tuple(names)
+
+    def _record(
+        self,
+        active: bool,
+        dev: float,
+        slack: FloatArray | None,
+        fallback: bool,
+        status: str,
+        iters: int,
+        t0: float,
+        names: tuple[str, ...],
+        n_prox: int,
+        n_cross: int,
+    ) -> SafetyRecord:
+        relax_tol = self.config.relax_tol
+        sp_ = sc_ = sr_ = 0.0
+        relaxed = False
+        if slack is not None:
+            relaxed = bool(slack.max() > relax_tol or self._uncontrollable_any)
+            if relaxed:
+                phys = slack * self._scale + self._uncontrollable
+                grp = self._group
+                sp_ = float(np.max(phys[grp == _GROUP_PROX], initial=0.0))
+                sc_ = float(np.max(phys[grp == _GROUP_CROSS], initial=0.0))
+                sr_ = float(np.max(phys[grp == _GROUP_CORR], initial=0.0))
+        return SafetyRecord(
+            active=active,
+            deviation=dev,
+            deviation_n=dev * self.config.f_max_n,
+            slack_proximity=sp_,
+            slack_crossing=sc_,
+            slack_corridor=sr_,
+            relaxed=relaxed,
+            fallback=fallback,
+            status=status,
+            iterations=iters,
+            solve_time_s=time.perf_counter() - t0,
+            active_constraints=names,
+            n_proximity=n_prox,
+            n_crossing=n_cross,
+        )
+
+
+class PassThroughFilter:
+    """Null object with the filter's interface (``--filter off``): clips to the box only."""
+
+    def __init__(self, config: SafetyConfig | None = None) -> None:
+        self.config = config if config is not None else SafetyConfig()
+
+    def filter(
+        self,
+        u_nominal_rtn: Any,
+        r: Any,
+        v: Any,
+        mass: float,
+        obstacles: Obstacles | None = None,
+        *,
+        accel_drift: Any = None,
+        dt: float | None = None,
+        no_thrust: bool = False,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """Return the nominal clipped to [-1, 1]^3 (zero in a no-thrust window or when the
+        nominal is not finite); the record says inactive."""
+        t0 = time.perf_counter()
+        a_nom = _vec3("u_nominal_rtn", u_nominal_rtn)
+        finite = bool(np.all(np.isfinite(a_nom)))
+        a = np.zeros(3) if (no_thrust or not finite) else np.clip(a_nom, -1.0, 1.0)
+        status = (
+            "no_thrust" if no_thrust else ("nonfinite_nominal" if not finite else "pass_through")
+        )
+        return a, SafetyRecord(
+            active=False,
+            deviation=0.0 if not finite else float(np.linalg.norm(a - a_nom)),
+            deviation_n=0.0
+            if not finite
+            else float(np.linalg.norm(a - a_nom)) * self.config.f_max_n,
+            slack_proximity=0.0,
+            slack_crossing=0.0,
+            slack_corridor=0.0,
+            relaxed=False,
+            fallback=not finite,
+            status=status,
+            iterations=0,
+            solve_time_s=time.perf_counter() - t0,
+        )
+
+    def filter_eci(
+        self,
+        f_nominal_eci: Any,
+        r: Any,
+        v: Any,
+        mass: float,
+        obstacles: Obstacles | None = None,
+        *,
+        accel_drift: Any = None,
+        dt: float | None = None,
+        no_thrust: bool = False,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """ECI-newton twin of :meth:`filter` (box clipping in RTN)."""
+        r_ = _vec3("r", r)
+        v_ = _vec3("v", v)
+        c = rtn_basis(r_, v_)
+        f = self.config.f_max_n
+        a, rec = self.filter(
+            c @ _vec3("f_nominal_eci", f_nominal_eci) / f, r_, v_, mass, no_thrust=no_thrust
+        )
+        return f * (c.T @ a), rec

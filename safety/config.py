@@ -103,11 +103,12 @@ class SafetyConfig:
     """Gravitational parameter [m^3/s^2] of the default spacecraft drift (point mass), used by
     the corridor when the caller gives no drift acceleration."""
 
-    slack_penalty_linear: float = 1.0e3
-    """Linear (exact-penalty) weight on each barrier slack; large enough that a feasible QP
-    uses no slack (above every Lagrange multiplier, which is O(1) in normalised units)."""
+    slack_penalty_linear: float = 10.0
+    """Linear (exact-penalty) weight on each barrier slack; above the Lagrange multipliers of
+    the unit-norm barrier rows (at most a few in normalised units for a nominal in the box), so
+    a feasible QP uses no slack. Much larger values slow OSQP's ADMM down (badly scaled duals)."""
 
-    slack_penalty_quadratic: float = 10.0
+    slack_penalty_quadratic: float = 1.0
     """Quadratic weight on each barrier slack; keeps the QP strictly convex."""
 
     deviation_weights_rtn: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -119,10 +120,11 @@ class SafetyConfig:
     backend: str = "osqp"
     """QP backend: 'osqp' (direct, built once and updated) or 'qpsolvers:<solver>'."""
 
-    eps_abs: float = 1.0e-9
-    """OSQP absolute tolerance."""
+    eps_abs: float = 1.0e-5
+    """OSQP absolute tolerance. Polishing then makes the solution exact to ~1e-9; when
+    polishing fails the QP is re-solved warm with tolerances 1000x tighter."""
 
-    eps_rel: float = 1.0e-9
+    eps_rel: float = 1.0e-5
     """OSQP relative tolerance."""
 
     max_iter: int = 10000

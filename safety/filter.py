@@ -7,6 +7,7 @@ The QP, in the normalised RTN command a (F_rtn = f_max a) and one slack s_i >= 0
                g_i . a + s_i >= b_i                    (barrier rows, see ``safety.barriers``)
                n_f . a <= L / (R f_max)                (optional polyhedral norm limit)
 
+with a_nom the nominal clipped to the box (keeps the multipliers, hence the slack penalty, O(1)).
 The barrier rows are built in ECI newtons (g . F >= b) and mapped to a with the RTN basis
 (F_eci = f_max C^T a); each row is scaled to unit norm so that tolerances mean the same
 for every row. The linear slack penalty is exact (Nocedal & Wright, Numerical Optimization,
@@ -453,7 +454,7 @@ class CBFSafetyFilter:
         G, b, act = self._G, self._b, self._act
         for j in range(3):
             self._Ax[self._g_slices[j]] = G[:, j]
-        self._q[:3] = -self._w * a_nom
+        self._q[:3] = -self._w * a_clip
         self._l[3 : 3 + self._nb] = b
 
         status0 = "nominal_safe" if finite else "nonfinite_nominal"
@@ -507,29 +508,46 @@ class CBFSafetyFilter:
         if self._qpsolver is not None:
             return self._solve_qpsolvers()
         s = self._solver
+        cfg = self.config
         try:
             if not warm:
                 s.warm_start(x=np.zeros(self._n), y=np.zeros(self._m))
-            if self._ext is not None:
-                ext = self._ext
-                ext.update_data_vec(q=self._q, l=self._l, u=None)
-                ext.update_data_mat(P_x=None, P_i=None, A_x=self._Ax, A_i=None)
-                ext.solve()
-                info = ext.info
-                x = np.array(ext.solution.x, dtype=np.float64)
-            else:
-                s.update(q=self._q, l=self._l, Ax=self._Ax)
-                res = s.solve(raise_error=False)
-                info = res.info
-                x = np.array(res.x, dtype=np.float64)
+            x, status, iters, polished = self._osqp_once()
+            if cfg.polish and not polished and x is not None:
+                # Polishing did not identify the active set: finish at 1000x tighter tolerances.
+                s.update_settings(eps_abs=cfg.eps_abs * 1e-3, eps_rel=cfg.eps_rel * 1e-3)
+                try:
+                    x, status, iters2, _ = self._osqp_once(update=False)
+                finally:
+                    s.update_settings(eps_abs=cfg.eps_abs, eps_rel=cfg.eps_rel)
+                iters += iters2
         except Exception as exc:  # a solver error must not take the spacecraft down
             _LOG.warning("safety: OSQP raised %r", exc)
             return None, "error", 0
+        return x, status, iters
+
+    def _osqp_once(self, update: bool = True) -> tuple[FloatArray | None, str, int, bool]:
+        s = self._solver
+        if self._ext is not None:
+            ext = self._ext
+            if update:
+                ext.update_data_vec(q=self._q, l=self._l, u=None)
+                ext.update_data_mat(P_x=None, P_i=None, A_x=self._Ax, A_i=None)
+            ext.solve()
+            info = ext.info
+            x = np.array(ext.solution.x, dtype=np.float64)
+        else:
+            if update:
+                s.update(q=self._q, l=self._l, Ax=self._Ax)
+            res = s.solve(raise_error=False)
+            info = res.info
+            x = np.array(res.x, dtype=np.float64)
         status = str(info.status)
         iters = int(info.iter)
+        polished = int(info.status_polish) == 1
         if x.shape != (self._n,) or not np.isfinite(x).all():
-            return None, status, iters
-        return x, status, iters
+            return None, status, iters, polished
+        return x, status, iters, polished
 
     def _solve_qpsolvers(self) -> tuple[FloatArray | None, str, int]:
         """The same QP through qpsolvers (lazy import): inactive rows dropped."""

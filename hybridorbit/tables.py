@@ -1,0 +1,270 @@
+"""The paper's tables from sweep episode records: Markdown + CSV, and the success-vs-noise plot."""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from hybridorbit.io import atomic_write, atomic_write_text
+from hybridorbit.metrics import paired_one_tailed_t, success_interval, summarize
+
+# What the paper reports for its SAC agent on the 20-sequence test set (table 1); the other rows
+# of the paper's tables were not given to this project, so they print as "-".
+PAPER_TABLE1 = {"sac": {"success": 0.96, "dv_mean": 154.3, "dv_std": 12.7, "decision_ms": 8.5}}
+
+_COLUMNS = [
+    "method",
+    "scenario",
+    "filter",
+    "noise",
+    "knobs",
+    "n",
+    "success_rate",
+    "success_ci95",
+    "dv_mean_m_s",
+    "dv_std_m_s",
+    "dv_ci95",
+    "dv_lower_bound_m_s",
+    "dv_over_bound",
+    "e_pos_m",
+    "e_vel_m_s",
+    "decision_p50_ms",
+    "decision_p99_ms",
+    "keepout_violations",
+    "filter_interventions",
+    "filter_relaxations",
+]
+
+
+def _group_key(rec: dict) -> tuple:
+    job = rec["job"]
+    knobs = "_".join(f"{k}={v:g}" for k, v in job["knobs"]) or "nominal"
+    flt = "on" if job["filter_on"] else "off"
+    return (job["method"], job["scenario"], flt, job["noise_scale"], knobs)
+
+
+def summary_rows(records: Sequence[dict]) -> list[dict]:
+    """One row per (method, scenario, filter, noise, knobs) group with aggregate figures."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for rec in records:
+        groups[_group_key(rec)].append(rec)
+    rows = []
+    for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
+        recs = groups[key]
+        succ = [bool(r["success"]) for r in recs]
+        lo, hi = success_interval(succ)
+        dv = summarize([r["dv_total_m_s"] for r in recs])
+        bound = summarize([r["dv_lower_bound_m_s"] for r in recs])
+        ratio = summarize([r["dv_total_m_s"] / r["dv_lower_bound_m_s"] for r in recs])
+        rows.append(
+            {
+                "method": key[0],
+                "scenario": key[1],
+                "filter": key[2],
+                "noise": key[3],
+                "knobs": key[4],
+                "n": len(recs),
+                "success_rate": float(np.mean(succ)),
+                "success_ci95": f"[{lo:.2f}, {hi:.2f}]",
+                "dv_mean_m_s": dv.mean,
+                "dv_std_m_s": dv.std,
+                "dv_ci95": f"[{dv.ci_low:.1f}, {dv.ci_high:.1f}]",
+                "dv_lower_bound_m_s": bound.mean,
+                "dv_over_bound": ratio.mean,
+                "e_pos_m": summarize([r["e_pos_m"] for r in recs]).mean,
+                "e_vel_m_s": summarize([r["e_vel_m_s"] for r in recs]).mean,
+                "decision_p50_ms": float(np.median([r["decision_p50_ms"] for r in recs])),
+                "decision_p99_ms": float(np.max([r["decision_p99_ms"] for r in recs])),
+                "keepout_violations": int(sum(r["keepout_violations"] for r in recs)),
+                "filter_interventions": int(sum(r["filter_interventions"] for r in recs)),
+                "filter_relaxations": int(sum(r["filter_relaxations"] for r in recs)),
+            }
+        )
+    return rows
+
+
+def _fmt(value: object) -> str:
+    if isinstance(value, float):
+        if not np.isfinite(value):
+            return "-"
+        return f"{value:.3g}" if abs(value) < 10 else f"{value:.1f}"
+    return str(value)
+
+
+def markdown_table(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    """A GitHub Markdown table of ``rows`` restricted to ``columns``."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for row in rows:
+        lines.append("| " + " | ".join(_fmt(row.get(c, "-")) for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def paired_tests(records: Sequence[dict], reference: str = "sac") -> list[dict]:
+    """Paired one-tailed t-tests of Delta-v: reference method < each other method, per group."""
+    by_group: dict[tuple, dict[str, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+    for rec in records:
+        key = _group_key(rec)
+        by_group[key[1:]][key[0]][rec["job"]["index"]] = rec["dv_total_m_s"]
+    out = []
+    for group, methods in sorted(by_group.items(), key=lambda kv: str(kv[0])):
+        if reference not in methods:
+            continue
+        for other, values in sorted(methods.items()):
+            if other == reference:
+                continue
+            common = sorted(set(values) & set(methods[reference]))
+            t, p = paired_one_tailed_t(
+                [methods[reference][i] for i in common], [values[i] for i in common]
+            )
+            out.append(
+                {
+                    "scenario": group[0],
+                    "filter": group[1],
+                    "noise": group[2],
+                    "knobs": group[3],
+                    "a": reference,
+                    "b": other,
+                    "n_pairs": len(common),
+                    "t": t,
+                    "p_one_tailed": p,
+                }
+            )
+    return out
+
+
+def write_tables(records: Sequence[dict], out: Path) -> str:
+    """Write summary.csv, tables.md and success_vs_noise.png under ``out``; return the Markdown."""
+    rows = summary_rows(records)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=_COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(out / "summary.csv", buf.getvalue())
+
+    table1_cols = [
+        "method",
+        "filter",
+        "n",
+        "success_rate",
+        "success_ci95",
+        "dv_mean_m_s",
+        "dv_std_m_s",
+        "dv_lower_bound_m_s",
+        "dv_over_bound",
+        "e_pos_m",
+        "e_vel_m_s",
+        "decision_p50_ms",
+        "decision_p99_ms",
+        "keepout_violations",
+        "filter_interventions",
+    ]
+    sections = []
+    test_rows = [
+        r for r in rows if r["scenario"] == "test" and r["knobs"] == "nominal" and r["noise"] == 1.0
+    ]
+    if test_rows:
+        paper = [
+            {
+                "method": f"paper: {m}",
+                "success_rate": v["success"],
+                "dv_mean_m_s": v["dv_mean"],
+                "dv_std_m_s": v["dv_std"],
+                "decision_p50_ms": v["decision_ms"],
+            }
+            for m, v in PAPER_TABLE1.items()
+        ]
+        sections.append(
+            "## Table 1: test set (20 sequences)\n\n"
+            + markdown_table(test_rows + paper, table1_cols)
+        )
+    gen_rows = [r for r in rows if r["scenario"] in ("high-perturbation", "new-threat")]
+    if gen_rows:
+        sections.append(
+            "## Table 2: generalisation sets\n\n"
+            + markdown_table(
+                gen_rows,
+                [
+                    "method",
+                    "scenario",
+                    "filter",
+                    "n",
+                    "success_rate",
+                    "success_ci95",
+                    "dv_mean_m_s",
+                    "dv_std_m_s",
+                    "dv_over_bound",
+                    "keepout_violations",
+                ],
+            )
+        )
+    other = [r for r in rows if r not in test_rows and r not in gen_rows]
+    if other:
+        sections.append(
+            "## Other groups (noise and knob sweeps, filter ablations)\n\n"
+            + markdown_table(
+                other,
+                [
+                    "method",
+                    "scenario",
+                    "filter",
+                    "noise",
+                    "knobs",
+                    "n",
+                    "success_rate",
+                    "dv_mean_m_s",
+                    "keepout_violations",
+                    "filter_relaxations",
+                ],
+            )
+        )
+    tests = paired_tests(records)
+    if tests:
+        sections.append(
+            "## Paired one-tailed t-tests of Delta-v (H1: a uses less than b)\n\n"
+            + markdown_table(
+                tests,
+                ["scenario", "filter", "noise", "knobs", "a", "b", "n_pairs", "t", "p_one_tailed"],
+            )
+        )
+    text = "\n\n".join(sections) + "\n"
+    atomic_write_text(out / "tables.md", text)
+    _plot_success_vs_noise(rows, out / "success_vs_noise.png")
+    return text
+
+
+def _plot_success_vs_noise(rows: Sequence[dict], path: Path) -> None:
+    noises = sorted({r["noise"] for r in rows})
+    if len(noises) < 2:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for (method, scenario, flt), group in _by(rows, ("method", "scenario", "filter")).items():
+        pts = sorted((r["noise"], r["success_rate"]) for r in group if r["knobs"] == "nominal")
+        if len(pts) > 1:
+            ax.plot(*zip(*pts, strict=True), marker="o", label=f"{method} {scenario} filter {flt}")
+    ax.set_xlabel("sensor noise (x default: 10 m, 0.05 m/s)")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
+
+
+def _by(rows: Sequence[dict], keys: Sequence[str]) -> dict[tuple, list[dict]]:
+    out: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        out[tuple(r[k] for k in keys)].append(r)
+    return out

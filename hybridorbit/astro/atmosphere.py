@@ -72,7 +72,7 @@ def _density_unchecked(h: Array, density_scale: ArrayLike = 1.0) -> Array:
     band = np.searchsorted(BASE_ALTITUDE_M, h, side="right") - 1
     band = np.clip(band, 0, len(BASE_ALTITUDE_M) - 1)
     rho = NOMINAL_DENSITY_KG_M3[band] * np.exp(-(h - BASE_ALTITUDE_M[band]) / SCALE_HEIGHT_M[band])
-    return np.asarray(rho * density_scale)
+    return np.asarray(rho * np.asarray(density_scale, dtype=np.float64))
 
 
 def relative_wind(r: Array, v: Array, omega_earth: float = OMEGA_EARTH) -> Array:

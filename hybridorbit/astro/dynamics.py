@@ -11,11 +11,17 @@ arrays, so a batch can carry one perturbation set per member (domain randomisati
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hybridorbit.astro.atmosphere import _density_unchecked
+from hybridorbit.astro.atmosphere import (
+    BASE_ALTITUDE_M,
+    NOMINAL_DENSITY_KG_M3,
+    SCALE_HEIGHT_M,
+    _density_unchecked,
+)
 from hybridorbit.astro.constants import G0, J2_EARTH, MU_EARTH, OMEGA_EARTH, R_EARTH
 from hybridorbit.astro.validation import check_altitude, check_finite
 
@@ -44,7 +50,8 @@ class ForceModel:
 
     def scaled(self, **scales: Scalar) -> ForceModel:
         """A copy with other scale factors, e.g. ``fm.scaled(density_scale=1.5)``."""
-        return replace(self, **scales)
+        fields: dict[str, Any] = dict(scales)
+        return replace(self, **fields)
 
 
 @dataclass(frozen=True)
@@ -132,6 +139,116 @@ def accel_drag(
     return (-0.5 * rho * np.asarray(ballistic_m2_kg) * speed)[..., None] * v_rel
 
 
+class _Kernel:
+    """Per-call constants of the fused derivative, folded once (not once per RK4 stage).
+
+    The propagator works on the transposed layout (7, N): each of x, y, z, vx, ... is then a
+    contiguous row, and every NumPy operation below runs on contiguous memory.
+    """
+
+    __slots__ = (
+        "dragc",
+        "edges_r",
+        "fn",
+        "fr",
+        "ft",
+        "has_drag",
+        "has_thrust",
+        "inv_scale_height",
+        "j2c",
+        "log_a",
+        "mdot",
+        "mu",
+        "omega",
+    )
+
+    def __init__(self, thrust_t: Array, force_model: ForceModel, spacecraft: Spacecraft) -> None:
+        fm = force_model
+        self.mu = fm.mu
+        # -3/2 J2 mu R^2: the J2 factor of Vallado eq. 8-30 without its 1/r^5.
+        self.j2c = -1.5 * fm.j2 * np.asarray(fm.j2_scale, dtype=np.float64) * fm.mu * fm.r_body**2
+        self.has_drag = bool(fm.drag)
+        self.omega = fm.omega_earth
+        # rho = rho0 exp(-(r - R - h0) / H) = exp(log_a - r / H), log_a = ln rho0 + (h0 + R) / H:
+        # one gather fewer per stage than the table form. Bands are looked up on the radius.
+        self.edges_r = BASE_ALTITUDE_M[1:] + fm.r_body
+        self.log_a = np.log(NOMINAL_DENSITY_KG_M3) + (BASE_ALTITUDE_M + fm.r_body) / SCALE_HEIGHT_M
+        self.inv_scale_height = 1.0 / SCALE_HEIGHT_M
+        # -1/2 Cd A * density scale (the 1/m is applied per stage: mass changes).
+        self.dragc = (
+            -0.5
+            * np.asarray(spacecraft.cd, dtype=np.float64)
+            * spacecraft.area_m2
+            * np.asarray(fm.density_scale, dtype=np.float64)
+        )
+        self.has_thrust = bool(np.any(thrust_t != 0.0))
+        self.fr, self.ft, self.fn = thrust_t[0], thrust_t[1], thrust_t[2]
+        # Thrust is constant in RTN over a step, so |F| and the mass flow are too.
+        self.mdot = -np.sqrt(np.einsum("ij,ij->j", thrust_t, thrust_t)) / (spacecraft.isp_s * G0)
+
+
+def _derivative_t(s: Array, k: _Kernel, out: Array, work: Array) -> Array:
+    """Fused derivative on the transposed layout: s (7, N) -> out (7, N); work is (6, N) scratch.
+
+    Acceleration = kr r + kv v + kh h + drag, with
+      gravity + J2 (Vallado eq. 8-30): kr = -mu/r^3 + j2c/r^5 (1 - 5 z^2/r^2), and 2 j2c z/r^5 on z;
+      thrust in RTN: R = r/|r|, T = (h x r)/(|h||r|) = (r^2 v - (r.v) r)/(|h||r|), N = h/|h|, so
+      F.RTN/m = [fr/|r| - ft (r.v)/(|h||r|)] r/m + ft |r|/|h| v/m + fn/|h| h/m;
+      drag (Vallado eq. 8-28): -1/2 rho (Cd A/m) |v_rel| v_rel with v_rel = v - omega x r.
+    """
+    x, y, z = s[0], s[1], s[2]
+    r = s[0:3]
+    v = s[3:6]
+    r2 = np.einsum("ij,ij->j", r, r)
+    inv_r = 1.0 / np.sqrt(r2)
+    inv_r2 = inv_r * inv_r
+    inv_r3 = inv_r2 * inv_r
+    j2r5 = k.j2c * (inv_r3 * inv_r2)
+    kr = j2r5 * (1.0 - 5.0 * (z * z) * inv_r2)
+    kr -= k.mu * inv_r3
+    acc = out[3:6]
+    out[0:3] = v
+    out[6] = k.mdot
+    if k.has_thrust or k.has_drag:
+        inv_m = 1.0 / s[6]
+    if k.has_thrust:
+        h = work[0:3]
+        vx, vy, vz = s[3], s[4], s[5]
+        np.multiply(y, vz, out=h[0])
+        h[0] -= z * vy
+        np.multiply(z, vx, out=h[1])
+        h[1] -= x * vz
+        np.multiply(x, vy, out=h[2])
+        h[2] -= y * vx
+        inv_h = 1.0 / np.sqrt(np.einsum("ij,ij->j", h, h))
+        rv = np.einsum("ij,ij->j", r, v)
+        g = inv_h * inv_m
+        kr += inv_r * (k.fr * inv_m - (k.ft * rv) * g)
+        np.multiply(r, kr, out=acc)
+        acc += (k.ft * (r2 * inv_r) * g) * v
+        acc += (k.fn * g) * h
+    else:
+        np.multiply(r, kr, out=acc)
+    acc[2] += (2.0 * j2r5) * z
+    if k.has_drag:
+        v_rel = work[3:6]
+        v_rel[...] = v
+        v_rel[0] += k.omega * y
+        v_rel[1] -= k.omega * x
+        speed = np.sqrt(np.einsum("ij,ij->j", v_rel, v_rel))
+        r_norm = r2 * inv_r
+        band = np.searchsorted(k.edges_r, r_norm, side="right")
+        rho = np.exp(k.log_a[band] - r_norm * k.inv_scale_height[band])
+        acc += (k.dragc * rho * speed * inv_m) * v_rel
+    return out
+
+
+def _as_batch(state: Array, thrust_rtn_n: Array) -> tuple[Array, Array]:
+    s = np.asarray(state, dtype=np.float64)
+    th = np.broadcast_to(np.asarray(thrust_rtn_n, dtype=np.float64), (s.shape[0], 3))
+    return s, th
+
+
 def state_derivative(
     state: Array, thrust_rtn_n: Array, force_model: ForceModel, spacecraft: Spacecraft
 ) -> Array:
@@ -141,65 +258,53 @@ def state_derivative(
     implementations and the tests check this sum against them. Mass flow is -|F| / (Isp g0):
     one vectored thruster whose per-axis components are bounded by f_max_n.
     """
-    fm = force_model
-    x, y, z = state[:, 0], state[:, 1], state[:, 2]
-    vx, vy, vz = state[:, 3], state[:, 4], state[:, 5]
-    m = state[:, 6]
-    r2 = x * x + y * y + z * z
-    r_norm = np.sqrt(r2)
-    inv_r = 1.0 / r_norm
-    inv_r3 = inv_r * inv_r * inv_r
+    s, th = _as_batch(state, thrust_rtn_n)
+    s_t = np.ascontiguousarray(s.T)
+    k = _Kernel(np.ascontiguousarray(th.T), force_model, spacecraft)
+    out = np.empty_like(s_t)
+    _derivative_t(s_t, k, out, np.empty((6, s_t.shape[1])))
+    return np.ascontiguousarray(out.T)
 
-    # Two-body + J2 (Vallado eq. 8-30) in one factorised expression.
-    z2_r2 = z * z / r2
-    j2_factor = -1.5 * fm.j2 * np.asarray(fm.j2_scale) * fm.mu * fm.r_body**2 * inv_r3 / r2
-    common = -fm.mu * inv_r3 + j2_factor * (1.0 - 5.0 * z2_r2)
-    ax = common * x
-    ay = common * y
-    az = (common + 2.0 * j2_factor) * z
 
-    if fm.drag:
-        vrx = vx + fm.omega_earth * y
-        vry = vy - fm.omega_earth * x
-        speed = np.sqrt(vrx * vrx + vry * vry + vz * vz)
-        rho = _density_unchecked(r_norm - fm.r_body, fm.density_scale)
-        drag = -0.5 * rho * np.asarray(spacecraft.cd) * spacecraft.area_m2 / m * speed
-        ax = ax + drag * vrx
-        ay = ay + drag * vry
-        az = az + drag * vz
+def _rk4_t(s: Array, h: float, k: _Kernel, steps: int) -> Array:
+    """``steps`` classical RK4 steps (Butcher 2016, eq. 235a) on the (7, N) layout, in place.
 
-    out = np.empty_like(state)
-    fr, ft, fn = thrust_rtn_n[:, 0], thrust_rtn_n[:, 1], thrust_rtn_n[:, 2]
-    # RTN basis: R = r/|r|, N = h/|h|, T = N x R (rows of frames.rtn_basis).
-    hx = y * vz - z * vy
-    hy = z * vx - x * vz
-    hz = x * vy - y * vx
-    inv_h = 1.0 / np.sqrt(hx * hx + hy * hy + hz * hz)
-    nx, ny, nz = hx * inv_h, hy * inv_h, hz * inv_h
-    rx, ry, rz = x * inv_r, y * inv_r, z * inv_r
-    tx = ny * rz - nz * ry
-    ty = nz * rx - nx * rz
-    tz = nx * ry - ny * rx
-    inv_m = 1.0 / m
-    out[:, 0] = vx
-    out[:, 1] = vy
-    out[:, 2] = vz
-    out[:, 3] = ax + (fr * rx + ft * tx + fn * nx) * inv_m
-    out[:, 4] = ay + (fr * ry + ft * ty + fn * ny) * inv_m
-    out[:, 5] = az + (fr * rz + ft * tz + fn * nz) * inv_m
-    out[:, 6] = -np.sqrt(fr * fr + ft * ft + fn * fn) / (spacecraft.isp_s * G0)
-    return out
+    All stage arrays are allocated once per call and reused across steps.
+    """
+    k1, k2, k3, k4 = (np.empty_like(s) for _ in range(4))
+    stage = np.empty_like(s)
+    work = np.empty((6, s.shape[1]))
+    half = 0.5 * h
+    sixth = h / 6.0
+    for _ in range(steps):
+        _derivative_t(s, k, k1, work)
+        np.multiply(k1, half, out=stage)
+        stage += s
+        _derivative_t(stage, k, k2, work)
+        np.multiply(k2, half, out=stage)
+        stage += s
+        _derivative_t(stage, k, k3, work)
+        np.multiply(k3, h, out=stage)
+        stage += s
+        _derivative_t(stage, k, k4, work)
+        # s += h/6 (k1 + 2 (k2 + k3) + k4)
+        k2 += k3
+        k2 *= 2.0
+        k2 += k1
+        k2 += k4
+        k2 *= sixth
+        s += k2
+    return s
 
 
 def rk4_step(
     state: Array, thrust_rtn_n: Array, h: float, force_model: ForceModel, spacecraft: Spacecraft
 ) -> Array:
     """One classical RK4 step of length h [s] (Butcher 2016, eq. 235a). Shapes: (N, 7) -> (N, 7)."""
-    k1 = state_derivative(state, thrust_rtn_n, force_model, spacecraft)
-    k2 = state_derivative(state + (0.5 * h) * k1, thrust_rtn_n, force_model, spacecraft)
-    k3 = state_derivative(state + (0.5 * h) * k2, thrust_rtn_n, force_model, spacecraft)
-    k4 = state_derivative(state + h * k3, thrust_rtn_n, force_model, spacecraft)
-    return state + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    s, th = _as_batch(state, thrust_rtn_n)
+    s_t = np.array(s.T, order="C")
+    k = _Kernel(np.ascontiguousarray(th.T), force_model, spacecraft)
+    return np.ascontiguousarray(_rk4_t(s_t, h, k, 1).T)
 
 
 def validate_states(state: ArrayLike) -> Array:
@@ -243,8 +348,9 @@ def propagate(
         if np.any(empty):
             thrust = np.where(empty[:, None], 0.0, thrust)
     h = duration_s / substeps
-    for _ in range(substeps):
-        s = rk4_step(s, thrust, h, fm, sc)
+    s_t = np.array(s.T, order="C")
+    kernel = _Kernel(np.ascontiguousarray(thrust.T), fm, sc)
+    s = np.ascontiguousarray(_rk4_t(s_t, h, kernel, substeps).T)
     if check:
         validate_states(s)
     return s

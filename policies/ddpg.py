@@ -1,0 +1,115 @@
+"""DDPG (Lillicrap et al. 2015, "Continuous control with deep reinforcement learning").
+
+The paper's second learned baseline, on the same networks (``policies.sac.networks``: token
+encoder + attention + residual MLP, or the plain MLP) and the same replay buffer as SAC:
+
+- critic: y = r + gamma (1 - terminated) Q_targ(s', mu_targ(s')), loss E[(Q(s, a) - y)^2]
+  (Lillicrap et al. 2015 algorithm 1); truncation is not termination;
+- actor: deterministic tanh head, loss -E[Q(s, mu(s))] (the deterministic policy gradient,
+  Silver et al. 2014);
+- target actor and critic updated by Polyak averaging with ``tau``;
+- exploration: Gaussian noise N(0, sigma^2) on the normalised action, clipped to [-1, 1]
+  (instead of the paper's Ornstein-Uhlenbeck process; Fujimoto et al. 2018 found no difference).
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import torch
+
+from policies.sac.agent import OffPolicyAgent, batch_to_tensors, make_adam
+from policies.sac.config import DDPGConfig
+from policies.sac.networks import Actor, Critic, LayoutLike
+from policies.sac.replay import ReplayBatch
+from policies.torch_utils import freeze, polyak_update
+
+
+class DDPG(OffPolicyAgent):
+    """Deep Deterministic Policy Gradient agent (same API as ``policies.sac.agent.SAC``).
+
+    :param layout: observation layout (``ObsLayout`` or ``TokenLayout``).
+    :param act_dim: action axes; actions are normalised to [-1, 1].
+    :param config: hyperparameters and network sizes.
+    :param seed: seeds weight initialisation (in a forked RNG) and the exploration noise.
+    """
+
+    algo = "ddpg"
+    config_cls = DDPGConfig
+
+    def __init__(
+        self, layout: LayoutLike, act_dim: int = 3, config: DDPGConfig | None = None, seed: int = 0
+    ) -> None:
+        config = config or DDPGConfig()
+        super().__init__(layout, act_dim, config, seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.actor = Actor(layout, act_dim, config.net, stochastic=False)
+            self.critic = Critic(layout, act_dim, config.net, n_q=1)
+        self.actor_targ = freeze(copy.deepcopy(self.actor))
+        self.critic_targ = freeze(copy.deepcopy(self.critic))
+        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
+        self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
+        self._critic_params = list(self.critic.parameters())
+
+    def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        a = self.actor.deterministic(obs)
+        if deterministic or self.config.exploration_noise == 0.0:
+            return a
+        noise = torch.randn(a.shape, generator=self.generator, dtype=a.dtype)
+        return (a + self.config.exploration_noise * noise).clamp(-1.0, 1.0)
+
+    def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
+        """One DDPG gradient step (critic, actor, Polyak for both targets)."""
+        obs, act, rew, next_obs, term = batch_to_tensors(batch)
+        cfg = self.config
+        with torch.no_grad():
+            next_act = self.actor_targ.deterministic(next_obs)
+            q_targ = self.critic_targ(next_obs, next_act)[0]
+            y = rew + cfg.gamma * (1.0 - term) * q_targ
+        q = self.critic(obs, act)[0]
+        critic_loss = (q - y).square().mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        for p in self._critic_params:
+            p.requires_grad_(False)
+        with torch.no_grad():
+            obs_feat = self.critic.encoder(obs)
+        actor_loss = -self.critic.q_from_features(obs_feat, self.actor.deterministic(obs))[0].mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        for p in self._critic_params:
+            p.requires_grad_(True)
+
+        polyak_update(self.critic_targ, self.critic, cfg.tau)
+        polyak_update(self.actor_targ, self.actor, cfg.tau)
+        return {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "q_mean": q.detach().mean(),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, target networks, optimisers and the noise generator state."""
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_targ": self.actor_targ.state_dict(),
+            "critic_targ": self.critic_targ.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.actor_targ.load_state_dict(state["actor_targ"])
+        self.critic_targ.load_state_dict(state["critic_targ"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,283 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018b, "Soft Actor-Critic Algorithms and Applications").
+
+Twin Q-functions with target copies updated by Polyak averaging, a tanh-squashed Gaussian actor,
+and the automatic entropy temperature with target entropy -|A|. Notation follows the paper (and
+CleanRL): ``q1``/``q2`` are the two members of ``self.critic``, ``q1_targ``/``q2_targ`` those of
+``self.critic_targ``, ``log_alpha``, ``target_entropy``.
+
+Losses (the paper's equations):
+
+- critic, eq. 5-6 with clipped double Q (Fujimoto et al. 2018):
+  y = r + gamma (1 - terminated) (min_j Q_targ_j(s', a') - alpha log pi(a'|s')),  a' ~ pi(.|s');
+  J_Q = 1/2 sum_j E[(Q_j(s, a) - y)^2].  Truncation is not termination: only ``terminated``
+  stops the bootstrap;
+- actor, eq. 7/12: J_pi = E[alpha log pi(a|s) - min_j Q_j(s, a)],  a = tanh(mu + sigma eps);
+- temperature, eq. 18: J(alpha) = E[-alpha (log pi(a|s) + target_entropy)], optimised in
+  log_alpha.
+
+The gradient step avoids host syncs: ``update`` returns 0-d tensors (call ``float()`` only when
+logging), q1 and q2 come from one fused ensemble forward, the critic's parameters are frozen
+during the actor's backward (no wasted critic gradients), and the Polyak update is one
+``torch._foreach_lerp_``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import torch
+
+from policies.sac.config import NetworkConfig, SACConfig
+from policies.sac.networks import Actor, Critic, LayoutLike, TokenLayout, layout_dim, layout_record
+from policies.sac.replay import ReplayBatch
+from policies.torch_utils import atomic_save, freeze, polyak_update, safe_load
+
+CHECKPOINT_FORMAT = "hybridorbit-offpolicy-v1"
+
+
+def make_adam(params: Any, lr: float) -> torch.optim.Adam:
+    # foreach=True: one multi-tensor kernel per Adam op instead of one per parameter.
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+def batch_to_tensors(batch: ReplayBatch) -> tuple[torch.Tensor, ...]:
+    # from_numpy shares memory: replay sampling already produced fresh float32 copies.
+    return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in batch)
+
+
+class OffPolicyAgent:
+    """Common base of SAC and DDPG: acting on numpy observations, checkpoints, layout checks.
+
+    Subclasses set ``algo`` and ``config_cls`` and implement ``_act_tensor``, ``update``,
+    ``state_dict``, ``load_state_dict``.
+    """
+
+    algo: ClassVar[str] = ""
+    config_cls: ClassVar[type] = SACConfig
+
+    def __init__(self, layout: LayoutLike, act_dim: int, config: Any, seed: int) -> None:
+        if act_dim < 1:
+            raise ValueError(f"act_dim={act_dim} must be >= 1")
+        self.layout = layout
+        self.layout_info = layout_record(layout)
+        self.obs_dim = layout_dim(layout)
+        self.act_dim = int(act_dim)
+        self.config = config
+        self.seed = int(seed)
+        # All sampling noise (actions, targets) comes from this generator; its state is saved.
+        self.generator = torch.Generator().manual_seed(self.seed + 1)
+
+    # -- acting ---------------------------------------------------------------------------------
+    def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        raise NotImplementedError
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Normalised action(s) in [-1, 1].
+
+        :param obs: one observation (D,) or a batch (N, D).
+        :param deterministic: True for the policy's mode (evaluation), False to explore.
+        :return: (A,) for one observation, (N, A) for a batch; float32.
+        """
+        x = np.asarray(obs, dtype=np.float32)
+        single = x.ndim == 1
+        if x.shape[-1] != self.obs_dim:
+            raise ValueError(f"obs last axis={x.shape[-1]} must equal layout dim={self.obs_dim}")
+        with torch.inference_mode():
+            a = self._act_tensor(torch.from_numpy(x.reshape(-1, self.obs_dim)), deterministic)
+        out = a.numpy()
+        return out[0] if single else out
+
+    # -- learning -------------------------------------------------------------------------------
+    def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
+        """One gradient step on ``batch``; returns detached 0-d tensors (losses, alpha, ...)."""
+        raise NotImplementedError
+
+    # -- persistence ----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def checkpoint(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Everything needed to rebuild this agent: tensors, ints, floats, strings only."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "algo": self.algo,
+            "layout": dict(self.layout_info),
+            "act_dim": self.act_dim,
+            "seed": self.seed,
+            "config": dataclasses.asdict(self.config),
+            "agent": self.state_dict(),
+            "extra": extra or {},
+        }
+
+    def save(self, path: str | os.PathLike[str], extra: dict[str, Any] | None = None) -> Path:
+        """Atomically write ``checkpoint(extra)`` to ``path`` (temp file + ``os.replace``).
+
+        ``extra`` may hold a replay ``state_dict()``, numpy RNG state as tensors, curriculum
+        stage ints, ...: anything ``torch.load(weights_only=True)`` accepts.
+        """
+        return atomic_save(self.checkpoint(extra), path)
+
+    @classmethod
+    def load(
+        cls, path: str | os.PathLike[str], layout: LayoutLike | None = None
+    ) -> tuple[Self, dict[str, Any]]:
+        """Rebuild an agent from ``save``'s file (``weights_only=True``); returns (agent, extra).
+
+        :param layout: the env's layout; if given, its five integers and version must equal the
+            checkpoint's, else ``ValueError`` says which differ. None rebuilds a ``TokenLayout``.
+        """
+        ckpt = safe_load(path)
+        if ckpt.get("format") != CHECKPOINT_FORMAT or ckpt.get("algo") != cls.algo:
+            raise ValueError(
+                f"{path}: format={ckpt.get('format')!r} algo={ckpt.get('algo')!r}, "
+                f"expected {CHECKPOINT_FORMAT!r} and {cls.algo!r}"
+            )
+        stored = ckpt["layout"]
+        if layout is not None:
+            mine = layout_record(layout)
+            diff = {k: (stored.get(k), mine[k]) for k in mine if stored.get(k) != mine[k]}
+            if diff:
+                raise ValueError(
+                    f"{path}: observation layout mismatch (checkpoint, env): {diff}; "
+                    "the policy was trained on another observation layout"
+                )
+        else:
+            layout = TokenLayout(**stored)
+        cfg = dict(ckpt["config"])
+        cfg["net"] = NetworkConfig(**cfg["net"])
+        agent = cls(layout, int(ckpt["act_dim"]), cls.config_cls(**cfg), seed=int(ckpt["seed"]))
+        agent.load_state_dict(ckpt["agent"])
+        return agent, ckpt.get("extra", {})
+
+
+class SAC(OffPolicyAgent):
+    """Soft Actor-Critic agent.
+
+    :param layout: observation layout (``ObsLayout`` or ``TokenLayout``).
+    :param act_dim: action axes (3 for RTN thrust); actions are normalised to [-1, 1].
+    :param config: hyperparameters and network sizes.
+    :param seed: seeds the weight initialisation (inside ``torch.random.fork_rng``, so the global
+        RNG is untouched) and the agent's sampling generator.
+    """
+
+    algo = "sac"
+    config_cls = SACConfig
+
+    def __init__(
+        self, layout: LayoutLike, act_dim: int = 3, config: SACConfig | None = None, seed: int = 0
+    ) -> None:
+        config = config or SACConfig()
+        super().__init__(layout, act_dim, config, seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.actor = Actor(layout, act_dim, config.net, stochastic=True)
+            self.critic = Critic(layout, act_dim, config.net, n_q=2)  # q1, q2 fused
+        self.critic_targ = freeze(copy.deepcopy(self.critic))  # q1_targ, q2_targ
+        self.log_alpha = torch.tensor(float(np.log(config.init_alpha)), requires_grad=True)
+        self.target_entropy = (
+            float(-act_dim) if config.target_entropy is None else float(config.target_entropy)
+        )
+        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
+        self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
+        self.alpha_opt = make_adam([self.log_alpha], config.alpha_lr)
+        self._critic_params = list(self.critic.parameters())
+
+    @property
+    def alpha(self) -> float:
+        """Current entropy temperature (a host sync; for logging)."""
+        return float(self.log_alpha.exp())
+
+    def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        if deterministic:
+            return self.actor.deterministic(obs)
+        a, _ = self.actor.sample(obs, self.generator)
+        return a
+
+    @torch.no_grad()
+    def td_target(
+        self, rew: torch.Tensor, next_obs: torch.Tensor, term: torch.Tensor, alpha: torch.Tensor
+    ) -> torch.Tensor:
+        """y = r + gamma (1 - terminated) (min_j Q_targ_j(s', a') - alpha log pi(a'|s')), (B,).
+
+        Only true termination cuts the bootstrap; time-limit truncations are stored with
+        terminated = 0 and bootstrap from their real final observation.
+        """
+        next_act, next_logp = self.actor.sample(next_obs, self.generator)
+        q_targ = self.critic_targ(next_obs, next_act).amin(dim=0)  # min(q1_targ, q2_targ)
+        return rew + self.config.gamma * (1.0 - term) * (q_targ - alpha * next_logp)
+
+    def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
+        """One SAC gradient step (critic, actor, temperature, Polyak). See the module docstring."""
+        obs, act, rew, next_obs, term = batch_to_tensors(batch)
+        cfg = self.config
+        alpha = self.log_alpha.detach().exp()
+
+        y = self.td_target(rew, next_obs, term, alpha)
+        q = self.critic(obs, act)  # (2, B): q1, q2
+        critic_loss = 0.5 * (q - y).square().mean(dim=1).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        for p in self._critic_params:
+            p.requires_grad_(False)
+        with torch.no_grad():
+            obs_feat = self.critic.encoder(obs)
+        pi_act, logp = self.actor.sample(obs, self.generator)
+        q_pi = self.critic.q_from_features(obs_feat, pi_act).amin(dim=0)
+        actor_loss = (alpha * logp - q_pi).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        for p in self._critic_params:
+            p.requires_grad_(True)
+
+        logp_d = logp.detach()
+        out = {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "alpha": alpha,
+            "entropy": -logp_d.mean(),
+            "q_mean": q.detach().mean(),
+        }
+        if cfg.learn_alpha:
+            alpha_loss = -(self.log_alpha * (logp_d + self.target_entropy)).mean()
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_opt.step()
+            out["alpha_loss"] = alpha_loss.detach()
+
+        polyak_update(self.critic_targ, self.critic, cfg.tau)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, target networks, optimisers, log_alpha and the sampling generator state."""
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_targ": self.critic_targ.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_targ.load_state_dict(state["critic_targ"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        self.generator.set_state(state["generator"])

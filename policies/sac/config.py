@@ -1,0 +1,160 @@
+"""Frozen configuration dataclasses for the off-policy agents (SAC, DDPG) and their training loop.
+
+Every field has a docstring; bad values raise ``ValueError`` naming the field, its value and the
+allowed range (STYLE.md). The dataclasses hold only primitives so that ``dataclasses.asdict``
+is safe to store in a ``weights_only`` checkpoint and to write as TOML/JSON beside a run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+ACTIVATIONS = ("relu", "gelu", "silu", "tanh")
+
+
+def _check_positive_int(name: str, value: int) -> None:
+    if not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}={value!r} must be an integer >= 1")
+
+
+def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    ok = (lo < value <= hi) if lo_open else (lo <= value <= hi)
+    if not ok:
+        bracket = "(" if lo_open else "["
+        raise ValueError(f"{name}={value!r} must lie in {bracket}{lo}, {hi}]")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes and kind of the actor and critic networks (paper sections 3.1-3.2)."""
+
+    network: Literal["attention", "mlp"] = "attention"
+    """"attention": token encoder + one multi-head attention layer + residual MLP (the paper's
+    network); "mlp": the residual MLP alone on the flat observation (Pendulum, benchmarks)."""
+    d_model: int = 64
+    """Width of every token after its type's linear projection (attention network only)."""
+    n_heads: int = 4
+    """Heads of the multi-head attention layer; must divide d_model."""
+    n_res_blocks: int = 1
+    """Residual blocks (LayerNorm -> Linear -> activation, plus skip) after the input layer."""
+    hidden: int = 256
+    """Width of the residual MLP (input layer, blocks)."""
+    activation: str = "relu"
+    """Nonlinearity of the MLP: one of relu, gelu, silu, tanh."""
+    log_std_min: float = -5.0
+    """Lower clamp of the Gaussian actor's log standard deviation (pre-tanh)."""
+    log_std_max: float = 2.0
+    """Upper clamp of the Gaussian actor's log standard deviation (pre-tanh)."""
+
+    def __post_init__(self) -> None:
+        if self.network not in ("attention", "mlp"):
+            raise ValueError(f"network={self.network!r} must be 'attention' or 'mlp'")
+        _check_positive_int("d_model", self.d_model)
+        _check_positive_int("n_heads", self.n_heads)
+        if self.d_model % self.n_heads:
+            raise ValueError(f"n_heads={self.n_heads} must divide d_model={self.d_model}")
+        if not isinstance(self.n_res_blocks, int) or self.n_res_blocks < 0:
+            raise ValueError(f"n_res_blocks={self.n_res_blocks!r} must be an integer >= 0")
+        _check_positive_int("hidden", self.hidden)
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation={self.activation!r} must be one of {ACTIVATIONS}")
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError(
+                f"log_std_min={self.log_std_min} must be < log_std_max={self.log_std_max}"
+            )
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Soft Actor-Critic hyperparameters (Haarnoja et al. 2018b, table 1 defaults)."""
+
+    net: NetworkConfig = field(default_factory=NetworkConfig)
+    """Network kind and sizes, shared by actor and critics."""
+    gamma: float = 0.99
+    """Discount factor, in (0, 1]."""
+    tau: float = 0.005
+    """Polyak factor of the target critics: theta_targ <- (1 - tau) theta_targ + tau theta."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the twin critics (and their shared encoder)."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of log_alpha (the entropy temperature)."""
+    init_alpha: float = 1.0
+    """Initial entropy temperature alpha (> 0)."""
+    target_entropy: float | None = None
+    """Target policy entropy; None means -|A| (Haarnoja et al. 2018b section 5)."""
+    learn_alpha: bool = True
+    """Tune alpha automatically (eq. 18 of Haarnoja et al. 2018b); False keeps init_alpha."""
+
+    def __post_init__(self) -> None:
+        _check_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
+        _check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
+            value = getattr(self, name)
+            if not value > 0.0:
+                raise ValueError(f"{name}={value!r} must be > 0")
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG hyperparameters (Lillicrap et al. 2015, with Gaussian exploration noise)."""
+
+    net: NetworkConfig = field(default_factory=NetworkConfig)
+    """Network kind and sizes, shared by actor and critic."""
+    gamma: float = 0.99
+    """Discount factor, in (0, 1]."""
+    tau: float = 0.005
+    """Polyak factor of the target actor and critic."""
+    actor_lr: float = 1e-3
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    exploration_noise: float = 0.1
+    """Standard deviation of the Gaussian noise added to the normalised action when exploring."""
+
+    def __post_init__(self) -> None:
+        _check_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
+        _check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
+        for name in ("actor_lr", "critic_lr"):
+            value = getattr(self, name)
+            if not value > 0.0:
+                raise ValueError(f"{name}={value!r} must be > 0")
+        if self.exploration_noise < 0.0:
+            raise ValueError(f"exploration_noise={self.exploration_noise!r} must be >= 0")
+
+
+@dataclass(frozen=True)
+class TrainLoopConfig:
+    """Settings of the generic off-policy training loop (``policies.sac.training``)."""
+
+    total_steps: int = 100_000
+    """Environment transitions to collect, summed over the vector env's sub-envs."""
+    learning_starts: int = 1_000
+    """Transitions collected with uniform random actions before the first gradient update."""
+    utd_ratio: float = 1.0
+    """Gradient updates per collected transition (update-to-data ratio), > 0."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    replay_capacity: int = 1_000_000
+    """Replay buffer size in transitions."""
+    num_threads: int = 1
+    """torch intra-op threads (1 measured fastest on the 2-core machine: see SAC_API.md)."""
+    flush_denormal: bool = True
+    """Call torch.set_flush_denormal(True) before training."""
+    progress: bool = False
+    """Show a tqdm progress bar."""
+    log_every_steps: int = 5_000
+    """Log steps/s and the latest losses through `logging` every this many transitions."""
+
+    def __post_init__(self) -> None:
+        _check_positive_int("total_steps", self.total_steps)
+        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
+            raise ValueError(f"learning_starts={self.learning_starts!r} must be an integer >= 0")
+        if not self.utd_ratio > 0.0:
+            raise ValueError(f"utd_ratio={self.utd_ratio!r} must be > 0")
+        _check_positive_int("batch_size", self.batch_size)
+        _check_positive_int("replay_capacity", self.replay_capacity)
+        _check_positive_int("num_threads", self.num_threads)
+        _check_positive_int("log_every_steps", self.log_every_steps)

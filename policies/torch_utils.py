@@ -1,0 +1,68 @@
+"""Small torch helpers shared by the learned policies: process setup, atomic checkpoints."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+
+def configure_torch(num_threads: int = 1, flush_denormal: bool = True) -> None:
+    """Set torch's process-wide CPU knobs deliberately (call once, from the CLI or loop).
+
+    :param num_threads: intra-op threads. 1 measured fastest for the batch-256 SAC step on the
+        shared 2-core machine (benchmarks/results/sac.md); more threads only add sync overhead
+        at these matrix sizes.
+    :param flush_denormal: flush subnormal floats to zero; late in training, small weights and
+        Adam moments can go subnormal and cost ~100x per op on x86.
+    """
+    if num_threads < 1:
+        raise ValueError(f"num_threads={num_threads} must be >= 1")
+    torch.set_num_threads(num_threads)
+    torch.set_flush_denormal(flush_denormal)
+
+
+def atomic_save(obj: Any, path: str | os.PathLike[str]) -> Path:
+    """``torch.save`` to a temp file in the same directory, fsync, then ``os.replace``.
+
+    A crash mid-write leaves the previous checkpoint intact (rename is atomic on POSIX within one
+    filesystem, hence the temp file in the target's own directory).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def safe_load(path: str | os.PathLike[str]) -> Any:
+    """``torch.load(path, weights_only=True)``: tensors, primitives and containers only."""
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """theta_targ <- (1 - tau) theta_targ + tau theta, in place for parameters and buffers
+    (Lillicrap et al. 2015 section 3; one fused ``_foreach_lerp_``)."""
+    with torch.no_grad():
+        t_params = list(target.parameters())
+        s_params = list(source.parameters())
+        torch._foreach_lerp_(t_params, s_params, tau)
+
+
+def freeze(module: nn.Module) -> nn.Module:
+    """Turn off gradients of every parameter (target networks)."""
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module

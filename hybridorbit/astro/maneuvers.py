@@ -72,10 +72,10 @@ def combined_transfer_dv(
 
     Burn 1 at r1 turns the plane by s * di, burn 2 at r2 by (1 - s) * di; each burn's magnitude
     follows the law of cosines between the velocities before and after it (Vallado sec. 6.4.2).
-    The split fraction s in [0, 1] minimises the total (scipy ``minimize_scalar``, bounded, to
-    1e-10 in s; the objective is smooth and convex in s). Most of the turn goes to the slower
-    apoapsis burn. Node crossing is assumed at the burn points (the burns happen at the line of
-    nodes), as in the textbook problem.
+    The split fraction s in [0, 1] minimises the total (a 41-point grid, then scipy
+    ``minimize_scalar``, bounded, to 1e-10 in s). For the paper's LEO transfer s = 0.489: a bit
+    more than half of the turn goes to the slower outer burn. The burns are assumed to sit on the
+    line of nodes, as in the textbook problem.
 
     Returns (total dv [m/s], split fraction s), each with the broadcast shape of the inputs.
     Example (the paper's transfer): 6878 km / 98 deg -> 7078 km / 98.5 deg gives 126.8 m/s.
@@ -89,22 +89,27 @@ def combined_transfer_dv(
     di = np.abs(i2b - i1b)
     total = np.empty(r1b.shape)
     split = np.empty(r1b.shape)
-    # One bounded scalar minimisation per element: no closed form for the optimal split.
+    grid = np.linspace(0.0, 1.0, 41)
+    # Per element: a coarse grid brackets the global minimum (the objective is convex when the
+    # burn speeds differ a lot, as in LEO transfers, but concave for a plane change at one radius,
+    # where one burn should do it all), then a bounded Brent search refines it.
     for idx in np.ndindex(r1b.shape):
         args = (float(v1[idx]), float(v2[idx]), float(vt1[idx]), float(vt2[idx]), float(di[idx]))
+        values = [_two_burn_total(g, *args) for g in grid]
+        best = int(np.argmin(values))
+        split[idx], total[idx] = grid[best], values[best]
         if args[4] == 0.0:
-            split[idx] = 0.0
-            total[idx] = _two_burn_total(0.0, *args)
             continue
+        lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
         res = minimize_scalar(
             _two_burn_total,
-            bounds=(0.0, 1.0),
+            bounds=(lo, hi),
             args=args,
             method="bounded",
             options={"xatol": 1e-10},
         )
-        split[idx] = float(res.x)
-        total[idx] = float(res.fun)
+        if float(res.fun) < total[idx]:
+            split[idx], total[idx] = float(res.x), float(res.fun)
     return total, split
 
 
@@ -139,8 +144,11 @@ def drag_makeup_dv(
     v = sqrt(mu / a) the inertial circular speed and rho from the exponential table at
     a - r_body (times ``density_scale``). It equals the Delta-v of re-raising the decay
     da = rho sqrt(mu a) (Cd A/m) span with a small tangential (Hohmann) correction,
-    dv = da * v / (2 a): the same quantity. Ignores atmosphere co-rotation (which lowers the
-    relative speed by under 1% at 500 km for polar orbits) and eccentricity. Batched.
+    dv = da * v / (2 a): the same quantity. Batched.
+
+    What it leaves out (measured against drag integrated along a propagated 500 km, 98 deg orbit):
+    the co-rotating atmosphere (at 98 deg the relative wind is ~1% faster: +2% of drag), and J2:
+    an orbit whose MEAN a equals ``a`` has a mean radius a few km higher, so about 5% less drag.
     """
     aa = _positive("a", a)
     span = _finite("span_s", span_s)

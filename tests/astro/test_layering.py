@@ -1,0 +1,64 @@
+"""Layering (DESIGN.md): hybridorbit.astro imports no torch, osqp, filterpy or gymnasium, and the
+name ``safety`` is this repository's package, not the PyPI tool of the same name."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+FORBIDDEN = ("torch", "osqp", "filterpy", "gymnasium")
+
+_PROBE = """
+import importlib, json, pkgutil, sys
+import hybridorbit.astro as pkg
+names = sorted(m.name for m in pkgutil.walk_packages(pkg.__path__, "hybridorbit.astro."))
+for name in names:
+    importlib.import_module(name)
+print(json.dumps({"modules": names, "loaded": sorted(sys.modules)}))
+"""
+
+
+def _run_fresh(code: str) -> dict[str, list[str]]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    result: dict[str, list[str]] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def test_astro_imports_no_heavy_or_foreign_layers() -> None:
+    result = _run_fresh(_PROBE)
+    # The walk really saw the package (guards against an empty walk passing vacuously).
+    for expected in ("elements", "dynamics", "frames", "atmosphere", "maneuvers"):
+        assert f"hybridorbit.astro.{expected}" in result["modules"]
+    loaded = set(result["loaded"])
+    leaked = [
+        name for name in loaded if any(name == f or name.startswith(f + ".") for f in FORBIDDEN)
+    ]
+    assert leaked == [], f"hybridorbit.astro pulled in {sorted(leaked)}"
+    # and nothing of the other layers of this project
+    for ours in ("safety", "policies", "estimation", "hybridorbit.mission", "hybridorbit.loop"):
+        assert ours not in loaded
+
+
+def test_safety_is_this_repositorys_package() -> None:
+    if not (REPO / "safety" / "__init__.py").exists():
+        pytest.skip("safety/__init__.py not written yet")
+    code = "import json, safety; print(json.dumps({'file': [safety.__file__]}))"
+    path = Path(_run_fresh(code)["file"][0]).resolve()
+    assert path.is_relative_to(REPO), f"'safety' resolves to {path}, outside {REPO}"
+    assert path == (REPO / "safety" / "__init__.py").resolve()

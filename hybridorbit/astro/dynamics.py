@@ -139,6 +139,10 @@ def accel_drag(
     return (-0.5 * rho * np.asarray(ballistic_m2_kg) * speed)[..., None] * v_rel
 
 
+_LOG_RHO0: Array = np.log(NOMINAL_DENSITY_KG_M3)
+_INV_SCALE_HEIGHT: Array = 1.0 / SCALE_HEIGHT_M
+
+
 class _Kernel:
     """Per-call constants of the fused derivative, folded once (not once per RK4 stage).
 
@@ -172,8 +176,8 @@ class _Kernel:
         # rho = rho0 exp(-(r - R - h0) / H) = exp(log_a - r / H), log_a = ln rho0 + (h0 + R) / H:
         # one gather fewer per stage than the table form. Bands are looked up on the radius.
         self.edges_r = BASE_ALTITUDE_M[1:] + fm.r_body
-        self.log_a = np.log(NOMINAL_DENSITY_KG_M3) + (BASE_ALTITUDE_M + fm.r_body) / SCALE_HEIGHT_M
-        self.inv_scale_height = 1.0 / SCALE_HEIGHT_M
+        self.log_a = _LOG_RHO0 + (BASE_ALTITUDE_M + fm.r_body) * _INV_SCALE_HEIGHT
+        self.inv_scale_height = _INV_SCALE_HEIGHT
         # -1/2 Cd A * density scale (the 1/m is applied per stage: mass changes).
         self.dragc = (
             -0.5
@@ -187,8 +191,16 @@ class _Kernel:
         self.mdot = -np.sqrt(np.einsum("ij,ij->j", thrust_t, thrust_t)) / (spacecraft.isp_s * G0)
 
 
-def _derivative_t(s: Array, k: _Kernel, out: Array, work: Array) -> Array:
+def _derivative_t(
+    s: Array, k: _Kernel, out: Array, work: Array, band_cache: Array, new_band: bool = True
+) -> Array:
     """Fused derivative on the transposed layout: s (7, N) -> out (7, N); work is (6, N) scratch.
+
+    band_cache (2, N) holds the density band's log_a and 1/H; with ``new_band=False`` the band of
+    the last call is reused. RK4 looks the band up at the start of each step and keeps it for
+    the step's other stages: the right-hand side is then smooth within a step (RK4's order
+    assumes that), and three of four table look-ups are saved. The state's band only changes at
+    the table's 28 base altitudes, where Vallado's model is discontinuous anyway.
 
     Acceleration = kr r + kv v + kh h + drag, with
       gravity + J2 (Vallado eq. 8-30): kr = -mu/r^3 + j2c/r^5 (1 - 5 z^2/r^2), and 2 j2c z/r^5 on z;
@@ -237,8 +249,11 @@ def _derivative_t(s: Array, k: _Kernel, out: Array, work: Array) -> Array:
         v_rel[1] -= k.omega * x
         speed = np.sqrt(np.einsum("ij,ij->j", v_rel, v_rel))
         r_norm = r2 * inv_r
-        band = np.searchsorted(k.edges_r, r_norm, side="right")
-        rho = np.exp(k.log_a[band] - r_norm * k.inv_scale_height[band])
+        if new_band:
+            band = np.searchsorted(k.edges_r, r_norm, side="right")
+            np.take(k.log_a, band, out=band_cache[0])
+            np.take(k.inv_scale_height, band, out=band_cache[1])
+        rho = np.exp(band_cache[0] - r_norm * band_cache[1])
         acc += (k.dragc * rho * speed * inv_m) * v_rel
     return out
 
@@ -262,7 +277,8 @@ def state_derivative(
     s_t = np.ascontiguousarray(s.T)
     k = _Kernel(np.ascontiguousarray(th.T), force_model, spacecraft)
     out = np.empty_like(s_t)
-    _derivative_t(s_t, k, out, np.empty((6, s_t.shape[1])))
+    n = s_t.shape[1]
+    _derivative_t(s_t, k, out, np.empty((6, n)), np.empty((2, n)))
     return np.ascontiguousarray(out.T)
 
 
@@ -274,19 +290,20 @@ def _rk4_t(s: Array, h: float, k: _Kernel, steps: int) -> Array:
     k1, k2, k3, k4 = (np.empty_like(s) for _ in range(4))
     stage = np.empty_like(s)
     work = np.empty((6, s.shape[1]))
+    band = np.empty((2, s.shape[1]))
     half = 0.5 * h
     sixth = h / 6.0
     for _ in range(steps):
-        _derivative_t(s, k, k1, work)
+        _derivative_t(s, k, k1, work, band)
         np.multiply(k1, half, out=stage)
         stage += s
-        _derivative_t(stage, k, k2, work)
+        _derivative_t(stage, k, k2, work, band, False)
         np.multiply(k2, half, out=stage)
         stage += s
-        _derivative_t(stage, k, k3, work)
+        _derivative_t(stage, k, k3, work, band, False)
         np.multiply(k3, h, out=stage)
         stage += s
-        _derivative_t(stage, k, k4, work)
+        _derivative_t(stage, k, k4, work, band, False)
         # s += h/6 (k1 + 2 (k2 + k3) + k4)
         k2 += k3
         k2 *= 2.0

@@ -1,0 +1,144 @@
+"""Batched RK4 propagator (J2 + drag + thrust) against scipy ``solve_ivp``, measured in one run.
+
+Prints env-substeps per second (one substep = one RK4 step of one batch member, 10 s) at
+N = 1, 64, 1024, and the ratio against scipy propagating the same states one by one.
+
+The scipy reference integrates the same ODE (our fused ``state_derivative`` on one state, thrust
+held in RTN) with DOP853 at the loosest rtol in {1e-6, ..., 1e-11} whose position error after
+the span is no worse than RK4's (both measured against DOP853 at rtol 1e-13 in this run), so
+both sides deliver the same accuracy. scipy's figure is expressed in the same unit: members x
+(span / 10 s) per second.
+
+    python benchmarks/bench_dynamics.py            # full run, about a minute
+    python benchmarks/bench_dynamics.py --quick    # smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate, state_derivative
+from hybridorbit.astro.elements import mean_to_rv
+
+SUBSTEP_S = 10.0
+CONTROL_S = 30.0
+SUBSTEPS = 3
+
+
+def _states(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """LEO states near the paper's orbit (mean a 6878 km +- 50 km, i 98 +- 2 deg), 20 N thrust."""
+    mean = np.stack(
+        [
+            6878e3 + rng.uniform(-50e3, 50e3, n),
+            rng.uniform(-1e-3, 1e-3, n),
+            rng.uniform(-1e-3, 1e-3, n),
+            np.radians(98.0 + rng.uniform(-2, 2, n)),
+            rng.uniform(0, 2 * np.pi, n),
+            rng.uniform(0, 2 * np.pi, n),
+        ],
+        axis=-1,
+    )
+    r, v = mean_to_rv(mean)
+    state = np.concatenate([r, v, rng.uniform(450.0, 500.0, (n, 1))], axis=1)
+    thrust = rng.uniform(-1.0, 1.0, (n, 3)) * 20.0
+    return state, thrust
+
+
+def _time_ours(
+    state: np.ndarray, thrust: np.ndarray, controls: int, fm: ForceModel, sc: Spacecraft
+) -> float:
+    """Best-of-3 wall time of ``controls`` control steps (30 s = 3 RK4 substeps each), as an env."""
+    best = np.inf
+    for _ in range(3):
+        s = state
+        t0 = time.perf_counter()
+        for _ in range(controls):
+            s = propagate(s, thrust, CONTROL_S, SUBSTEPS, fm, sc)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _scipy_rhs(thrust: np.ndarray, fm: ForceModel, sc: Spacecraft):
+    th = thrust[None, :]
+
+    def rhs(_t: float, y: np.ndarray) -> np.ndarray:
+        return state_derivative(y[None, :], th, fm, sc)[0]
+
+    return rhs
+
+
+def _scipy_run(
+    state: np.ndarray, thrust: np.ndarray, span: float, rtol: float, fm: ForceModel, sc: Spacecraft
+) -> tuple[np.ndarray, int]:
+    sol = solve_ivp(
+        _scipy_rhs(thrust, fm, sc), (0.0, span), state, method="DOP853", rtol=rtol, atol=1e-9
+    )
+    return sol.y[:, -1], int(sol.nfev)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short smoke run")
+    args = parser.parse_args()
+    rng = np.random.default_rng(20261212)
+    fm = ForceModel()
+    sc = Spacecraft()
+    controls = 20 if args.quick else 60  # 60 control steps = 30 min of flight = 180 substeps
+    span = controls * CONTROL_S
+    substeps_per_member = controls * SUBSTEPS
+
+    # --- accuracy match: RK4 error vs DOP853 tolerances, on a few states -------------------------
+    probe_state, probe_thrust = _states(4, rng)
+    rk4_err, tol_err = [], {}
+    tols = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11]
+    for k in range(len(probe_state)):
+        truth, _ = _scipy_run(probe_state[k], probe_thrust[k], span, 1e-13, fm, sc)
+        ours = propagate(probe_state[k : k + 1], probe_thrust[k], span, substeps_per_member, fm, sc)
+        rk4_err.append(np.linalg.norm(ours[0, :3] - truth[:3]))
+        for tol in tols:
+            y, _ = _scipy_run(probe_state[k], probe_thrust[k], span, tol, fm, sc)
+            tol_err.setdefault(tol, []).append(np.linalg.norm(y[:3] - truth[:3]))
+    rk4_max = float(np.max(rk4_err))
+    matched = next((t for t in tols if max(tol_err[t]) <= rk4_max), tols[-1])
+    print(f"span {span:.0f} s per member ({substeps_per_member} RK4 substeps of {SUBSTEP_S:.0f} s)")
+    print(f"RK4 position error vs DOP853 rtol 1e-13: max {rk4_max * 100:.2f} cm over 4 states")
+    for tol in tols:
+        mark = "  <- matched" if tol == matched else ""
+        print(f"  DOP853 rtol {tol:.0e}: max error {max(tol_err[tol]) * 100:10.3f} cm{mark}")
+
+    # --- scipy one by one ----------------------------------------------------------------------
+    n_scipy = 8 if args.quick else 32
+    sp_state, sp_thrust = _states(n_scipy, rng)
+    nfev = 0
+    t0 = time.perf_counter()
+    for k in range(n_scipy):
+        _, nf = _scipy_run(sp_state[k], sp_thrust[k], span, matched, fm, sc)
+        nfev += nf
+    scipy_s = time.perf_counter() - t0
+    scipy_rate = n_scipy * substeps_per_member / scipy_s
+    print(
+        f"scipy solve_ivp DOP853 rtol {matched:.0e}, one state at a time: "
+        f"{scipy_rate:,.0f} equivalent substeps/s ({nfev / n_scipy:.0f} RHS calls per member)"
+    )
+
+    # --- ours, batched ---------------------------------------------------------------------------
+    print(f"{'N':>6} {'substeps/s':>14} {'us/substep':>11} {'x scipy':>9}")
+    rates = {}
+    for n in (1, 64, 1024):
+        state, thrust = _states(n, rng)
+        elapsed = _time_ours(state, thrust, controls, fm, sc)
+        rate = n * substeps_per_member / elapsed
+        rates[n] = rate
+        per_batch_us = elapsed / substeps_per_member * 1e6
+        print(f"{n:>6} {rate:>14,.0f} {per_batch_us:>11.1f} {rate / scipy_rate:>9.1f}")
+    goal = 2e6
+    verdict = "meets" if rates[1024] >= goal else "MISSES"
+    print(f"N = 1024: {rates[1024] / 1e6:.2f} M substeps/s, {verdict} the 2 M/s goal")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""LQR station keeping: one day under drag inside the corridor at about the drag make-up Delta-v."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hybridorbit.astro.maneuvers import drag_makeup_dv
+from hybridorbit.mission.estimate import NavigationEstimate
+from policies.base import Policy
+from policies.lqr import LQRConfig, LQRStationKeeper, lqr_gain
+from policies.relative_motion import discretise, mean_motion, roe_model
+from tests.policies._closed_loop import DEG, mean_state, run
+
+A0 = 6878e3
+I0 = 98.0
+
+
+def test_gain_stabilises_the_model_with_hours_long_time_constants():
+    k = lqr_gain(A0, 30.0, LQRConfig())
+    ad, bd = discretise(*roe_model(mean_motion(A0)), 30.0)
+    rho = np.abs(np.linalg.eigvals(ad - bd @ k))
+    assert np.all(rho < 1.0)
+    tau_h = -30.0 / np.log(rho) / 3600.0
+    # The a loop (fastest) about 2 h: slow against the orbit, fast against a day's decay.
+    assert 1.0 < tau_h.min() < 4.0
+
+
+def test_one_day_under_drag_stays_in_corridor_at_drag_makeup_dv():
+    pol = LQRStationKeeper()
+    assert isinstance(pol, Policy)
+    pol.reset(None)
+    out = run(pol.act, mean_state(A0, I0), 86400.0)
+    da = out["mean"][:, 0] - A0
+    di = out["mean"][:, 3] - I0 * DEG
+    assert np.max(np.abs(da)) < 1000.0
+    assert np.max(np.abs(di)) < 0.01 * DEG
+    bound = float(drag_makeup_dv(A0, 86400.0, 2.2 * 2.0 / 500.0))
+    assert abs(out["dv"][-1] / bound - 1.0) < 0.2, (out["dv"][-1], bound)
+
+
+def test_without_control_the_orbit_decays_so_the_day_is_not_trivial():
+    # The same day with no thrust loses mean a: the controller above does real work.
+    out = run(lambda est: np.zeros(3), mean_state(A0, I0), 86400.0, dt_s=60.0)
+    orbit = int(5677 / 60)
+    decay = np.mean(out["mean"][-orbit:, 0]) - np.mean(out["mean"][:orbit, 0])
+    assert -45.0 < decay < -15.0  # ~31 m/day at 500 km (ASTRO_API.md)
+
+
+def test_corrects_a_handover_error_in_a_and_i():
+    pol = LQRStationKeeper()
+    pol.reset(None)
+    pol.set_reference(A0 + 800.0, (I0 + 0.008) * DEG)
+    out = run(pol.act, mean_state(A0, I0), 6 * 3 * 3600.0 / 3, dt_s=60.0, substeps=6)
+    assert abs(out["mean"][-1, 0] - (A0 + 800.0)) < 150.0
+    assert abs(out["mean"][-1, 3] - (I0 + 0.008) * DEG) < 0.002 * DEG
+
+
+def test_bad_input_errors():
+    with pytest.raises(ValueError, match="u_scale_m_s2"):
+        LQRConfig(u_scale_m_s2=0.0)
+    with pytest.raises(ValueError, match="deadband_a_m"):
+        LQRConfig(deadband_a_m=-1.0)
+    pol = LQRStationKeeper()
+    with pytest.raises(ValueError, match="a_ref"):
+        pol.set_reference(1e6, 1.0)
+    pol.reset(None)
+    bad = NavigationEstimate(t_s=0.0, state=np.full(7, np.nan), covariance=np.eye(6))
+    with pytest.raises(ValueError, match=r"estimate\.state"):
+        pol.act(bad)
+
+
+def test_output_is_clipped_for_a_huge_error():
+    pol = LQRStationKeeper()
+    pol.reset(None)
+    pol.set_reference(A0 + 1500e3, I0 * DEG + math.radians(0.5))
+    est = NavigationEstimate(t_s=0.0, state=mean_state(A0, I0), covariance=np.eye(6))
+    cmd = pol.act(est)
+    assert cmd.shape == (3,) and np.all(np.abs(cmd) <= 1.0) and np.max(np.abs(cmd)) == 1.0

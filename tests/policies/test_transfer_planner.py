@@ -1,0 +1,74 @@
+"""Lambert transfer planner: impulsive optimum vs the textbook bound; finite-burn execution."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hybridorbit.astro.maneuvers import combined_transfer_dv, edelbaum_dv, hohmann_dv
+from policies.base import Policy
+from policies.transfer_planner import (
+    LambertTransferPolicy,
+    TransferPlannerConfig,
+    plan_transfer,
+)
+from tests.policies._closed_loop import DEG, mean_state, run
+
+A0, I0 = 6878e3, 98.0
+AT, IT = 7078e3, 98.5
+
+
+def test_paper_transfer_plan_within_2_percent_of_optimal_split_bound():
+    state = mean_state(A0, I0, u=1.0)
+    plan = plan_transfer(state, 0.0, AT, IT * DEG, 0.0, 20000.0)
+    bound = float(combined_transfer_dv(A0, I0 * DEG, AT, IT * DEG)[0])
+    assert abs(bound - 126.8) < 0.05  # the paper's figure (DESIGN.md)
+    assert plan.dv_total >= bound * (1 - 1e-3)  # cannot beat the impulsive optimum
+    assert plan.dv_total < 1.02 * bound
+    # The split lands near the bound's: the second (slower) burn turns more of the plane.
+    assert 0.3 * plan.dv_total < plan.dv1 < 0.7 * plan.dv_total
+    assert 0.4 < plan.dv1 / (plan.dv1 + plan.dv2) < 0.6
+    # Burns about half a transfer orbit apart.
+    t_half = math.pi * math.sqrt(((A0 + AT) / 2) ** 3 / 3.986004418e14)
+    assert abs((plan.t2_s - plan.t1_s) - t_half) < 0.1 * t_half
+
+
+def test_coplanar_plan_matches_hohmann():
+    state = mean_state(A0, I0, u=2.0)
+    plan = plan_transfer(state, 0.0, AT, I0 * DEG, 0.0, 8000.0)
+    dv1, dv2, _ = hohmann_dv(A0, AT)
+    assert plan.dv_total == pytest.approx(float(dv1 + dv2), rel=5e-3)
+
+
+@pytest.mark.parametrize("case", ["paper"])
+def test_finite_burn_execution_reaches_target_within_tolerance(case):
+    pol = LambertTransferPolicy(AT, IT * DEG, t_start=0.0, t_deadline=25000.0)
+    assert isinstance(pol, Policy)
+    pol.reset(None)
+    duration = 16000.0
+    out = run(pol.act, mean_state(A0, I0, u=1.0), duration)
+    assert pol.executor is not None and pol.executor.phase == "done"
+    m = out["mean"][-1]
+    assert abs(m[0] - AT) < 1000.0
+    assert math.hypot(m[1], m[2]) < 1e-3
+    assert abs(m[3] - IT * DEG) < 0.01 * DEG
+    # Finite burns of 20 N cost more than the impulses but must beat continuous thrust.
+    dv = out["dv"][-1]
+    assert pol.plan is not None and dv > pol.plan.dv_total
+    assert dv < float(edelbaum_dv(A0, I0 * DEG, AT, IT * DEG))
+
+
+def test_bad_input_errors():
+    state = mean_state(A0, I0)
+    with pytest.raises(ValueError, match="a_target"):
+        plan_transfer(state, 0.0, 1e6, IT * DEG, 0.0, 1000.0)
+    with pytest.raises(ValueError, match="inc_target"):
+        plan_transfer(state, 0.0, AT, 4.0, 0.0, 1000.0)
+    with pytest.raises(ValueError, match="t_earliest"):
+        plan_transfer(state, 100.0, AT, IT * DEG, 0.0, 1000.0)
+    with pytest.raises(ValueError, match="estimate_state"):
+        plan_transfer(np.full(7, np.nan), 0.0, AT, IT * DEG, 0.0, 1000.0)
+    with pytest.raises(ValueError, match="tof_min_frac"):
+        TransferPlannerConfig(tof_min_frac=0.8, tof_max_frac=0.5)

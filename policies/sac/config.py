@@ -107,10 +107,10 @@ class DDPGConfig:
     """Discount factor, in (0, 1]."""
     tau: float = 0.005
     """Polyak factor of the target actor and critic."""
-    actor_lr: float = 1e-3
-    """Adam learning rate of the actor."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor (Lillicrap et al. 2015 section 7: 1e-4)."""
     critic_lr: float = 1e-3
-    """Adam learning rate of the critic."""
+    """Adam learning rate of the critic (Lillicrap et al. 2015 section 7: 1e-3)."""
     exploration_noise: float = 0.1
     """Standard deviation of the Gaussian noise added to the normalised action when exploring."""
 

@@ -9,13 +9,17 @@ the span is no worse than RK4's (both measured against DOP853 at rtol 1e-13 in t
 both sides deliver the same accuracy. scipy's figure is expressed in the same unit: members x
 (span / 10 s) per second.
 
-    python benchmarks/bench_dynamics.py            # full run, about a minute
+    python benchmarks/bench_dynamics.py            # full run, about 20 s
+
+Wall time is the figure that counts; the CPU-time column (time.process_time) is printed beside it
+because this machine's 2 cores are shared, and a busy neighbour slows wall time but not CPU time.
     python benchmarks/bench_dynamics.py --quick    # smoke run
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -50,16 +54,18 @@ def _states(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 
 def _time_ours(
     state: np.ndarray, thrust: np.ndarray, controls: int, fm: ForceModel, sc: Spacecraft
-) -> float:
-    """Best-of-3 wall time of ``controls`` control steps (30 s = 3 RK4 substeps each), as an env."""
-    best = np.inf
-    for _ in range(3):
+) -> tuple[float, float]:
+    """Best-of-5 wall and CPU time of ``controls`` control steps (30 s = 3 RK4 substeps each),
+    called as an environment does (one ``propagate`` per control step, input/output checked)."""
+    best_wall = best_cpu = np.inf
+    for _ in range(5):
         s = state
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(controls):
             s = propagate(s, thrust, CONTROL_S, SUBSTEPS, fm, sc)
-        best = min(best, time.perf_counter() - t0)
-    return best
+        best_wall = min(best_wall, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best_wall, best_cpu
 
 
 def _scipy_rhs(thrust: np.ndarray, fm: ForceModel, sc: Spacecraft):
@@ -114,30 +120,43 @@ def main() -> None:
     n_scipy = 8 if args.quick else 32
     sp_state, sp_thrust = _states(n_scipy, rng)
     nfev = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(n_scipy):
         _, nf = _scipy_run(sp_state[k], sp_thrust[k], span, matched, fm, sc)
         nfev += nf
-    scipy_s = time.perf_counter() - t0
+    scipy_s, scipy_cpu = time.perf_counter() - t0, time.process_time() - c0
     scipy_rate = n_scipy * substeps_per_member / scipy_s
+    scipy_rate_cpu = n_scipy * substeps_per_member / scipy_cpu
     print(
         f"scipy solve_ivp DOP853 rtol {matched:.0e}, one state at a time: "
-        f"{scipy_rate:,.0f} equivalent substeps/s ({nfev / n_scipy:.0f} RHS calls per member)"
+        f"{scipy_rate:,.0f} equivalent substeps/s wall, {scipy_rate_cpu:,.0f} CPU "
+        f"({nfev / n_scipy:.0f} RHS calls per member; RHS = our fused kernel on one state)"
     )
 
     # --- ours, batched ---------------------------------------------------------------------------
-    print(f"{'N':>6} {'substeps/s':>14} {'us/substep':>11} {'x scipy':>9}")
+    print(
+        f"{'N':>6} {'substeps/s wall':>16} {'us/substep':>11} {'x scipy':>8}"
+        f" {'substeps/s CPU':>15} {'x scipy':>8}"
+    )
     rates = {}
     for n in (1, 64, 1024):
         state, thrust = _states(n, rng)
-        elapsed = _time_ours(state, thrust, controls, fm, sc)
-        rate = n * substeps_per_member / elapsed
-        rates[n] = rate
-        per_batch_us = elapsed / substeps_per_member * 1e6
-        print(f"{n:>6} {rate:>14,.0f} {per_batch_us:>11.1f} {rate / scipy_rate:>9.1f}")
+        wall, cpu = _time_ours(state, thrust, controls, fm, sc)
+        rate, rate_cpu = n * substeps_per_member / wall, n * substeps_per_member / cpu
+        rates[n] = (rate, rate_cpu)
+        per_batch_us = wall / substeps_per_member * 1e6
+        print(
+            f"{n:>6} {rate:>16,.0f} {per_batch_us:>11.1f} {rate / scipy_rate:>8.1f}"
+            f" {rate_cpu:>15,.0f} {rate_cpu / scipy_rate_cpu:>8.1f}"
+        )
     goal = 2e6
-    verdict = "meets" if rates[1024] >= goal else "MISSES"
-    print(f"N = 1024: {rates[1024] / 1e6:.2f} M substeps/s, {verdict} the 2 M/s goal")
+    wall_1024, cpu_1024 = rates[1024]
+    verdict = "meets" if wall_1024 >= goal else "MISSES"
+    print(
+        f"N = 1024: {wall_1024 / 1e6:.2f} M substeps/s wall ({cpu_1024 / 1e6:.2f} M per CPU "
+        f"second), {verdict} the 2 M/s goal on wall time; load average {os.getloadavg()[0]:.1f} "
+        f"on {os.cpu_count()} cores"
+    )
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@ arrays, so a batch can carry one perturbation set per member (domain randomisati
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -319,9 +321,143 @@ def rk4_step(
 ) -> Array:
     """One classical RK4 step of length h [s] (Butcher 2016, eq. 235a). Shapes: (N, 7) -> (N, 7)."""
     s, th = _as_batch(state, thrust_rtn_n)
+    return _rk4_steps(s, th, h, 1, force_model, spacecraft)
+
+
+def _scalar_or_none(x: Scalar) -> float | None:
+    arr = np.asarray(x, dtype=np.float64)
+    return float(arr.reshape(-1)[0]) if arr.size == 1 else None
+
+
+def _rk4_steps(
+    s: Array, thrust: Array, h: float, steps: int, fm: ForceModel, sc: Spacecraft
+) -> Array:
+    """``steps`` RK4 steps of (N, 7) states; a single state takes the scalar path."""
+    if s.shape[0] == 1:
+        scalars = [_scalar_or_none(x) for x in (fm.j2_scale, fm.density_scale, sc.cd)]
+        if all(x is not None for x in scalars):
+            j2_scale, density_scale, cd = (float(x) for x in scalars if x is not None)
+            y = _rk4_single(
+                [float(c) for c in s[0]],
+                [float(c) for c in thrust[0]],
+                h,
+                steps,
+                fm,
+                sc,
+                j2_scale,
+                density_scale * cd,
+            )
+            return np.array([y])
     s_t = np.array(s.T, order="C")
-    k = _Kernel(np.ascontiguousarray(th.T), force_model, spacecraft)
-    return np.ascontiguousarray(_rk4_t(s_t, h, k, 1).T)
+    kernel = _Kernel(np.ascontiguousarray(thrust.T), fm, sc)
+    return np.ascontiguousarray(_rk4_t(s_t, h, kernel, steps).T)
+
+
+_EDGES_ALT: list[float] = [float(x) for x in BASE_ALTITUDE_M[1:]]
+_LOG_RHO0_LIST: list[float] = [float(x) for x in np.log(NOMINAL_DENSITY_KG_M3)]
+_BASE_LIST: list[float] = [float(x) for x in BASE_ALTITUDE_M]
+_INV_H_LIST: list[float] = [float(x) for x in 1.0 / SCALE_HEIGHT_M]
+
+
+def _rk4_single(
+    y: list[float],
+    thrust: list[float],
+    h: float,
+    steps: int,
+    fm: ForceModel,
+    sc: Spacecraft,
+    j2_scale: float,
+    cd_density_scale: float,
+) -> list[float]:
+    """The same RK4 and the same fused derivative as ``_rk4_t``, for ONE state in plain floats.
+
+    Why: at N = 1 every NumPy call costs about a microsecond whatever its size, so the vector
+    kernel spends ~50 us per derivative on call overhead; plain float arithmetic is ~10x faster.
+    The equations are those of ``_derivative_t`` term by term (tests check the two paths agree);
+    the density band is likewise looked up once per step.
+    """
+    mu = fm.mu
+    j2c = -1.5 * fm.j2 * j2_scale * mu * fm.r_body**2
+    omega = fm.omega_earth
+    has_drag = bool(fm.drag)
+    dragc = -0.5 * cd_density_scale * sc.area_m2
+    r_body = fm.r_body
+    fr, ft, fn = thrust
+    has_thrust = fr != 0.0 or ft != 0.0 or fn != 0.0
+    mdot = -math.sqrt(fr * fr + ft * ft + fn * fn) / (sc.isp_s * G0)
+    sqrt, exp = math.sqrt, math.exp
+    band_la = 0.0
+    band_ih = 0.0
+
+    def deriv(
+        x: float, yy: float, z: float, vx: float, vy: float, vz: float, m: float
+    ) -> tuple[float, float, float]:
+        r2 = x * x + yy * yy + z * z
+        inv_r = 1.0 / sqrt(r2)
+        inv_r2 = inv_r * inv_r
+        inv_r3 = inv_r2 * inv_r
+        j2r5 = j2c * (inv_r3 * inv_r2)
+        kr = j2r5 * (1.0 - 5.0 * (z * z) * inv_r2) - mu * inv_r3
+        kv = 0.0
+        ax = ay = 0.0
+        az = 2.0 * j2r5 * z
+        inv_m = 1.0 / m
+        if has_thrust:
+            hx = yy * vz - z * vy
+            hy = z * vx - x * vz
+            hz = x * vy - yy * vx
+            g = inv_m / sqrt(hx * hx + hy * hy + hz * hz)
+            rv = x * vx + yy * vy + z * vz
+            kr += inv_r * (fr * inv_m - (ft * rv) * g)
+            kv = ft * (r2 * inv_r) * g
+            kh = fn * g
+            ax += kh * hx
+            ay += kh * hy
+            az += kh * hz
+        ax += kr * x + kv * vx
+        ay += kr * yy + kv * vy
+        az += kr * z + kv * vz
+        if has_drag:
+            vrx = vx + omega * yy
+            vry = vy - omega * x
+            speed = sqrt(vrx * vrx + vry * vry + vz * vz)
+            r_norm = r2 * inv_r
+            d = dragc * exp(band_la - r_norm * band_ih) * speed * inv_m
+            ax += d * vrx
+            ay += d * vry
+            az += d * vz
+        return ax, ay, az
+
+    x, yy, z, vx, vy, vz, m = y
+    for _ in range(steps):
+        if has_drag:
+            alt = sqrt(x * x + yy * yy + z * z) - r_body
+            b = bisect.bisect_right(_EDGES_ALT, alt)
+            band_ih = _INV_H_LIST[b]
+            # log rho = ln rho0 - (r - R - h0) / H, written on r as in the vector kernel.
+            band_la = _LOG_RHO0_LIST[b] + (_BASE_LIST[b] + r_body) * band_ih
+        a1x, a1y, a1z = deriv(x, yy, z, vx, vy, vz, m)
+        hh = 0.5 * h
+        m2 = m + hh * mdot
+        x2, y2, z2 = x + hh * vx, yy + hh * vy, z + hh * vz
+        v2x, v2y, v2z = vx + hh * a1x, vy + hh * a1y, vz + hh * a1z
+        a2x, a2y, a2z = deriv(x2, y2, z2, v2x, v2y, v2z, m2)
+        x3, y3, z3 = x + hh * v2x, yy + hh * v2y, z + hh * v2z
+        v3x, v3y, v3z = vx + hh * a2x, vy + hh * a2y, vz + hh * a2z
+        a3x, a3y, a3z = deriv(x3, y3, z3, v3x, v3y, v3z, m2)
+        m4 = m + h * mdot
+        x4, y4, z4 = x + h * v3x, yy + h * v3y, z + h * v3z
+        v4x, v4y, v4z = vx + h * a3x, vy + h * a3y, vz + h * a3z
+        a4x, a4y, a4z = deriv(x4, y4, z4, v4x, v4y, v4z, m4)
+        w = h / 6.0
+        x += w * (vx + 2.0 * (v2x + v3x) + v4x)
+        yy += w * (vy + 2.0 * (v2y + v3y) + v4y)
+        z += w * (vz + 2.0 * (v2z + v3z) + v4z)
+        vx += w * (a1x + 2.0 * (a2x + a3x) + a4x)
+        vy += w * (a1y + 2.0 * (a2y + a3y) + a4y)
+        vz += w * (a1z + 2.0 * (a2z + a3z) + a4z)
+        m += w * (6.0 * mdot)
+    return [x, yy, z, vx, vy, vz, m]
 
 
 def validate_states(state: ArrayLike) -> Array:
@@ -365,9 +501,7 @@ def propagate(
         if np.any(empty):
             thrust = np.where(empty[:, None], 0.0, thrust)
     h = duration_s / substeps
-    s_t = np.array(s.T, order="C")
-    kernel = _Kernel(np.ascontiguousarray(thrust.T), fm, sc)
-    s = np.ascontiguousarray(_rk4_t(s_t, h, kernel, substeps).T)
+    s = _rk4_steps(s, thrust, h, substeps, fm, sc)
     if check:
         validate_states(s)
     return s

@@ -185,6 +185,23 @@ def test_rk4_step_matches_propagate_and_batch_independence() -> None:
     np.testing.assert_allclose(alone, one, rtol=1e-15, atol=1e-9)
 
 
+def test_single_state_path_agrees_with_batched_path() -> None:
+    """propagate on one state runs a plain-float RK4 (N = 1 speed); it must match the batch."""
+    rng = np.random.default_rng(9)
+    s0 = np.concatenate(
+        [_state([A0 + d, 0.001, 98 * DEG, 0.1, 0.2, u]) for d, u in rng.uniform(-2e4, 2e4, (4, 2))]
+    )
+    thrust = rng.uniform(-4, 4, (4, 3))  # gentle: one orbit of 20 N retro-thrust would reenter
+    thrust[0] = 0.0
+    for fm in (ForceModel(), ForceModel(drag=False), ForceModel(density_scale=1.5, j2_scale=1.2)):
+        sc = Spacecraft(cd=2.1)
+        batch = propagate(s0, thrust, PERIOD, 600, fm, sc)  # one orbit: crosses the 500 km band
+        for i in range(4):
+            alone = propagate(s0[i], thrust[i], PERIOD, 600, fm, sc)
+            np.testing.assert_allclose(alone[0, :3], batch[i, :3], rtol=0, atol=1e-6)
+            np.testing.assert_allclose(alone[0, 3:], batch[i, 3:], rtol=1e-12, atol=1e-9)
+
+
 # --- drag decay ----------------------------------------------------------------------------------
 
 

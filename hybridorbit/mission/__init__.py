@@ -1,0 +1,60 @@
+"""Missions, debris encounters, scenario sets, composite reward, observation and the envs.
+
+Importing this package registers ``hybridorbit/OrbitControl-v0`` with Gymnasium and never
+imports torch. API summary: /work/notes/ENV_API.md.
+"""
+
+from __future__ import annotations
+
+import gymnasium as _gym
+
+from hybridorbit.mission._sim import REASONS, EnvConfig, MissionPool
+from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.mission.observation import (
+    DEFAULT_LAYOUT,
+    ObsLayout,
+    compile_missions,
+    encode_observation,
+    split_tokens,
+)
+from hybridorbit.mission.perturbations import Perturbation
+from hybridorbit.mission.reward import TERMS, RewardConfig
+from hybridorbit.mission.scenarios import (
+    SCENARIO_SETS,
+    get_scenario_set,
+    sample_training_mission,
+    sample_training_missions,
+)
+from hybridorbit.mission.tasks import Avoid, Debris, Maintain, Mission, Task, Transfer
+
+ENV_ID = "hybridorbit/OrbitControl-v0"
+"""Gymnasium id of `OrbitControlEnv`."""
+
+if ENV_ID not in _gym.registry:
+    _gym.register(id=ENV_ID, entry_point="hybridorbit.mission.env:OrbitControlEnv")
+
+__all__ = [
+    "DEFAULT_LAYOUT",
+    "ENV_ID",
+    "REASONS",
+    "SCENARIO_SETS",
+    "TERMS",
+    "Avoid",
+    "Debris",
+    "EnvConfig",
+    "Maintain",
+    "Mission",
+    "MissionPool",
+    "NavigationEstimate",
+    "ObsLayout",
+    "Perturbation",
+    "RewardConfig",
+    "Task",
+    "Transfer",
+    "compile_missions",
+    "encode_observation",
+    "get_scenario_set",
+    "sample_training_mission",
+    "sample_training_missions",
+    "split_tokens",
+]

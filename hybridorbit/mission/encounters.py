@@ -1,0 +1,362 @@
+"""Debris encounters built from the geometry a scenario needs, and debris ephemerides.
+
+Construction (issue 3, DESIGN.md "Two kinds of encounter"): choose the time of closest approach
+(TCA), the miss vector in the encounter plane and the relative velocity; propagate the
+spacecraft's NO-THRUST truth trajectory to TCA with the same dynamics the env uses (RK4, 10 s
+steps, two-body + J2 + drag); place the object at r_sat(TCA) + miss with v_sat(TCA) + v_rel
+(miss perpendicular to v_rel, so d|rho|^2/dt = 0 at TCA); then integrate the object BACKWARD
+to its appear time (RK4 with negative steps). If nobody thrusts, the object comes back to the
+planned miss at the planned TCA (tested by fine propagation: within 1 %).
+
+Debris feel two-body + J2 + drag with their own ballistic coefficient Cd*A/m; they never thrust,
+so their trajectories do not depend on the controller and the env precomputes them
+(`build_ephemeris`) on its decision grid.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step, state_derivative
+
+Array = NDArray[np.float64]
+
+GEN_STEP_S: float = 10.0
+"""RK4 step of encounter generation [s]; equals the env's substep (dt 30 s / 3), so the env's
+no-thrust trajectory is the one the encounter was placed on."""
+DEBRIS_MASS_KG: float = 1.0
+"""Mass slot of debris states; drag uses Cd*A/m through a 1 m^2, 1 kg surrogate."""
+CROSSING_SPEED_RANGE: tuple[float, float] = (100.0, 14000.0)
+"""Allowed relative speeds of crossing conjunctions [m/s]."""
+PROXIMITY_SPEED_RANGE: tuple[float, float] = (0.5, 5.0)
+"""Allowed relative speeds of proximity objects [m/s]."""
+CROSSING_WINDOW_S: float = 600.0
+"""A crossing object stays tracked this long after its TCA [s]."""
+PROXIMITY_WINDOW_S: float = 900.0
+"""A proximity object stays tracked this long after its TCA [s]."""
+
+
+@dataclass(frozen=True)
+class EncounterSpec:
+    """Planned geometry of one encounter (what a scenario asks for)."""
+
+    kind: str
+    """"crossing" or "proximity"."""
+    appear_s: float
+    """Time the object becomes visible [s] (rounded to GEN_STEP_S)."""
+    tca_s: float
+    """Planned time of closest approach [s] (rounded to GEN_STEP_S)."""
+    miss_m: float
+    """Planned miss distance [m] (> 0)."""
+    rel_speed_m_s: float
+    """Relative speed at TCA [m/s]: proximity 0.5-5, crossing 100-14000."""
+    miss_angle_rad: float = 0.0
+    """Angle of the miss vector in the encounter plane, from the radial-most direction [rad]."""
+    crossing_angle_sign: float = 1.0
+    """Side the crossing object comes from (+1 / -1), i.e. sign of the rotation about R."""
+    flight_path_rad: float = 0.0
+    """Crossing: flight-path angle of the object's velocity (0: circular-like) [rad]."""
+    rel_direction_rtn: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    """Proximity: direction of v_rel in the spacecraft RTN frame (normalised here)."""
+    ballistic_m2_kg: float = 0.01
+    """Object's Cd*A/m [m^2/kg]."""
+    d_safe_m: float = 1000.0
+    """Safety distance [m] (> 0)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("crossing", "proximity"):
+            raise ValueError(f"EncounterSpec.kind: got {self.kind!r}, allowed crossing|proximity")
+        lo, hi = CROSSING_SPEED_RANGE if self.kind == "crossing" else PROXIMITY_SPEED_RANGE
+        if not lo <= self.rel_speed_m_s <= hi:
+            raise ValueError(
+                f"EncounterSpec.rel_speed_m_s: got {self.rel_speed_m_s} for {self.kind}, "
+                f"allowed [{lo}, {hi}] m/s"
+            )
+        if not self.miss_m > 0:
+            raise ValueError(f"EncounterSpec.miss_m: got {self.miss_m}, allowed > 0 m")
+        if not self.d_safe_m > 0:
+            raise ValueError(f"EncounterSpec.d_safe_m: got {self.d_safe_m}, allowed > 0 m")
+        if not 0 <= self.appear_s < self.tca_s:
+            raise ValueError(
+                f"EncounterSpec.appear_s: got {self.appear_s}, allowed [0, tca_s={self.tca_s})"
+            )
+        if self.ballistic_m2_kg < 0:
+            raise ValueError(
+                f"EncounterSpec.ballistic_m2_kg: got {self.ballistic_m2_kg}, allowed >= 0"
+            )
+
+    @property
+    def depart_s(self) -> float:
+        """End of the object's tracking window [s]."""
+        window = CROSSING_WINDOW_S if self.kind == "crossing" else PROXIMITY_WINDOW_S
+        return self.tca_s + window
+
+
+def debris_spacecraft(ballistic_m2_kg: Array | float) -> Spacecraft:
+    """Surrogate Spacecraft whose Cd*A/m equals ``ballistic_m2_kg`` for 1 kg states."""
+    return Spacecraft(
+        wet_mass_kg=2.0 * DEBRIS_MASS_KG,
+        dry_mass_kg=0.5 * DEBRIS_MASS_KG,
+        cd=np.asarray(ballistic_m2_kg, dtype=np.float64),
+        area_m2=1.0,
+    )
+
+
+def propagate_rows(
+    states: Array,
+    durations_s: Array,
+    h_s: float,
+    force_model: ForceModel,
+    spacecraft: Spacecraft,
+) -> Array:
+    """Coast each row for its own signed duration with RK4 steps of at most ``h_s`` (no thrust).
+
+    Negative durations integrate backward (RK4 is time-symmetric in form; its error is O(h^5)
+    per step either way). Rows whose time is used up stop (zero step). Shapes: states (M, 7),
+    durations (M,) s -> (M, 7).
+    """
+    s = np.array(states, dtype=np.float64)
+    remaining = np.abs(np.asarray(durations_s, dtype=np.float64)).copy()
+    sign = np.sign(durations_s)
+    zero = np.zeros((s.shape[0], 3))
+    # Steps are counted up front so that float round-off cannot add a spurious tiny step.
+    n_steps = int(np.max(np.ceil(remaining / h_s - 1e-9))) if remaining.size else 0
+    for _ in range(n_steps):
+        h = np.minimum(remaining, h_s)
+        if np.all(h == h_s) and np.all(sign == sign[0]):
+            s = rk4_step(s, zero, float(sign[0] * h_s), force_model, spacecraft)
+        else:
+            s = _rk4_rows(s, zero, (sign * h)[:, None], force_model, spacecraft)
+        remaining = np.maximum(remaining - h, 0.0)
+    return s
+
+
+def _rk4_rows(s: Array, thrust: Array, h: Array, fm: ForceModel, sc: Spacecraft) -> Array:
+    """Classical RK4 (Butcher 2016, eq. 235a) with a step length per row, h (M, 1) [s]."""
+    k1 = state_derivative(s, thrust, fm, sc)
+    k2 = state_derivative(s + 0.5 * h * k1, thrust, fm, sc)
+    k3 = state_derivative(s + 0.5 * h * k2, thrust, fm, sc)
+    k4 = state_derivative(s + h * k3, thrust, fm, sc)
+    return s + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+
+
+def _rot_about(axis: Array, angle: float, x: Array) -> Array:
+    """Rodrigues rotation of vector x about unit axis by angle."""
+    c, s = math.cos(angle), math.sin(angle)
+    return x * c + np.cross(axis, x) * s + axis * np.dot(axis, x) * (1.0 - c)
+
+
+def place_object(r_sat: Array, v_sat: Array, spec: EncounterSpec) -> tuple[Array, Array, Array]:
+    """Object position and velocity at TCA for a spacecraft at (r_sat, v_sat), and miss in RTN.
+
+    Crossing: the object's velocity is the spacecraft's rotated about the radial axis by the
+    crossing angle theta (|v_rel| = 2 v sin(theta/2) for a horizontal pass) and tilted by the
+    flight-path angle, keeping |v|: a near-circular object on another plane, as real crossing
+    conjunctions are. Proximity: v_rel = speed * direction given in RTN.
+    The miss vector lies in the encounter plane (perpendicular to v_rel).
+    """
+    r_hat = r_sat / np.linalg.norm(r_sat)
+    h = np.cross(r_sat, v_sat)
+    n_hat = h / np.linalg.norm(h)
+    t_hat = np.cross(n_hat, r_hat)
+    basis = np.stack([r_hat, t_hat, n_hat])
+    v = float(np.linalg.norm(v_sat))
+    if spec.kind == "crossing":
+        gamma = spec.flight_path_rad
+        cos_theta = (1.0 - spec.rel_speed_m_s**2 / (2.0 * v * v)) / math.cos(gamma)
+        theta = spec.crossing_angle_sign * math.acos(float(np.clip(cos_theta, -1.0, 1.0)))
+        v_dir = _rot_about(r_hat, theta, t_hat)
+        v_obj = v * (math.cos(gamma) * v_dir + math.sin(gamma) * r_hat)
+        v_rel = v_obj - v_sat
+    else:
+        d = np.asarray(spec.rel_direction_rtn, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        v_rel = spec.rel_speed_m_s * (basis.T @ d)
+    u_rel = v_rel / np.linalg.norm(v_rel)
+    # Encounter-plane basis: e1 = radial direction with its v_rel component removed.
+    e1 = r_hat - np.dot(r_hat, u_rel) * u_rel
+    if np.linalg.norm(e1) < 1e-6:  # v_rel radial: use the transverse axis instead
+        e1 = t_hat - np.dot(t_hat, u_rel) * u_rel
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u_rel, e1)
+    miss = spec.miss_m * (math.cos(spec.miss_angle_rad) * e1 + math.sin(spec.miss_angle_rad) * e2)
+    return r_sat + miss, v_sat + v_rel, basis @ miss
+
+
+def generate_debris(
+    initial_states: Array,
+    specs: Sequence[Sequence[EncounterSpec]],
+    force_models: Sequence[ForceModel],
+    spacecraft: Sequence[Spacecraft],
+) -> list[list[dict[str, object]]]:
+    """Place every encounter of a batch of missions (physics batched over missions and objects).
+
+    ``initial_states`` (M, 7) are the missions' truth initial states, ``specs[m]`` the encounters
+    of mission m, ``force_models[m]``/``spacecraft[m]`` its truth models (scalar scales).
+    Returns per mission a list of keyword dicts for `tasks.Debris`.
+    """
+    m_count = len(specs)
+    rows = [(m, k) for m in range(m_count) for k in range(len(specs[m]))]
+    if not rows:
+        return [[] for _ in range(m_count)]
+    base = force_models[0]
+    dens = np.array([float(np.asarray(fm.density_scale)) for fm in force_models])
+    j2s = np.array([float(np.asarray(fm.j2_scale)) for fm in force_models])
+    cds = np.array([float(np.asarray(sc.cd)) for sc in spacecraft])
+    fm_sat = ForceModel(
+        mu=base.mu,
+        r_body=base.r_body,
+        j2=base.j2,
+        j2_scale=j2s,
+        density_scale=dens,
+        drag=base.drag,
+        omega_earth=base.omega_earth,
+    )
+    sc0 = spacecraft[0]
+    sc_sat = Spacecraft(
+        wet_mass_kg=sc0.wet_mass_kg,
+        dry_mass_kg=sc0.dry_mass_kg,
+        f_max_n=sc0.f_max_n,
+        isp_s=sc0.isp_s,
+        cd=cds,
+        area_m2=sc0.area_m2,
+    )
+
+    # 1. The spacecraft's no-thrust truth trajectory, snapshots at each TCA (on the 10 s grid).
+    tca_step = {r: round(specs[r[0]][r[1]].tca_s / GEN_STEP_S) for r in rows}
+    by_step: dict[int, list[int]] = {}
+    for i, r in enumerate(rows):
+        by_step.setdefault(tca_step[r], []).append(i)
+    snap = np.zeros((len(rows), 6))
+    s = np.array(initial_states, dtype=np.float64)
+    zero = np.zeros((m_count, 3))
+    for step in range(1, max(by_step) + 1):
+        s = rk4_step(s, zero, GEN_STEP_S, fm_sat, sc_sat)
+        for i in by_step.get(step, ()):
+            snap[i] = s[rows[i][0], :6]
+
+    # 2. Objects at TCA, then backward to their appear times (batched over all objects).
+    obj = np.zeros((len(rows), 7))
+    miss_rtn = np.zeros((len(rows), 3))
+    for i, (m, k) in enumerate(rows):
+        r_obj, v_obj, miss_rtn[i] = place_object(snap[i, :3], snap[i, 3:], specs[m][k])
+        obj[i, :3], obj[i, 3:6], obj[i, 6] = r_obj, v_obj, DEBRIS_MASS_KG
+    back = np.array(
+        [
+            GEN_STEP_S * round(specs[m][k].appear_s / GEN_STEP_S)
+            - GEN_STEP_S * round(specs[m][k].tca_s / GEN_STEP_S)
+            for m, k in rows
+        ]
+    )
+    fm_obj = ForceModel(
+        mu=base.mu,
+        r_body=base.r_body,
+        j2=base.j2,
+        j2_scale=j2s[[m for m, _ in rows]],
+        density_scale=dens[[m for m, _ in rows]],
+        drag=base.drag,
+        omega_earth=base.omega_earth,
+    )
+    sc_obj = debris_spacecraft(np.array([specs[m][k].ballistic_m2_kg for m, k in rows]))
+    state0 = propagate_rows(obj, back, GEN_STEP_S, fm_obj, sc_obj)
+
+    out: list[list[dict[str, object]]] = [[] for _ in range(m_count)]
+    for i, (m, k) in enumerate(rows):
+        sp = specs[m][k]
+        out[m].append(
+            {
+                "appear_s": GEN_STEP_S * round(sp.appear_s / GEN_STEP_S),
+                "depart_s": GEN_STEP_S * round(sp.tca_s / GEN_STEP_S) + (sp.depart_s - sp.tca_s),
+                "state0": state0[i],
+                "ballistic_m2_kg": sp.ballistic_m2_kg,
+                "kind": sp.kind,
+                "tca_s": GEN_STEP_S * round(sp.tca_s / GEN_STEP_S),
+                "miss_m": sp.miss_m,
+                "rel_speed_m_s": float(np.linalg.norm(obj[i, 3:6] - snap[i, 3:])),
+                "d_safe_m": sp.d_safe_m,
+                "miss_vector_rtn": miss_rtn[i],
+            }
+        )
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Ephemeris:
+    """Debris truth states on a decision grid t_k = k dt, one window per object.
+
+    Object j is visible at grid index k when first[j] <= k <= last[j]; its state there is
+    ``states[j, k - first[j]]``. Shapes: first, last (J,) int; states (J, W, 6) float64.
+    """
+
+    dt_s: float
+    first: NDArray[np.int64]
+    last: NDArray[np.int64]
+    states: Array
+
+
+def build_ephemeris(
+    debris: Sequence[object],
+    dt_s: float,
+    substeps: int,
+    force_models: Sequence[ForceModel] | ForceModel,
+) -> Ephemeris:
+    """Propagate objects (`tasks.Debris`) on the grid k dt over their tracking windows (batched).
+
+    Each object starts at its state0 (appear_s), takes one partial RK4 step to the first grid
+    time >= appear_s, then steps of dt with ``substeps`` RK4 substeps (the env's own stepping).
+    ``force_models`` is one truth model for all objects or one per object.
+    """
+    j = len(debris)
+    if j == 0:
+        return Ephemeris(dt_s, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, 6)))
+    appear = np.array([d.appear_s for d in debris])  # type: ignore[attr-defined]
+    depart = np.array([d.depart_s for d in debris])  # type: ignore[attr-defined]
+    first = np.ceil(appear / dt_s - 1e-9).astype(np.int64)
+    last = (np.ceil(depart / dt_s - 1e-9) - 1).astype(np.int64)
+    last = np.maximum(last, first)
+    width = int(np.max(last - first)) + 1
+    if isinstance(force_models, ForceModel):
+        fms: Sequence[ForceModel] = [force_models] * j
+    else:
+        fms = force_models
+    base = fms[0]
+    fm = ForceModel(
+        mu=base.mu,
+        r_body=base.r_body,
+        j2=base.j2,
+        j2_scale=np.array([float(np.asarray(f.j2_scale)) for f in fms]),
+        density_scale=np.array([float(np.asarray(f.density_scale)) for f in fms]),
+        drag=base.drag,
+        omega_earth=base.omega_earth,
+    )
+    sc = debris_spacecraft(np.array([d.ballistic_m2_kg for d in debris]))  # type: ignore[attr-defined]
+    s = np.stack([d.state0 for d in debris]).astype(np.float64)  # type: ignore[attr-defined]
+    s = propagate_rows(s, first * dt_s - appear, dt_s, fm, sc)
+    out = np.zeros((j, width, 6))
+    out[:, 0] = s[:, :6]
+    zero = np.zeros((j, 3))
+    h = dt_s / substeps
+    for w in range(1, width):
+        for _ in range(substeps):
+            s = rk4_step(s, zero, h, fm, sc)
+        out[:, w] = s[:, :6]
+    return Ephemeris(dt_s, first, last, out)
+
+
+def debris_states_at(mission: object, t_s: float, base: ForceModel | None = None) -> Array:
+    """States (K, 7) of a mission's objects at t_s (NaN rows where not visible), RK4 10 s steps."""
+    debris = mission.debris  # type: ignore[attr-defined]
+    out = np.full((len(debris), 7), np.nan)
+    fm = mission.truth_force_model(base)  # type: ignore[attr-defined]
+    idx = [i for i, d in enumerate(debris) if d.appear_s <= t_s < d.depart_s]
+    if idx:
+        s0 = np.stack([debris[i].state0 for i in idx])
+        dur = np.array([t_s - debris[i].appear_s for i in idx])
+        sc = debris_spacecraft(np.array([debris[i].ballistic_m2_kg for i in idx]))
+        out[idx] = propagate_rows(s0, dur, GEN_STEP_S, fm, sc)
+    return out

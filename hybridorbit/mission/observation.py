@@ -1,0 +1,480 @@
+"""Observation layout "obs-v1" and its batched encoder (paper eq. 2, /work/notes/OBS_CONTRACT.md).
+
+    flat = [ own (16) | task_cur (11) | task_next (11) | debris_0..4 (12 each) | mask (5) ]
+
+The same encoder serves the env (truth or truth + noise) and the closed loop (UKF estimates
+through `encode_observation`), so a policy sees identical features in training and evaluation.
+Every feature is bounded or squashed to O(1); the meaning of each is in FEATURES below and in
+/work/notes/ENV_API.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hybridorbit.astro.constants import MU_EARTH, R_EARTH
+from hybridorbit.astro.dynamics import Spacecraft
+from hybridorbit.mission._fast import mean_elements_fast, orbit_frame
+from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.mission.tasks import (
+    DEG,
+    Avoid,
+    Maintain,
+    Mission,
+    Transfer,
+    task_mode,
+)
+
+Array = NDArray[np.float64]
+
+OBS_VERSION = "obs-v1"
+N_TASKS_MAX: int = 12
+"""Task slots of a compiled mission table (a mission may have more tasks than the 2 tokens)."""
+
+# Normalisation scales (SI), chosen so features are O(1) over the scenario ranges.
+A_COARSE_M = 100e3
+A_FINE_M = 1e3
+E_COARSE = 0.01
+E_FINE = 1e-3
+I_COARSE_RAD = 0.5 * DEG
+I_FINE_RAD = 0.01 * DEG
+T_TASK_S = 6000.0  # about one LEO orbit
+T_TCA_S = 1000.0
+ALT_REF_M = 550e3
+ALT_SCALE_M = 200e3
+V_SQUASH_M_S = 1.0
+
+OWN_FEATURES: tuple[str, ...] = (
+    "da_coarse = (a - a_t)/100 km",
+    "da_fine = tanh((a - a_t)/1 km)",
+    "ex = e cos(argp) / 0.01",
+    "ey = e sin(argp) / 0.01",
+    "de_fine = tanh((e - e_t)/1e-3)",
+    "di_coarse = (i - i_t)/0.5 deg",
+    "di_fine = tanh((i - i_t)/0.01 deg)",
+    "sin u",
+    "cos u",
+    "sin raan",
+    "cos raan",
+    "propellant fraction (m - m_dry)/(m_wet - m_dry)",
+    "altitude (a - R_E - 550 km)/200 km",
+    "previous command R",
+    "previous command T",
+    "previous command N",
+)
+TASK_FEATURES: tuple[str, ...] = (
+    "mode none",
+    "mode maintain",
+    "mode avoid",
+    "mode transfer",
+    "target a - a (100 km)",
+    "target i - i (0.5 deg)",
+    "target e - e (0.01)",
+    "time to start / 6000 s, clipped [0, 5]",
+    "time to deadline (transfer) or window end (avoid) / 6000 s, clipped [0, 5]",
+    "has deadline (1 transfer / avoid window)",
+    "d_safe / 1 km (avoid)",
+)
+DEBRIS_FEATURES: tuple[str, ...] = (
+    "rho_hat R",
+    "rho_hat T",
+    "rho_hat N",
+    "log10(|rho| / d_safe) / 3, clipped [-2, 3]",
+    "asinh(rho_dot R / 1 m/s) / 10",
+    "asinh(rho_dot T / 1 m/s) / 10",
+    "asinh(rho_dot N / 1 m/s) / 10",
+    "time to planned TCA / 1000 s, clipped [-1, 5]",
+    "log10(linear predicted miss / d_safe) / 3, clipped [-2, 3]",
+    "log10(planned miss (screening) / d_safe) / 3, clipped [-2, 3]",
+    "crossing (1) / proximity (0)",
+    "d_safe / 1 km",
+)
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Sizes of the flat observation's blocks (OBS_CONTRACT.md); networks split on these."""
+
+    own_dim: int = len(OWN_FEATURES)
+    """Own-spacecraft features."""
+    task_dim: int = len(TASK_FEATURES)
+    """Features per task token."""
+    n_tasks: int = 2
+    """Task tokens: current and next task."""
+    debris_dim: int = len(DEBRIS_FEATURES)
+    """Features per debris token."""
+    n_debris_max: int = 5
+    """Debris slots (new-threat has 5)."""
+    version: str = OBS_VERSION
+    """Layout version stored in checkpoints."""
+
+    @property
+    def dim(self) -> int:
+        """Total flat size: own + n_tasks*task + n_debris_max*(debris + 1 mask)."""
+        return (
+            self.own_dim
+            + self.n_tasks * self.task_dim
+            + self.n_debris_max * self.debris_dim
+            + self.n_debris_max
+        )
+
+
+DEFAULT_LAYOUT = ObsLayout()
+
+
+def split_tokens(flat: Array, layout: ObsLayout = DEFAULT_LAYOUT) -> tuple[Array, ...]:
+    """Split (..., dim) into own (..., own), tasks (..., n_tasks, task), debris (..., K, debris),
+    mask (..., K), for attention networks."""
+    x = np.asarray(flat)
+    i0 = layout.own_dim
+    i1 = i0 + layout.n_tasks * layout.task_dim
+    i2 = i1 + layout.n_debris_max * layout.debris_dim
+    lead = x.shape[:-1]
+    return (
+        x[..., :i0],
+        x[..., i0:i1].reshape(*lead, layout.n_tasks, layout.task_dim),
+        x[..., i1:i2].reshape(*lead, layout.n_debris_max, layout.debris_dim),
+        x[..., i2:],
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class MissionTable:
+    """Missions compiled to padded arrays (M rows) for batched lookups; built by `compile_missions`.
+
+    Task columns (M, T): mode (0 none, 1 maintain, 2 avoid, 3 transfer), start, end (avoid window
+    end, transfer deadline, inf), a, inc, ecc (targets or references), tol_a, tol_ecc, tol_inc
+    (transfer tolerances or maintain corridor), d_safe. Debris columns (M, K): exists, appear,
+    depart, tca, miss (planned), d_safe, crossing.
+    """
+
+    mode: NDArray[np.int64]
+    start: Array
+    end: Array
+    a: Array
+    inc: Array
+    ecc: Array
+    tol_a: Array
+    tol_ecc: Array
+    tol_inc: Array
+    d_safe: Array
+    deb_exists: NDArray[np.bool_]
+    deb_appear: Array
+    deb_depart: Array
+    deb_tca: Array
+    deb_miss: Array
+    deb_dsafe: Array
+    deb_crossing: Array
+    duration: Array
+    windows: Array
+    """No-thrust windows (M, W, 2) [s], padded with (inf, inf)."""
+    initial_state: Array
+    density_scale: Array
+    j2_scale: Array
+    cd_scale: Array
+    thrust_gain: Array
+    thrust_rot: Array
+    """(M, 3, 3) thrust misalignment rotations."""
+
+    @property
+    def size(self) -> int:
+        """Number of missions M."""
+        return int(self.mode.shape[0])
+
+
+def compile_missions(
+    missions: Sequence[Mission], n_debris_max: int = 5, n_tasks_max: int = N_TASKS_MAX
+) -> MissionTable:
+    """Padded arrays of a list of missions. ValueError if a mission exceeds the slot counts."""
+    from hybridorbit.mission.perturbations import misalignment_matrix
+
+    m = len(missions)
+    t_n, k_n = n_tasks_max, n_debris_max
+    w_n = max([1] + [len(x.no_thrust_windows) for x in missions])
+    f = {
+        k: np.zeros((m, t_n))
+        for k in ("start", "a", "inc", "ecc", "tol_a", "tol_ecc", "tol_inc", "d_safe")
+    }
+    end = np.full((m, t_n), np.inf)
+    f["start"][:] = np.inf
+    mode = np.zeros((m, t_n), np.int64)
+    d = {k: np.zeros((m, k_n)) for k in ("appear", "depart", "tca", "miss", "dsafe", "cross")}
+    d["dsafe"][:] = 1.0
+    exists = np.zeros((m, k_n), bool)
+    windows = np.full((m, w_n, 2), np.inf)
+    for i, ms in enumerate(missions):
+        if len(ms.debris) > k_n:
+            raise ValueError(
+                f"mission {ms.name!r}: {len(ms.debris)} debris objects exceed n_debris_max = {k_n}"
+            )
+        if len(ms.tasks) > t_n:
+            raise ValueError(
+                f"mission {ms.name!r}: {len(ms.tasks)} tasks exceed n_tasks_max = {t_n}"
+            )
+        for j, task in enumerate(ms.tasks):
+            mode[i, j] = task_mode(task)
+            f["start"][i, j] = task.start_s
+            if isinstance(task, Maintain):
+                f["a"][i, j], f["inc"][i, j], f["ecc"][i, j] = (
+                    task.a_ref_m,
+                    task.inc_ref_rad,
+                    task.ecc_ref,
+                )
+                f["tol_a"][i, j], f["tol_inc"][i, j] = task.da_corridor_m, task.di_corridor_rad
+                f["tol_ecc"][i, j] = 1e-3
+            elif isinstance(task, Transfer):
+                f["a"][i, j], f["inc"][i, j], f["ecc"][i, j] = (
+                    task.a_target_m,
+                    task.inc_target_rad,
+                    task.ecc_target,
+                )
+                f["tol_a"][i, j], f["tol_ecc"][i, j], f["tol_inc"][i, j] = (
+                    task.tol_a_m,
+                    task.tol_ecc,
+                    task.tol_inc_rad,
+                )
+                end[i, j] = task.deadline_s
+            elif isinstance(task, Avoid):
+                end[i, j] = task.end_s
+                f["d_safe"][i, j] = task.d_safe_m
+        for k, deb in enumerate(ms.debris):
+            exists[i, k] = True
+            d["appear"][i, k], d["depart"][i, k], d["tca"][i, k] = (
+                deb.appear_s,
+                deb.depart_s,
+                deb.tca_s,
+            )
+            d["miss"][i, k], d["dsafe"][i, k] = deb.miss_m, deb.d_safe_m
+            d["cross"][i, k] = float(deb.kind == "crossing")
+        for w, (t0, t1) in enumerate(ms.no_thrust_windows):
+            windows[i, w] = (t0, t1)
+    pert = [x.perturbation for x in missions]
+    return MissionTable(
+        mode=mode,
+        start=f["start"],
+        end=end,
+        a=f["a"],
+        inc=f["inc"],
+        ecc=f["ecc"],
+        tol_a=f["tol_a"],
+        tol_ecc=f["tol_ecc"],
+        tol_inc=f["tol_inc"],
+        d_safe=f["d_safe"],
+        deb_exists=exists,
+        deb_appear=d["appear"],
+        deb_depart=d["depart"],
+        deb_tca=d["tca"],
+        deb_miss=d["miss"],
+        deb_dsafe=d["dsafe"],
+        deb_crossing=d["cross"],
+        duration=np.array([x.duration_s for x in missions], dtype=np.float64),
+        windows=windows,
+        initial_state=np.stack([x.initial_state for x in missions]).astype(np.float64)
+        if m
+        else np.zeros((0, 7)),
+        density_scale=np.array([p.density_scale for p in pert], dtype=np.float64),
+        j2_scale=np.array([p.j2_scale for p in pert], dtype=np.float64),
+        cd_scale=np.array([p.cd_scale for p in pert], dtype=np.float64),
+        thrust_gain=np.array([1.0 + p.thrust_mag_error for p in pert], dtype=np.float64),
+        thrust_rot=np.stack(
+            [
+                misalignment_matrix(p.thrust_misalign_rad, x.seed)
+                for p, x in zip(pert, missions, strict=True)
+            ]
+        )
+        if m
+        else np.zeros((0, 3, 3)),
+    )
+
+
+def _last_true(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """Index of the last True along axis 1, -1 where none."""
+    t_n = mask.shape[1]
+    idx = t_n - 1 - np.argmax(mask[:, ::-1], axis=1)
+    return np.where(mask.any(axis=1), idx, -1)
+
+
+def task_indices(
+    table: MissionTable, t: Array
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Per row: orbit-task index, current-task index, next-task index (-1 where none).
+
+    Current = the latest started Avoid whose window is open, else the orbit task (the latest
+    started Maintain/Transfer), as `Mission.active_task`. Shapes: table rows (N,), t (N,).
+    """
+    tt = t[:, None]
+    valid = table.mode > 0
+    started = valid & (table.start <= tt)
+    is_avoid = table.mode == 2
+    orbit = _last_true(started & ~is_avoid)
+    avoid = _last_true(started & is_avoid & (tt < table.end))
+    current = np.where(avoid >= 0, avoid, orbit)
+    upcoming = valid & (table.start > tt)
+    nxt = np.where(upcoming.any(axis=1), np.argmax(upcoming, axis=1), -1)
+    return orbit, current, nxt
+
+
+def _take(arr: Array, idx: NDArray[np.int64], fill: float = 0.0) -> Array:
+    rows = np.arange(arr.shape[0])
+    return np.where(idx >= 0, arr[rows, np.maximum(idx, 0)], fill)
+
+
+def rtn_rows(r: Array, v: Array) -> Array:
+    """RTN basis rows (N, 3, 3) for states (N, 3) (as `astro.frames.rtn_basis`)."""
+    r_hat = r / np.linalg.norm(r, axis=1, keepdims=True)
+    h = np.cross(r, v)
+    n_hat = h / np.linalg.norm(h, axis=1, keepdims=True)
+    return np.stack([r_hat, np.cross(n_hat, r_hat), n_hat], axis=1)
+
+
+def _log_ratio(x: Array, ref: Array) -> Array:
+    return np.clip(np.log10(np.maximum(x, 1e-3) / ref) / 3.0, -2.0, 3.0)
+
+
+def encode_batch(
+    table: MissionTable,
+    t: Array,
+    state: Array,
+    mean: Array,
+    rel_pos: Array,
+    rel_vel: Array,
+    mask: NDArray[np.bool_],
+    prev_command: Array,
+    spacecraft: Spacecraft,
+    layout: ObsLayout = DEFAULT_LAYOUT,
+) -> NDArray[np.float32]:
+    """Flat observations (N, dim) float32 from batched quantities.
+
+    ``table`` holds the N missions row-aligned with the states; ``mean`` (N, 6) are the mean
+    elements of ``state`` (N, 7); rel_pos / rel_vel (N, K, 3) are object-minus-spacecraft in ECI,
+    ``mask`` (N, K) marks visible objects (K = layout.n_debris_max).
+    """
+    n = state.shape[0]
+    out = np.zeros((n, layout.dim), dtype=np.float64)
+    orbit, current, nxt = task_indices(table, t)
+    a, ex, ey, inc, raan, u = (mean[:, j] for j in range(6))
+    ecc = np.hypot(ex, ey)
+    has_orbit = orbit >= 0
+    a_t = np.where(has_orbit, _take(table.a, orbit), a)
+    i_t = np.where(has_orbit, _take(table.inc, orbit), inc)
+    e_t = np.where(has_orbit, _take(table.ecc, orbit), ecc)
+    sc = spacecraft
+    o = out[:, : layout.own_dim]
+    o[:, 0] = (a - a_t) / A_COARSE_M
+    o[:, 1] = np.tanh((a - a_t) / A_FINE_M)
+    o[:, 2] = ex / E_COARSE
+    o[:, 3] = ey / E_COARSE
+    o[:, 4] = np.tanh((ecc - e_t) / E_FINE)
+    o[:, 5] = (inc - i_t) / I_COARSE_RAD
+    o[:, 6] = np.tanh((inc - i_t) / I_FINE_RAD)
+    o[:, 7], o[:, 8] = np.sin(u), np.cos(u)
+    o[:, 9], o[:, 10] = np.sin(raan), np.cos(raan)
+    o[:, 11] = np.clip(
+        (state[:, 6] - sc.dry_mass_kg) / (sc.wet_mass_kg - sc.dry_mass_kg), -0.1, 1.5
+    )
+    o[:, 12] = (a - R_EARTH - ALT_REF_M) / ALT_SCALE_M
+    o[:, 13:16] = prev_command
+
+    base = layout.own_dim
+    for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):
+        tok = out[:, base + slot * layout.task_dim : base + (slot + 1) * layout.task_dim]
+        md = np.where(idx >= 0, _take(table.mode.astype(np.float64), idx), 0.0).astype(np.int64)
+        tok[np.arange(n), md] = 1.0
+        orbit_like = (md == 1) | (md == 3)
+        tok[:, 4] = np.where(orbit_like, (_take(table.a, idx) - a) / A_COARSE_M, 0.0)
+        tok[:, 5] = np.where(orbit_like, (_take(table.inc, idx) - inc) / I_COARSE_RAD, 0.0)
+        tok[:, 6] = np.where(orbit_like, (_take(table.ecc, idx) - ecc) / E_COARSE, 0.0)
+        start = _take(table.start, idx, np.inf)
+        tok[:, 7] = np.where(idx >= 0, np.clip((start - t) / T_TASK_S, 0.0, 5.0), 0.0)
+        end = _take(table.end, idx, np.inf)
+        has_end = np.isfinite(end) & (md >= 2)
+        tok[:, 8] = np.where(
+            has_end, np.clip((np.where(has_end, end, 0.0) - t) / T_TASK_S, 0.0, 5.0), 0.0
+        )
+        tok[:, 9] = has_end
+        tok[:, 10] = np.where(md == 2, _take(table.d_safe, idx) / 1e3, 0.0)
+
+    k_n = layout.n_debris_max
+    if k_n:
+        b = base + layout.n_tasks * layout.task_dim
+        deb = out[:, b : b + k_n * layout.debris_dim].reshape(n, k_n, layout.debris_dim)
+        rh, th, nh = orbit_frame(state)
+        rho = np.empty((n, k_n, 3))
+        rho_dot = np.empty((n, k_n, 3))
+        px, py, pz = rel_pos[:, :, 0], rel_pos[:, :, 1], rel_pos[:, :, 2]
+        qx, qy, qz = rel_vel[:, :, 0], rel_vel[:, :, 1], rel_vel[:, :, 2]
+        for j, e in enumerate((rh, th, nh)):
+            ex_, ey_, ez_ = e[0][:, None], e[1][:, None], e[2][:, None]
+            rho[:, :, j] = px * ex_ + py * ey_ + pz * ez_
+            rho_dot[:, :, j] = qx * ex_ + qy * ey_ + qz * ez_
+        dist = np.sqrt(px * px + py * py + pz * pz)
+        dsafe = table.deb_dsafe
+        deb[:, :, 0:3] = rho / np.maximum(dist, 1e-9)[:, :, None]
+        deb[:, :, 3] = _log_ratio(dist, dsafe)
+        deb[:, :, 4:7] = np.arcsinh(rho_dot / V_SQUASH_M_S) / 10.0
+        deb[:, :, 7] = np.clip((table.deb_tca - t[:, None]) / T_TCA_S, -1.0, 5.0)
+        speed2 = qx * qx + qy * qy + qz * qz
+        tau = np.maximum(-(px * qx + py * qy + pz * qz) / np.maximum(speed2, 1e-12), 0.0)
+        mx, my, mz = px + qx * tau, py + qy * tau, pz + qz * tau
+        miss_lin = np.sqrt(mx * mx + my * my + mz * mz)
+        deb[:, :, 8] = _log_ratio(miss_lin, dsafe)
+        deb[:, :, 9] = _log_ratio(table.deb_miss, dsafe)
+        deb[:, :, 10] = table.deb_crossing
+        deb[:, :, 11] = dsafe / 1e3
+        deb *= mask[:, :, None]
+        out[:, b + k_n * layout.debris_dim :] = mask
+    return out.astype(np.float32)
+
+
+def encode_observation(
+    estimate: NavigationEstimate,
+    mission: Mission,
+    prev_command: Array | Sequence[float],
+    spacecraft: Spacecraft | None = None,
+    layout: ObsLayout = DEFAULT_LAYOUT,
+    table: MissionTable | None = None,
+) -> NDArray[np.float32]:
+    """Flat obs (dim,) float32 from a navigation estimate: the closed loop's entry point.
+
+    Tracks in ``estimate`` are placed in the slot of their mission object index; objects are
+    visible while appear_s <= t < depart_s and tracked. Pass a precompiled ``table``
+    (`compile_missions([mission])`) to skip recompiling the mission each call.
+    """
+    tbl = table if table is not None else compile_missions([mission], layout.n_debris_max)
+    state = np.asarray(estimate.state, dtype=np.float64)[None, :]
+    mean = mean_elements_fast(state)
+    k_n = layout.n_debris_max
+    rel_pos = np.zeros((1, k_n, 3))
+    rel_vel = np.zeros((1, k_n, 3))
+    mask = np.zeros((1, k_n), bool)
+    t = float(estimate.t_s)
+    for row, obj in enumerate(np.asarray(estimate.debris_ids, dtype=np.int64)):
+        if not 0 <= obj < k_n:
+            raise ValueError(f"estimate.debris_ids: got {obj}, allowed [0, {k_n})")
+        d = mission.debris[obj] if obj < len(mission.debris) else None
+        if d is not None and d.appear_s <= t < d.depart_s:
+            rel_pos[0, obj] = estimate.debris_rel_position[row]
+            rel_vel[0, obj] = estimate.debris_rel_velocity[row]
+            mask[0, obj] = True
+    return encode_batch(
+        tbl,
+        np.array([t]),
+        state,
+        mean,
+        rel_pos,
+        rel_vel,
+        mask,
+        np.asarray(prev_command, dtype=np.float64).reshape(1, 3),
+        spacecraft or Spacecraft(),
+        layout,
+    )[0]
+
+
+def period_s(a_m: Array) -> Array:
+    """Keplerian period [s] (used to normalise times)."""
+    return 2.0 * math.pi * np.sqrt(np.asarray(a_m) ** 3 / MU_EARTH)

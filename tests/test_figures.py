@@ -167,7 +167,8 @@ def test_no_debris_skips_distances(tmp_path: Path) -> None:
     s = synthetic_series(with_debris=False)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        paths = figures.write_episode_figures(s, tmp_path, dpi=DPI)
+        # Comparison as a mapping column title -> series.
+        paths = figures.write_episode_figures(s, tmp_path, comparison={"LQR": s}, dpi=DPI)
         alone = figures.plot_distances(s, tmp_path / "alone.png", dpi=DPI)
     names = {p.name for p in paths}
     assert "distances.png" not in names

@@ -60,4 +60,4 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
 
 def atomic_write_npz(path: str | os.PathLike[str], **arrays: np.ndarray) -> Path:
     """Write compressed arrays (``np.savez_compressed``) atomically."""
-    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]

@@ -20,16 +20,20 @@ Numerical choices, and why:
   and cancellation of huge weighted terms, which is what makes filterpy's Cholesky fail within
   tens of steps. Nonlinearity at the sigma spread (sqrt(n) sigma ~ 25 m against a 6900 km orbit)
   is negligible, so the wide spread costs nothing in accuracy.
-- Process noise Q: discrete white-noise acceleration (a random acceleration held over each step,
-  Bar-Shalom et al. 2001 eq. 6.3.2-4), sigma_a = 1e-5 m/s^2 per axis by default, the size of the unmodelled
-  accelerations from density and higher-harmonic mismatch at 500 km (drag itself is ~2e-7 m/s^2;
-  a 50% density error is 1e-7; unmodelled tesseral harmonics ~1e-5). Note: a J2 x1.2 truth is a
-  2.4e-3 m/s^2 mismatch, far larger, which no reasonable Q covers (measured: 44 m RMS and ~30
-  reinitialisations per 2 orbits without augmentation): the J2 and density scales are therefore
-  estimated by default (n = 8, 17 sigma points), and the J2 x1.2 set then gives ~4 m RMS.
+- Process noise Q: discrete white-noise acceleration (a random acceleration held over each
+  step, Bar-Shalom et al. 2001 eq. 6.3.2-4), sigma_a = 1e-5 m/s^2 per axis by default, the size
+  of the unmodelled accelerations from density and higher-harmonic mismatch at 500 km (drag
+  itself is ~2e-7 m/s^2; a 50% density error is 1e-7; unmodelled tesseral harmonics ~1e-5).
+  Note: a J2 x1.2 truth is a 2.4e-3 m/s^2 mismatch, far larger, which no reasonable Q covers
+  (measured: 44 m RMS and ~30 reinitialisations per 2 orbits without augmentation): the J2 and
+  density scales are therefore estimated by default (n = 8, 17 sigma points), and the J2 x1.2
+  set then gives ~4 m RMS.
   Thrust execution error enters the same way with sigma = thrust_sigma_frac |F| / m per axis.
   With a truth exactly equal to the nominal model this Q is conservative (NEES below 6, see
   benchmarks/results/estimation.md); the consistency tests inject the modelled accelerations.
+- The process model takes one RK4 step per 30 s control period (``max_substep_s``): its
+  difference from the truth's three 10 s substeps acts like a 7e-8 m/s^2 acceleration, far
+  inside Q, and it makes the force model 3x cheaper.
 - After every predict and update P is symmetrised and checked; the sigma-point square root
   retries with growing diagonal jitter when the Cholesky factorisation fails (counted), and an
   eigenvalue clip repairs P as a last resort (counted).
@@ -111,8 +115,10 @@ class UKFConfig:
     """First diagonal jitter on a failed Cholesky, relative to the mean diagonal."""
     max_cholesky_retries: int = 8
     """Jitter retries (x10 each) before an eigenvalue clip."""
-    max_substep_s: float = 10.0
-    """Longest RK4 substep of the process model [s] (30 s control period -> 3 substeps)."""
+    max_substep_s: float = 30.0
+    """Longest RK4 substep of the process model [s]; one 30 s step differs from three 10 s
+    steps by 2.3 mm and 2.2e-6 m/s (measured at 500 km), an equivalent model error of
+    ~7e-8 m/s^2, two orders below the Q acceleration, at a third of the cost."""
     estimate_drag_scale: bool = True
     """Augment the state with the density scale factor (random walk)."""
     drag_scale_sigma0: float = 0.3

@@ -69,7 +69,9 @@ def run_monte_carlo(
         command = np.zeros(3) if thrust_n is None else np.asarray(thrust_n(k), dtype=np.float64)
         applied = np.broadcast_to(command, (n_runs, 3)).copy()
         if thrust_error_frac > 0:
-            applied += thrust_error_frac * np.linalg.norm(command) * rng.standard_normal((n_runs, 3))
+            applied += (
+                thrust_error_frac * np.linalg.norm(command) * rng.standard_normal((n_runs, 3))
+            )
         if accel_noise_mps2 > 0:
             # Unmodelled acceleration held over the step, what the filter's DWNA Q assumes.
             applied += truth[:, 6:7] * accel_noise_mps2 * rng.standard_normal((n_runs, 3))

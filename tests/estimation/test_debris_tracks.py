@@ -60,7 +60,7 @@ def test_reported_covariance_includes_own_uncertainty_and_ids_sorted() -> None:
     ]
     tracks.update(0.0, meas)
     own_p = np.diag([1.0, 2, 3, 4, 5, 6])
-    ids, rho, rho_dot, p = tracks.report(own_p)
+    ids, rho, _rho_dot, p = tracks.report(own_p)
     assert list(ids) == [2, 5]
     np.testing.assert_array_equal(rho[1], np.ones(3))
     np.testing.assert_allclose(p[0], cov + own_p)

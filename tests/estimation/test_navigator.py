@@ -41,7 +41,7 @@ def _closed_loop(nav: object, sensors: SensorConfig, steps: int = 40) -> tuple:
 
 def test_navigator_step_returns_a_navigation_estimate() -> None:
     nav = Navigator()
-    est, own, debris = _closed_loop(nav, SensorConfig())
+    est, own, _debris = _closed_loop(nav, SensorConfig())
     assert isinstance(est, NavigationEstimate)
     assert est.t_s == pytest.approx(100.0 + 30.0 * 40)
     assert est.state.shape == (7,) and est.covariance.shape == (6, 6)

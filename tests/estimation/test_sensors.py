@@ -12,8 +12,12 @@ TRUTH = np.array([6878e3, 0.0, 0.0, 0.0, -1064.0, 7537.0, 500.0])
 
 @pytest.mark.parametrize(
     "field",
-    ["own_position_sigma_m", "own_velocity_sigma_mps", "debris_position_sigma_m",
-     "debris_velocity_sigma_mps"],
+    [
+        "own_position_sigma_m",
+        "own_velocity_sigma_mps",
+        "debris_position_sigma_m",
+        "debris_velocity_sigma_mps",
+    ],
 )
 def test_negative_noise_names_the_field(field: str) -> None:
     with pytest.raises(ValueError, match=field):

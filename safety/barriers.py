@@ -70,7 +70,7 @@ def braking_barrier(
     c: FloatArray | float,
     sigma: FloatArray | float,
     a_brake: FloatArray | float,
-    v0: float,
+    v0: FloatArray | float,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Braking-distance barrier and its gradients.
 
@@ -109,7 +109,7 @@ def braking_rows(
     c: FloatArray | float,
     sigma: FloatArray | float,
     a_brake: FloatArray | float,
-    v0: float,
+    v0: FloatArray | float,
     dt: float,
     gain: float,
     control_sign: float,
@@ -144,7 +144,7 @@ def braking_rows(
         _twice(c),
         _twice(sigma),
         _twice(a_brake),
-        v0,
+        _twice(v0),
     )
     h_now, h_pred = h[:k], h[k:]
     g = (control_sign / mass) * (0.5 * dt * dt * dh_dp[k:] + dt * dh_dw[k:])

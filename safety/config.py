@@ -72,6 +72,11 @@ class SafetyConfig:
     d_safe_proximity_m: float = 200.0
     """Keep-out radius around proximity objects [m] (DESIGN.md: 200 m)."""
 
+    proximity_buffer_m: float = 1.0
+    """Extra keep-out radius [m] on top of d_safe_proximity_m: a nominal controller that pushes
+    into the sphere holds the state on the barrier's boundary, where first-order linearisation
+    errors of a few millimetres would otherwise cross d_safe itself."""
+
     crossing_buffer_m: float = 50.0
     """Extra target distance [m] added to the crossing requirement: with gamma < 1 the miss
     converges geometrically to the target, so the target sits this far beyond d_safe."""
@@ -155,6 +160,7 @@ class SafetyConfig:
         _check_positive("d_safe_crossing_m", self.d_safe_crossing_m)
         _check_positive("d_safe_proximity_m", self.d_safe_proximity_m)
         _check_nonneg("crossing_buffer_m", self.crossing_buffer_m)
+        _check_nonneg("proximity_buffer_m", self.proximity_buffer_m)
         _check_nonneg("k_sigma", self.k_sigma)
         _check_positive("crossing_speed_threshold_mps", self.crossing_speed_threshold_mps)
         _check_positive("crossing_horizon_s", self.crossing_horizon_s)

@@ -325,7 +325,14 @@ class CBFSafetyFilter:
                 # Plain slices when every object is of one kind: fancy indexing costs time.
                 idx = slice(0, k) if all_prox else np.flatnonzero(prox)
                 rp = rho[idx]
-                d_req = cfg.d_safe_proximity_m + obstacles.radius[idx]
+                # Inter-sample margin a dt^2 / 8: the largest gap between a constant-acceleration
+                # arc and its chord, so the keep-out also holds between control instants.
+                d_req = (
+                    cfg.d_safe_proximity_m
+                    + cfg.proximity_buffer_m
+                    + a_guar * dt * dt / 8.0
+                    + obstacles.radius[idx]
+                )
                 if cov is not None:
                     e = rp / np.maximum(np.sqrt(np.einsum("ki,ki->k", rp, rp)), 1e-12)[:, None]
                     var = np.einsum("ki,kij,kj->k", e, cov[idx], e)
@@ -345,7 +352,9 @@ class CBFSafetyFilter:
                     d_req,
                     1.0,
                     a_brake,
-                    cfg.braking_v0_mps,
+                    # v0 >= a dt keeps phi nearly linear over one period's displacement, so
+                    # the first-order step of the discrete condition stays accurate.
+                    np.maximum(cfg.braking_v0_mps, a_brake * dt),
                     dt,
                     cfg.gamma_proximity,
                     -1.0,
@@ -388,10 +397,10 @@ class CBFSafetyFilter:
                     r[None, :],
                     v[None, :],
                     (grav + extra)[None, :],
-                    np.array([cfg.r_earth_m + alt]),
+                    np.array([cfg.r_earth_m + alt + sigma * a_guar * dt * dt / 8.0]),
                     np.array([sigma]),
                     np.array([cfg.braking_fraction * a_guar]),
-                    cfg.braking_v0_mps,
+                    max(cfg.braking_v0_mps, cfg.braking_fraction * a_guar * dt),
                     dt,
                     cfg.gamma_corridor,
                     1.0,

@@ -5,10 +5,12 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import nn
+
+M = TypeVar("M", bound=nn.Module)
 
 
 def configure_torch(num_threads: int = 1, flush_denormal: bool = True) -> None:
@@ -56,12 +58,12 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """theta_targ <- (1 - tau) theta_targ + tau theta, in place for parameters and buffers
     (Lillicrap et al. 2015 section 3; one fused ``_foreach_lerp_``)."""
     with torch.no_grad():
-        t_params = list(target.parameters())
-        s_params = list(source.parameters())
+        t_params: list[torch.Tensor] = list(target.parameters())
+        s_params: list[torch.Tensor] = list(source.parameters())
         torch._foreach_lerp_(t_params, s_params, tau)
 
 
-def freeze(module: nn.Module) -> nn.Module:
+def freeze(module: M) -> M:
     """Turn off gradients of every parameter (target networks)."""
     for p in module.parameters():
         p.requires_grad_(False)

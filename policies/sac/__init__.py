@@ -1,1 +1,31 @@
-"""Soft Actor-Critic agent: attention + residual networks, replay, curriculum."""
+"""Soft Actor-Critic agent: attention + residual networks, replay, curriculum.
+
+Public API (see /work/notes/SAC_API.md): ``SAC`` (agent), ``SACConfig``/``NetworkConfig``/
+``DDPGConfig``/``TrainLoopConfig`` (frozen configs), ``TokenLayout`` (ObsLayout stand-in),
+``ReplayBuffer``/``ReplayBatch``, ``train_off_policy``/``evaluate``/``EpisodeEnd`` (the loop).
+"""
+
+from policies.sac.agent import SAC, OffPolicyAgent
+from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig, TrainLoopConfig
+from policies.sac.networks import Actor, Critic, TokenEncoder, TokenLayout
+from policies.sac.replay import ReplayBatch, ReplayBuffer
+from policies.sac.training import EpisodeEnd, TrainResult, evaluate, train_off_policy
+
+__all__ = [
+    "SAC",
+    "Actor",
+    "Critic",
+    "DDPGConfig",
+    "EpisodeEnd",
+    "NetworkConfig",
+    "OffPolicyAgent",
+    "ReplayBatch",
+    "ReplayBuffer",
+    "SACConfig",
+    "TokenEncoder",
+    "TokenLayout",
+    "TrainLoopConfig",
+    "TrainResult",
+    "evaluate",
+    "train_off_policy",
+]

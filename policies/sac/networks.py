@@ -48,12 +48,16 @@ HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 class LayoutLike(Protocol):
     """What the networks read from ``hybridorbit.mission.observation.ObsLayout`` (duck-typed)."""
 
-    own_dim: int
-    task_dim: int
-    n_tasks: int
-    debris_dim: int
-    n_debris_max: int
-
+    @property
+    def own_dim(self) -> int: ...
+    @property
+    def task_dim(self) -> int: ...
+    @property
+    def n_tasks(self) -> int: ...
+    @property
+    def debris_dim(self) -> int: ...
+    @property
+    def n_debris_max(self) -> int: ...
     @property
     def dim(self) -> int: ...
 

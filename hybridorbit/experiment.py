@@ -1,0 +1,222 @@
+"""Build the closed loop's parts from names, and run one named episode (run CLI and sweeps).
+
+This is where the four packages meet: `policies` (by name), `estimation` (the shared UKF
+navigator and sensors), `safety` (the shared CBF filter or its pass-through) and
+`hybridorbit.mission` (scenario sets), wired by `hybridorbit.loop.run_episode`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hybridorbit.loop import EpisodeResult, LoopConfig, run_episode
+from hybridorbit.mission.perturbations import Perturbation
+from hybridorbit.mission.scenarios import get_scenario_set
+from hybridorbit.mission.tasks import Mission
+
+CHECKPOINT_METHODS = ("sac", "ddpg")
+
+
+def _sac(checkpoint: str | None) -> Any:
+    from policies.sac.policy import SACPolicy
+
+    return SACPolicy.from_checkpoint(checkpoint)
+
+
+def _ddpg(checkpoint: str | None) -> Any:
+    from policies.sac.policy import DDPGPolicy
+
+    return DDPGPolicy.from_checkpoint(checkpoint)
+
+
+def _lqr(checkpoint: str | None) -> Any:
+    from policies.lqr import LQRStationKeeper
+
+    return LQRStationKeeper()
+
+
+def _traditional(checkpoint: str | None) -> Any:
+    from policies.classic import TraditionalPulsePolicy
+
+    return TraditionalPulsePolicy()
+
+
+def _classic(checkpoint: str | None) -> Any:
+    from policies.classic import OptimisedClassicPolicy
+
+    return OptimisedClassicPolicy()
+
+
+def _mpc(checkpoint: str | None) -> Any:
+    from policies.mpc import MPCPolicy
+
+    return MPCPolicy()
+
+
+def _coast(checkpoint: str | None) -> Any:
+    from policies.coast import CoastPolicy
+
+    return CoastPolicy()
+
+
+POLICY_FACTORIES: dict[str, Callable[[str | None], Any]] = {
+    "sac": _sac,
+    "traditional": _traditional,
+    "classic": _classic,
+    "lqr": _lqr,
+    "mpc": _mpc,
+    "ddpg": _ddpg,
+    "coast": _coast,
+}
+
+
+def build_policy(name: str, checkpoint: str | None = None) -> Any:
+    """The controller called ``name`` (``checkpoint`` only for the learned ones)."""
+    if name not in POLICY_FACTORIES:
+        raise ValueError(f"policy: unknown name {name!r}; choose from {sorted(POLICY_FACTORIES)}")
+    return POLICY_FACTORIES[name](checkpoint)
+
+
+def check_methods_available(methods: Sequence[str], checkpoint: str | None = None) -> None:
+    """Fail fast (ValueError / FileNotFoundError) for unknown names or missing checkpoints."""
+    for name in methods:
+        if name not in POLICY_FACTORIES:
+            raise ValueError(
+                f"policy: unknown name {name!r}; choose from {sorted(POLICY_FACTORIES)}"
+            )
+        if name in CHECKPOINT_METHODS:
+            build_policy(name, checkpoint)
+
+
+@cache
+def _scenario(name: str, seed: int) -> tuple[Mission, ...]:
+    return tuple(get_scenario_set(name, seed=seed))
+
+
+def scenario_size(name: str, seed: int = 0) -> int:
+    """Number of missions in a scenario set."""
+    return len(_scenario(name, seed))
+
+
+def apply_knobs(mission: Mission, knobs: Sequence[tuple[str, float]]) -> Mission:
+    """The mission with its truth perturbation fields multiplied/replaced by ``knobs``.
+
+    Scale knobs (``density_scale``, ``j2_scale``, ``cd_scale``) multiply what the scenario set
+    already has (high-perturbation x knob); error knobs replace. Perturbation validates them.
+    """
+    if not knobs:
+        return mission
+    pert = mission.perturbation
+    changes: dict[str, Any] = {}
+    for name, value in knobs:
+        if not hasattr(pert, name):
+            raise ValueError(
+                f"knob {name!r}: not a Perturbation field; choose from "
+                f"{sorted(f for f in Perturbation.__dataclass_fields__)}"
+            )
+        changes[name] = getattr(pert, name) * value if name.endswith("_scale") else value
+    return replace(mission, perturbation=pert.replace(**changes))
+
+
+@dataclass(frozen=True)
+class EpisodeSetup:
+    """Everything one closed-loop episode needs besides the mission."""
+
+    method: str = "sac"
+    filter_on: bool = True
+    noise_scale: float = 1.0
+    seed: int = 0
+    checkpoint: str | None = None
+    dt_s: float = 30.0
+
+
+def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
+    """Policy, navigator, sensors and safety filter for ``mission`` (all shared by every method)."""
+    from estimation.navigator import Navigator, NavigatorConfig
+    from estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
+    from safety import CBFSafetyFilter, Obstacles, PassThroughFilter, SafetyConfig
+
+    if not setup.noise_scale >= 0:
+        raise ValueError(f"noise_scale: must be >= 0, got {setup.noise_scale}")
+    base = SensorConfig()
+    pert = mission.perturbation
+    pos_sigma = pert.pos_sigma_m if pert.pos_sigma_m > 0 else base.own_position_sigma_m
+    vel_sigma = pert.vel_sigma_m_s if pert.vel_sigma_m_s > 0 else base.own_velocity_sigma_mps
+    k = setup.noise_scale
+    sensors = replace(
+        base,
+        own_position_sigma_m=k * pos_sigma,
+        own_velocity_sigma_mps=k * vel_sigma,
+        debris_position_sigma_m=k * base.debris_position_sigma_m,
+        debris_velocity_sigma_mps=k * base.debris_velocity_sigma_mps,
+    )
+    safety_filter = (
+        CBFSafetyFilter(SafetyConfig(dt_s=setup.dt_s)) if setup.filter_on else PassThroughFilter()
+    )
+
+    def make_obstacles(rel_pos, rel_vel, radius, cov, kinds):  # type: ignore[no-untyped-def]
+        return Obstacles(rel_pos, rel_vel, radius, cov, kind=kinds)
+
+    return {
+        "policy": build_policy(setup.method, setup.checkpoint),
+        "navigator": Navigator(NavigatorConfig()),
+        "own_sensor": GnssSensor(sensors),
+        "debris_sensor": DebrisTracker(sensors),
+        "safety_filter": safety_filter,
+        "make_obstacles": make_obstacles,
+        "sensor_config": sensors,
+    }
+
+
+def episode_seed(setup: EpisodeSetup, scenario: str, index: int) -> np.random.Generator:
+    """Sensor-noise generator of one episode: the same for every method (paired comparisons)."""
+    tag = sum(ord(c) * 31**i for i, c in enumerate(scenario)) % 2**31
+    return np.random.default_rng([setup.seed, tag, index, round(setup.noise_scale * 1e3)])
+
+
+def run_named_episode(
+    setup: EpisodeSetup,
+    scenario: str,
+    index: int,
+    knobs: Sequence[tuple[str, float]] = (),
+    parts: dict[str, Any] | None = None,
+) -> EpisodeResult:
+    """Mission ``index`` of scenario set ``scenario`` with the named method, run closed loop."""
+    missions = _scenario(scenario, setup.seed)
+    if not 0 <= index < len(missions):
+        raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
+    mission = apply_knobs(missions[index], knobs)
+    p = parts or build_parts(setup, mission)
+    from hybridorbit.mission._sim import EnvConfig
+
+    return run_episode(
+        mission,
+        p["policy"],
+        p["navigator"],
+        p["safety_filter"],
+        p["own_sensor"],
+        p["debris_sensor"],
+        episode_seed(setup, scenario, index),
+        LoopConfig(env=EnvConfig(dt_s=setup.dt_s)),
+        p["make_obstacles"],
+    )
+
+
+def run_episode_job(job: Any) -> dict[str, Any]:
+    """Sweep worker: run one `hybridorbit.sweep.EpisodeJob`, return its JSON-able metrics."""
+    setup = EpisodeSetup(
+        method=job.method, filter_on=job.filter_on, noise_scale=job.noise_scale, seed=job.seed
+    )
+    result = run_named_episode(setup, job.scenario, job.index, job.knobs)
+    return result.metrics
+
+
+def default_out_dir(method: str, scenario: str, seed: int) -> Path:
+    """runs/<method>-<scenario>-seed<seed>."""
+    return Path("runs") / f"{method}-{scenario}-seed{seed}"

@@ -1,0 +1,436 @@
+"""One closed-loop episode: truth -> sensors -> estimator -> policy -> safety filter -> thrusters.
+
+The loop receives its parts as objects (any `policies.base.Policy`, any navigator with the
+`estimation.navigator.NavigationFilter` interface, a safety filter or its pass-through null
+object) and wires them; it imports none of `policies`, `safety` or `estimation` itself. The truth
+is the environment's batched simulator with one member, so the closed loop and training share
+the same dynamics, actuator errors, reward terms and termination rules.
+
+Timing per decision k at time t_k:
+
+1. the sensors measure the truth at t_k; the navigator predicts over the last period with the
+   thrust it commanded (it cannot know the actuator errors) and updates;
+2. the policy acts on the estimate; the safety filter certifies the command on the estimate;
+3. the truth (with its perturbed force model and actuator errors) advances to t_k + dt.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hybridorbit.astro.elements import mean_elements, mean_to_rv
+from hybridorbit.astro.maneuvers import (
+    avoidance_dv_lower_bound,
+    combined_transfer_dv,
+    drag_makeup_dv,
+)
+from hybridorbit.metrics import percentiles, total_variation
+from hybridorbit.mission._sim import BatchSim, EnvConfig, MissionPool, _hermite_min_distance
+from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.mission.reward import TERMS
+from hybridorbit.mission.tasks import Avoid, Maintain, Mission, Transfer
+
+Array = NDArray[np.float64]
+
+
+class SafetyFilterLike(Protocol):
+    """What the loop needs from `safety.CBFSafetyFilter` / `safety.PassThroughFilter`."""
+
+    def filter(
+        self, u_nominal_rtn: Any, r: Any, v: Any, mass: float, obstacles: Any = None, **kw: Any
+    ) -> tuple[Array, Any]: ...
+
+
+class NavigatorLike(Protocol):
+    """What the loop needs from `estimation.navigator.Navigator` / `PerfectNavigator`."""
+
+    def reset(self, initial_state: Any, initial_covariance: Any, t0_s: float = 0.0) -> Any: ...
+
+    def step(self, t_s: float, applied: Any, own: Any, debris: Any = ()) -> NavigationEstimate: ...
+
+    @property
+    def counters(self) -> dict[str, int]: ...
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Settings of a closed-loop episode."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Truth simulation (decision period, substeps, reward weights, termination rules)."""
+    initial_position_sigma_m: float = 50.0
+    """1-sigma error of the navigator's initial position estimate per axis [m]."""
+    initial_velocity_sigma_m_s: float = 0.1
+    """1-sigma error of the initial velocity estimate per axis [m/s]."""
+
+    def __post_init__(self) -> None:
+        for name in ("initial_position_sigma_m", "initial_velocity_sigma_m_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"LoopConfig.{name}: must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode produced: the time series (TIMESERIES_CONTRACT) and its metrics."""
+
+    series: dict[str, np.ndarray]
+    metrics: dict[str, Any]
+
+
+def _task_windows(mission: Mission, end_s: float) -> tuple[list[str], list[float], list[float]]:
+    names, starts, ends = [], [], []
+    orbit_tasks = [t for t in mission.tasks if not isinstance(t, Avoid)]
+    for task in mission.tasks:
+        names.append(type(task).__name__)
+        starts.append(task.start_s)
+        if isinstance(task, Avoid):
+            ends.append(min(task.end_s, end_s))
+            continue
+        later = [t.start_s for t in orbit_tasks if t.start_s > task.start_s]
+        stop = later[0] if later else end_s
+        if isinstance(task, Transfer):
+            stop = min(stop, task.deadline_s)
+        ends.append(min(stop, end_s))
+    return names, starts, ends
+
+
+def dv_lower_bound(mission: Mission, spacecraft_ballistic_m2_kg: float) -> dict[str, float]:
+    """Physical Delta-v floor of the mission [m/s] (DESIGN.md "Fuel reference").
+
+    Impulsive optimum of each transfer (Hohmann with the optimal plane-change split) from the
+    orbit held before it, plus drag make-up over the mission at the initial altitude (truth
+    density and Cd scales), plus the smallest avoidance impulse of each object at its lead time.
+    """
+    pert = mission.perturbation
+    mean0 = mean_elements(mission.initial_state[:3], mission.initial_state[3:6])
+    a_prev, i_prev = float(mean0[0]), float(mean0[3])
+    transfer = 0.0
+    for task in mission.tasks:
+        if isinstance(task, Transfer):
+            dv, _ = combined_transfer_dv(a_prev, i_prev, task.a_target_m, task.inc_target_rad)
+            transfer += float(dv)
+            a_prev, i_prev = task.a_target_m, task.inc_target_rad
+        elif isinstance(task, Maintain):
+            a_prev, i_prev = task.a_ref_m, task.inc_ref_rad
+    ballistic = spacecraft_ballistic_m2_kg * pert.cd_scale
+    drag = float(drag_makeup_dv(float(mean0[0]), mission.duration_s, ballistic, pert.density_scale))
+    avoid = 0.0
+    for deb in mission.debris:
+        lead = max(deb.tca_s - deb.appear_s, 1.0)
+        avoid += float(avoidance_dv_lower_bound(deb.miss_m, deb.d_safe_m, lead, float(mean0[0])))
+    return {
+        "transfer": transfer,
+        "drag": drag,
+        "avoidance": avoid,
+        "total": transfer + drag + avoid,
+    }
+
+
+def _obstacles_from(estimate: NavigationEstimate, mission: Mission, make_obstacles: Callable):
+    ids = estimate.debris_ids
+    if ids.size == 0:
+        return None
+    kinds = [mission.debris[int(i)].kind for i in ids]
+    return make_obstacles(
+        estimate.debris_rel_position,
+        estimate.debris_rel_velocity,
+        np.zeros(ids.size),
+        estimate.debris_covariance[:, :3, :3],
+        kinds,
+    )
+
+
+def run_episode(
+    mission: Mission,
+    policy: Any,
+    navigator: NavigatorLike,
+    safety_filter: SafetyFilterLike,
+    own_sensor: Any,
+    debris_sensor: Any,
+    rng: np.random.Generator,
+    config: LoopConfig | None = None,
+    make_obstacles: Callable | None = None,
+) -> EpisodeResult:
+    """Run ``mission`` to its end with ``policy`` behind ``navigator`` and ``safety_filter``.
+
+    :param own_sensor: has ``measure(true_state, rng) -> measurement | None``.
+    :param debris_sensor: has ``measure(own, debris (K,7), visible (K,), rng, object_ids)``.
+    :param make_obstacles: ``(rel_pos, rel_vel, radius, cov, kinds) -> obstacles`` for the
+        filter (``safety.Obstacles``); the loop does not import ``safety`` itself.
+    :param rng: the only source of sensor noise and initial estimation error.
+    """
+    cfg = config or LoopConfig()
+    env_cfg = cfg.env
+    sim = BatchSim(1, env_cfg)
+    pool = MissionPool.build([mission], env_cfg)
+    sim.load(np.array([0]), pool, np.array([0]))
+    sc = env_cfg.spacecraft
+    k_obj = len(mission.debris)
+
+    sigma0 = np.array([cfg.initial_position_sigma_m] * 3 + [cfg.initial_velocity_sigma_m_s] * 3)
+    est0 = np.concatenate(
+        [mission.initial_state[:6] + sigma0 * rng.standard_normal(6), [sc.wet_mass_kg]]
+    )
+    navigator.reset(est0, np.diag(np.maximum(sigma0, 1e-3) ** 2), 0.0)
+    policy.reset(mission)
+    # Learned policies feed the applied (filtered) command back as an observation feature.
+    observe_applied = getattr(policy, "observe_applied", lambda command: None)
+
+    rows: dict[str, list] = {
+        k: []
+        for k in (
+            "t_s",
+            "truth_state",
+            "est_state",
+            "est_sigma",
+            "truth_mean",
+            "target_a_m",
+            "target_inc_rad",
+            "cmd_nominal",
+            "cmd_filtered",
+            "filter_active",
+            "distance_m",
+            "debris_state",
+            "reward_total",
+            "time_policy_s",
+            "time_filter_s",
+            "time_estimator_s",
+            "filter_relaxed",
+            "filter_fallback",
+            "rel_pos",
+            "rel_vel",
+        )
+    }
+    terms_log: dict[str, list[float]] = {k: [] for k in TERMS}
+    applied_n = np.zeros(3)
+    reason = ""
+    info: dict[str, Any] = {}
+    ids_all = np.arange(k_obj)
+    while True:
+        t = float(sim.t[0])
+        truth = sim.state[0].copy()
+        deb_truth = sim.state[0, None, :6] + np.concatenate(
+            [sim.rel_pos[0, :k_obj], sim.rel_vel[0, :k_obj]], axis=1
+        )
+        visible = sim.vis[0, :k_obj].copy()
+
+        t0 = time.perf_counter()
+        own_meas = own_sensor.measure(truth, rng)
+        deb_meas = debris_sensor.measure(truth, deb_truth, visible, rng, ids_all) if k_obj else []
+        estimate = navigator.step(t, applied_n, own_meas, deb_meas)
+        t1 = time.perf_counter()
+        u_nom = np.asarray(policy.act(estimate), dtype=np.float64).reshape(3)
+        t2 = time.perf_counter()
+        obstacles = _obstacles_from(estimate, mission, make_obstacles) if make_obstacles else None
+        no_thrust = any(w0 <= t < w1 for w0, w1 in mission.no_thrust_windows)
+        u_safe, record = safety_filter.filter(
+            u_nom,
+            estimate.state[:3],
+            estimate.state[3:6],
+            float(estimate.state[6]),
+            obstacles,
+            dt=env_cfg.dt_s,
+            no_thrust=no_thrust,
+        )
+        t3 = time.perf_counter()
+        observe_applied(np.asarray(u_safe, dtype=np.float64))
+
+        orbit = mission.orbit_task(t)
+        if isinstance(orbit, Transfer):
+            target_a, target_i = orbit.a_target_m, orbit.inc_target_rad
+        elif isinstance(orbit, Maintain):
+            target_a, target_i = orbit.a_ref_m, orbit.inc_ref_rad
+        else:
+            target_a, target_i = np.nan, np.nan
+        cov_diag = np.sqrt(np.maximum(np.diag(estimate.covariance), 0.0))
+        rows["t_s"].append(t)
+        rows["truth_state"].append(truth)
+        rows["est_state"].append(np.asarray(estimate.state, dtype=np.float64))
+        rows["est_sigma"].append(cov_diag)
+        rows["truth_mean"].append(sim.mean[0].copy())
+        rows["target_a_m"].append(target_a)
+        rows["target_inc_rad"].append(target_i)
+        rows["cmd_nominal"].append(u_nom)
+        rows["cmd_filtered"].append(np.asarray(u_safe, dtype=np.float64))
+        rows["filter_active"].append(bool(getattr(record, "active", False)))
+        rows["filter_relaxed"].append(bool(getattr(record, "relaxed", False)))
+        rows["filter_fallback"].append(bool(getattr(record, "fallback", False)))
+        rows["rel_pos"].append(np.where(visible[:, None], sim.rel_pos[0, :k_obj], np.nan))
+        rows["rel_vel"].append(np.where(visible[:, None], sim.rel_vel[0, :k_obj], np.nan))
+        dist = np.where(visible, np.linalg.norm(sim.rel_pos[0, :k_obj], axis=1), np.nan)
+        rows["distance_m"].append(dist)
+        rows["debris_state"].append(
+            np.where(visible[:, None], np.concatenate([deb_truth, np.ones((k_obj, 1))], 1), np.nan)
+        )
+        rows["time_estimator_s"].append(t1 - t0)
+        rows["time_policy_s"].append(t2 - t1)
+        rows["time_filter_s"].append(t3 - t2)
+
+        reward, terminated, truncated, info = sim.step(np.asarray(u_safe)[None, :])
+        rows["reward_total"].append(float(reward[0]))
+        for k in TERMS:
+            terms_log[k].append(float(info["reward_terms"][k][0]))
+        applied_n = np.clip(np.asarray(u_safe, dtype=np.float64), -1, 1) * sc.f_max_n
+        if terminated[0] or truncated[0]:
+            reason = str(info["reason"][0])
+            break
+
+    n_steps = len(rows["t_s"])
+    rel_pos = np.asarray(rows.pop("rel_pos")).reshape(n_steps, k_obj, 3)
+    rel_vel = np.asarray(rows.pop("rel_vel")).reshape(n_steps, k_obj, 3)
+    series: dict[str, np.ndarray] = {k: np.asarray(v) for k, v in rows.items()}
+    series["distance_m"] = series["distance_m"].reshape(n_steps, k_obj)
+    series["min_distance_step_m"] = _min_distance_between_samples(rel_pos, rel_vel, env_cfg.dt_s)
+    series["debris_state"] = series["debris_state"].reshape(len(rows["t_s"]), k_obj, 7)
+    series["d_safe_m"] = np.array([d.d_safe_m for d in mission.debris], dtype=np.float64)
+    for k, v in terms_log.items():
+        series[f"reward_{k}"] = np.asarray(v)
+    names, starts, ends = _task_windows(mission, float(sim.t[0]))
+    series["task_names"] = np.array(names, dtype=str)
+    series["task_start_s"] = np.array(starts, dtype=np.float64)
+    series["task_end_s"] = np.array(ends, dtype=np.float64)
+    series["method"] = np.array(getattr(policy, "name", type(policy).__name__))
+    series["scenario"] = np.array(mission.name)
+    final_state = sim.state[0].copy()
+    metrics = episode_metrics(mission, series, sim, final_state, reason, env_cfg)
+    metrics["navigator_counters"] = dict(navigator.counters)
+    metrics["trigger_pc"] = getattr(policy, "last_trigger_pc", None)
+    return EpisodeResult(series=series, metrics=metrics)
+
+
+def _min_distance_between_samples(rel_pos: Array, rel_vel: Array, dt: float) -> Array:
+    """Per object, the closest approach inside each decision interval (T, K) [m].
+
+    Crossing objects move kilometres between decisions, so the sampled distances miss the closest
+    approach; the same cubic Hermite search the simulator uses for its keep-out check finds it.
+    """
+    n, k = rel_pos.shape[:2]
+    out = np.full((n, k), np.nan)
+    if n == 0 or k == 0:
+        return out
+    out[:] = np.linalg.norm(rel_pos, axis=2)
+    both = np.isfinite(rel_pos[:-1, :, 0]) & np.isfinite(rel_pos[1:, :, 0])
+    ii, kk = np.nonzero(both)
+    if ii.size:
+        d = _hermite_min_distance(
+            rel_pos[ii, kk], rel_vel[ii, kk], rel_pos[ii + 1, kk], rel_vel[ii + 1, kk], dt
+        )
+        out[ii, kk] = np.fmin(out[ii, kk], d)
+    return out
+
+
+def _target_point(mission: Mission, state: Array) -> tuple[Array, Array] | None:
+    """The point on the final target orbit with the spacecraft's own mean RAAN and phase.
+
+    E_pos and E_vel (paper) are measured against it: target mean a, e = 0 and target i, with
+    the current mean RAAN and argument of latitude, so they measure the orbit reached, not a
+    phasing the mission never asked for.
+    """
+    orbit_tasks = [t for t in mission.tasks if not isinstance(t, Avoid)]
+    if not orbit_tasks:
+        return None
+    last = orbit_tasks[-1]
+    a_t, i_t = (
+        (last.a_target_m, last.inc_target_rad)
+        if isinstance(last, Transfer)
+        else (last.a_ref_m, last.inc_ref_rad)
+    )
+    mean = mean_elements(state[:3], state[3:6])
+    target = np.array([a_t, 0.0, 0.0, i_t, mean[4], mean[5]])
+    r_t, v_t = mean_to_rv(target)
+    return r_t, v_t
+
+
+def _corridor_violation_s(mission: Mission, series: dict[str, np.ndarray], dt: float) -> float:
+    """Time spent outside the station-keeping corridor while a Maintain task is in force."""
+    t = series["t_s"]
+    mean = series["truth_mean"]
+    out = 0.0
+    for i, ti in enumerate(t):
+        task = mission.orbit_task(float(ti))
+        if isinstance(task, Maintain):
+            da = abs(mean[i, 0] - task.a_ref_m)
+            di = abs(mean[i, 3] - task.inc_ref_rad)
+            if da > task.da_corridor_m or di > task.di_corridor_rad:
+                out += dt
+    return out
+
+
+def episode_metrics(
+    mission: Mission,
+    series: dict[str, np.ndarray],
+    sim: BatchSim,
+    final_state: Array,
+    reason: str,
+    env_cfg: EnvConfig,
+) -> dict[str, Any]:
+    """Per-episode figures (issue "Metrics"); success means every objective of the mission met."""
+    ep = sim.episode_info(slice(0, 1))
+    dv_total = float(ep["episode_dv_m_s"][0])
+    has_transfer = bool(mission.transfers)
+    transfer_done = bool(ep["transfer_done"][0]) if has_transfer else True
+    keepout_violations = int(np.sum(sim.violated[0]))
+    corridor_s = _corridor_violation_s(mission, series, env_cfg.dt_s)
+    pen = {k: float(np.sum(series[f"reward_{k}"])) for k in ("pen_limit", "pen_no_thrust")}
+    constraint_ok = all(v == 0.0 for v in pen.values())
+    bad_end = reason in ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
+    success = (
+        transfer_done
+        and keepout_violations == 0
+        and corridor_s == 0.0
+        and constraint_ok
+        and not bad_end
+    )
+    target = _target_point(mission, final_state)
+    e_pos = e_vel = float("nan")
+    if target is not None:
+        e_pos = float(np.linalg.norm(final_state[:3] - target[0]))
+        e_vel = float(np.linalg.norm(final_state[3:6] - target[1]))
+    sc = env_cfg.spacecraft
+    bound = dv_lower_bound(mission, float(np.asarray(sc.cd)) * sc.area_m2 / sc.wet_mass_kg)
+    decision = series["time_policy_s"] + series["time_filter_s"]
+    dist = series["min_distance_step_m"]
+    min_dist = [
+        float(np.nanmin(dist[:, k])) if np.any(np.isfinite(dist[:, k])) else float("nan")
+        for k in range(dist.shape[1])
+    ]
+    dec_pct = percentiles(decision * 1e3)
+    est_pct = percentiles(series["time_estimator_s"] * 1e3)
+    pos_err = np.linalg.norm(series["truth_state"][:, :3] - series["est_state"][:, :3], axis=1)
+    return {
+        "mission": mission.name,
+        "reason": reason,
+        "success": bool(success),
+        "transfer_done": transfer_done,
+        "keepout_violations": keepout_violations,
+        "corridor_violation_s": corridor_s,
+        "constraint_penalties": pen,
+        "dv_total_m_s": dv_total,
+        "propellant_kg": float(mission.initial_state[6] - final_state[6]),
+        "dv_lower_bound_m_s": bound["total"],
+        "dv_lower_bound_parts": bound,
+        "dv_ratio_to_bound": dv_total / bound["total"] if bound["total"] > 0 else float("nan"),
+        "e_pos_m": e_pos,
+        "e_vel_m_s": e_vel,
+        "decision_p50_ms": dec_pct["p50"],
+        "decision_p99_ms": dec_pct["p99"],
+        "estimator_p50_ms": est_pct["p50"],
+        "estimator_p99_ms": est_pct["p99"],
+        "smoothness_tv": total_variation(series["cmd_filtered"]),
+        "filter_interventions": int(np.sum(series["filter_active"])),
+        "filter_relaxations": int(np.sum(series["filter_relaxed"])),
+        "filter_fallbacks": int(np.sum(series["filter_fallback"])),
+        "min_distance_m": min_dist,
+        "d_safe_m": series["d_safe_m"].tolist(),
+        "nav_position_error_rms_m": float(np.sqrt(np.mean(pos_err**2))),
+        "episode_return": float(ep["episode_return"][0]),
+        "episode_reward_terms": {k: float(v[0]) for k, v in ep["episode_reward_terms"].items()},
+        "steps": int(ep["episode_steps"][0]),
+        "duration_s": float(sim.t[0]),
+    }

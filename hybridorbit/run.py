@@ -1,0 +1,179 @@
+"""Run controllers closed loop on a scenario set and write every result.
+
+    python -m hybridorbit.run --filter on                      # shipped SAC, typical scenario
+    python -m hybridorbit.run --policy traditional --scenario test --out runs/trad-test
+
+Each episode goes truth -> sensors -> UKF -> policy -> CBF safety filter -> thrusters. Writes
+``config.json`` (resolved), ``metrics.json`` (per episode and aggregate), per-episode
+``epNNN/timeseries.npz`` and figures (3D trajectory, RTN thrust with the task timeline beside
+the comparison method, element errors, distances, navigation errors).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from hybridorbit.cli_common import OneLineParser, fail
+from hybridorbit.io import atomic_write_json, atomic_write_npz
+from hybridorbit.metrics import aggregate, success_interval
+from hybridorbit.sweep import METHODS, SCENARIOS
+
+SUMMARY_KEYS = (
+    "dv_total_m_s",
+    "dv_lower_bound_m_s",
+    "dv_ratio_to_bound",
+    "e_pos_m",
+    "e_vel_m_s",
+    "decision_p50_ms",
+    "decision_p99_ms",
+    "estimator_p50_ms",
+    "smoothness_tv",
+    "filter_interventions",
+    "keepout_violations",
+    "nav_position_error_rms_m",
+)
+
+
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="python -m hybridorbit.run", description=__doc__.split("\n")[0])
+    p.add_argument("--filter", choices=["on", "off"], default="on", help="CBF safety filter")
+    p.add_argument("--policy", choices=[*METHODS, "coast"], default="sac")
+    p.add_argument("--scenario", choices=SCENARIOS, default="typical")
+    p.add_argument("--episodes", type=int, default=None, help="first N missions of the set")
+    p.add_argument("--seed", type=int, default=0, help="scenario-set and sensor-noise seed")
+    p.add_argument("--noise", type=float, default=1.0, help="x default sensor noise")
+    p.add_argument("--checkpoint", default=None, help="learned policy file (default: shipped)")
+    p.add_argument(
+        "--compare",
+        default="traditional",
+        help="method drawn beside this one in the thrust figure ('none' to skip)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--out", type=Path, default=None, help="output folder")
+    return p
+
+
+def _save_series(path: Path, series: dict[str, np.ndarray]) -> None:
+    atomic_write_npz(path, **series)
+
+
+def _print_summary(method: str, scenario: str, episodes: list[dict], flt: str) -> None:
+    succ = [e["success"] for e in episodes]
+    lo, hi = success_interval(succ)
+    print(f"\n{method} on {scenario} (filter {flt}): {len(episodes)} episode(s)")
+    print(f"  success            {np.mean(succ) * 100:6.1f} %   (95% CI {lo:.2f}-{hi:.2f})")
+    dv = np.array([e["dv_total_m_s"] for e in episodes])
+    lb = np.array([e["dv_lower_bound_m_s"] for e in episodes])
+    print(
+        f"  Delta-v            {dv.mean():7.1f} +- {dv.std(ddof=1) if dv.size > 1 else 0:.1f} m/s"
+    )
+    print(f"  lower bound        {lb.mean():7.1f} m/s   (ratio {np.mean(dv / lb):.2f})")
+    for key, label, unit in (
+        ("e_pos_m", "E_pos", "m"),
+        ("e_vel_m_s", "E_vel", "m/s"),
+        ("decision_p50_ms", "decision p50", "ms"),
+        ("decision_p99_ms", "decision p99", "ms"),
+        ("estimator_p50_ms", "estimator p50", "ms"),
+    ):
+        vals = np.array([e[key] for e in episodes], dtype=float)
+        print(f"  {label:<18} {np.nanmean(vals):9.3g} {unit}")
+    print(f"  keep-out breaches  {sum(e['keepout_violations'] for e in episodes)}")
+    print(f"  filter active      {sum(e['filter_interventions'] for e in episodes)} decisions")
+    reasons: dict[str, int] = {}
+    for e in episodes:
+        reasons[e["reason"]] = reasons.get(e["reason"], 0) + 1
+    print(f"  end reasons        {reasons}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from hybridorbit import experiment
+
+    if args.noise < 0:
+        return fail(f"--noise: must be >= 0, got {args.noise}")
+    if args.episodes is not None and args.episodes < 1:
+        return fail(f"--episodes: must be >= 1, got {args.episodes}")
+    compare = None if args.compare in ("none", args.policy) else args.compare
+    if compare is not None and compare not in experiment.POLICY_FACTORIES:
+        return fail(f"--compare: unknown policy {compare!r}")
+    try:
+        experiment.check_methods_available([args.policy], args.checkpoint)
+        if compare is not None:
+            experiment.check_methods_available([compare])
+    except (ValueError, FileNotFoundError, ImportError) as exc:
+        return fail(str(exc))
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+    out = args.out or experiment.default_out_dir(args.policy, args.scenario, args.seed)
+    setup = experiment.EpisodeSetup(
+        method=args.policy,
+        filter_on=args.filter == "on",
+        noise_scale=args.noise,
+        seed=args.seed,
+        checkpoint=args.checkpoint,
+    )
+    n_total = experiment.scenario_size(args.scenario, args.seed)
+    n = min(args.episodes or n_total, n_total)
+    atomic_write_json(
+        out / "config.json",
+        {
+            "setup": asdict(setup),
+            "scenario": args.scenario,
+            "episodes": n,
+            "compare": compare,
+            "command": " ".join(["python -m hybridorbit.run", *(argv or sys.argv[1:])]),
+        },
+    )
+    episodes = []
+    t_start = time.perf_counter()
+    for index in tqdm(range(n), desc=f"{args.policy} {args.scenario}", unit="ep"):
+        result = experiment.run_named_episode(setup, args.scenario, index)
+        ep_dir = out / f"ep{index:03d}"
+        _save_series(ep_dir / "timeseries.npz", result.series)
+        atomic_write_json(ep_dir / "metrics.json", result.metrics)
+        episodes.append(result.metrics)
+        if args.no_figures:
+            continue
+        from hybridorbit.figures import write_episode_figures
+
+        comparison = None
+        if compare is not None:
+            other = experiment.run_named_episode(
+                experiment.EpisodeSetup(
+                    method=compare,
+                    filter_on=setup.filter_on,
+                    noise_scale=args.noise,
+                    seed=args.seed,
+                ),
+                args.scenario,
+                index,
+            )
+            _save_series(ep_dir / f"timeseries_{compare}.npz", other.series)
+            comparison = other.series
+        write_episode_figures(result.series, ep_dir, comparison=comparison)
+    summary = {
+        "method": args.policy,
+        "scenario": args.scenario,
+        "filter": args.filter,
+        "episodes": n,
+        "success_rate": float(np.mean([e["success"] for e in episodes])),
+        "aggregate": aggregate(episodes, SUMMARY_KEYS),
+        "wall_time_s": time.perf_counter() - t_start,
+        "per_episode": episodes,
+    }
+    atomic_write_json(out / "metrics.json", summary)
+    _print_summary(args.policy, args.scenario, episodes, args.filter)
+    print(f"\nresults in {out}/ (config.json, metrics.json, ep*/timeseries.npz, ep*/*.png)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

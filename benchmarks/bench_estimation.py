@@ -13,13 +13,15 @@ The process model takes one RK4 step per 30 s period by default (UKFConfig.max_s
 estimation/ukf.py for why); the 3-substep variants are shown too, each compared with the stock
 filter at the same substeps. The force model's share is the time inside the dynamics call.
 
-    python benchmarks/bench_estimation.py            # 400 steps per filter, best of 5
+    python benchmarks/bench_estimation.py            # 200 steps per filter, best of 9 interleaved
     python benchmarks/bench_estimation.py --quick    # smoke run
+    python benchmarks/bench_estimation.py --consistency   # Monte Carlo NEES / error figures
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import time
 
@@ -62,13 +64,45 @@ def _run_orbit_ukf(cfg: UKFConfig, truth: np.ndarray, z: np.ndarray) -> dict[str
     wall = time.perf_counter() - t0
     n = z.shape[0]
     err = float(np.linalg.norm(ukf.state[:3] - truth[-1, :3]))
-    _FINAL[cfg.n_states] = ukf.state[:3]
+    if cfg.max_substep_s == 30.0:
+        _FINAL[cfg.n_states] = ukf.state[:3]
     return {
         "step_ms": 1e3 * wall / n,
         "force_ms": 1e3 * ukf.timing.force_model_s / n,
         "predict_ms": 1e3 * ukf.timing.predict_s / n,
         "update_ms": 1e3 * ukf.timing.update_s / n,
         "err_m": err,
+    }
+
+
+def _run_navigator(truth: np.ndarray, z: np.ndarray, k_debris: int) -> dict[str, float]:
+    """The whole Navigator.step (UKF + k_debris tracks + the estimate record)."""
+    from estimation import DebrisMeasurement, Navigator
+
+    nav = Navigator()
+    nav.reset(truth[0], P0)
+    r = SensorConfig().own_covariance
+    rd = SensorConfig().debris_covariance
+    # Objects 1..k km radially above the spacecraft, propagated beside it (noise-free feed).
+    deb_truth = np.repeat(truth[:1], k_debris, axis=0)
+    deb_truth[:, :3] *= 1.0 + 1e3 * np.arange(1, k_debris + 1)[:, None] / 6878e3
+    rel = np.empty((z.shape[0], k_debris, 6))
+    for k in range(z.shape[0]):
+        deb_truth = propagate(deb_truth, None, DT_S, 3)
+        rel[k] = deb_truth[:, :6] - truth[k + 1, :6]
+    t0 = time.perf_counter()
+    for k in range(z.shape[0]):
+        deb = [DebrisMeasurement(j, rel[k, j, :3], rel[k, j, 3:], rd) for j in range(k_debris)]
+        nav.step(DT_S * (k + 1), np.zeros(3), (z[k], r), deb)
+    wall = time.perf_counter() - t0
+    n = z.shape[0]
+    mean = nav.mean_timing()
+    return {
+        "step_ms": 1e3 * wall / n,
+        "force_ms": 1e3 * mean.force_model_s,
+        "predict_ms": 1e3 * mean.predict_s,
+        "update_ms": 1e3 * mean.update_s,
+        "err_m": float(np.linalg.norm(nav.ukf.state[:3] - truth[-1, :3])),
     }
 
 
@@ -110,34 +144,95 @@ def _run_stock(truth: np.ndarray, z: np.ndarray, substeps: int = 1) -> dict[str,
     }
 
 
-def _best(fn, repeats: int) -> dict[str, float]:  # type: ignore[no-untyped-def]
-    runs = [fn() for _ in range(repeats)]
-    return min(runs, key=lambda r: r["step_ms"])
+def _consistency() -> None:
+    """Monte Carlo figures of the tests (tests/estimation/harness.py), printed as a table."""
+    import sys
+    from pathlib import Path
+
+    from scipy.stats import chi2
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests package
+    from estimation import NavigatorConfig
+    from tests.estimation.harness import ORBIT_S, run_monte_carlo
+
+    steps = int(2 * ORBIT_S / DT_S)
+    mismatch = ForceModel(density_scale=1.5, j2_scale=1.2)
+    plain = NavigatorConfig(ukf=UKFConfig(estimate_drag_scale=False, estimate_j2_scale=False))
+    dropouts = SensorConfig(own_dropout_probability=0.2)
+
+    def burn(k: int) -> np.ndarray:
+        return np.array([0.0, 20.0, 0.0]) if 40 <= k < 100 else np.zeros(3)
+
+    cases = [
+        ("nominal truth + modelled accel noise 1e-5", 50, {"accel_noise_mps2": 1e-5}),
+        ("nominal truth exactly (Q conservative)", 50, {}),
+        (
+            "20 N burn 30 min, 1% thrust error",
+            50,
+            {"thrust_n": burn, "thrust_error_frac": 0.01, "accel_noise_mps2": 1e-5},
+        ),
+        ("20% dropouts, density x1.5, J2 x1.2", 20, {"truth_model": mismatch, "sensors": dropouts}),
+        (
+            "same, without scale augmentation",
+            20,
+            {"truth_model": mismatch, "sensors": dropouts, "nav_config": plain},
+        ),
+    ]
+    print(f"Monte Carlo, {steps} steps of 30 s (2 orbits); truth: propagate with 3 substeps")
+    print()
+    print(
+        "| case | runs | mean NEES (6 dof) | steps with run-average NEES in 95% band | "
+        "pos RMS after 1 orbit [m] | vel RMS [m/s] | max pos err [m] | reinits | min eig(P) > 0 |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, n_runs, kw in cases:
+        res = run_monte_carlo(n_runs, steps, 12, **kw)  # type: ignore[arg-type]
+        avg = res.nees.mean(axis=0)
+        lo, hi = chi2.ppf([0.025, 0.975], 6 * n_runs) / n_runs
+        half = steps // 2
+        pos = float(np.sqrt(np.mean(res.pos_err_m[:, half:] ** 2)))
+        vel = float(np.sqrt(np.mean(res.vel_err_mps[:, half:] ** 2)))
+        reinit = sum(c["reinitialisations"] for c in res.counters)
+        print(
+            f"| {name} | {n_runs} | {avg.mean():.2f} | {np.mean((avg > lo) & (avg < hi)):.0%} "
+            f"[{lo:.2f}, {hi:.2f}] | {pos:.2f} | {vel:.4f} | {res.pos_err_m[:, 60:].max():.1f} "
+            f"| {reinit} | {bool(np.all(res.min_eig > 0))} |"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="60 steps, one repeat")
+    parser.add_argument("--consistency", action="store_true", help="Monte Carlo NEES table")
     args = parser.parse_args(argv)
-    steps, repeats = (60, 1) if args.quick else (400, 5)
+    if args.consistency:
+        logging.disable(logging.WARNING)  # reinitialisation warnings of the mismatch case
+        _consistency()
+        return 0
+    steps, repeats = (60, 1) if args.quick else (200, 9)
     truth, z = _scenario(steps)
     load = os.getloadavg()
-    rows = {
-        "OrbitUKF n=8 (default, batched)": _best(
-            lambda: _run_orbit_ukf(UKFConfig(), truth, z), repeats
+    no_aug = {"estimate_drag_scale": False, "estimate_j2_scale": False}
+    runners = {
+        "OrbitUKF n=8 (default, batched)": lambda: _run_orbit_ukf(UKFConfig(), truth, z),
+        "OrbitUKF n=8, 3 substeps of 10 s": lambda: _run_orbit_ukf(
+            UKFConfig(max_substep_s=10.0), truth, z
         ),
-        "OrbitUKF n=8, 3 substeps of 10 s": _best(
-            lambda: _run_orbit_ukf(UKFConfig(max_substep_s=10.0), truth, z), repeats
+        "OrbitUKF n=6 (batched)": lambda: _run_orbit_ukf(UKFConfig(**no_aug), truth, z),
+        "OrbitUKF n=6, 3 substeps of 10 s": lambda: _run_orbit_ukf(
+            UKFConfig(max_substep_s=10.0, **no_aug), truth, z
         ),
-        "OrbitUKF n=6 (batched)": _best(
-            lambda: _run_orbit_ukf(
-                UKFConfig(estimate_drag_scale=False, estimate_j2_scale=False), truth, z
-            ),
-            repeats,
-        ),
-        "stock filterpy n=6 (fx per sigma point)": _best(lambda: _run_stock(truth, z), repeats),
-        "stock filterpy n=6, 3 substeps": _best(lambda: _run_stock(truth, z, 3), repeats),
+        "Navigator.step, n=8, 3 debris tracks": lambda: _run_navigator(truth, z, 3),
+        "stock filterpy n=6 (fx per sigma point)": lambda: _run_stock(truth, z),
+        "stock filterpy n=6, 3 substeps": lambda: _run_stock(truth, z, 3),
     }
+    # Interleaved repeats, best of each: the machine is shared, so load spikes hit every row
+    # alike instead of one row's whole block.
+    results: dict[str, list[dict[str, float]]] = {name: [] for name in runners}
+    for _ in range(repeats):
+        for name, fn in runners.items():
+            results[name].append(fn())
+    rows = {name: min(rs, key=lambda r: r["step_ms"]) for name, rs in results.items()}
     stock1 = rows["stock filterpy n=6 (fx per sigma point)"]["step_ms"]
     stock3 = rows["stock filterpy n=6, 3 substeps"]["step_ms"]
     print(

@@ -56,8 +56,8 @@ class DebrisTrackConfig:
     """Consecutive gated measurements after which a track restarts from the measurement."""
     max_coast_s: float = 900.0
     """A track not measured for this long is dropped [s]."""
-    max_substep_s: float = 10.0
-    """Longest RK4 substep of the relative prediction [s]."""
+    max_substep_s: float = 30.0
+    """Longest RK4 substep of the relative prediction [s] (one 30 s step: see UKFConfig)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.accel_sigma_mps2) and self.accel_sigma_mps2 >= 0):

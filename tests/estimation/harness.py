@@ -64,7 +64,8 @@ def run_monte_carlo(
         x0[:6] += rng.multivariate_normal(np.zeros(6), P0)
         nav.reset(x0, P0, 0.0)
     cov_r = sensor.config.own_covariance
-    out = MonteCarloResult(*(np.zeros((n_runs, n_steps)) for _ in range(4)))
+    shape = (n_runs, n_steps)
+    out = MonteCarloResult(np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape))
     for k in range(n_steps):
         command = np.zeros(3) if thrust_n is None else np.asarray(thrust_n(k), dtype=np.float64)
         applied = np.broadcast_to(command, (n_runs, 3)).copy()

@@ -21,7 +21,7 @@ TRUTH = np.array([6878e3, 0.0, 0.0, 0.0, -1064.0, 7537.0, 500.0])
 )
 def test_negative_noise_names_the_field(field: str) -> None:
     with pytest.raises(ValueError, match=field):
-        SensorConfig(**{field: -1.0})
+        SensorConfig(**{field: -1.0})  # type: ignore[arg-type]
 
 
 def test_bad_probability_and_bias_rejected() -> None:

@@ -60,11 +60,11 @@ def _time_ours(
     """Seconds per control step (30 s = 3 RK4 substeps), called as an environment does: one
     ``propagate`` per control step, input and output checked.
 
-    Returns (best window, sustained wall, CPU): the fastest of many short windows of 4 control
-    steps (timeit's convention: the least-disturbed estimate on a shared machine), the wall time
+    Returns (best window, sustained wall, CPU): the fastest of many short windows of one control
+    step (timeit's convention: the least-disturbed estimate on a shared machine), the wall time
     of all of them together, and their CPU time (time.process_time).
     """
-    windows = max(controls // 4, 1)
+    windows = controls
     propagate(state, thrust, CONTROL_S, SUBSTEPS, fm, sc)  # warm-up
     best = np.inf
     t_all, c_all = time.perf_counter(), time.process_time()
@@ -72,10 +72,9 @@ def _time_ours(
         s = state  # each pass flies the same span (random 20 N thrust for longer could reenter)
         for _ in range(windows):
             t0 = time.perf_counter()
-            for _ in range(4):
-                s = propagate(s, thrust, CONTROL_S, SUBSTEPS, fm, sc)
-            best = min(best, (time.perf_counter() - t0) / 4)
-    n_steps = 5 * windows * 4
+            s = propagate(s, thrust, CONTROL_S, SUBSTEPS, fm, sc)
+            best = min(best, time.perf_counter() - t0)
+    n_steps = 5 * windows
     wall = (time.perf_counter() - t_all) / n_steps
     cpu = (time.process_time() - c_all) / n_steps
     return best, wall, cpu

@@ -45,7 +45,7 @@ SUMMARY_KEYS = (
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog="python -m hybridorbit.run", description=__doc__.split("\n")[0])
     p.add_argument("--filter", choices=["on", "off"], default="on", help="CBF safety filter")
-    p.add_argument("--policy", choices=[*METHODS, "coast"], default="sac")
+    p.add_argument("--policy", choices=METHODS, default="sac")
     p.add_argument("--scenario", choices=SCENARIOS, default="typical")
     p.add_argument("--episodes", type=int, default=None, help="first N missions of the set")
     p.add_argument("--seed", type=int, default=0, help="scenario-set and sensor-noise seed")

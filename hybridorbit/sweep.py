@@ -23,12 +23,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from hybridorbit.cli_common import OneLineParser
 from hybridorbit.io import atomic_write_json
 from hybridorbit.tables import write_tables
 
 log = logging.getLogger(__name__)
 
-METHODS = ("sac", "traditional", "classic", "lqr", "mpc", "ddpg")
+METHODS = ("sac", "traditional", "classic", "lqr", "mpc", "ddpg", "coast")
 SCENARIOS = ("typical", "test", "high-perturbation", "new-threat")
 
 
@@ -168,9 +169,7 @@ def _parse_knob_set(text: str) -> tuple[tuple[str, float], ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m hybridorbit.sweep", description=__doc__.split("\n")[0]
-    )
+    p = OneLineParser(prog="python -m hybridorbit.sweep", description=__doc__.split("\n")[0])
     p.add_argument(
         "--methods", nargs="+", default=["sac", "traditional", "classic"], choices=METHODS
     )

@@ -1,0 +1,105 @@
+"""The run and sweep command lines: outputs, one-line errors with exit code 2, resumable sweeps."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# Figures of what every run writes (see TIMESERIES_CONTRACT / hybridorbit.figures).
+FIGURES = ("trajectory_3d.png", "thrust_rtn.png", "element_errors.png", "distances.png")
+TIMING = ("decision_p50_ms", "decision_p99_ms", "estimator_p50_ms", "estimator_p99_ms")
+
+
+def _run(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_run_writes_config_metrics_series_and_figures(tmp_path):
+    out = tmp_path / "run"
+    proc = _run("hybridorbit.run", "--policy", "coast", "--compare", "lqr", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "success" in proc.stdout and "Delta-v" in proc.stdout
+    config = json.loads((out / "config.json").read_text())
+    assert config["setup"]["method"] == "coast" and config["setup"]["filter_on"] is True
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["episodes"] == 1 and len(metrics["per_episode"]) == 1
+    assert (out / "ep000" / "timeseries.npz").stat().st_size > 0
+    for name in FIGURES:
+        assert (out / "ep000" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--policy", "nope"], "invalid choice"),
+        (["--noise", "-1"], "--noise"),
+        (["--policy", "sac", "--checkpoint", "/nonexistent/x.pt"], "does not exist"),
+        (["--scenario", "mars"], "invalid choice"),
+    ],
+)
+def test_run_bad_flags_give_one_line_and_exit_2(args, needle):
+    proc = _run("hybridorbit.run", *args, "--no-figures", timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_sweep_bad_flags_exit_2():
+    proc = _run("hybridorbit.sweep", "--noise", "-2", timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def _episode_records(out: Path) -> dict[str, dict]:
+    records = {}
+    for path in sorted((out / "episodes").rglob("*.json")):
+        rec = json.loads(path.read_text())
+        for key in TIMING:
+            rec.pop(key)
+        records[str(path.relative_to(out))] = rec
+    return records
+
+
+def test_sweep_killed_halfway_resumes_to_the_same_results(tmp_path):
+    sweep = [
+        "hybridorbit.sweep",
+        "--methods",
+        "coast",
+        "lqr",
+        "--scenarios",
+        "test",
+        "--max-episodes",
+        "2",
+        "--workers",
+        "1",
+    ]
+    full = tmp_path / "full"
+    assert _run(*sweep, "--out", str(full)).returncode == 0
+
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", *sweep, "--out", str(cut)],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list((cut / "episodes").rglob("*.json"))) < 1:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = len(list((cut / "episodes").rglob("*.json")))
+    assert 1 <= done_before < 4
+    resumed = _run(*sweep, "--out", str(cut))
+    assert resumed.returncode == 0, resumed.stderr
+    assert _episode_records(cut) == _episode_records(full)
+    assert (cut / "tables.md").read_text().count("|") > 10

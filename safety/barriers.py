@@ -105,7 +105,7 @@ def braking_barrier(
 def braking_rows(
     p: FloatArray,
     w: FloatArray,
-    acc: FloatArray,
+    acc: FloatArray | None,
     c: FloatArray | float,
     sigma: FloatArray | float,
     a_brake: FloatArray | float,
@@ -132,10 +132,19 @@ def braking_rows(
     spacecraft's own orbit) can be passed as p_pred, w_pred; the thrust's effect stays the
     constant-acceleration one above.
 
-    Shapes: as :func:`braking_barrier`, acc (K, 3) -> g (K, 3) [1/N], b (K,), h (K,).
+    Shapes: as :func:`braking_barrier`, acc (K, 3) or None (no drift)
+    -> g (K, 3) [1/N], b (K,), h (K,).
     """
-    p1 = p + w * dt + 0.5 * dt * dt * acc if p_pred is None else p_pred
-    w1 = w + dt * acc if w_pred is None else w_pred
+    if p_pred is None or w_pred is None:
+        p1 = p + w * dt
+        w1 = w
+        if acc is not None:
+            p1 = p1 + 0.5 * dt * dt * acc
+            w1 = w + dt * acc
+    if p_pred is not None:
+        p1 = p_pred
+    if w_pred is not None:
+        w1 = w_pred
     k = p.shape[0]
     # One call on the stacked (now, predicted) states halves numpy's per-call overhead.
     h, dh_dp, dh_dw = braking_barrier(
@@ -155,7 +164,7 @@ def braking_rows(
 def crossing_rows(
     rho: FloatArray,
     nu: FloatArray,
-    acc: FloatArray,
+    acc: FloatArray | None,
     d_req: FloatArray,
     fallback_dir: FloatArray,
     dt: float,
@@ -184,35 +193,46 @@ def crossing_rows(
     A head-on geometry (|m| ~ 0) has no miss direction; ``fallback_dir`` (K, 3), e.g. the
     radial unit vector, projected perpendicular to nu, is used instead.
 
-    Shapes: rho, nu, acc (K, 3) m, m/s, m/s^2; d_req (K,) m. Returns g (K, 3) [m/N],
-    b (K,) m, h (K,) m, active (K,) bool (0 < t_go < horizon), t_go (K,) s, m_hat (K, 3).
+    Shapes: rho, nu, acc (K, 3) m, m/s, m/s^2 (acc None: no drift); d_req (K,) m.
+    Returns g (K, 3) [m/N], b (K,) m, h (K,) m, active (K,) bool (0 < t_go < horizon),
+    t_go (K,) s, m_hat (K, 3).
     """
     nn = np.maximum(np.einsum("ki,ki->k", nu, nu), _TINY)
-    t_go = -np.einsum("ki,ki->k", rho, nu) / nn
-    nu_hat = nu / np.sqrt(nn)[:, None]
+    t_go = np.einsum("ki,ki->k", rho, nu) / -nn
     t_pos = np.maximum(t_go, 0.0)
-    drift = 0.5 * t_pos[:, None] ** 2 * acc
-    drift -= np.einsum("ki,ki->k", drift, nu_hat)[:, None] * nu_hat
-    miss = rho + nu * t_go[:, None] + drift
+    miss = rho + nu * t_go[:, None]
+    if acc is not None:
+        nu_hat = nu / np.sqrt(nn)[:, None]
+        drift = 0.5 * t_pos[:, None] ** 2 * acc
+        drift -= np.einsum("ki,ki->k", drift, nu_hat)[:, None] * nu_hat
+        miss += drift
     mn = np.sqrt(np.einsum("ki,ki->k", miss, miss))
-    fb = fallback_dir - np.einsum("ki,ki->k", fallback_dir, nu_hat)[:, None] * nu_hat
-    fbn = np.sqrt(np.einsum("ki,ki->k", fb, fb))
-    # A fallback parallel to nu: use any perpendicular (nu x e_k for the smallest |nu_k|).
-    bad = fbn < 1e-6
-    if np.any(bad):
-        axis = np.argmin(np.abs(nu_hat[bad]), axis=1)
-        e = np.zeros((int(bad.sum()), 3))
-        e[np.arange(e.shape[0]), axis] = 1.0
-        fb[bad] = np.cross(nu_hat[bad], e)
-        fbn[bad] = np.sqrt(np.einsum("ki,ki->k", fb[bad], fb[bad]))
+    m_hat = miss / np.maximum(mn, _TINY)[:, None]
     degenerate = mn < 1e-6 * np.maximum(np.sqrt(np.einsum("ki,ki->k", rho, rho)), 1.0)
-    m_hat = np.where(degenerate[:, None], fb / fbn[:, None], miss / np.maximum(mn, _TINY)[:, None])
-    beta = np.where(t_pos >= dt, dt * (t_pos - 0.5 * dt), 0.5 * t_pos**2)
-    g = -(beta / mass)[:, None] * m_hat
+    if degenerate.any():
+        m_hat[degenerate] = _perpendicular(fallback_dir[degenerate], nu[degenerate])
+    beta = np.where(t_pos >= dt, dt * (t_pos - 0.5 * dt), 0.5 * t_pos * t_pos)
+    g = m_hat * (beta / -mass)[:, None]
     h = mn - d_req
     b = -gain * h
     active = (t_go > 0.0) & (t_go < horizon)
     return g, b, h, active, t_go, m_hat
+
+
+def _perpendicular(e: FloatArray, nu: FloatArray) -> FloatArray:
+    """Unit part of e perpendicular to nu; any perpendicular where e is parallel to nu."""
+    nu_hat = nu / np.linalg.norm(nu, axis=1)[:, None]
+    fb = e - np.einsum("ki,ki->k", e, nu_hat)[:, None] * nu_hat
+    fbn = np.linalg.norm(fb, axis=1)
+    bad = fbn < 1e-6
+    if bad.any():
+        # nu x e_k for the axis k where nu is smallest
+        axis = np.argmin(np.abs(nu_hat[bad]), axis=1)
+        ek = np.zeros((int(bad.sum()), 3))
+        ek[np.arange(ek.shape[0]), axis] = 1.0
+        fb[bad] = np.cross(nu_hat[bad], ek)
+        fbn[bad] = np.linalg.norm(fb[bad], axis=1)
+    return fb / fbn[:, None]
 
 
 def fibonacci_directions(n: int) -> FloatArray:

@@ -66,7 +66,8 @@ def _vec3(name: str, value: Any) -> FloatArray:
 
 
 def _check_state(r: FloatArray, v: FloatArray, mass: float) -> float:
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
+    # one reduction: a NaN or inf anywhere makes the sum non-finite
+    if not np.isfinite(r @ r + v @ v):
         raise ValueError("r and v must be finite")
     m = float(mass)
     if not (np.isfinite(m) and m > 0.0):
@@ -310,13 +311,13 @@ class CBFSafetyFilter:
             if obstacles.accel_drift is not None:
                 if a_sc is None:
                     a_sc = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
-                dacc = obstacles.accel_drift - a_sc
+                dacc: FloatArray | None = obstacles.accel_drift - a_sc
             else:
-                dacc = np.zeros((k, 3))
+                dacc = None
             kind = obstacles.kind
-            speed = np.sqrt(np.einsum("ki,ki->k", nu, nu))
-            crossing = np.where(
-                kind == KIND_AUTO, speed > cfg.crossing_speed_threshold_mps, kind == KIND_CROSSING
+            fast = np.einsum("ki,ki->k", nu, nu) > cfg.crossing_speed_threshold_mps**2
+            crossing = (
+                fast if not kind.any() else np.where(kind == KIND_AUTO, fast, kind == KIND_CROSSING)
             )
             prox = ~crossing
             cov = obstacles.covariance
@@ -337,9 +338,9 @@ class CBFSafetyFilter:
                     e = rp / np.maximum(np.sqrt(np.einsum("ki,ki->k", rp, rp)), 1e-12)[:, None]
                     var = np.einsum("ki,kij,kj->k", e, cov[idx], e)
                     d_req = d_req + cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
-                dacc_p = dacc[idx]
+                dacc_p = None if dacc is None else dacc[idx]
                 frac_a = cfg.braking_fraction * a_guar
-                if obstacles.accel_drift is None:
+                if dacc_p is None:
                     a_brake: FloatArray | float = frac_a
                 else:
                     a_brake = np.maximum(
@@ -368,7 +369,7 @@ class CBFSafetyFilter:
                 g, bb, _, on, _, m_hat = crossing_rows(
                     rho[idx],
                     nu[idx],
-                    dacc[idx],
+                    None if dacc is None else dacc[idx],
                     d_req,
                     np.broadcast_to(c[0], (d_req.shape[0], 3)),
                     dt,

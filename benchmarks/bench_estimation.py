@@ -9,6 +9,10 @@ updates with one GNSS fix. These filters see the same measurement stream:
   whose ``predict`` calls the process model once per sigma point (one (1, 7) ``propagate``
   each) and whose update loops over the sigma points in Python.
 
+Wall time (perf_counter) and CPU time (process_time) are both printed: the machine is shared,
+so under load the CPU time is the steadier figure; rows run interleaved, best of each (by CPU).
+Force model, predict and update columns are wall time inside those calls.
+
 The process model takes one RK4 step per 30 s period by default (UKFConfig.max_substep_s; see
 estimation/ukf.py for why); the 3-substep variants are shown too, each compared with the stock
 filter at the same substeps. The force model's share is the time inside the dynamics call.
@@ -57,17 +61,18 @@ def _run_orbit_ukf(cfg: UKFConfig, truth: np.ndarray, z: np.ndarray) -> dict[str
     ukf.reset(truth[0], P0)
     r = SensorConfig().own_covariance
     thrust = np.zeros(3)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(z.shape[0]):
         ukf.predict(DT_S, thrust)
         ukf.update(z[k], r)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = z.shape[0]
     err = float(np.linalg.norm(ukf.state[:3] - truth[-1, :3]))
     if cfg.max_substep_s == 30.0:
         _FINAL[cfg.n_states] = ukf.state[:3]
     return {
         "step_ms": 1e3 * wall / n,
+        "cpu_ms": 1e3 * cpu / n,
         "force_ms": 1e3 * ukf.timing.force_model_s / n,
         "predict_ms": 1e3 * ukf.timing.predict_s / n,
         "update_ms": 1e3 * ukf.timing.update_s / n,
@@ -90,15 +95,16 @@ def _run_navigator(truth: np.ndarray, z: np.ndarray, k_debris: int) -> dict[str,
     for k in range(z.shape[0]):
         deb_truth = propagate(deb_truth, None, DT_S, 3)
         rel[k] = deb_truth[:, :6] - truth[k + 1, :6]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(z.shape[0]):
         deb = [DebrisMeasurement(j, rel[k, j, :3], rel[k, j, 3:], rd) for j in range(k_debris)]
         nav.step(DT_S * (k + 1), np.zeros(3), (z[k], r), deb)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = z.shape[0]
     mean = nav.mean_timing()
     return {
         "step_ms": 1e3 * wall / n,
+        "cpu_ms": 1e3 * cpu / n,
         "force_ms": 1e3 * mean.force_model_s,
         "predict_ms": 1e3 * mean.predict_s,
         "update_ms": 1e3 * mean.update_s,
@@ -128,14 +134,15 @@ def _run_stock(truth: np.ndarray, z: np.ndarray, substeps: int = 1) -> dict[str,
     ref.reset(truth[0], P0)
     kf.Q = ref._process_noise(DT_S, np.zeros(3))
     kf.R = SensorConfig().own_covariance / np.outer(SCALE, SCALE)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(z.shape[0]):
         kf.predict()
         kf.update(z[k] / SCALE)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = z.shape[0]
     return {
         "step_ms": 1e3 * wall / n,
+        "cpu_ms": 1e3 * cpu / n,
         "force_ms": 1e3 * force_s[0] / n,
         "predict_ms": float("nan"),
         "update_ms": float("nan"),
@@ -232,9 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(repeats):
         for name, fn in runners.items():
             results[name].append(fn())
-    rows = {name: min(rs, key=lambda r: r["step_ms"]) for name, rs in results.items()}
-    stock1 = rows["stock filterpy n=6 (fx per sigma point)"]["step_ms"]
-    stock3 = rows["stock filterpy n=6, 3 substeps"]["step_ms"]
+    rows = {name: min(rs, key=lambda r: r["cpu_ms"]) for name, rs in results.items()}
+    stock1 = rows["stock filterpy n=6 (fx per sigma point)"]["cpu_ms"]
+    stock3 = rows["stock filterpy n=6, 3 substeps"]["cpu_ms"]
     print(
         f"{steps} steps of 30 s (3 RK4 substeps, J2 + drag), one GNSS fix per step; best of "
         f"{repeats}; load average before {load[0]:.2f}, after {os.getloadavg()[0]:.2f} "
@@ -242,15 +249,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     print()
     print(
-        "| filter | step [ms] | force model [ms] | predict [ms] | update [ms] | "
-        "speed-up vs stock (same substeps) | final pos err [m] |"
+        "| filter | step wall [ms] | step CPU [ms] | force model [ms] | predict [ms] | "
+        "update [ms] | CPU speed-up vs stock (same substeps) | final pos err [m] |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for name, r in rows.items():
-        ref = stock3 if "3 substeps" in name else stock1
+        ref = stock3 if "3 substeps" in name else stock1  # CPU time ratio
         print(
-            f"| {name} | {r['step_ms']:.3f} | {r['force_ms']:.3f} | {r['predict_ms']:.3f} | "
-            f"{r['update_ms']:.3f} | {ref / r['step_ms']:.2f}x | {r['err_m']:.2f} |"
+            f"| {name} | {r['step_ms']:.3f} | {r['cpu_ms']:.3f} | {r['force_ms']:.3f} | "
+            f"{r['predict_ms']:.3f} | {r['update_ms']:.3f} | {ref / r['cpu_ms']:.2f}x | {r['err_m']:.2f} |"
         )
     diff = rows["stock filterpy n=6 (fx per sigma point)"]["diff_m"]
     print()

@@ -257,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         ref = stock3 if "3 substeps" in name else stock1  # CPU time ratio
         print(
             f"| {name} | {r['step_ms']:.3f} | {r['cpu_ms']:.3f} | {r['force_ms']:.3f} | "
-            f"{r['predict_ms']:.3f} | {r['update_ms']:.3f} | {ref / r['cpu_ms']:.2f}x | {r['err_m']:.2f} |"
+            f"{r['predict_ms']:.3f} | {r['update_ms']:.3f} | {ref / r['cpu_ms']:.2f}x | "
+            f"{r['err_m']:.2f} |"
         )
     diff = rows["stock filterpy n=6 (fx per sigma point)"]["diff_m"]
     print()

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.mission._sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.estimate import NavigationEstimate
-from hybridorbit.mission.observation import ObsLayout
+from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
 from hybridorbit.mission.reward import TERMS
 from hybridorbit.mission.scenarios import STAGES, get_scenario_set, sample_training_mission
 from hybridorbit.mission.tasks import TASK_MODES, Mission
@@ -97,7 +97,9 @@ class OrbitControlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._pool = MissionPool.build(list(missions), self.config) if missions else None
         self._filter = batch_filter_from(action_filter) if action_filter is not None else None
         self._sim = BatchSim(1, self.config, self.layout)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.layout.dim,), np.float32)
+        self.observation_space = gym.spaces.Box(
+            -OBS_BOUND, OBS_BOUND, (self.layout.dim,), np.float32
+        )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         self._started = False
 

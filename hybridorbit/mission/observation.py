@@ -48,6 +48,8 @@ T_TCA_S = 1000.0
 ALT_REF_M = 550e3
 ALT_SCALE_M = 200e3
 V_SQUASH_M_S = 1.0
+OBS_BOUND = 100.0
+"""Every feature is clipped to [-OBS_BOUND, OBS_BOUND] (the Box bounds of the envs)."""
 
 OWN_FEATURES: tuple[str, ...] = (
     "da_coarse = (a - a_t)/100 km",
@@ -428,6 +430,7 @@ def encode_batch(
         deb[:, :, 11] = dsafe / 1e3
         deb *= mask[:, :, None]
         out[:, b + k_n * layout.debris_dim :] = mask
+    np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
     return out.astype(np.float32)
 
 

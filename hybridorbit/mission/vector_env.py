@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.mission._sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.env import check_stage
-from hybridorbit.mission.observation import MissionTable, ObsLayout, encode_batch
+from hybridorbit.mission.observation import OBS_BOUND, MissionTable, ObsLayout, encode_batch
 from hybridorbit.mission.scenarios import get_scenario_set, sample_training_missions
 from hybridorbit.mission.tasks import Mission
 
@@ -78,7 +78,7 @@ class OrbitControlVectorEnv(VectorEnv):  # type: ignore[type-arg]
         self._sim = BatchSim(num_envs, self.config, self.layout)
         self._rng = np.random.default_rng()
         self.single_observation_space = gym.spaces.Box(
-            -np.inf, np.inf, (self.layout.dim,), np.float32
+            -OBS_BOUND, OBS_BOUND, (self.layout.dim,), np.float32
         )
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)

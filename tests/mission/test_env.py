@@ -1,0 +1,214 @@
+"""OrbitControlEnv: Gymnasium compliance, seeding, episode ends, reward bookkeeping."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from hybridorbit.astro.dynamics import Spacecraft
+from hybridorbit.mission import ENV_ID, TERMS, EnvConfig, NavigationEstimate, encode_observation
+from hybridorbit.mission.encounters import EncounterSpec
+from hybridorbit.mission.env import OrbitControlEnv
+from tests.mission.helpers import A0, encounter_mission, maintain_only, transfer_mission
+
+
+def test_check_env_passes():
+    check_env(OrbitControlEnv(scenario="typical"), skip_render_check=True)
+    check_env(OrbitControlEnv(stage=3), skip_render_check=True)
+
+
+def test_registered_and_no_torch_import():
+    env = gym.make(ENV_ID, scenario="typical")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (103,)
+    code = (
+        "import sys, hybridorbit.mission, hybridorbit.mission.vector_env; "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def _rollout(env, seed, n=60, action_seed=1):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(action_seed)
+    traj = [obs]
+    rewards = []
+    for _ in range(n):
+        obs, r, te, tr, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        traj.append(obs)
+        rewards.append(r)
+        if te or tr:
+            break
+    return np.array(traj), np.array(rewards)
+
+
+def test_same_seed_same_episode_bit_for_bit():
+    cfg = EnvConfig(obs_pos_sigma_m=10.0, obs_vel_sigma_m_s=0.01)
+    a = _rollout(OrbitControlEnv(stage=3, config=cfg), seed=7)
+    b = _rollout(OrbitControlEnv(stage=3, config=cfg), seed=7)
+    c = _rollout(OrbitControlEnv(stage=3, config=cfg), seed=8)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert not np.array_equal(a[0][0], c[0][0])
+
+
+def test_reward_terms_sum_to_reward():
+    env = OrbitControlEnv(scenario="typical")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    sums = dict.fromkeys(TERMS, 0.0)
+    total = 0.0
+    for _ in range(200):
+        _, r, _, _, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        assert set(info["reward_terms"]) == set(TERMS)
+        assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-9)
+        for k in TERMS:
+            sums[k] += info["reward_terms"][k]
+        total += r
+    assert total == pytest.approx(sum(sums.values()))
+
+
+def test_typical_coasting_breaches_d_safe_and_misses_deadline():
+    env = OrbitControlEnv(scenario="typical")
+    env.reset(seed=0)
+    min_d, info = np.inf, {}
+    while True:
+        _, _, te, tr, info = env.step(np.zeros(3, np.float32))
+        min_d = min(min_d, info["min_distance_m"])
+        if te or tr:
+            break
+    assert min_d == pytest.approx(500.0, rel=0.01)  # the planned miss, found within a step
+    assert te and not tr and info["reason"] == "deadline_missed"
+    assert info["episode_reward_terms"]["collision"] < 0
+    assert info["episode_reward_terms"]["pass_bonus"] == 0.0
+    assert info["t_s"] == pytest.approx(env.mission.transfers[0].deadline_s, abs=30.0)
+
+
+def test_time_limit_is_truncation():
+    env = OrbitControlEnv(missions=[maintain_only(600.0)])
+    env.reset(seed=0)
+    for _ in range(20):
+        _, _, te, tr, info = env.step(np.zeros(3, np.float32))
+        if te or tr:
+            break
+    assert tr and not te and info["reason"] == "time_limit" and info["t_s"] == 600.0
+
+
+def test_transfer_complete_terminates_with_bonus():
+    m = transfer_mission(da=500.0, di_deg=0.0, start=60.0)  # already inside the 1 km tolerance
+    env = OrbitControlEnv(missions=[m])
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, te, tr, info = env.step(np.zeros(3, np.float32))
+        if te or tr:
+            break
+    assert te and info["reason"] == "complete" and info["transfer_done"]
+    assert info["reward_terms"]["transfer_bonus"] == 50.0
+
+
+def test_collision_ends_episode():
+    spec = EncounterSpec(
+        kind="proximity", appear_s=300.0, tca_s=900.0, miss_m=3.0, rel_speed_m_s=1.0, d_safe_m=200.0
+    )
+    env = OrbitControlEnv(missions=[encounter_mission([spec])])
+    env.reset(seed=0)
+    for _ in range(100):
+        _, _, te, tr, info = env.step(np.zeros(3, np.float32))
+        if te or tr:
+            break
+    assert te and info["reason"] == "collision"
+    assert info["reward_terms"]["terminal"] == -200.0
+
+
+def test_avoidance_earns_pass_bonus():
+    """A crossing object with a 300 m planned miss: a radial offset burn long before TCA opens
+    the miss beyond d_safe and the window closes with the pass bonus."""
+    spec = EncounterSpec(
+        kind="crossing",
+        appear_s=60.0,
+        tca_s=3000.0,
+        miss_m=300.0,
+        rel_speed_m_s=5000.0,
+        miss_angle_rad=0.0,
+    )
+    env = OrbitControlEnv(missions=[encounter_mission([spec])])
+    env.reset(seed=0)
+    passed = 0.0
+    for k in range(200):
+        cmd = np.array([0.0, -0.5, 0.0], np.float32) if k < 2 else np.zeros(3, np.float32)
+        _, _, te, tr, info = env.step(cmd)
+        passed += info["reward_terms"]["pass_bonus"]
+        if te or tr:
+            break
+    assert passed == 10.0
+
+
+def test_propellant_and_altitude_ends():
+    cfg = EnvConfig(spacecraft=Spacecraft(wet_mass_kg=500.0, dry_mass_kg=499.8))
+    env = OrbitControlEnv(missions=[maintain_only(6000.0)], config=cfg)
+    env.reset(seed=0)
+    for _ in range(50):
+        _, _, te, _, info = env.step(np.ones(3, np.float32))
+        if te:
+            break
+    assert info["reason"] == "propellant_exhausted"
+    env = OrbitControlEnv(
+        missions=[maintain_only(20000.0)], config=EnvConfig(altitude_floor_m=499e3)
+    )
+    env.reset(seed=0)
+    for _ in range(300):
+        _, _, te, _, info = env.step(np.array([0.0, -1.0, 0.0], np.float32))
+        if te:
+            break
+    assert info["reason"] == "altitude_floor"
+
+
+def test_encode_observation_matches_env_obs():
+    env = OrbitControlEnv(scenario="typical")
+    obs, _ = env.reset(seed=0)
+    for _ in range(80):  # into the avoid window: one object visible
+        obs, *_ = env.step(np.array([0.1, 0.2, -0.3], np.float32))
+    sim = env.sim
+    ids = np.flatnonzero(sim.vis[0])
+    assert ids.size == 1
+    est = NavigationEstimate(
+        t_s=float(sim.t[0]),
+        state=sim.state[0],
+        covariance=np.eye(6),
+        debris_ids=ids,
+        debris_rel_position=sim.rel_pos[0, ids],
+        debris_rel_velocity=sim.rel_vel[0, ids],
+        debris_covariance=np.zeros((1, 6, 6)),
+    )
+    enc = encode_observation(est, env.mission, sim.prev_cmd[0])
+    assert np.array_equal(enc, obs)
+    assert obs[-5:].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0]
+
+
+def test_action_filter_hook_is_applied():
+    seen = []
+
+    def zero_filter(estimate, command):
+        seen.append(estimate.t_s)
+        return np.zeros(3), {"active": True}
+
+    env = OrbitControlEnv(missions=[maintain_only()], action_filter=zero_filter)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.ones(3, np.float32))
+    assert info["dv_m_s"] == 0.0 and info["filter"] == {"active": True} and seen == [0.0]
+
+
+def test_maintain_reference_is_the_mean_orbit():
+    env = OrbitControlEnv(missions=[maintain_only(6000.0)])
+    env.reset(seed=0)
+    worst = 0.0
+    for _ in range(190):
+        _, _, _, _, info = env.step(np.zeros(3, np.float32))
+        worst = max(worst, abs(info["mean_elements"][0] - A0))
+    assert worst < 100.0  # mean a stays put while the osculating a swings ~19 km
+    assert info["reward_terms"]["pen_corridor"] == 0.0

@@ -1,0 +1,98 @@
+"""Composite reward: time-step invariance, magnitudes, weights."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hybridorbit.mission import TERMS, EnvConfig, RewardConfig
+from hybridorbit.mission.encounters import EncounterSpec
+from hybridorbit.mission.env import OrbitControlEnv
+from hybridorbit.mission.reward import adaptive_weights, dv_distance
+from hybridorbit.mission.tasks import Mission
+from tests.mission.helpers import encounter_mission, transfer_mission
+
+DEG = math.pi / 180
+
+
+def _history(t: float) -> np.ndarray:
+    """A thrust history piecewise constant on 60 s blocks (identical at 30 s and 60 s steps)."""
+    tb = 60.0 * math.floor(t / 60.0 + 1e-9)
+    tang = 0.8 if 1200.0 <= tb < 2400.0 else (0.3 if 4000.0 <= tb < 4600.0 else 0.0)
+    normal = 0.5 * math.copysign(1.0, math.sin(2 * math.pi * tb / 5700.0)) if tb < 3000 else 0.0
+    return np.array([0.1 * math.sin(tb / 700.0), tang, normal], np.float32)
+
+
+def _episode_terms(mission: Mission, dt: float, horizon: float) -> dict[str, float]:
+    env = OrbitControlEnv(missions=[mission], config=EnvConfig(dt_s=dt))
+    env.reset(seed=0)
+    sums = dict.fromkeys(TERMS, 0.0)
+    t = 0.0
+    while t < horizon - 1e-9:
+        _, _, te, tr, info = env.step(_history(t))
+        t = info["t_s"]
+        for k in TERMS:
+            sums[k] += info["reward_terms"][k]
+        if te or tr:
+            break
+    return sums
+
+
+def test_control_period_does_not_reweight_the_return():
+    """Same thrust history at dt = 30 s and 60 s: the episode returns agree (dense terms are
+    rates x dt, shaping telescopes, events count once)."""
+    spec = EncounterSpec(
+        kind="crossing", appear_s=2000.0, tca_s=5000.0, miss_m=400.0, rel_speed_m_s=3000.0
+    )
+    enc = encounter_mission([spec], duration=7200.0)
+    tasks = (*transfer_mission(start=1200.0).tasks, *enc.tasks[1:])
+    tasks = tuple(sorted(tasks, key=lambda x: x.start_s))
+    m = Mission("mixed", tasks, 7200.0, enc.initial_state, debris=enc.debris)
+    a = _episode_terms(m, 30.0, 7200.0)
+    b = _episode_terms(m, 60.0, 7200.0)
+    total_a, total_b = sum(a.values()), sum(b.values())
+    scale = sum(abs(v) for v in a.values())
+    assert abs(a["fuel"]) > 5 and abs(a["transfer_shaping"]) > 5  # the test exercises them
+    assert total_a == pytest.approx(total_b, abs=0.02 * scale)
+    assert a["fuel"] == pytest.approx(b["fuel"], rel=0.01)
+    assert a["transfer_shaping"] == pytest.approx(b["transfer_shaping"], rel=0.02)
+    assert a["smooth"] == pytest.approx(b["smooth"], rel=1e-6)
+    assert a["keep"] == pytest.approx(b["keep"], rel=0.1, abs=0.05)
+
+
+def test_finishing_the_typical_transfer_beats_stopping():
+    """Shaping + bonus for the typical transfer exceed the fuel cost at Edelbaum's 149.9 m/s
+    (DESIGN.md) even at the largest fuel weight, by a wide margin."""
+    cfg = RewardConfig()
+    d0 = float(
+        dv_distance(
+            np.array(6878e3),
+            np.array(0.0),
+            np.array(98 * DEG),
+            np.array(7078e3),
+            np.array(0.0),
+            np.array(98.5 * DEG),
+        )
+    )
+    # The Delta-v-equivalent distance is close to the impulsive bound (126.8 m/s, DESIGN.md).
+    assert d0 == pytest.approx(126.8, rel=0.05)
+    gain = cfg.shaping_per_m_s * d0 + cfg.transfer_bonus
+    worst_fuel = cfg.fuel_eta * (1 + cfg.fuel_lambda_gain) * 149.9
+    assert gain - worst_fuel > 80.0
+
+
+def test_adaptive_weights_rule():
+    cfg = RewardConfig()
+    mode = np.array([1, 2, 3, 1])
+    risk = np.array([0.0, 1.0, 0.0, 0.5])
+    w = adaptive_weights(cfg, mode, risk, np.array([0.0, 50.0, 100.0, 100.0]), np.full(4, 100.0))
+    assert w["keep"].tolist() == [1.0, 0.0, 0.0, 0.5]
+    assert w["collision"].tolist() == [1.0, 3.0, 1.0, 2.0]
+    assert w["fuel"].tolist() == pytest.approx([1.0, 0.75, 2.0, 1.5])
+
+
+def test_reward_config_validation():
+    with pytest.raises(ValueError, match="fuel_eta"):
+        RewardConfig(fuel_eta=-1.0)

@@ -1,0 +1,92 @@
+"""Batched vector env: autoreset, seeding, agreement with the single env, stages, noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+from hybridorbit.mission import EnvConfig, Maintain
+from hybridorbit.mission.env import OrbitControlEnv
+from hybridorbit.mission.scenarios import get_scenario_set
+from hybridorbit.mission.vector_env import OrbitControlVectorEnv
+from tests.mission.helpers import maintain_only
+
+
+def test_same_step_autoreset_with_final_obs():
+    venv = OrbitControlVectorEnv(2, missions=[maintain_only(300.0), maintain_only(600.0)])
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    obs0, _ = venv.reset(seed=0)
+    act = np.full((2, 3), 0.2, np.float32)
+    rewards = []
+    for _ in range(10):
+        obs, r, te, tr, info = venv.step(act)
+        rewards.append(r)
+    assert tr.tolist() == [True, False] and not te.any()
+    assert info["_final_obs"].tolist() == [True, False]
+    # Row 0 restarted on the next mission of the list (cyclic: the first again), at t = 0.
+    assert venv.sim.t[0] == 0.0 and venv.sim.mission(0).duration_s == 300.0
+    assert np.array_equal(obs[0], obs0[0])
+    assert not np.array_equal(info["final_obs"][0], obs[0])
+    assert info["final_info"]["episode_return"][0] == pytest.approx(np.sum(np.array(rewards)[:, 0]))
+
+
+def test_same_seed_same_episodes_bit_for_bit():
+    cfg = EnvConfig(obs_pos_sigma_m=5.0, obs_vel_sigma_m_s=0.005)
+
+    def run(seed):
+        venv = OrbitControlVectorEnv(8, stage=3, config=cfg, pool_size=8)
+        obs, _ = venv.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        out = [obs]
+        for _ in range(20):
+            obs, r, *_ = venv.step(rng.uniform(-1, 1, (8, 3)).astype(np.float32))
+            out += [obs, r[:, None].astype(np.float32)]
+        return np.concatenate(out, axis=1)
+
+    a, b, c = run(3), run(3), run(4)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_vector_rows_match_single_env():
+    missions = get_scenario_set("test")[:3]
+    venv = OrbitControlVectorEnv(3, missions=missions)
+    vobs, _ = venv.reset(seed=0)
+    rng = np.random.default_rng(5)
+    acts = rng.uniform(-1, 1, (40, 3, 3)).astype(np.float32)
+    vr = np.array([venv.step(a)[1] for a in acts])
+    for i, m in enumerate(missions):
+        env = OrbitControlEnv(missions=[m])
+        obs, _ = env.reset(seed=0)
+        np.testing.assert_allclose(obs, vobs[i], rtol=1e-6, atol=1e-6)
+        sr = np.array([env.step(a[i])[1] for a in acts])
+        np.testing.assert_allclose(sr, vr[:, i], rtol=1e-6, atol=1e-9)
+
+
+def test_set_stage_per_env():
+    venv = OrbitControlVectorEnv(4, stage=3, pool_size=4)
+    venv.set_stage(1, [0, 2])
+    venv.reset(seed=0)
+    for i in range(4):
+        m = venv.sim.mission(i)
+        if i in (0, 2):
+            assert all(isinstance(t, Maintain) for t in m.tasks)
+        else:
+            assert len(m.debris) >= 1
+    assert venv.stages.tolist() == [1, 3, 1, 3]
+    with pytest.raises(ValueError, match="stage"):
+        venv.set_stage(0)
+
+
+def test_observation_noise_changes_obs_not_truth():
+    m = get_scenario_set("typical")
+    quiet = OrbitControlVectorEnv(1, missions=m)
+    noisy = OrbitControlVectorEnv(1, missions=m, config=EnvConfig(obs_pos_sigma_m=50.0))
+    q, _ = quiet.reset(seed=0)
+    n, _ = noisy.reset(seed=0)
+    assert not np.array_equal(q, n)
+    act = np.zeros((1, 3), np.float32)
+    quiet.step(act)
+    noisy.step(act)
+    assert np.array_equal(quiet.sim.state, noisy.sim.state)

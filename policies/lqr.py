@@ -82,6 +82,9 @@ class LQRConfig:
     """Cancel the modelled drag (nominal atmosphere and Cd*A/m) along-track."""
     average_window_orbits: float = 1.0
     """Length of the boxcar average of mean elements, in orbital periods (0: no average)."""
+    average_below_m: float = 3000.0
+    """Average only while |da| and a |di| are below this [m]: during a transfer-size error the
+    orbit changes faster than the window and its T/2 lag would mislead the loop."""
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "da_scale_m", "ecc_scale", "inc_scale_rad", "u_scale_m_s2"):
@@ -251,6 +254,9 @@ class LQRStationKeeper:
         ref_a, ref_i = self.reference(estimate, mean_now)
         period = 2.0 * math.pi / mean_motion(ref_a)
         self._filter.window_s = self.config.average_window_orbits * period
+        big = max(abs(mean_now[0] - ref_a), ref_a * abs(mean_now[3] - ref_i))
+        if big > self.config.average_below_m:
+            self._filter.clear()
         mean = self._filter.update(t, mean_now)
 
         a_ref, inc_ref = ref_a, ref_i

@@ -160,6 +160,8 @@ class CBFSafetyFilter:
             data.extend((1.0, 1.0))
             indptr.append(len(data))
         self._Ax = np.asarray(data, dtype=np.float64)
+        # positions in A's CSC data of the barrier coefficients, column by column
+        self._g_index = np.concatenate([np.arange(sl.start, sl.stop) for sl in self._g_slices])
         self._A_indices = np.asarray(indices, dtype=np.int64)
         self._A_indptr = np.asarray(indptr, dtype=np.int64)
         a_csc = sp.csc_matrix((self._Ax.copy(), self._A_indices, self._A_indptr), shape=(m, n))
@@ -461,9 +463,8 @@ class CBFSafetyFilter:
                 dev > 0.0, dev, None, not finite, "no_thrust", 0, t0, (), 0, 0
             )
         n_prox, n_cross = self._assemble(c, r, v, mass, obstacles, accel_drift, step)
-        G, b, act = self._G, self._b, self._act
-        for j in range(3):
-            self._Ax[self._g_slices[j]] = G[:, j]
+        G, b = self._G, self._b
+        self._Ax[self._g_index] = G.T.ravel()
         self._q[:3] = -self._w * a_clip
         self._l[3 : 3 + self._nb] = b
 
@@ -488,7 +489,7 @@ class CBFSafetyFilter:
         if not finite:
             status = "nonfinite_nominal"
         a = np.minimum(np.maximum(x[:3], -1.0), 1.0)
-        slack = np.where(act, np.maximum(b - G @ a, 0.0), 0.0)
+        slack = np.maximum(b - G @ a, 0.0)  # inactive rows: b = -inf, slack 0
         d = a - a_clip
         active = bool(np.sqrt(d @ d) > 1e-9)
         dev = float(np.sqrt((a - a_nom) @ (a - a_nom)))

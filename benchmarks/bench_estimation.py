@@ -171,12 +171,20 @@ def _consistency() -> None:
         return np.array([0.0, 20.0, 0.0]) if 40 <= k < 100 else np.zeros(3)
 
     cases = [
-        ("nominal truth + modelled accel noise 1e-5", 50, {"accel_noise_mps2": 1e-5}),
+        (
+            "nominal truth + the modelled accel noise",
+            50,
+            {"accel_noise_mps2": UKFConfig().accel_sigma_mps2},
+        ),
         ("nominal truth exactly (Q conservative)", 50, {}),
         (
             "20 N burn 30 min, 1% thrust error",
             50,
-            {"thrust_n": burn, "thrust_error_frac": 0.01, "accel_noise_mps2": 1e-5},
+            {
+                "thrust_n": burn,
+                "thrust_error_frac": 0.01,
+                "accel_noise_mps2": UKFConfig().accel_sigma_mps2,
+            },
         ),
         ("20% dropouts, density x1.5, J2 x1.2", 20, {"truth_model": mismatch, "sensors": dropouts}),
         (

@@ -21,9 +21,14 @@ Numerical choices, and why:
   tens of steps. Nonlinearity at the sigma spread (sqrt(n) sigma ~ 25 m against a 6900 km orbit)
   is negligible, so the wide spread costs nothing in accuracy.
 - Process noise Q: discrete white-noise acceleration (a random acceleration held over each
-  step, Bar-Shalom et al. 2001 eq. 6.3.2-4), sigma_a = 1e-5 m/s^2 per axis by default, the size
-  of the unmodelled accelerations from density and higher-harmonic mismatch at 500 km (drag
-  itself is ~2e-7 m/s^2; a 50% density error is 1e-7; unmodelled tesseral harmonics ~1e-5).
+  step, Bar-Shalom et al. 2001 eq. 6.3.2-4), sigma_a = 1e-6 m/s^2 per axis by default. Drag at
+  500 km is ~2e-7 m/s^2 and a 50% density error ~1e-7; the one-step RK4 process model adds an
+  equivalent 7e-8. The truth family here (J2 + exponential drag with scale factors) has no other
+  unmodelled force, and the scale factors are states, so 1e-6 leaves a 10x margin; it also keeps
+  the density scale observable: over one day against a density x1.5 truth it reaches
+  1.39 +- 0.08 with sigma_a = 1e-7, 1.34 +- 0.13 with 1e-6, but stays at 1.03 +- 0.29 with 1e-5
+  (Q swamps the drag signal). A real mission with unmodelled harmonics (~1e-5 m/s^2 from
+  tesserals) should raise it.
   Note: a J2 x1.2 truth is a 2.4e-3 m/s^2 mismatch, far larger, which no reasonable Q covers
   (measured: 44 m RMS and ~30 reinitialisations per 2 orbits without augmentation): the J2 and
   density scales are therefore estimated by default (n = 8, 17 sigma points), and the J2 x1.2
@@ -97,7 +102,7 @@ class UKFConfig:
     """Prior-distribution parameter (2 is optimal for Gaussians)."""
     kappa: float = 0.0
     """Secondary scaling; 0 with alpha = 1 gives lambda = 0 (no negative weights)."""
-    accel_sigma_mps2: float = 1e-5
+    accel_sigma_mps2: float = 1e-6
     """RMS unmodelled acceleration per axis [m/s^2], held over a step (DWNA model)."""
     thrust_sigma_frac: float = 0.01
     """Thrust execution error per axis as a fraction of |F| (piecewise-constant acceleration)."""
@@ -123,7 +128,7 @@ class UKFConfig:
     """Augment the state with the density scale factor (random walk)."""
     drag_scale_sigma0: float = 0.3
     """Initial 1-sigma of the density scale [-]."""
-    drag_scale_rw: float = 1e-4
+    drag_scale_rw: float = 1e-6
     """Random-walk intensity of the density scale [1/sqrt(s)]."""
     estimate_j2_scale: bool = True
     """Augment the state with the J2 scale factor (random walk); the J2 x1.2 set needs it."""

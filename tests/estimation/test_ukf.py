@@ -26,6 +26,7 @@ from hybridorbit.astro.dynamics import ForceModel, propagate
 from tests.estimation.harness import ORBIT_S, P0, initial_truth, run_monte_carlo
 
 TWO_ORBITS = int(2 * ORBIT_S / 30.0)
+Q_ACCEL = UKFConfig().accel_sigma_mps2  # the truth injects the accelerations the filter models
 MEAS_POS_RMS_3D = 10.0 * np.sqrt(3.0)  # 3-D RMS of the GNSS position noise [m]
 
 
@@ -35,7 +36,7 @@ def _nees_band(n_runs: int) -> tuple[float, float]:
 
 
 def _check_consistent(n_runs: int, seed: int) -> None:
-    res = run_monte_carlo(n_runs, TWO_ORBITS, seed, accel_noise_mps2=1e-5)
+    res = run_monte_carlo(n_runs, TWO_ORBITS, seed, accel_noise_mps2=Q_ACCEL)
     avg = res.nees.mean(axis=0)
     lo, hi = _nees_band(n_runs)
     inside = np.mean((avg > lo) & (avg < hi))
@@ -50,8 +51,8 @@ def _check_consistent(n_runs: int, seed: int) -> None:
     assert all(c["reinitialisations"] == 0 and c["gated_measurements"] <= 1 for c in res.counters)
 
 
-def test_consistency_10_runs_two_orbits() -> None:
-    _check_consistent(10, seed=11)
+def test_consistency_20_runs_two_orbits() -> None:
+    _check_consistent(20, seed=11)
 
 
 @pytest.mark.slow
@@ -108,7 +109,7 @@ def _burn(k: int) -> np.ndarray:
 def test_thrusting_arc_stays_consistent() -> None:
     n_runs = 20
     res = run_monte_carlo(
-        n_runs, 150, 31, thrust_n=_burn, thrust_error_frac=0.01, accel_noise_mps2=1e-5
+        n_runs, 150, 31, thrust_n=_burn, thrust_error_frac=0.01, accel_noise_mps2=Q_ACCEL
     )
     avg = res.nees.mean(axis=0)
     lo, hi = _nees_band(n_runs)

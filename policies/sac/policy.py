@@ -1,0 +1,158 @@
+"""Trained SAC / DDPG agents behind the ``policies.base.Policy`` protocol (the closed loop's view).
+
+A learned policy sees what every controller sees: the navigation estimate. Each decision it
+encodes the estimate, the mission plan and its previous command with the env package's own
+encoder (``hybridorbit.mission.observation.encode_observation``, so training and deployment
+share one definition of the observation) and returns the actor's deterministic action
+``tanh(mean)`` (SAC) or the deterministic head (DDPG).
+
+Loading checks the observation layout: the checkpoint stores the five ``ObsLayout`` integers and
+its version string, and a checkpoint trained on another layout is refused with a ``ValueError``
+that names the differing fields. Checkpoints are read with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from hybridorbit.mission.estimate import NavigationEstimate
+from policies.ddpg import DDPG
+from policies.sac.agent import SAC, OffPolicyAgent
+from policies.sac.networks import LayoutLike
+
+PACKAGE_CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
+"""Folder of the shipped policies (``sac_paper.pt``, ``ddpg_paper.pt`` and their JSON cards)."""
+
+
+def _default_layout() -> LayoutLike:
+    from hybridorbit.mission.observation import ObsLayout
+
+    return ObsLayout()
+
+
+class LearnedPolicy:
+    """Common part of ``SACPolicy`` and ``DDPGPolicy``.
+
+    :param agent: a trained agent (``SAC`` or ``DDPG``).
+    :param source: where it was loaded from (for reports).
+    :param extra: the checkpoint's ``extra`` record (training counters, ...).
+    """
+
+    name: str = "learned"
+    agent_cls: ClassVar[type[OffPolicyAgent]] = SAC
+    default_checkpoint: ClassVar[str] = "sac_paper.pt"
+
+    def __init__(
+        self, agent: OffPolicyAgent, source: str = "", extra: dict[str, Any] | None = None
+    ) -> None:
+        self.agent = agent
+        self.source = source
+        self.extra = extra or {}
+        self._mission: Any = None
+        self._table: Any = None
+        self._prev = np.zeros(agent.act_dim, dtype=np.float64)
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike[str] | None = None, layout: LayoutLike | None = None
+    ) -> LearnedPolicy:
+        """Load a checkpoint written by the trainer (or a shipped one).
+
+        :param path: checkpoint file; None = the shipped ``policies/checkpoints/<algo>_paper.pt``.
+        :param layout: the observation layout the caller's encoder produces; None = the env
+            package's ``ObsLayout()``. A different layout in the checkpoint raises ValueError.
+        """
+        path = Path(path) if path is not None else PACKAGE_CHECKPOINTS / cls.default_checkpoint
+        if not path.is_file():
+            raise FileNotFoundError(f"policy checkpoint {path} does not exist")
+        layout = layout if layout is not None else _default_layout()
+        try:
+            agent, extra = cls.agent_cls.load(path, layout=layout)
+        except ValueError:
+            raise
+        except Exception as exc:  # a foreign or corrupt file: say which, as a ValueError
+            raise ValueError(
+                f"{path}: not a loadable {cls.agent_cls.algo} checkpoint: {exc}"
+            ) from exc
+        getattr(agent, "actor").eval()  # noqa: B009 (every learned agent has an actor)
+        return cls(agent, source=str(path), extra=extra)
+
+    def reset(self, mission: object, seed: int | None = None) -> None:
+        """Start an episode of ``mission``; the previous command starts at zero thrust."""
+        from hybridorbit.mission.observation import compile_missions
+
+        self._mission = mission
+        # Compiled once per episode: the per-decision encode then skips the mission parsing.
+        self._table = compile_missions([mission], int(self.agent.layout.n_debris_max))  # type: ignore[list-item]
+        self._prev = np.zeros(self.agent.act_dim, dtype=np.float64)
+
+    def observe_applied(self, command: NDArray[np.float64]) -> None:
+        """Tell the policy what reached the thrusters (after the safety filter), so that its
+        'previous command' feature matches what the env showed during training."""
+        self._prev = np.clip(np.asarray(command, dtype=np.float64).reshape(-1), -1.0, 1.0)
+
+    def encode(self, estimate: NavigationEstimate) -> NDArray[np.float32]:
+        """The flat observation (layout.dim,) for ``estimate`` (the env's encoder)."""
+        from hybridorbit.mission.observation import encode_observation
+
+        if self._mission is None:
+            raise ValueError("mission=None: call reset(mission) before act(estimate)")
+        flat = encode_observation(
+            estimate,
+            self._mission,
+            self._prev,
+            layout=self.agent.layout,  # type: ignore[arg-type]
+            table=self._table,
+        )
+        return np.asarray(flat, dtype=np.float32)
+
+    def act(self, estimate: NavigationEstimate) -> NDArray[np.float64]:
+        """Deterministic normalised RTN command (3,) in [-1, 1] for this decision."""
+        obs = self.encode(estimate)
+        with torch.inference_mode():
+            a = self.agent.act(obs, deterministic=True)
+        command = np.clip(np.asarray(a, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        self._prev = command
+        return command
+
+    def act_batch(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Deterministic actions for a batch of already-encoded observations (N, dim)."""
+        return self.agent.act(np.asarray(obs, dtype=np.float32), deterministic=True)
+
+
+class SACPolicy(LearnedPolicy):
+    """The trained Soft Actor-Critic controller (the paper's agent)."""
+
+    name = "sac"
+    agent_cls = SAC
+    default_checkpoint = "sac_paper.pt"
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike[str] | None = None, layout: LayoutLike | None = None
+    ) -> SACPolicy:
+        policy = super().from_checkpoint(path, layout)
+        assert isinstance(policy, SACPolicy)
+        return policy
+
+
+class DDPGPolicy(LearnedPolicy):
+    """The trained DDPG controller (the paper's second learned baseline)."""
+
+    name = "ddpg"
+    agent_cls = DDPG
+    default_checkpoint = "ddpg_paper.pt"
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike[str] | None = None, layout: LayoutLike | None = None
+    ) -> DDPGPolicy:
+        policy = super().from_checkpoint(path, layout)
+        assert isinstance(policy, DDPGPolicy)
+        return policy

@@ -225,6 +225,7 @@ class BatchSim:
         self.vis = np.zeros((n, k_n), bool)
         self.mean = np.zeros((n, 6))
         self.mission_index = np.zeros(n, np.int64)
+        self._indices: tuple[NDArray[np.int64], ...] | None = None
         self.pool_of: list[MissionPool | None] = [None] * n
         fm, sc = config.force_model, config.spacecraft
         self.dens = np.ones(n) * np.asarray(fm.density_scale)
@@ -287,6 +288,7 @@ class BatchSim:
         self.mission_index[idx] = rows
         for i in idx.tolist():
             self.pool_of[i] = pool
+        self._indices = None
         self._debris_now(idx)
         self.mean[idx] = mean_elements_fast(self.state[idx])
 
@@ -344,6 +346,7 @@ class BatchSim:
             self.prev_cmd,
             self.cfg.spacecraft,
             self.layout,
+            self._indices,  # type: ignore[arg-type]
         )
 
     # ------------------------------------------------------------------ step
@@ -419,7 +422,7 @@ class BatchSim:
         mean1 = mean_elements_fast(s1)
         a, ex, ey, inc = mean1[:, 0], mean1[:, 1], mean1[:, 2], mean1[:, 3]
         ecc = np.hypot(ex, ey)
-        orbit, current, _ = task_indices(tbl, t1)
+        orbit, current, nxt = task_indices(tbl, t1)
         rows = np.arange(self.n)
         oi = np.maximum(orbit, 0)
         o_mode = np.where(orbit >= 0, tbl.mode[rows, oi], 0)
@@ -509,6 +512,7 @@ class BatchSim:
         self.prev_cmd = cmd
         self.rel_pos, self.rel_vel, self.vis = rel_p1, rel_v1, vis1
         self.mean = mean1
+        self._indices = (orbit, current, nxt)
         self.ep_terms += np.stack([terms[k] for k in TERMS], axis=1)
         self.ep_return += reward
         self.ep_dv += dv

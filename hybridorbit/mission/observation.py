@@ -182,6 +182,8 @@ class MissionTable:
     thrust_gain: Array
     thrust_rot: Array
     """(M, 3, 3) thrust misalignment rotations."""
+    task_cols: Array
+    """(M, T, 7) stacked task columns mode, start, end, a, inc, ecc, d_safe (one gather)."""
 
     @property
     def size(self) -> int:
@@ -256,7 +258,12 @@ def compile_missions(
         for w, (t0, t1) in enumerate(ms.no_thrust_windows):
             windows[i, w] = (t0, t1)
     pert = [x.perturbation for x in missions]
+    task_cols = np.stack(
+        [mode.astype(np.float64), f["start"], end, f["a"], f["inc"], f["ecc"], f["d_safe"]],
+        axis=-1,
+    )
     return MissionTable(
+        task_cols=task_cols,
         mode=mode,
         start=f["start"],
         end=end,
@@ -349,31 +356,38 @@ def encode_batch(
     prev_command: Array,
     spacecraft: Spacecraft,
     layout: ObsLayout = DEFAULT_LAYOUT,
+    indices: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None = None,
 ) -> NDArray[np.float32]:
     """Flat observations (N, dim) float32 from batched quantities.
 
     ``table`` holds the N missions row-aligned with the states; ``mean`` (N, 6) are the mean
     elements of ``state`` (N, 7); rel_pos / rel_vel (N, K, 3) are object-minus-spacecraft in ECI,
-    ``mask`` (N, K) marks visible objects (K = layout.n_debris_max).
+    ``mask`` (N, K) marks visible objects (K = layout.n_debris_max). ``indices`` are
+    `task_indices(table, t)` when the caller has them already.
     """
     n = state.shape[0]
     out = np.zeros((n, layout.dim), dtype=np.float64)
-    orbit, current, nxt = task_indices(table, t)
-    a, ex, ey, inc, raan, u = (mean[:, j] for j in range(6))
+    orbit, current, nxt = task_indices(table, t) if indices is None else indices
+    rows = np.arange(n)
+    cols = table.task_cols
+    a, ex, ey, inc, raan, u = mean.T
     ecc = np.hypot(ex, ey)
+    g = cols[rows, np.maximum(orbit, 0)]
     has_orbit = orbit >= 0
-    a_t = np.where(has_orbit, _take(table.a, orbit), a)
-    i_t = np.where(has_orbit, _take(table.inc, orbit), inc)
-    e_t = np.where(has_orbit, _take(table.ecc, orbit), ecc)
+    a_t = np.where(has_orbit, g[:, 3], a)
+    i_t = np.where(has_orbit, g[:, 4], inc)
+    e_t = np.where(has_orbit, g[:, 5], ecc)
     sc = spacecraft
     o = out[:, : layout.own_dim]
-    o[:, 0] = (a - a_t) / A_COARSE_M
-    o[:, 1] = np.tanh((a - a_t) / A_FINE_M)
+    da = a - a_t
+    di = inc - i_t
+    o[:, 0] = da / A_COARSE_M
+    o[:, 1] = np.tanh(da / A_FINE_M)
     o[:, 2] = ex / E_COARSE
     o[:, 3] = ey / E_COARSE
     o[:, 4] = np.tanh((ecc - e_t) / E_FINE)
-    o[:, 5] = (inc - i_t) / I_COARSE_RAD
-    o[:, 6] = np.tanh((inc - i_t) / I_FINE_RAD)
+    o[:, 5] = di / I_COARSE_RAD
+    o[:, 6] = np.tanh(di / I_FINE_RAD)
     o[:, 7], o[:, 8] = np.sin(u), np.cos(u)
     o[:, 9], o[:, 10] = np.sin(raan), np.cos(raan)
     o[:, 11] = np.clip(
@@ -385,21 +399,20 @@ def encode_batch(
     base = layout.own_dim
     for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):
         tok = out[:, base + slot * layout.task_dim : base + (slot + 1) * layout.task_dim]
-        md = np.where(idx >= 0, _take(table.mode.astype(np.float64), idx), 0.0).astype(np.int64)
-        tok[np.arange(n), md] = 1.0
+        valid = idx >= 0
+        g = cols[rows, np.maximum(idx, 0)]
+        md = np.where(valid, g[:, 0], 0.0).astype(np.int64)
+        tok[rows, md] = 1.0
         orbit_like = (md == 1) | (md == 3)
-        tok[:, 4] = np.where(orbit_like, (_take(table.a, idx) - a) / A_COARSE_M, 0.0)
-        tok[:, 5] = np.where(orbit_like, (_take(table.inc, idx) - inc) / I_COARSE_RAD, 0.0)
-        tok[:, 6] = np.where(orbit_like, (_take(table.ecc, idx) - ecc) / E_COARSE, 0.0)
-        start = _take(table.start, idx, np.inf)
-        tok[:, 7] = np.where(idx >= 0, np.clip((start - t) / T_TASK_S, 0.0, 5.0), 0.0)
-        end = _take(table.end, idx, np.inf)
-        has_end = np.isfinite(end) & (md >= 2)
-        tok[:, 8] = np.where(
-            has_end, np.clip((np.where(has_end, end, 0.0) - t) / T_TASK_S, 0.0, 5.0), 0.0
-        )
+        tok[:, 4] = (g[:, 3] - a) / A_COARSE_M
+        tok[:, 5] = (g[:, 4] - inc) / I_COARSE_RAD
+        tok[:, 6] = (g[:, 5] - ecc) / E_COARSE
+        tok[:, 4:7] *= orbit_like[:, None]
+        tok[:, 7] = np.clip((g[:, 1] - t) / T_TASK_S, 0.0, 5.0) * valid
+        has_end = md >= 2
+        tok[:, 8] = np.clip((g[:, 2] - t) / T_TASK_S, 0.0, 5.0) * has_end
         tok[:, 9] = has_end
-        tok[:, 10] = np.where(md == 2, _take(table.d_safe, idx) / 1e3, 0.0)
+        tok[:, 10] = g[:, 6] / 1e3 * (md == 2)
 
     k_n = layout.n_debris_max
     if k_n:

@@ -83,6 +83,8 @@ class AvoidanceConfig:
     """Candidate burn times, spread evenly from now to min_lead_s before the first TCA."""
     dv_max_m_s: float = 10.0
     """Largest avoidance impulse considered [m/s]."""
+    sigma_floor_m: float = 1.0
+    """Floor added to the track's position sigma per axis [m] (perfect-knowledge tracks)."""
     predict_step_s: float = 60.0
     """RK4 step of the conjunction prediction [s] (relative errors cancel between the two)."""
     reassess_every: int = 4
@@ -163,6 +165,7 @@ def assess(
     horizon_end_s: float,
     dt_s: float = 30.0,
     hard_body_m: float = 10.0,
+    sigma_floor_m: float = 1.0,
 ) -> Conjunction:
     """Predict TCA, miss, covariance and Pc of every tracked object (see module docstring)."""
     k = estimate.n_debris
@@ -206,7 +209,8 @@ def assess(
     c6 = np.asarray(estimate.debris_covariance, dtype=np.float64)
     tau = (t_ca - estimate.t_s)[:, None, None]
     cov = c6[:, :3, :3] + tau * (c6[:, :3, 3:] + c6[:, 3:, :3]) + tau**2 * c6[:, 3:, 3:]
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    # A perfect-knowledge track has zero covariance; a floor keeps the Gaussian proper.
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2)) + sigma_floor_m**2 * np.eye(3)
     pc = np.atleast_1d(collision_probability(miss, v_rel, cov, hard_body_m))
     return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca)
 
@@ -251,13 +255,16 @@ class AvoidancePlanner:
         a_ref: float | None = None,
         horizon_end_s: float | None = None,
         prefer: str | None = None,
+        prefer_ratio: float = 1.1,
     ) -> Array | None:
         """RTN acceleration for this decision, or None when no avoidance thrust is needed.
 
         :param d_safe_m: safety distance [m] (default from the config).
-        :param a_ref: reference mean a [m] for the corridor check (default: current mean a).
+        :param a_ref: reference mean a [m] for the corridor check (default: current mean a;
+            ``math.inf`` disables the corridor check).
         :param horizon_end_s: end of the prediction (e.g. the Avoid window's end) [s].
-        :param prefer: a direction ("+T", ...) to take when it costs at most 10% more.
+        :param prefer: a direction ("+T", ...) to take when it costs at most ``prefer_ratio``
+            times the cheapest one.
         """
         t = float(estimate.t_s)
         if self._last_t is not None and t > self._last_t:
@@ -280,7 +287,13 @@ class AvoidancePlanner:
             if not stale:
                 self._since_assess += 1
                 return None
-            conj = assess(estimate, end, self.config.predict_step_s, self.config.hard_body_m)
+            conj = assess(
+                estimate,
+                end,
+                self.config.predict_step_s,
+                self.config.hard_body_m,
+                self.config.sigma_floor_m,
+            )
             self.last_conjunction = conj
             self._ids = ids
             self._since_assess = 0
@@ -288,7 +301,7 @@ class AvoidancePlanner:
             risky = future & ((conj.pc > self.config.pc_threshold) | (conj.distance < d_safe))
             if not np.any(risky) or t < self._rejected_until:
                 return None
-            plan = self.plan(estimate, conj, d_safe, a_ref, prefer)
+            plan = self.plan(estimate, conj, d_safe, a_ref, prefer, prefer_ratio)
             if plan is None:
                 # Nothing restores safety: retry later rather than every step.
                 self._rejected_until = t + 10 * self._dt
@@ -324,6 +337,7 @@ class AvoidancePlanner:
         d_safe: float,
         a_ref: float | None = None,
         prefer: str | None = None,
+        prefer_ratio: float = 1.1,
     ) -> AvoidancePlan | None:
         """Cheapest single impulse restoring miss and Pc for all objects (None if none does)."""
         cfg = self.config
@@ -332,6 +346,10 @@ class AvoidancePlanner:
         mean = mean_elements(own[:3], own[3:6])
         n = mean_motion(float(mean[0]))
         a_ref = float(mean[0]) if a_ref is None else float(a_ref)
+        if math.isinf(a_ref):
+            da_ref = float(mean[0])
+        else:
+            da_ref = a_ref
         future = conj.t_ca > t + cfg.min_lead_s
         t_first = float(np.min(conj.t_ca[future]))
         n_steps = max(1, int((t_first - cfg.min_lead_s - t) // self._dt))
@@ -364,9 +382,11 @@ class AvoidancePlanner:
         ok_k = (dist >= cfg.miss_margin * d_safe) & (pc <= cfg.pc_margin * cfg.pc_threshold)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
         # Corridor: an along-track impulse moves the mean a by 2 s d_T / n.
-        da_now = float(mean[0]) - a_ref
+        da_now = float(mean[0]) - da_ref
         da_new = da_now + 2.0 * mags[None, :] * dirs[:, 1:2] / n  # (D, S)
         in_corr = np.abs(da_new) <= max(cfg.corridor_m, abs(da_now))
+        if math.isinf(a_ref):
+            in_corr = np.ones_like(in_corr)
         first = np.where(ok.any(axis=2), np.argmax(ok, axis=2), -1)  # (B, D)
         cost = np.where(first >= 0, mags[np.maximum(first, 0)], np.inf)
         corr_ok = np.take_along_axis(
@@ -380,7 +400,7 @@ class AvoidancePlanner:
         if prefer is not None and prefer in names:
             dp = names.index(prefer)
             bp = int(np.argmin(use[:, dp]))
-            if use[bp, dp] <= 1.1 * use[b, d]:
+            if use[bp, dp] <= prefer_ratio * use[b, d]:
                 b, d = bp, dp
         s = int(first[b, d])
         # Foster check of the chosen magnitude; step up the grid while it fails.

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
+from policies.avoidance import AvoidanceConfig, AvoidancePlanner
 from policies.lqr import LQRConfig, LQRStationKeeper, MeanElementFilter, _soft, reference_of
 from policies.relative_motion import discretise, mean_motion, roe_error, roe_model
 
@@ -117,13 +118,27 @@ def _deadbanded(mean: Array, a_ref: float, inc_ref: float, cfg: MPCConfig) -> Ar
 
 
 class MPCPolicy:
-    """Policy "mpc": linear MPC keeping/transfer on mean elements (module docstring)."""
+    """Policy "mpc": linear MPC keeping/transfer on mean elements (module docstring), with the
+    `policies.avoidance` impulse in Avoid windows. ``solve_times_s`` and ``last_trigger_pc``
+    are the records the loop may read."""
 
     name = "mpc"
 
-    def __init__(self, config: MPCConfig | None = None, spacecraft: Spacecraft | None = None):
+    def __init__(
+        self,
+        config: MPCConfig | None = None,
+        spacecraft: Spacecraft | None = None,
+        avoidance: AvoidanceConfig | None = None,
+    ):
+        """
+        :param config: horizon, weights, solver.
+        :param spacecraft: nominal spacecraft (thrust limit, Cd*A for the drag feed-forward).
+        :param avoidance: settings of the avoidance planner used in Avoid windows (the same
+            Pc-triggered impulse as the classic policies; the MPC does the keeping around it).
+        """
         self.config = config or MPCConfig()
         self.spacecraft = spacecraft or Spacecraft()
+        self.avoider = AvoidancePlanner(avoidance, self.spacecraft)
         self._ff = LQRStationKeeper(LQRConfig(), self.spacecraft)  # drag feed-forward only
         self._problems: dict[int, tuple[cp.Problem, dict[str, cp.Parameter], cp.Variable]] = {}
         self.solve_times_s: list[float] = []
@@ -186,6 +201,12 @@ class MPCPolicy:
         self.solve_times_s = []
         self.last_status = ""
         self._ff.reset(mission, seed)
+        self.avoider.reset()
+
+    @property
+    def last_trigger_pc(self) -> float:
+        """Pc that triggered the latest avoidance manoeuvre (NaN if none this episode)."""
+        return self.avoider.last_trigger_pc
 
     def set_reference(self, a_ref: float, inc_ref: float) -> None:
         """Track (a_ref, inc_ref) instead of the mission's orbit task."""
@@ -203,6 +224,17 @@ class MPCPolicy:
         if state.shape != (7,) or not np.all(np.isfinite(state)):
             raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
         t = float(estimate.t_s)
+        active = self._mission.active_task(t) if self._mission is not None else None  # type: ignore[attr-defined]
+        if (active is not None and hasattr(active, "debris")) or self.avoider.busy:
+            orbit = self._mission.orbit_task(t)  # type: ignore[attr-defined]
+            accel = self.avoider.step(
+                estimate,
+                getattr(active, "d_safe_m", None),
+                getattr(orbit, "a_ref_m", None),
+                getattr(active, "end_s", None),
+            )
+            if accel is not None:
+                return accel
         mean_now = mean_elements(state[:3], state[3:6])
         a_ref, inc_ref, task = self._reference(t, mean_now)
         period = 2 * math.pi / mean_motion(a_ref)

@@ -32,6 +32,13 @@ __all__ = [
 ]
 
 _TINY = 1e-12
+_ONES3 = np.ones(3)
+
+
+def _rowdot(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise dot product of (K, 3) arrays; (a*b) @ 1 costs half of np.einsum on small K."""
+    out: FloatArray = (a * b) @ _ONES3
+    return out
 
 
 def rtn_basis(r: FloatArray, v: FloatArray) -> FloatArray:
@@ -88,10 +95,10 @@ def braking_barrier(
 
     Shapes: p, w (K, 3); c, sigma, a_brake (K,) or scalars -> h (K,), dh/dp (K, 3), dh/dw (K, 3).
     """
-    pn = np.sqrt(np.einsum("ki,ki->k", p, p))
+    pn = np.sqrt(_rowdot(p, p))
     np.maximum(pn, _TINY, out=pn)
     ph = p / pn[:, None]
-    rdot = np.einsum("ki,ki->k", ph, w)
+    rdot = _rowdot(ph, w)
     dist = sigma * (pn - c)
     root = np.sqrt(2.0 * a_brake * np.abs(dist) + v0 * v0)
     h = sigma * rdot + np.sign(dist) * (root - v0)
@@ -197,18 +204,18 @@ def crossing_rows(
     Returns g (K, 3) [m/N], b (K,) m, h (K,) m, active (K,) bool (0 < t_go < horizon),
     t_go (K,) s, m_hat (K, 3).
     """
-    nn = np.maximum(np.einsum("ki,ki->k", nu, nu), _TINY)
-    t_go = np.einsum("ki,ki->k", rho, nu) / -nn
+    nn = np.maximum(_rowdot(nu, nu), _TINY)
+    t_go = _rowdot(rho, nu) / -nn
     t_pos = np.maximum(t_go, 0.0)
     miss = rho + nu * t_go[:, None]
     if acc is not None:
         nu_hat = nu / np.sqrt(nn)[:, None]
         drift = 0.5 * t_pos[:, None] ** 2 * acc
-        drift -= np.einsum("ki,ki->k", drift, nu_hat)[:, None] * nu_hat
+        drift -= _rowdot(drift, nu_hat)[:, None] * nu_hat
         miss += drift
-    mn = np.sqrt(np.einsum("ki,ki->k", miss, miss))
+    mn = np.sqrt(_rowdot(miss, miss))
     m_hat = miss / np.maximum(mn, _TINY)[:, None]
-    degenerate = mn < 1e-6 * np.maximum(np.sqrt(np.einsum("ki,ki->k", rho, rho)), 1.0)
+    degenerate = mn < 1e-6 * np.maximum(np.sqrt(_rowdot(rho, rho)), 1.0)
     if degenerate.any():
         m_hat[degenerate] = _perpendicular(fallback_dir[degenerate], nu[degenerate])
     beta = np.where(t_pos >= dt, dt * (t_pos - 0.5 * dt), 0.5 * t_pos * t_pos)
@@ -221,8 +228,8 @@ def crossing_rows(
 
 def _perpendicular(e: FloatArray, nu: FloatArray) -> FloatArray:
     """Unit part of e perpendicular to nu; any perpendicular where e is parallel to nu."""
-    nu_hat = nu / np.linalg.norm(nu, axis=1)[:, None]
-    fb = e - np.einsum("ki,ki->k", e, nu_hat)[:, None] * nu_hat
+    nu_hat = nu / np.maximum(np.linalg.norm(nu, axis=1), _TINY)[:, None]
+    fb = e - _rowdot(e, nu_hat)[:, None] * nu_hat
     fbn = np.linalg.norm(fb, axis=1)
     bad = fbn < 1e-6
     if bad.any():
@@ -232,7 +239,7 @@ def _perpendicular(e: FloatArray, nu: FloatArray) -> FloatArray:
         ek[np.arange(ek.shape[0]), axis] = 1.0
         fb[bad] = np.cross(nu_hat[bad], ek)
         fbn[bad] = np.linalg.norm(fb[bad], axis=1)
-    return fb / fbn[:, None]
+    return fb / np.maximum(fbn, _TINY)[:, None]
 
 
 def fibonacci_directions(n: int) -> FloatArray:

@@ -26,6 +26,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from .barriers import (
+    _rowdot,
     braking_rows,
     crossing_rows,
     fibonacci_directions,
@@ -303,55 +304,50 @@ class CBFSafetyFilter:
         a_sc: FloatArray | None = None
         if accel_drift is not None:
             a_sc = _vec3("accel_drift", accel_drift)
-            if not np.all(np.isfinite(a_sc)):
+            if not np.isfinite(a_sc).all():
                 raise ValueError("accel_drift must be finite")
         a_guar = self._f_guaranteed / mass
         n_prox = n_cross = 0
         if k > 0:
             assert obstacles is not None
             rho, nu = obstacles.rel_position, obstacles.rel_velocity
+            dacc: FloatArray | None = None
             if obstacles.accel_drift is not None:
                 if a_sc is None:
                     a_sc = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
-                dacc: FloatArray | None = obstacles.accel_drift - a_sc
-            else:
-                dacc = None
+                dacc = obstacles.accel_drift - a_sc
             kind = obstacles.kind
-            fast = np.einsum("ki,ki->k", nu, nu) > cfg.crossing_speed_threshold_mps**2
+            fast = _rowdot(nu, nu) > cfg.crossing_speed_threshold_mps**2
             crossing = (
                 fast if not kind.any() else np.where(kind == KIND_AUTO, fast, kind == KIND_CROSSING)
             )
-            prox = ~crossing
+            n_cross_kind = int(np.count_nonzero(crossing))
             cov = obstacles.covariance
-            all_prox = not crossing.any()
-            if all_prox or prox.any():
-                # Plain slices when every object is of one kind: fancy indexing costs time.
-                idx = slice(0, k) if all_prox else np.flatnonzero(prox)
-                rp = rho[idx]
+            # Both kernels run on all K rows and the rows are picked by kind afterwards: the
+            # cost of numpy calls on K <= 8 rows is per call, not per row, and this avoids
+            # gathering and scattering index sets.
+            if n_cross_kind < k:
                 # Inter-sample margin a dt^2 / 8: the largest gap between a constant-acceleration
                 # arc and its chord, so the keep-out also holds between control instants.
                 d_req = (
                     cfg.d_safe_proximity_m
                     + cfg.proximity_buffer_m
                     + a_guar * dt * dt / 8.0
-                    + obstacles.radius[idx]
+                    + obstacles.radius
                 )
                 if cov is not None:
-                    e = rp / np.maximum(np.sqrt(np.einsum("ki,ki->k", rp, rp)), 1e-12)[:, None]
-                    var = np.einsum("ki,kij,kj->k", e, cov[idx], e)
+                    e = rho / np.maximum(np.sqrt(_rowdot(rho, rho)), 1e-12)[:, None]
+                    var = np.einsum("ki,kij,kj->k", e, cov, e)
                     d_req = d_req + cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
-                dacc_p = None if dacc is None else dacc[idx]
                 frac_a = cfg.braking_fraction * a_guar
-                if dacc_p is None:
+                if dacc is None:
                     a_brake: FloatArray | float = frac_a
                 else:
-                    a_brake = np.maximum(
-                        frac_a - np.sqrt(np.einsum("ki,ki->k", dacc_p, dacc_p)), 0.1 * frac_a
-                    )
-                g, bb, _ = braking_rows(
-                    rp,
-                    nu[idx],
-                    dacc_p,
+                    a_brake = np.maximum(frac_a - np.sqrt(_rowdot(dacc, dacc)), 0.1 * frac_a)
+                g_p, b_p, _ = braking_rows(
+                    rho,
+                    nu,
+                    dacc,
                     d_req,
                     1.0,
                     a_brake,
@@ -363,27 +359,34 @@ class CBFSafetyFilter:
                     -1.0,
                     mass,
                 )
-                g_eci[idx], b[idx], act[idx], group[idx] = g, bb, True, _GROUP_PROX
-                n_prox = rp.shape[0]
-            if not all_prox:
-                idx = slice(0, k) if not prox.any() else np.flatnonzero(crossing)
-                d_req = cfg.d_safe_crossing_m + cfg.crossing_buffer_m + obstacles.radius[idx]
-                g, bb, _, on, _, m_hat = crossing_rows(
-                    rho[idx],
-                    nu[idx],
-                    None if dacc is None else dacc[idx],
+                n_prox = k - n_cross_kind
+            if n_cross_kind > 0:
+                d_req = cfg.d_safe_crossing_m + cfg.crossing_buffer_m + obstacles.radius
+                g_c, b_c, _, on, _, m_hat = crossing_rows(
+                    rho,
+                    nu,
+                    dacc,
                     d_req,
-                    np.broadcast_to(c[0], (d_req.shape[0], 3)),
+                    np.broadcast_to(c[0], (k, 3)),
                     dt,
                     cfg.gamma_crossing,
                     mass,
                     cfg.crossing_horizon_s,
                 )
                 if cov is not None:
-                    var = np.einsum("ki,kij,kj->k", m_hat, cov[idx], m_hat)
-                    bb = bb + cfg.gamma_crossing * cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
-                g_eci[idx], b[idx], act[idx], group[idx] = g, bb, on, _GROUP_CROSS
-                n_cross = int(on.sum())
+                    var = np.einsum("ki,kij,kj->k", m_hat, cov, m_hat)
+                    b_c = b_c + cfg.gamma_crossing * cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
+                on &= crossing
+                n_cross = int(np.count_nonzero(on))
+            if n_cross_kind == 0:
+                g_eci[:k], b[:k], act[:k], group[:k] = g_p, b_p, True, _GROUP_PROX
+            elif n_cross_kind == k:
+                g_eci[:k], b[:k], act[:k], group[:k] = g_c, b_c, on, _GROUP_CROSS
+            else:
+                g_eci[:k] = np.where(crossing[:, None], g_c, g_p)
+                b[:k] = np.where(crossing, b_c, b_p)
+                act[:k] = on | ~crossing
+                group[:k] = np.where(crossing, _GROUP_CROSS, _GROUP_PROX)
         if need_sc_drift:
             extra = np.zeros(3)
             grav = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
@@ -414,7 +417,7 @@ class CBFSafetyFilter:
                 g_eci[row], b[row], act[row], group[row] = g[0], bb[0], True, _GROUP_CORR
         # Map to the normalised RTN command: g . F = f_max (C g) . a; unit-norm rows.
         g_a = g_eci @ (cfg.f_max_n * c.T)
-        scale = np.sqrt(np.einsum("ki,ki->k", g_a, g_a))
+        scale = np.sqrt(_rowdot(g_a, g_a))
         weak = act & (scale < _ROW_SCALE_MIN)
         if weak.any():
             # A row without control authority cannot be helped by thrust: leave it out of

@@ -17,7 +17,7 @@ class SafetyRecord(NamedTuple):
     """The filter changed the (box-clipped) nominal command."""
 
     deviation: float
-    """|u_safe - u_nominal| in normalised RTN units (divide by f_max for newtons: x f_max)."""
+    """|u_safe - u_nominal| in normalised RTN units (times f_max gives newtons)."""
 
     deviation_n: float
     """|F_safe - F_nominal| [N]."""

@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     stock1 = rows["stock filterpy n=6 (fx per sigma point)"]["cpu_ms"]
     stock3 = rows["stock filterpy n=6, 3 substeps"]["cpu_ms"]
     print(
-        f"{steps} steps of 30 s (3 RK4 substeps, J2 + drag), one GNSS fix per step; best of "
+        f"{steps} steps of 30 s (truth: 3 RK4 substeps, J2 + drag), one GNSS fix per step; best of "
         f"{repeats}; load average before {load[0]:.2f}, after {os.getloadavg()[0]:.2f} "
         f"on {os.cpu_count()} cores"
     )

@@ -247,12 +247,18 @@ class PerfectNavigator:
         self._cov = np.zeros((6, 6))
         self._debris: list[DebrisMeasurement] = []
         self.t_s = 0.0
-        self._counts = {"steps": 0, "updates": 0, "dropouts": 0, "rejected_measurements": 0}
+        self._counts = {
+            "steps": 0,
+            "updates": 0,
+            "dropouts": 0,
+            "rejected_measurements": 0,
+            "debris_rejected_measurements": 0,
+        }
         self.last_timing = StepTiming()
 
     @property
     def counters(self) -> dict[str, int]:
-        """Event counts (steps, updates, dropouts, rejected_measurements)."""
+        """Event counts (steps, updates, dropouts, rejected_measurements, debris_rejected_...)."""
         return dict(self._counts)
 
     def reset(
@@ -308,9 +314,19 @@ class PerfectNavigator:
                 self._state[:6] = checked[0]
                 self._cov = checked[1]
                 self._counts["updates"] += 1
-        self._debris = [
-            m for m in debris_measurements if np.shape(m.z) == (6,) and np.all(np.isfinite(m.z))
-        ]
+        self._debris = []
+        for m in debris_measurements:
+            try:
+                ok = isinstance(m, DebrisMeasurement) and np.shape(m.z) == (6,)
+                ok = ok and bool(np.all(np.isfinite(np.asarray(m.z, dtype=np.float64))))
+                ok = ok and np.shape(m.covariance) == (6, 6)
+            except (TypeError, ValueError):
+                ok = False
+            if ok:
+                self._debris.append(m)
+            else:
+                self._counts["debris_rejected_measurements"] += 1
+                log.warning("PerfectNavigator: debris measurement rejected")
         self.t_s = float(t_s)
         self._counts["steps"] += 1
         est = self.estimate()

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from estimation import (
+    DebrisMeasurement,
     DebrisTracker,
     GnssSensor,
     Navigator,
+    OwnMeasurement,
     PerfectNavigator,
     SensorConfig,
     build_navigator,
@@ -76,3 +78,15 @@ def test_step_rejects_time_going_backwards_and_bad_thrust() -> None:
         nav.step(90.0, np.array([np.nan, 0, 0]), None)
     with pytest.raises(RuntimeError):
         Navigator().step(30.0, None, None)
+
+
+def test_perfect_navigator_rejects_bad_measurements() -> None:
+    truth = initial_truth(1, np.random.default_rng(1))[0]
+    nav = PerfectNavigator()
+    nav.reset(truth, P0)
+    bad_own = OwnMeasurement(np.array([np.nan, 0, 0]), truth[3:6], np.zeros((6, 6)))
+    bad_deb = DebrisMeasurement(1, np.zeros(2), np.zeros(3), np.eye(6))
+    est = nav.step(30.0, None, bad_own, [bad_deb, "junk"])  # type: ignore[list-item]
+    assert nav.counters["rejected_measurements"] == 1
+    assert nav.counters["debris_rejected_measurements"] == 2
+    assert np.all(np.isfinite(est.state)) and est.n_debris == 0

@@ -11,7 +11,14 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from hybridorbit.astro.dynamics import Spacecraft
-from hybridorbit.mission import ENV_ID, TERMS, EnvConfig, NavigationEstimate, encode_observation
+from hybridorbit.mission import (
+    ENV_ID,
+    TERMS,
+    EnvConfig,
+    NavigationEstimate,
+    encode_observation,
+    get_scenario_set,
+)
 from hybridorbit.mission.encounters import EncounterSpec
 from hybridorbit.mission.env import OrbitControlEnv
 from tests.mission.helpers import A0, encounter_mission, maintain_only, transfer_mission
@@ -212,3 +219,41 @@ def test_maintain_reference_is_the_mean_orbit():
         worst = max(worst, abs(info["mean_elements"][0] - A0))
     assert worst < 100.0  # mean a stays put while the osculating a swings ~19 km
     assert info["reward_terms"]["pen_corridor"] == 0.0
+
+
+def test_debris_truth_states_match_env_ephemeris():
+    (m,) = get_scenario_set("typical")
+    env = OrbitControlEnv(missions=[m])
+    env.reset(seed=0)
+    for _ in range(100):  # t = 3000 s, object visible
+        env.step(np.zeros(3, np.float32))
+    sim = env.sim
+    truth = m.debris_truth_states(float(sim.t[0]))
+    env_obj = sim.state[0, :3] + sim.rel_pos[0, 0]
+    assert np.linalg.norm(truth[0, :3] - env_obj) < 1.0  # metres, two RK4 paths
+
+
+def test_no_thrust_window_and_corridor_penalties():
+    m = maintain_only(3000.0)
+    m = type(m)(m.name, m.tasks, m.duration_s, m.initial_state, no_thrust_windows=((0.0, 300.0),))
+    env = OrbitControlEnv(missions=[m])
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0], np.float32))
+    assert info["reward_terms"]["pen_no_thrust"] == pytest.approx(-0.3)  # |a| 1 for 30 s / 100
+    pen = 0.0
+    for _ in range(60):  # keep pushing: leaves the 1 km corridor
+        _, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0], np.float32))
+        pen += info["reward_terms"]["pen_corridor"]
+    assert abs(info["mean_elements"][0] - A0) > 1000.0 and pen < 0.0
+
+
+def test_new_threat_fills_all_five_slots():
+    env = OrbitControlEnv(scenario="new-threat")
+    obs, _ = env.reset(seed=0, options={"mission_index": 0})
+    seen = np.zeros(5)
+    for _ in range(150):
+        obs, _, te, tr, _ = env.step(np.zeros(3, np.float32))
+        seen = np.maximum(seen, obs[-5:])
+        if te or tr:
+            break
+    assert seen.tolist() == [1.0] * 5

@@ -12,6 +12,8 @@ import logging
 import numpy as np
 import pytest
 from filterpy.kalman import UnscentedKalmanFilter
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from estimation import (
@@ -232,3 +234,18 @@ def test_config_validation_names_the_field() -> None:
         UKFConfig(accel_sigma_mps2=-1.0)
     with pytest.raises(ValueError, match="nis_window"):
         UKFConfig(nis_window=0)
+
+
+@given(
+    st.lists(st.floats(min_value=-1.0, max_value=1.0, allow_nan=False), min_size=36, max_size=36),
+    st.integers(min_value=1, max_value=6),
+    st.floats(min_value=1e-14, max_value=1.0),
+)
+@settings(max_examples=40, deadline=None)
+def test_sqrt_factors_any_psd_matrix(entries: list[float], rank: int, scale: float) -> None:
+    """For any PSD matrix, singular or not, the square root reproduces it to jitter level."""
+    a = np.array(entries).reshape(6, 6)[:, :rank] * np.sqrt(scale)
+    m = a @ a.T
+    u = OrbitUKF()._sqrt(m)
+    assert np.all(np.isfinite(u))
+    np.testing.assert_allclose(u.T @ u, m, atol=1e-6 * max(np.trace(m), 1e-300) + 1e-300)

@@ -125,11 +125,12 @@ class SafetyConfig:
     backend: str = "osqp"
     """QP backend: 'osqp' (direct, built once and updated) or 'qpsolvers:<solver>'."""
 
-    eps_abs: float = 1.0e-5
-    """OSQP absolute tolerance. Polishing then makes the solution exact to ~1e-9; when
-    polishing fails the QP is re-solved warm with tolerances 1000x tighter."""
+    eps_abs: float = 1.0e-4
+    """OSQP absolute tolerance of the ADMM phase. Polishing (an equality-constrained solve on
+    the identified active set) then makes the solution exact to ~1e-9; when polishing fails
+    the QP is re-solved warm with tolerances 1000x tighter."""
 
-    eps_rel: float = 1.0e-5
+    eps_rel: float = 1.0e-4
     """OSQP relative tolerance."""
 
     max_iter: int = 10000

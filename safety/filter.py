@@ -17,6 +17,7 @@ sec. 17.2): when the barriers can all hold, the slacks are zero.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import Any
 
@@ -25,6 +26,7 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from . import _scalar as _sc
 from .barriers import (
     _rowdot,
     braking_rows,
@@ -44,9 +46,10 @@ _LOG = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
 _INF = 1.0e30  # OSQP_INFTY: OSQP treats bounds beyond it as infinite
-_AXES = ("R", "T", "N")
+_BOX_NAMES = ("box_R", "box_T", "box_N")
 _GROUP_PROX, _GROUP_CROSS, _GROUP_CORR = 0, 1, 2
 _ROW_SCALE_MIN = 1.0e-12  # a barrier row this small has no control authority
+_SCALAR_MAX = 8
 
 
 class QPData:
@@ -128,6 +131,8 @@ class CBFSafetyFilter:
         # Thrust acceleration guaranteed in every direction: the box gives f_max along any
         # unit vector e (max of e . a over the box is |e|_1 >= 1), the norm polytope its inradius.
         self._f_guaranteed = min(cfg.f_max_n, self.norm_inner_radius_n)
+        # Up to this many objects the rows are built in floats (faster than numpy calls).
+        self._scalar_max = _SCALAR_MAX
         self._qpsolver: str | None = (
             cfg.backend.split(":", 1)[1] if cfg.backend.startswith("qpsolvers:") else None
         )
@@ -183,6 +188,12 @@ class CBFSafetyFilter:
         self._uncontrollable = np.zeros(nb)
         self._uncontrollable_any = False
         self._zero_slack = np.zeros(nb)
+        corr = ["corridor_low", "corridor_high"]
+        self._row_names = {
+            _GROUP_PROX: [f"proximity[{i}]" for i in range(cap)] + corr,
+            _GROUP_CROSS: [f"crossing[{i}]" for i in range(cap)] + corr,
+            _GROUP_CORR: [f"corridor[{i}]" for i in range(cap)] + corr,
+        }
         self._solver: Any = None
         self._ext: Any = None
         if self._qpsolver is None:
@@ -308,14 +319,20 @@ class CBFSafetyFilter:
                 raise ValueError("accel_drift must be finite")
         a_guar = self._f_guaranteed / mass
         n_prox = n_cross = 0
+        dacc: FloatArray | None = None
         if k > 0:
             assert obstacles is not None
             rho, nu = obstacles.rel_position, obstacles.rel_velocity
-            dacc: FloatArray | None = None
             if obstacles.accel_drift is not None:
                 if a_sc is None:
                     a_sc = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
                 dacc = obstacles.accel_drift - a_sc
+            if k <= self._scalar_max:
+                n_prox, n_cross = self._object_rows_scalar(
+                    obstacles, dacc, a_guar, c, mass, dt, g_eci, b, act, group
+                )
+        if k > self._scalar_max:
+            assert obstacles is not None
             kind = obstacles.kind
             fast = _rowdot(nu, nu) > cfg.crossing_speed_threshold_mps**2
             crossing = (
@@ -435,6 +452,85 @@ class CBFSafetyFilter:
         b[~act] = -_INF
         self._b = b
         self._act, self._scale, self._group = act, scale, group
+        return n_prox, n_cross
+
+    def _object_rows_scalar(
+        self,
+        obstacles: Obstacles,
+        dacc: FloatArray | None,
+        a_guar: float,
+        c: FloatArray,
+        mass: float,
+        dt: float,
+        g_eci: FloatArray,
+        b: FloatArray,
+        act: NDArray[np.bool_],
+        group: NDArray[np.int64],
+    ) -> tuple[int, int]:
+        """Object rows one by one in floats (``safety._scalar``): the fast path for few
+        objects. Same rows as the batched kernels (tests/safety/test_barriers.py)."""
+        cfg = self.config
+        k = obstacles.count
+        rho = obstacles.rel_position.tolist()
+        nu = obstacles.rel_velocity.tolist()
+        rad = obstacles.radius.tolist()
+        kinds = obstacles.kind.tolist()
+        cov = None if obstacles.covariance is None else obstacles.covariance.tolist()
+        drift = None if dacc is None else dacc.tolist()
+        thr2 = cfg.crossing_speed_threshold_mps**2
+        d_prox = cfg.d_safe_proximity_m + cfg.proximity_buffer_m + a_guar * dt * dt / 8.0
+        d_cross = cfg.d_safe_crossing_m + cfg.crossing_buffer_m
+        frac_a = cfg.braking_fraction * a_guar
+        v0 = cfg.braking_v0_mps
+        fb = c[0].tolist()
+        ks = cfg.k_sigma
+        rows: list[tuple[float, float, float]] = []
+        bs: list[float] = []
+        acts: list[bool] = []
+        groups: list[int] = []
+        n_prox = n_cross = 0
+        for i in range(k):
+            ri, vi = rho[i], nu[i]
+            ai = None if drift is None else drift[i]
+            kd = kinds[i]
+            if kd == KIND_AUTO:
+                is_cross = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2] > thr2
+            else:
+                is_cross = kd == KIND_CROSSING
+            if is_cross:
+                gx, gy, gz, bb, on, m_hat = _sc.crossing_row(
+                    ri, vi, ai, d_cross + rad[i], fb, dt, cfg.gamma_crossing, mass,
+                    cfg.crossing_horizon_s,
+                )  # fmt: skip
+                if cov is not None:
+                    bb += cfg.gamma_crossing * ks * math.sqrt(max(_sc.quad(m_hat, cov[i]), 0.0))
+                acts.append(on)
+                groups.append(_GROUP_CROSS)
+                n_cross += on
+            else:
+                d_req = d_prox + rad[i]
+                if cov is not None:
+                    pn = max(math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2), 1e-12)
+                    e = (ri[0] / pn, ri[1] / pn, ri[2] / pn)
+                    d_req += ks * math.sqrt(max(_sc.quad(e, cov[i]), 0.0))
+                if ai is None:
+                    a_b = frac_a
+                else:
+                    a_b = max(
+                        frac_a - math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2), 0.1 * frac_a
+                    )
+                gx, gy, gz, bb = _sc.braking_row(
+                    ri, vi, ai, d_req, a_b, max(v0, a_b * dt), dt, cfg.gamma_proximity, -1.0, mass
+                )
+                acts.append(True)
+                groups.append(_GROUP_PROX)
+                n_prox += 1
+            rows.append((gx, gy, gz))
+            bs.append(bb)
+        g_eci[:k] = rows
+        b[:k] = bs
+        act[:k] = acts
+        group[:k] = groups
         return n_prox, n_cross
 
     def _run(
@@ -620,18 +716,11 @@ class CBFSafetyFilter:
         return np.asarray(cand[best], dtype=np.float64)
 
     def _active_names(self, a: FloatArray, a_nom: FloatArray, slack: FloatArray) -> tuple[str, ...]:
-        names: list[str] = []
-        resid = self._G @ a - self._b
-        binding = self._act & ((resid <= 1e-7) | (slack > self.config.relax_tol))
-        for i in np.flatnonzero(binding):
-            grp = self._group[i]
-            if grp == _GROUP_CORR:
-                names.append("corridor_low" if i == self._cap else "corridor_high")
-            else:
-                names.append(f"{'proximity' if grp == _GROUP_PROX else 'crossing'}[{i}]")
-        for j in range(3):
-            if abs(a[j]) >= 1.0 - 1e-9 and abs(a_nom[j]) >= 1.0 - 1e-9 and a[j] != a_nom[j]:
-                names.append(f"box_{_AXES[j]}")
+        binding = self._act & ((self._G @ a - self._b <= 1e-7) | (slack > self.config.relax_tol))
+        names = [self._row_names[self._group[i]][i] for i in np.flatnonzero(binding)]
+        for j, (aj, nj) in enumerate(zip(a.tolist(), a_nom.tolist(), strict=True)):
+            if abs(aj) >= 1.0 - 1e-9 and aj != nj:  # the filter moved this axis onto its limit
+                names.append(_BOX_NAMES[j])
         if self._nf and np.max(self._norm_dirs @ a) >= self._norm_bound - 1e-7:
             names.append("norm")
         return tuple(names)

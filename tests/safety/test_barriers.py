@@ -1,0 +1,96 @@
+"""Barrier kernels: the float fast path equals the batched numpy kernels, and the rows have
+the geometry the derivations say (signs, lever arm, discrete CBF exactness on a line)."""
+
+import numpy as np
+import pytest
+
+from safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from safety.barriers import braking_barrier, braking_rows, crossing_rows
+
+from .test_qp_crosscheck import FILTERS, _instance
+
+
+def test_float_path_builds_the_same_qp_as_the_batched_kernels():
+    rng = np.random.default_rng(17)
+    fast = [CBFSafetyFilter(c) for c in FILTERS]
+    batched = [CBFSafetyFilter(c) for c in FILTERS]
+    for f in batched:
+        f._scalar_max = 0  # force the numpy kernels
+    seen_kinds = set()
+    for i in range(300):
+        u, r, v, mass, obs = _instance(rng)
+        if obs.count and rng.random() < 0.4:  # drift and forced kinds too
+            kinds = rng.choice(["auto", "proximity", "crossing"], size=obs.count).tolist()
+            obs = Obstacles(
+                obs.rel_position,
+                obs.rel_velocity,
+                obs.radius,
+                covariance=obs.covariance,
+                accel_drift=rng.normal(size=(obs.count, 3)) * 1e-3,
+                kind=kinds,
+            )
+        j = i % len(FILTERS)
+        a1, r1 = fast[j].filter(u, r, v, mass, obs)
+        a2, r2 = batched[j].filter(u, r, v, mass, obs)
+        q1, q2 = fast[j].qp_data(), batched[j].qp_data()
+        np.testing.assert_allclose(q1.A, q2.A, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(np.maximum(q1.l, -1e6), np.maximum(q2.l, -1e6), atol=1e-10)
+        np.testing.assert_allclose(a1, a2, atol=1e-9)
+        assert (r1.n_proximity, r1.n_crossing) == (r2.n_proximity, r2.n_crossing)
+        seen_kinds.add((r1.n_proximity > 0, r1.n_crossing > 0))
+    assert (True, True) in seen_kinds
+
+
+def test_head_on_crossing_uses_a_perpendicular_direction():
+    flt = CBFSafetyFilter(SafetyConfig(dt_s=30.0))
+    r, v = np.array([6878e3, 0, 0]), np.array([0, 7612.6, 0])
+    obs = Obstacles([[0.0, 3.0e6, 0.0]], [[0.0, -1000.0, 0.0]], [0.0])  # exact head-on
+    a, rec = flt.filter([0.0, 0.0, 0.0], r, v, 500.0, obs)
+    assert rec.active and np.all(np.isfinite(a))
+    assert abs(a[1]) < 1e-9  # pushes across the line of approach, not along it
+    assert np.linalg.norm(a) > 0.0
+
+
+def test_braking_barrier_gradient_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    p, w = rng.normal(size=(6, 3)) * 500, rng.normal(size=(6, 3))
+    c, sig, ab, v0 = np.full(6, 200.0), np.array([1, 1, 1, -1, -1, -1.0]), 0.02, 0.3
+    p[3:] *= 0.2  # inside-sphere rows for sigma = -1
+    h, dp, dw = braking_barrier(p, w, c, sig, ab, v0)
+    eps = 1e-6
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = eps
+        hp, _, _ = braking_barrier(p + e, w, c, sig, ab, v0)
+        hw, _, _ = braking_barrier(p, w + e, c, sig, ab, v0)
+        np.testing.assert_allclose((hp - h) / eps, dp[:, k], rtol=1e-4, atol=1e-7)
+        np.testing.assert_allclose((hw - h) / eps, dw[:, k], rtol=1e-4, atol=1e-7)
+
+
+def test_braking_row_is_exact_to_first_order_in_the_thrust():
+    """h after one period with thrust F equals h_pred + (g . F) up to O(F^2)."""
+    rng = np.random.default_rng(3)
+    p, w = rng.normal(size=(4, 3)) * 400, rng.normal(size=(4, 3))
+    dt, m = 10.0, 500.0
+    g, b, h_now = braking_rows(p, w, None, 200.0, 1.0, 0.02, 0.2, dt, 0.3, -1.0, m)
+    for scale in (1e-3, 1e-2):
+        f = rng.normal(size=(4, 3)) * scale
+        acc = -f / m
+        p1 = p + w * dt + 0.5 * acc * dt * dt
+        w1 = w + acc * dt
+        h1, _, _ = braking_barrier(p1, w1, 200.0, 1.0, 0.02, 0.2)
+        lin = (1.0 - 0.3) * h_now - b + np.einsum("ki,ki->k", g, f)
+        assert np.max(np.abs(h1 - lin)) < 50.0 * scale**2 + 1e-12
+
+
+def test_crossing_lever_arm_and_direction():
+    rho = np.array([[500.0, -3.0e5, 0.0]])
+    nu = np.array([[0.0, 1000.0, 0.0]])
+    g, b, h, active, t_go, m_hat = crossing_rows(
+        rho, nu, None, np.array([1050.0]), np.array([[1.0, 0, 0]]), 30.0, 0.5, 500.0, 6000.0
+    )
+    assert t_go[0] == pytest.approx(300.0) and active[0]
+    np.testing.assert_allclose(m_hat[0], [1.0, 0.0, 0.0])
+    # miss grows by dt (t_go - dt/2) F / m when the spacecraft pushes along -m_hat
+    np.testing.assert_allclose(g[0], [-30.0 * (300.0 - 15.0) / 500.0, 0.0, 0.0])
+    assert h[0] == pytest.approx(-550.0) and b[0] == pytest.approx(275.0)

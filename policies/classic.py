@@ -16,8 +16,9 @@ impulse), `policies.transfer_planner` (Lambert plan, closed-loop finite burns).
     (``coast_fraction`` of the corridor): drag lost before a transfer is made up by the transfer
     itself, which is planned from wherever the orbit then is;
   - when a raising transfer follows, the avoidance impulse is taken along +T if that restores
-    safety (its Delta-v then counts towards the raise instead of being undone later), and the
-    orbit is not brought back to the old reference in between;
+    safety inside the corridor at no more than ``plus_t_ratio`` times the cheapest direction (its
+    Delta-v then counts towards the raise instead of being undone later), and an orbit left
+    above the reference is not brought back down before the transfer;
   - the transfer's first burn may be centred as early as the Transfer task allows (half a burn
     after its start) instead of after a fixed planning delay.
 """
@@ -35,7 +36,7 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
-from policies.lqr import LQRConfig, LQRStationKeeper
+from policies.lqr import LQRConfig, LQRStationKeeper, in_no_thrust_window
 from policies.transfer_planner import (
     TransferExecutor,
     TransferPlan,
@@ -110,6 +111,8 @@ class TraditionalPulsePolicy:
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]."""
         accel = self.accel_command(estimate)
+        if in_no_thrust_window(self.mission, float(estimate.t_s)):
+            return np.zeros(3)
         return np.clip(accel * float(estimate.state[6]) / self.spacecraft.f_max_n, -1.0, 1.0)
 
     # -- decision ----------------------------------------------------------------------------
@@ -249,9 +252,10 @@ class OptimisedClassicPolicy(TraditionalPulsePolicy):
                 prefer = "+T"
         if prefer is None:
             return self.avoider.step(estimate, d_safe, self._a_ref(orbit_task), end)
-        # +T towards the coming raise: the corridor check is moot (the orbit leaves the
-        # corridor anyway once the transfer starts), so a_ref = inf switches it off.
-        return self.avoider.step(estimate, d_safe, math.inf, end, "+T", self.plus_t_ratio)
+        # +T towards the coming raise, within the corridor that is still in force.
+        return self.avoider.step(
+            estimate, d_safe, self._a_ref(orbit_task), end, "+T", self.plus_t_ratio
+        )
 
     def _earliest_burn(self, t: float, task: object) -> float:
         # The burn's centre may come half a (typical 60 m/s) burn after the command.

@@ -52,7 +52,14 @@ Array = NDArray[np.float64]
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["LQRConfig", "LQRStationKeeper", "MeanElementFilter", "lqr_gain", "reference_of"]
+__all__ = [
+    "LQRConfig",
+    "LQRStationKeeper",
+    "MeanElementFilter",
+    "in_no_thrust_window",
+    "lqr_gain",
+    "reference_of",
+]
 
 DEG = math.pi / 180.0
 
@@ -112,6 +119,11 @@ def lqr_gain(a_ref: float, dt_s: float, config: LQRConfig) -> Array:
     r = np.eye(3) / config.u_scale_m_s2**2
     p = solve_discrete_are(ad, bd, q, r)
     return np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+
+
+def in_no_thrust_window(mission: object, t_s: float) -> bool:
+    """True inside one of ``mission.no_thrust_windows`` (communication passes: no thrust)."""
+    return any(t0 <= t_s < t1 for t0, t1 in getattr(mission, "no_thrust_windows", ()))
 
 
 def reference_of(mission: object, t_s: float) -> tuple[float, float] | None:
@@ -199,8 +211,10 @@ class LQRStationKeeper:
         self._dt = self.config.dt_s
 
     def act(self, estimate: NavigationEstimate) -> Array:
-        """Normalised RTN command (3,) in [-1, 1]."""
+        """Normalised RTN command (3,) in [-1, 1] (zero inside the mission's no-thrust windows)."""
         accel = self.accel_command(estimate)
+        if in_no_thrust_window(self._mission, float(estimate.t_s)):
+            return np.zeros(3)
         return np.clip(accel * estimate.state[6] / self.spacecraft.f_max_n, -1.0, 1.0)
 
     # -- building blocks for the planners ----------------------------------------------------

@@ -41,7 +41,14 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
-from policies.lqr import LQRConfig, LQRStationKeeper, MeanElementFilter, _soft, reference_of
+from policies.lqr import (
+    LQRConfig,
+    LQRStationKeeper,
+    MeanElementFilter,
+    _soft,
+    in_no_thrust_window,
+    reference_of,
+)
 from policies.relative_motion import discretise, mean_motion, roe_error, roe_model
 
 Array = NDArray[np.float64]
@@ -215,6 +222,8 @@ class MPCPolicy:
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]; records the solve time."""
         accel = self.accel_command(estimate)
+        if in_no_thrust_window(self._mission, float(estimate.t_s)):
+            return np.zeros(3)
         return np.clip(accel * float(estimate.state[6]) / self.spacecraft.f_max_n, -1.0, 1.0)
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:

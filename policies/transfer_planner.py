@@ -347,7 +347,8 @@ class TransferExecutor:
         self._burn_deadline = math.inf
 
     def _next_apoapsis(self, estimate: NavigationEstimate) -> float:
-        """Time of the next apoapsis of the current mean orbit (plan's t2 if nearly circular)."""
+        """Time of the next arrival apse of the current mean orbit: apoapsis for a raise,
+        periapsis for a descent (the plan's t2 if the orbit is nearly circular)."""
         s = np.asarray(estimate.state, dtype=np.float64)
         a, ex, ey, inc, _, u = mean_elements(s[:3], s[3:6])
         ecc = math.hypot(ex, ey)
@@ -355,7 +356,8 @@ class TransferExecutor:
             return self.plan.t2_s
         m = float(true_to_mean(u - math.atan2(ey, ex), ecc))
         _, _, m_dot = _j2_rates(np.asarray(a), np.asarray(ecc), np.asarray(inc))
-        return float(estimate.t_s) + float(np.mod(math.pi - m, 2 * math.pi)) / float(m_dot)
+        m_apse = math.pi if self.plan.r_apo > float(a) else 0.0
+        return float(estimate.t_s) + float(np.mod(m_apse - m, 2 * math.pi)) / float(m_dot)
 
     def _remaining(self, estimate: NavigationEstimate, burn: int) -> tuple[Array, Array, Array]:
         """Remaining impulse (ECI) at its time, with the predicted r, v there (mean space)."""
@@ -371,21 +373,22 @@ class TransferExecutor:
         return v_req - v, r, v
 
     def _apoapsis_required(self, r: Array, v: Array) -> Array:
-        """Velocity at r on an orbit of apoapsis radius ``plan.r_apo`` in the planned plane.
+        """Velocity at r on an orbit whose other apse has radius ``plan.r_apo`` (the arrival
+        radius: apoapsis of a raise, periapsis of a descent), in the planned plane.
 
-        The radial speed is kept (thrusting against it costs Delta-v without raising the
-        apoapsis); the transverse speed follows from energy and angular momentum conservation
-        between r and the apoapsis: v_r^2 = v_t^2 (r^2/r_a^2 - 1) + 2 mu (1/r - 1/r_a). The
+        The radial speed is kept (thrusting against it costs Delta-v without moving the other
+        apse); the transverse speed follows from energy and angular momentum conservation
+        between r and that apse: v_r^2 = v_t^2 (r^2/r_o^2 - 1) + 2 mu (1/r - 1/r_o). The
         arrival point is left free: chasing the planned arrival point with a finite burn
-        (Lambert to a fixed r2, t2) costs ~20% more on this transfer, measured.
+        (Lambert to a fixed r2, t2) costs ~20% more on the paper's transfer, measured.
         """
         rn = float(np.linalg.norm(r))
-        r_a = self.plan.r_apo
+        r_o = self.plan.r_apo
         r_hat = r / rn
         v_rad = float(np.dot(v, r_hat))
-        num = 2.0 * MU_EARTH * (1.0 / rn - 1.0 / r_a) - v_rad**2
-        den = 1.0 - (rn / r_a) ** 2
-        if num <= 0.0 or den <= 0.0:
+        num = 2.0 * MU_EARTH * (1.0 / rn - 1.0 / r_o) - v_rad**2
+        den = 1.0 - (rn / r_o) ** 2
+        if abs(den) < 1e-12 or num / den <= 0.0:
             return v.copy()
         v_tr = math.sqrt(num / den)
         _, t_hat = _plane_through(r, self.plan.inc_transfer, np.asarray(v[2] >= 0.0))

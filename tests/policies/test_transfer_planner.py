@@ -60,6 +60,21 @@ def test_finite_burn_execution_reaches_target_within_tolerance(case):
     assert dv < float(edelbaum_dv(A0, I0 * DEG, AT, IT * DEG))
 
 
+def test_descent_with_plane_change_is_flown_too():
+    # A lowering transfer (test-set geometry): burns at the apses of a descending arc.
+    a0, i0, a_t, i_t = 6854e3, 61.36, 6790e3, 61.62
+    pol = LambertTransferPolicy(a_t, i_t * DEG, t_start=0.0, t_deadline=25000.0)
+    pol.reset(None)
+    out = run(pol.act, mean_state(a0, i0, u=1.0), 14000.0, dt_s=60.0, substeps=6)
+    m = out["mean"][-1]
+    assert pol.executor is not None and pol.executor.phase == "done"
+    assert abs(m[0] - a_t) < 1000.0
+    assert math.hypot(m[1], m[2]) < 1e-3
+    assert abs(m[3] - i_t * DEG) < 0.01 * DEG
+    bound = float(combined_transfer_dv(a0, i0 * DEG, a_t, i_t * DEG)[0])
+    assert bound < out["dv"][-1] < 1.1 * bound
+
+
 def test_bad_input_errors():
     state = mean_state(A0, I0)
     with pytest.raises(ValueError, match="a_target"):

@@ -395,6 +395,7 @@ class OrbitUKF:
         """Symmetrise P; repair it (eigenvalue clip, counted) when it is not PD."""
         p = 0.5 * (self.kf.P + self.kf.P.T)
         if not _is_pd(p):
+            self._sigmas_fresh = False  # the stored sigma points belong to the unrepaired P
             self.counters.covariance_repairs += 1
             log.warning("OrbitUKF: covariance not positive definite; clipping eigenvalues")
             floor = self.config.jitter_rel * max(float(np.trace(np.abs(p))) / self.n, 1e-300)

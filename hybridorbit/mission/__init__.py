@@ -31,7 +31,11 @@ ENV_ID = "hybridorbit/OrbitControl-v0"
 """Gymnasium id of `OrbitControlEnv`."""
 
 if ENV_ID not in _gym.registry:
-    _gym.register(id=ENV_ID, entry_point="hybridorbit.mission.env:OrbitControlEnv")
+    _gym.register(
+        id=ENV_ID,
+        entry_point="hybridorbit.mission.env:OrbitControlEnv",
+        vector_entry_point="hybridorbit.mission.vector_env:OrbitControlVectorEnv",
+    )
 
 __all__ = [
     "DEFAULT_LAYOUT",

@@ -12,7 +12,7 @@ Python work.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import fields, replace
+from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -30,7 +30,7 @@ from hybridorbit.mission.tasks import Mission
 Array = NDArray[np.float64]
 
 
-class OrbitControlVectorEnv(VectorEnv):  # type: ignore[type-arg]
+class OrbitControlVectorEnv(VectorEnv):
     """Batched `OrbitControlEnv`.
 
     :param num_envs: N members.
@@ -217,4 +217,4 @@ class OrbitControlVectorEnv(VectorEnv):  # type: ignore[type-arg]
         """Nothing to release (no subprocesses)."""
 
 
-__all__ = ["OrbitControlVectorEnv", "replace"]
+__all__ = ["OrbitControlVectorEnv"]

@@ -90,3 +90,15 @@ def test_observation_noise_changes_obs_not_truth():
     quiet.step(act)
     noisy.step(act)
     assert np.array_equal(quiet.sim.state, noisy.sim.state)
+
+
+def test_make_vec_entry_point():
+    import gymnasium as gym
+
+    from hybridorbit.mission import ENV_ID
+
+    venv = gym.make_vec(
+        ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", stage=1, pool_size=3
+    )
+    obs, _ = venv.reset(seed=0)
+    assert isinstance(venv, OrbitControlVectorEnv) and obs.shape == (3, 103)

@@ -615,21 +615,31 @@ class CBFSafetyFilter:
         return not (self._nf and (self._norm_dirs @ a > self._norm_bound).any())
 
     def _solve(self, warm: bool) -> tuple[FloatArray | None, str, int]:
+        """Warm solve (the fast path), or a cold one at 1000x tighter tolerances (the retry
+        after a failed check). A warm solve whose polishing failed is finished warm at the
+        tight tolerances too."""
         if self._qpsolver is not None:
             return self._solve_qpsolvers()
         s = self._solver
         cfg = self.config
+        tight = {"eps_abs": cfg.eps_abs * 1e-3, "eps_rel": cfg.eps_rel * 1e-3}
+        loose = {"eps_abs": cfg.eps_abs, "eps_rel": cfg.eps_rel}
         try:
             if not warm:
                 s.warm_start(x=np.zeros(self._n), y=np.zeros(self._m))
+                s.update_settings(**tight)
+                try:
+                    x, status, iters, _ = self._osqp_once()
+                finally:
+                    s.update_settings(**loose)
+                return x, status, iters
             x, status, iters, polished = self._osqp_once()
             if cfg.polish and not polished and x is not None:
-                # Polishing did not identify the active set: finish at 1000x tighter tolerances.
-                s.update_settings(eps_abs=cfg.eps_abs * 1e-3, eps_rel=cfg.eps_rel * 1e-3)
+                s.update_settings(**tight)
                 try:
                     x, status, iters2, _ = self._osqp_once(update=False)
                 finally:
-                    s.update_settings(eps_abs=cfg.eps_abs, eps_rel=cfg.eps_rel)
+                    s.update_settings(**loose)
                 iters += iters2
         except Exception as exc:  # a solver error must not take the spacecraft down
             _LOG.warning("safety: OSQP raised %r", exc)

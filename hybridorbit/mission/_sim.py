@@ -213,6 +213,8 @@ class BatchSim:
         self.violated = np.zeros((n, k_n), bool)
         self.inside = np.zeros((n, k_n), bool)
         self.closed = np.zeros((n, k_n), bool)
+        self.left_corridor = np.zeros(n, bool)
+        self.last_reason = np.zeros(n, np.int64)
         self.ep_terms = np.zeros((n, len(TERMS)))
         self.ep_return = np.zeros(n)
         self.ep_dv = np.zeros(n)
@@ -281,6 +283,8 @@ class BatchSim:
         self.violated[idx] = False
         self.inside[idx] = False
         self.closed[idx] = False
+        self.left_corridor[idx] = False
+        self.last_reason[idx] = 0
         self.ep_terms[idx] = 0.0
         self.ep_return[idx] = 0.0
         self.ep_dv[idx] = 0.0
@@ -439,6 +443,7 @@ class BatchSim:
             0.0,
         )
         outside = is_maint & ((np.abs(da) > tol_a) | (np.abs(di) > tol_i))
+        self.left_corridor |= outside
         done_now = self.done_task[rows, oi]
         active_tr = (o_mode == 3) & ~done_now
         d_new = np.where(active_tr, dv_distance(a, ecc, inc, a_t, e_t, i_t), 0.0)
@@ -517,6 +522,7 @@ class BatchSim:
         self.ep_return += reward
         self.ep_dv += dv
         self.ep_steps += 1
+        self.last_reason = reason
         terminated = (reason >= 1) & (reason <= 5)
         truncated = reason == 6
         info: dict[str, Any] = {
@@ -534,13 +540,26 @@ class BatchSim:
         return reward, terminated, truncated, info
 
     def episode_info(self, idx: NDArray[np.int64] | slice) -> dict[str, Any]:
-        """Episode sums of the members ``idx`` (call before they are reset)."""
+        """Episode sums of the members ``idx`` (call before they are reset).
+
+        ``success``: no entry into any object's d_safe, and the mission complete (every transfer
+        reached by its deadline) or, without a transfer, the time limit reached without leaving
+        the maintain corridor.
+        """
+        tbl = self.table
+        assert tbl is not None
+        is_tr = tbl.mode[idx] == 3
+        has_tr = is_tr.any(axis=1)
+        reason = self.last_reason[idx]
+        clean = ~self.violated[idx].any(axis=1)
+        success = clean & ((reason == 4) | (~has_tr & (reason == 6) & ~self.left_corridor[idx]))
         return {
             "episode_reward_terms": {k: self.ep_terms[idx, j].copy() for j, k in enumerate(TERMS)},
             "episode_return": self.ep_return[idx].copy(),
             "episode_dv_m_s": self.ep_dv[idx].copy(),
             "episode_steps": self.ep_steps[idx].copy(),
-            "transfer_done": (self.done_task[idx] & (self.table.mode[idx] == 3)).any(axis=1)
-            if self.table is not None
-            else None,
+            "transfer_done": (self.done_task[idx] & is_tr).any(axis=1),
+            "n_violations": self.violated[idx].sum(axis=1),
+            "left_corridor": self.left_corridor[idx].copy(),
+            "success": success,
         }

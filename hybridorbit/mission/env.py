@@ -166,5 +166,8 @@ class OrbitControlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             info["episode_dv_m_s"] = float(ep["episode_dv_m_s"][0])
             info["episode_steps"] = int(ep["episode_steps"][0])
             info["transfer_done"] = bool(ep["transfer_done"][0])
+            info["n_violations"] = int(ep["n_violations"][0])
+            info["left_corridor"] = bool(ep["left_corridor"][0])
+            info["success"] = bool(ep["success"][0])
             self._started = False
         return obs, float(reward[0]), bool(term[0]), bool(trunc[0]), info

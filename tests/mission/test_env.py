@@ -93,6 +93,7 @@ def test_typical_coasting_breaches_d_safe_and_misses_deadline():
     assert te and not tr and info["reason"] == "deadline_missed"
     assert info["episode_reward_terms"]["collision"] < 0
     assert info["episode_reward_terms"]["pass_bonus"] == 0.0
+    assert info["n_violations"] == 1 and not info["success"]
     assert info["t_s"] == pytest.approx(env.mission.transfers[0].deadline_s, abs=30.0)
 
 
@@ -104,6 +105,7 @@ def test_time_limit_is_truncation():
         if te or tr:
             break
     assert tr and not te and info["reason"] == "time_limit" and info["t_s"] == 600.0
+    assert info["success"] and not info["left_corridor"]
 
 
 def test_transfer_complete_terminates_with_bonus():
@@ -116,6 +118,7 @@ def test_transfer_complete_terminates_with_bonus():
             break
     assert te and info["reason"] == "complete" and info["transfer_done"]
     assert info["reward_terms"]["transfer_bonus"] == 50.0
+    assert info["success"]
 
 
 def test_collision_ends_episode():

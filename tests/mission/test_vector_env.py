@@ -17,7 +17,7 @@ def test_same_step_autoreset_with_final_obs():
     venv = OrbitControlVectorEnv(2, missions=[maintain_only(300.0), maintain_only(600.0)])
     assert venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     obs0, _ = venv.reset(seed=0)
-    act = np.full((2, 3), 0.2, np.float32)
+    act = np.zeros((2, 3), np.float32)  # coasting 300 s stays inside the corridor
     rewards = []
     for _ in range(10):
         obs, r, te, tr, info = venv.step(act)
@@ -29,6 +29,7 @@ def test_same_step_autoreset_with_final_obs():
     assert np.array_equal(obs[0], obs0[0])
     assert not np.array_equal(info["final_obs"][0], obs[0])
     assert info["final_info"]["episode_return"][0] == pytest.approx(np.sum(np.array(rewards)[:, 0]))
+    assert info["final_info"]["success"].tolist() == [True, False]  # row 1 has not ended
 
 
 def test_same_seed_same_episodes_bit_for_bit():

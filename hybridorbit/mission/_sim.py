@@ -214,6 +214,8 @@ class BatchSim:
         self.inside = np.zeros((n, k_n), bool)
         self.closed = np.zeros((n, k_n), bool)
         self.left_corridor = np.zeros(n, bool)
+        self.tol_scale = np.ones(n)
+        """Curriculum loosening of the transfer tolerances per member (1 = the mission's own)."""
         self.last_reason = np.zeros(n, np.int64)
         self.ep_terms = np.zeros((n, len(TERMS)))
         self.ep_return = np.zeros(n)
@@ -448,7 +450,13 @@ class BatchSim:
         active_tr = (o_mode == 3) & ~done_now
         d_new = np.where(active_tr, dv_distance(a, ecc, inc, a_t, e_t, i_t), 0.0)
         shaping_active = active_tr & (self.shaping_task == orbit)
-        reached = active_tr & (np.abs(da) < tol_a) & (np.abs(de) < tol_e) & (np.abs(di) < tol_i)
+        ts = self.tol_scale
+        reached = (
+            active_tr
+            & (np.abs(da) < tol_a * ts)
+            & (np.abs(de) < tol_e * ts)
+            & (np.abs(di) < tol_i * ts)
+        )
         self.done_task[rows[reached], oi[reached]] = True
         self.shaping_task = np.where(active_tr & ~reached, orbit, -1)
         d_prev = self.d_prev

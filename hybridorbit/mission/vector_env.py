@@ -112,6 +112,17 @@ class OrbitControlVectorEnv(VectorEnv):
                 raise ValueError(f"env_ids: got {ids}, allowed [0, {self.num_envs})")
             self._stages[ids] = stage
 
+    def set_tolerance_scale(
+        self, scale: float, env_ids: Sequence[int] | NDArray[np.int64] | None = None
+    ) -> None:
+        """Loosen the transfer tolerances of members ``env_ids`` (all by default) by ``scale``
+        in [1, 100] (curriculum: start loose, tighten step by step to 1; DESIGN.md probes).
+        Applies at once; the success flag then refers to the loosened tolerances."""
+        if not 1.0 <= scale <= 100.0:
+            raise ValueError(f"scale: got {scale}, allowed [1, 100]")
+        ids = slice(None) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
+        self._sim.tol_scale[ids] = scale
+
     @property
     def stages(self) -> NDArray[np.int64]:
         """Curriculum stage of each member (copy)."""

@@ -103,3 +103,17 @@ def test_make_vec_entry_point():
     )
     obs, _ = venv.reset(seed=0)
     assert isinstance(venv, OrbitControlVectorEnv) and obs.shape == (3, 103)
+
+
+def test_tolerance_scale_loosens_completion():
+    from tests.mission.helpers import transfer_mission
+
+    m = transfer_mission(da=4000.0, di_deg=0.0, start=60.0)  # 4 km off: outside 1 km
+    venv = OrbitControlVectorEnv(2, missions=[m, m])
+    venv.reset(seed=0)
+    venv.set_tolerance_scale(5.0, [1])
+    _, _, te, _, info = venv.step(np.zeros((2, 3), np.float32))
+    _, _, te, _, info = venv.step(np.zeros((2, 3), np.float32))
+    assert te.tolist() == [False, True] and info["final_info"]["success"][1]
+    with pytest.raises(ValueError, match="scale"):
+        venv.set_tolerance_scale(0.5)

@@ -20,7 +20,9 @@ impulse), `policies.transfer_planner` (Lambert plan, closed-loop finite burns).
     Delta-v then counts towards the raise instead of being undone later), and an orbit left
     above the reference is not brought back down before the transfer;
   - the transfer's first burn may be centred as early as the Transfer task allows (half a burn
-    after its start) instead of after a fixed planning delay.
+    after its start) instead of after a fixed planning delay, and each impulse is split over
+    two passes through its apse when the deadline leaves room (shorter arcs, smaller
+    finite-burn losses).
 """
 
 from __future__ import annotations
@@ -107,11 +109,17 @@ class TraditionalPulsePolicy:
         self._executors: dict[int, TransferExecutor] = {}
         self.mode = "keep"
         """What the last decision did: keep, coast, avoid, transfer."""
+        self._act_t: float | None = None
+        self._act_dt = 30.0
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]."""
+        t = float(estimate.t_s)
+        if self._act_t is not None and t > self._act_t:
+            self._act_dt = t - self._act_t
+        self._act_t = t
         accel = self.accel_command(estimate)
-        if in_no_thrust_window(self.mission, float(estimate.t_s)):
+        if in_no_thrust_window(self.mission, t, self._act_dt):
             return np.zeros(3)
         return np.clip(accel * float(estimate.state[6]) / self.spacecraft.f_max_n, -1.0, 1.0)
 
@@ -173,6 +181,13 @@ class TraditionalPulsePolicy:
             earliest = self._earliest_burn(t, task)
             deadline = float(task.deadline_s)  # type: ignore[attr-defined]
             latest = max(earliest, min(earliest + 1.05 * period, deadline - 1.5 * period))
+            passes = 1
+            for n in range(self._max_passes(), 1, -1):
+                # Latest departure from which n passes per impulse still end before the deadline.
+                latest_n = deadline - self._duration(n, float(task.a_target_m), r)  # type: ignore[attr-defined]
+                if latest_n >= earliest:
+                    passes, latest = n, min(latest, latest_n)
+                    break
             plan = plan_transfer(
                 state,
                 t,
@@ -183,7 +198,7 @@ class TraditionalPulsePolicy:
                 self.transfer_config,
             )
             self.plans[idx] = plan
-            ex = TransferExecutor(plan, self.spacecraft, self.transfer_config)
+            ex = TransferExecutor(plan, self.spacecraft, self.transfer_config, passes=passes)
             self._executors[idx] = ex
             _log.info("transfer planned: %.1f m/s, burns at %.0f and %.0f s", plan.dv_total,
                       plan.t1_s, plan.t2_s)  # fmt: skip
@@ -193,6 +208,20 @@ class TraditionalPulsePolicy:
         if accel is None:
             self.keeper.clear_history()
         return accel
+
+    def _max_passes(self) -> int:
+        """Passes per impulse: the traditional method flies each impulse in one burn."""
+        return 1
+
+    @staticmethod
+    def _duration(passes: int, a_target: float, r0: float) -> float:
+        """Time from the first burn's centre to the end of an n-pass transfer [s] (estimate):
+        half the transfer orbit, a period of each orbit per extra pass, half the last burn
+        (~60 m/s at 0.04 m/s^2 split over the passes) and a quarter orbit of margin."""
+        t0 = 2 * math.pi * math.sqrt(r0**3 / MU_EARTH)
+        t1 = 2 * math.pi * math.sqrt(a_target**3 / MU_EARTH)
+        half = 0.5 * 2 * math.pi * math.sqrt((0.5 * (r0 + a_target)) ** 3 / MU_EARTH)
+        return half + (passes - 1) * (t0 + t1) + 0.5 * 1500.0 / passes + 0.25 * t1
 
     def _task_index(self, task: object) -> int:
         tasks = getattr(self.mission, "tasks", ())
@@ -219,18 +248,25 @@ class OptimisedClassicPolicy(TraditionalPulsePolicy):
         spacecraft: Spacecraft | None = None,
         coast_fraction: float = 0.6,
         plus_t_ratio: float = 3.0,
+        max_passes: int = 2,
     ) -> None:
         """
         :param coast_fraction: before a transfer, keep only outside this fraction of the corridor.
         :param plus_t_ratio: before a raise, take +T avoidance if it costs at most this many
             times the cheapest direction (its Delta-v is not lost: the raise needs that much less).
+        :param max_passes: split each transfer impulse over up to this many passes through its
+            apse, one orbit apart, when the deadline leaves room (shorter arcs, smaller
+            finite-burn losses: 138 -> 131 m/s on the paper's transfer, measured).
         """
         if not 0.0 <= coast_fraction <= 1.0:
             raise ValueError(f"coast_fraction: must be in [0, 1], got {coast_fraction}")
         if not plus_t_ratio >= 1.0:
             raise ValueError(f"plus_t_ratio: must be >= 1, got {plus_t_ratio}")
+        if not (isinstance(max_passes, int) and max_passes >= 1):
+            raise ValueError(f"max_passes: must be an int >= 1, got {max_passes}")
         self.coast_fraction = float(coast_fraction)
         self.plus_t_ratio = float(plus_t_ratio)
+        self.max_passes = max_passes
         super().__init__(lqr, avoidance, transfer, spacecraft, plan_delay_s=0.0)
 
     def _next_transfer(self, t: float) -> object:
@@ -256,6 +292,9 @@ class OptimisedClassicPolicy(TraditionalPulsePolicy):
         return self.avoider.step(
             estimate, d_safe, self._a_ref(orbit_task), end, "+T", self.plus_t_ratio
         )
+
+    def _max_passes(self) -> int:
+        return self.max_passes
 
     def _earliest_burn(self, t: float, task: object) -> float:
         # The burn's centre may come half a (typical 60 m/s) burn after the command.

@@ -121,9 +121,11 @@ def lqr_gain(a_ref: float, dt_s: float, config: LQRConfig) -> Array:
     return np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
 
 
-def in_no_thrust_window(mission: object, t_s: float) -> bool:
-    """True inside one of ``mission.no_thrust_windows`` (communication passes: no thrust)."""
-    return any(t0 <= t_s < t1 for t0, t1 in getattr(mission, "no_thrust_windows", ()))
+def in_no_thrust_window(mission: object, t_s: float, dt_s: float = 0.0) -> bool:
+    """True when the step [t_s, t_s + dt_s) touches one of ``mission.no_thrust_windows``
+    (communication passes: any thrust during the overlap is penalised)."""
+    t_end = t_s + max(dt_s, 1e-9)
+    return any(t0 < t_end and t_s < t1 for t0, t1 in getattr(mission, "no_thrust_windows", ()))
 
 
 def reference_of(mission: object, t_s: float) -> tuple[float, float] | None:
@@ -213,7 +215,7 @@ class LQRStationKeeper:
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1] (zero inside the mission's no-thrust windows)."""
         accel = self.accel_command(estimate)
-        if in_no_thrust_window(self._mission, float(estimate.t_s)):
+        if in_no_thrust_window(self._mission, float(estimate.t_s), self._dt):
             return np.zeros(3)
         return np.clip(accel * estimate.state[6] / self.spacecraft.f_max_n, -1.0, 1.0)
 

@@ -209,6 +209,8 @@ class MPCPolicy:
         self.last_status = ""
         self._ff.reset(mission, seed)
         self.avoider.reset()
+        self._act_t: float | None = None
+        self._act_dt = 30.0
 
     @property
     def last_trigger_pc(self) -> float:
@@ -221,8 +223,12 @@ class MPCPolicy:
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]; records the solve time."""
+        t = float(estimate.t_s)
+        if self._act_t is not None and t > self._act_t:
+            self._act_dt = t - self._act_t
+        self._act_t = t
         accel = self.accel_command(estimate)
-        if in_no_thrust_window(self._mission, float(estimate.t_s)):
+        if in_no_thrust_window(self._mission, t, self._act_dt):
             return np.zeros(3)
         return np.clip(accel * float(estimate.state[6]) / self.spacecraft.f_max_n, -1.0, 1.0)
 

@@ -321,11 +321,16 @@ def plan_transfer(
 
 
 class TransferExecutor:
-    """Flies a `TransferPlan` as two closed-loop finite burns (module docstring).
+    """Flies a `TransferPlan` as closed-loop finite burns (module docstring).
 
-    ``step(estimate)`` returns the RTN acceleration [m/s^2] for this decision, or None once both
+    ``step(estimate)`` returns the RTN acceleration [m/s^2] for this decision, or None once the
     burns are done (the caller then keeps the target orbit with the LQR). ``phase`` is one of
-    "coast1", "burn1", "coast2", "burn2", "done".
+    "coast1", "burn1", "coast2", "burn2", "done"; ``pass_index`` counts the passes of a burn.
+
+    With ``passes`` = n > 1 each impulse is split into n equal steps of its targets (the other
+    apse's radius and the plane's inclination move 1/n of the way per pass) flown on successive
+    passes through the same apse, one orbit apart: each arc is n times shorter, and the
+    finite-burn loss, which grows with the square of the arc, about n^2 times smaller.
     """
 
     def __init__(
@@ -334,47 +339,76 @@ class TransferExecutor:
         spacecraft: Spacecraft | None = None,
         config: TransferPlannerConfig | None = None,
         dt_s: float = 30.0,
+        passes: int = 1,
     ) -> None:
+        if not (isinstance(passes, int) and passes >= 1):
+            raise ValueError(f"passes: must be an int >= 1, got {passes}")
         self.plan = plan
         self.spacecraft = spacecraft or Spacecraft()
         self.config = config or TransferPlannerConfig()
         self.dt_s = float(dt_s)
+        self.passes = passes
         self.phase = "coast1"
+        self.pass_index = 1
         self.delivered_dv = 0.0
         """Delta-v commanded so far [m/s]."""
         self._last_t: float | None = None
-        self._t2 = plan.t2_s
+        self._t_imp = plan.t1_s
         self._burn_deadline = math.inf
+        self._start: tuple[float, float] | None = None  # (other-apse radius, inc) at burn start
 
-    def _next_apoapsis(self, estimate: NavigationEstimate) -> float:
-        """Time of the next arrival apse of the current mean orbit: apoapsis for a raise,
-        periapsis for a descent (the plan's t2 if the orbit is nearly circular)."""
+    def _next_apse(self, estimate: NavigationEstimate, arrival: bool) -> float | None:
+        """Time of the next arrival apse (apoapsis of a raise, periapsis of a descent) or, with
+        ``arrival=False``, of the departure apse, on the current mean orbit (None if circular)."""
         s = np.asarray(estimate.state, dtype=np.float64)
         a, ex, ey, inc, _, u = mean_elements(s[:3], s[3:6])
         ecc = math.hypot(ex, ey)
         if ecc < 1e-4:
-            return self.plan.t2_s
+            return None
         m = float(true_to_mean(u - math.atan2(ey, ex), ecc))
         _, _, m_dot = _j2_rates(np.asarray(a), np.asarray(ecc), np.asarray(inc))
-        m_apse = math.pi if self.plan.r_apo > float(a) else 0.0
+        raising = self.plan.r_apo > float(a)
+        m_apse = math.pi if raising == arrival else 0.0
         return float(estimate.t_s) + float(np.mod(m_apse - m, 2 * math.pi)) / float(m_dot)
+
+    def _targets(self, burn: int, mean: Array, r: Array) -> tuple[float, float, bool]:
+        """(other-apse radius or a, inclination, final) for the current pass of ``burn``."""
+        if self._start is None:
+            if burn == 1:
+                self._start = (float(np.linalg.norm(r)), float(mean[3]))
+            else:
+                # Other apse of the arc at the start of burn 2 (its departure apse).
+                r_other = 2.0 * float(mean[0]) - float(np.linalg.norm(r))
+                self._start = (r_other, float(mean[3]))
+        frac = self.pass_index / self.passes
+        r0, i0 = self._start
+        if burn == 1:
+            return (
+                r0 + (self.plan.r_apo - r0) * frac,
+                i0 + (self.plan.inc_transfer - i0) * frac,
+                False,
+            )
+        final = self.pass_index == self.passes
+        r_t = self.plan.a_target
+        return r0 + (r_t - r0) * frac, i0 + (self.plan.inc_target - i0) * frac, final
 
     def _remaining(self, estimate: NavigationEstimate, burn: int) -> tuple[Array, Array, Array]:
         """Remaining impulse (ECI) at its time, with the predicted r, v there (mean space)."""
         s = np.asarray(estimate.state, dtype=np.float64)
         mean = mean_elements(s[:3], s[3:6])
-        t_imp = self.plan.t1_s if burn == 1 else self._t2
-        tau = max(t_imp, float(estimate.t_s))
+        tau = max(self._t_imp, float(estimate.t_s))
         r, v = mean_kepler_state(mean, np.asarray(tau - estimate.t_s))
-        if burn == 1:
-            v_req = self._apoapsis_required(r, v)
-        else:
+        r_o, inc, final = self._targets(burn, mean, r)
+        if final:
             v_req = required_velocity(r, v, self.plan.a_target, self.plan.inc_target)
+        else:
+            v_req = self._apse_required(r, v, r_o, inc)
         return v_req - v, r, v
 
-    def _apoapsis_required(self, r: Array, v: Array) -> Array:
-        """Velocity at r on an orbit whose other apse has radius ``plan.r_apo`` (the arrival
-        radius: apoapsis of a raise, periapsis of a descent), in the planned plane.
+    @staticmethod
+    def _apse_required(r: Array, v: Array, r_o: float, inc: float) -> Array:
+        """Velocity at r on an orbit whose other apse has radius ``r_o`` (apoapsis of a raise,
+        periapsis of a descent), in the plane of inclination ``inc`` through r.
 
         The radial speed is kept (thrusting against it costs Delta-v without moving the other
         apse); the transverse speed follows from energy and angular momentum conservation
@@ -383,7 +417,6 @@ class TransferExecutor:
         (Lambert to a fixed r2, t2) costs ~20% more on the paper's transfer, measured.
         """
         rn = float(np.linalg.norm(r))
-        r_o = self.plan.r_apo
         r_hat = r / rn
         v_rad = float(np.dot(v, r_hat))
         num = 2.0 * MU_EARTH * (1.0 / rn - 1.0 / r_o) - v_rad**2
@@ -391,7 +424,7 @@ class TransferExecutor:
         if abs(den) < 1e-12 or num / den <= 0.0:
             return v.copy()
         v_tr = math.sqrt(num / den)
-        _, t_hat = _plane_through(r, self.plan.inc_transfer, np.asarray(v[2] >= 0.0))
+        _, t_hat = _plane_through(r, inc, np.asarray(v[2] >= 0.0))
         t_hat = t_hat - np.dot(t_hat, r_hat) * r_hat
         return v_rad * r_hat + v_tr * t_hat / np.linalg.norm(t_hat)
 
@@ -404,9 +437,10 @@ class TransferExecutor:
         if self.phase == "done":
             return None
         burn = 1 if self.phase in ("coast1", "burn1") else 2
-        if self.phase == "coast2":
-            self._t2 = self._next_apoapsis(estimate)
-        t_imp = self.plan.t1_s if burn == 1 else self._t2
+        if self.phase == "coast2" or (self.phase == "coast1" and self.pass_index > 1):
+            nxt = self._next_apse(estimate, arrival=burn == 2)
+            if nxt is not None:
+                self._t_imp = nxt
         dv_eci, r, v = self._remaining(estimate, burn)
         dv_rtn = rtn_basis(r, v) @ dv_eci
         mag = float(np.linalg.norm(dv_rtn))
@@ -415,15 +449,24 @@ class TransferExecutor:
         peak = float(np.max(np.abs(direction))) if mag > 0 else 1.0
         a_dir = a_axis / peak
         burn_time = mag / a_dir
-        planned_end = t_imp + 0.5 * burn_time
         if self.phase in ("coast1", "coast2"):
-            if t + self.dt_s < t_imp - 0.5 * burn_time:
+            if t + self.dt_s < self._t_imp - 0.5 * burn_time:
                 return np.zeros(3)
             self.phase = "burn1" if burn == 1 else "burn2"
-            self._burn_deadline = max(planned_end, t_imp) + self.config.max_overrun_s
+            end = max(self._t_imp + 0.5 * burn_time, self._t_imp)
+            self._burn_deadline = end + self.config.max_overrun_s
         if mag < self.config.dv_done_m_s or t > self._burn_deadline:
+            _log.debug("burn %d pass %d ended at t=%.0f s, %.3f m/s left", burn, self.pass_index,
+                       t, mag)  # fmt: skip
+            if self.pass_index < self.passes:
+                self.pass_index += 1
+                self.phase = "coast1" if burn == 1 else "coast2"
+                return np.zeros(3)
+            self.pass_index = 1
+            self._start = None
             self.phase = "coast2" if burn == 1 else "done"
-            _log.debug("burn %d ended at t=%.0f s with %.3f m/s left", burn, t, mag)
+            if burn == 1:
+                self._t_imp = self.plan.t2_s
             return np.zeros(3) if burn == 1 else None
         # Spend at most what remains in this decision (the last step of a burn is partial).
         frac = min(1.0, mag / (a_dir * self.dt_s))

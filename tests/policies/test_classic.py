@@ -66,10 +66,12 @@ def test_typical_mission_completed_safely_near_the_bound(results, name):
     assert m["trigger_pc"] is not None and np.isfinite(m["trigger_pc"])
 
 
-def test_timeline_aware_variant_is_not_worse(results):
+def test_timeline_aware_variant_saves_fuel(results):
     trad = results["traditional"].metrics["dv_total_m_s"]
     classic = results["classic"].metrics["dv_total_m_s"]
-    assert classic <= trad + 0.05
+    # Two passes per impulse (the deadline allows them) shorten the burn arcs.
+    assert classic < trad - 2.0
+    assert results["classic"].metrics["dv_ratio_to_bound"] < 1.03
 
 
 def test_names_protocol_and_factories():

@@ -9,8 +9,10 @@ import pytest
 
 from hybridorbit.astro.maneuvers import combined_transfer_dv, edelbaum_dv, hohmann_dv
 from policies.base import Policy
+from policies.lqr import LQRStationKeeper
 from policies.transfer_planner import (
     LambertTransferPolicy,
+    TransferExecutor,
     TransferPlannerConfig,
     plan_transfer,
 )
@@ -58,6 +60,33 @@ def test_finite_burn_execution_reaches_target_within_tolerance(case):
     dv = out["dv"][-1]
     assert pol.plan is not None and dv > pol.plan.dv_total
     assert dv < float(edelbaum_dv(A0, I0 * DEG, AT, IT * DEG))
+
+
+def test_two_passes_per_impulse_cut_the_finite_burn_loss():
+    state = mean_state(A0, I0, u=1.0)
+    plan = plan_transfer(state, 0.0, AT, IT * DEG, 600.0, 8000.0)
+    dvs = {}
+    for passes in (1, 2):
+        ex = TransferExecutor(plan, passes=passes)
+        keeper = LQRStationKeeper()
+        keeper.reset(None)
+        keeper.set_reference(AT, IT * DEG)
+
+        def act(est, ex=ex, keeper=keeper):
+            acc = ex.step(est)
+            if acc is None:
+                acc = keeper.accel_command(est)
+            return np.clip(acc * est.state[6] / 20.0, -1.0, 1.0)
+
+        out = run(act, state, 24000.0, dt_s=60.0, substeps=6)
+        m = out["mean"][-1]
+        assert ex.phase == "done"
+        assert abs(m[0] - AT) < 1000.0 and math.hypot(m[1], m[2]) < 1e-3
+        assert abs(m[3] - IT * DEG) < 0.01 * DEG
+        dvs[passes] = out["dv"][-1]
+    # Arcs half as long: the loss over the impulsive plan shrinks several-fold.
+    assert dvs[2] < dvs[1]
+    assert (dvs[2] - plan.dv_total) < 0.5 * (dvs[1] - plan.dv_total)
 
 
 def test_descent_with_plane_change_is_flown_too():

@@ -85,6 +85,9 @@ class EnvConfig:
     """Gaussian noise on observed positions (own and relative), 1 sigma per axis [m]."""
     obs_vel_sigma_m_s: float = 0.0
     """Gaussian noise on observed velocities, 1 sigma per axis [m/s]."""
+    mission_sensor_noise: bool = True
+    """Where obs_*_sigma is 0, use the mission's Perturbation.pos_sigma_m / vel_sigma_m_s (a
+    sensor-noise sweep point then reaches the observations); the truth is never noisy."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -215,6 +218,9 @@ class BatchSim:
         self.closed = np.zeros((n, k_n), bool)
         self.left_corridor = np.zeros(n, bool)
         self.tol_scale = np.ones(n)
+        self.pos_sigma = np.zeros(n)
+        self.vel_sigma = np.zeros(n)
+        self._noisy = False
         """Curriculum loosening of the transfer tolerances per member (1 = the mission's own)."""
         self.last_reason = np.zeros(n, np.int64)
         self.ep_terms = np.zeros((n, len(TERMS)))
@@ -286,6 +292,15 @@ class BatchSim:
         self.inside[idx] = False
         self.closed[idx] = False
         self.left_corridor[idx] = False
+        cfg = self.cfg
+        use = cfg.mission_sensor_noise
+        self.pos_sigma[idx] = (
+            cfg.obs_pos_sigma_m if cfg.obs_pos_sigma_m > 0 else src.pos_sigma[rows] * use
+        )
+        self.vel_sigma[idx] = (
+            cfg.obs_vel_sigma_m_s if cfg.obs_vel_sigma_m_s > 0 else src.vel_sigma[rows] * use
+        )
+        self._noisy = bool(np.any(self.pos_sigma > 0) or np.any(self.vel_sigma > 0))
         self.last_reason[idx] = 0
         self.ep_terms[idx] = 0.0
         self.ep_return[idx] = 0.0
@@ -329,30 +344,48 @@ class BatchSim:
         self.vis[idx] = vis
 
     # ------------------------------------------------------------------ observation
-    def observe(self, rng: np.random.Generator | None = None) -> NDArray[np.float32]:
-        """Flat observations (N, dim) of the current states (noise from ``rng`` if configured)."""
-        assert self.table is not None
-        state, mean, rel_pos, rel_vel = self.state, self.mean, self.rel_pos, self.rel_vel
-        ps, vs = self.cfg.obs_pos_sigma_m, self.cfg.obs_vel_sigma_m_s
-        if (ps > 0 or vs > 0) and rng is not None:
+    def observe(
+        self, rng: np.random.Generator | None = None, idx: NDArray[np.int64] | None = None
+    ) -> NDArray[np.float32]:
+        """Flat observations of the current states, all members or rows ``idx``.
+
+        Gaussian noise (from ``rng``) is added to the observed own r, v and to the relative
+        debris states where a member's sigma is > 0 (EnvConfig.obs_*_sigma, else the mission's
+        sensor sigmas when EnvConfig.mission_sensor_noise); the truth is untouched.
+        """
+        tbl = self.table
+        assert tbl is not None
+        if idx is None:
+            sel: NDArray[np.int64] | slice = slice(None)
+            sub, indices, n = tbl, self._indices, self.n
+        else:
+            sel = idx
+            sub = MissionTable(**{f.name: getattr(tbl, f.name)[idx] for f in fields(MissionTable)})
+            indices, n = None, idx.size
+        state, mean = self.state[sel], self.mean[sel]
+        rel_pos, rel_vel, vis = self.rel_pos[sel], self.rel_vel[sel], self.vis[sel]
+        if rng is not None and self._noisy:
+            ps = self.pos_sigma[sel][:, None]
+            vs = self.vel_sigma[sel][:, None]
             state = state.copy()
-            state[:, :3] += ps * rng.standard_normal((self.n, 3))
-            state[:, 3:6] += vs * rng.standard_normal((self.n, 3))
+            state[:, :3] += ps * rng.standard_normal((n, 3))
+            state[:, 3:6] += vs * rng.standard_normal((n, 3))
             mean = mean_elements_fast(state)
-            rel_pos = rel_pos + ps * rng.standard_normal(rel_pos.shape) * self.vis[:, :, None]
-            rel_vel = rel_vel + vs * rng.standard_normal(rel_vel.shape) * self.vis[:, :, None]
+            m3 = vis[:, :, None]
+            rel_pos = rel_pos + ps[:, :, None] * rng.standard_normal(rel_pos.shape) * m3
+            rel_vel = rel_vel + vs[:, :, None] * rng.standard_normal(rel_vel.shape) * m3
         return encode_batch(
-            self.table,
-            self.t,
+            sub,
+            self.t[sel],
             state,
             mean,
             rel_pos,
             rel_vel,
-            self.vis,
-            self.prev_cmd,
+            vis,
+            self.prev_cmd[sel],
             self.cfg.spacecraft,
             self.layout,
-            self._indices,  # type: ignore[arg-type]
+            indices,  # type: ignore[arg-type]
         )
 
     # ------------------------------------------------------------------ step
@@ -365,7 +398,9 @@ class BatchSim:
         cfg, rc = self.cfg, self.cfg.reward
         dt = cfg.dt_s
         a_raw = np.asarray(action, dtype=np.float64).reshape(self.n, 3)
-        a_raw = np.where(np.isfinite(a_raw), a_raw, 0.0)
+        if not np.all(np.isfinite(a_raw)):
+            bad = np.flatnonzero(~np.isfinite(a_raw).all(axis=1))
+            raise ValueError(f"action: must be finite, got non-finite rows {bad.tolist()}")
         excess2 = np.sum(np.maximum(np.abs(a_raw) - 1.0, 0.0) ** 2, axis=1)
         cmd = np.clip(a_raw, -1.0, 1.0)
         record: Mapping[str, Any] = {}

@@ -182,6 +182,10 @@ class MissionTable:
     thrust_gain: Array
     thrust_rot: Array
     """(M, 3, 3) thrust misalignment rotations."""
+    pos_sigma: Array
+    """Mission sensor noise, position (M,) [m]."""
+    vel_sigma: Array
+    """Mission sensor noise, velocity (M,) [m/s]."""
     task_cols: Array
     """(M, T, 7) stacked task columns mode, start, end, a, inc, ecc, d_safe (one gather)."""
 
@@ -264,6 +268,8 @@ def compile_missions(
     )
     return MissionTable(
         task_cols=task_cols,
+        pos_sigma=np.array([p.pos_sigma_m for p in pert], dtype=np.float64),
+        vel_sigma=np.array([p.vel_sigma_m_s for p in pert], dtype=np.float64),
         mode=mode,
         start=f["start"],
         end=end,

@@ -12,7 +12,6 @@ Python work.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -23,7 +22,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.mission._sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.env import check_stage
-from hybridorbit.mission.observation import OBS_BOUND, MissionTable, ObsLayout, encode_batch
+from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
 from hybridorbit.mission.scenarios import get_scenario_set, sample_training_missions
 from hybridorbit.mission.tasks import Mission
 
@@ -140,39 +139,7 @@ class OrbitControlVectorEnv(VectorEnv):
             self._sim.load(sel, pool, self._rng.integers(0, pool.size, sel.size))
 
     def _observe(self, idx: NDArray[np.int64] | None = None) -> NDArray[np.float32]:
-        sim = self._sim
-        if idx is None:
-            return sim.observe(self._rng)
-        tbl = sim.table
-        assert tbl is not None
-        sub = MissionTable(**{f.name: getattr(tbl, f.name)[idx] for f in fields(MissionTable)})
-        state, rel_pos, rel_vel = sim.state[idx], sim.rel_pos[idx], sim.rel_vel[idx]
-        mean = sim.mean[idx]
-        cfg = self.config
-        if cfg.obs_pos_sigma_m > 0 or cfg.obs_vel_sigma_m_s > 0:
-            from hybridorbit.astro.elements import mean_elements
-
-            vis = sim.vis[idx][:, :, None]
-            state = state.copy()
-            state[:, :3] += cfg.obs_pos_sigma_m * self._rng.standard_normal((idx.size, 3))
-            state[:, 3:6] += cfg.obs_vel_sigma_m_s * self._rng.standard_normal((idx.size, 3))
-            mean = mean_elements(state[:, :3], state[:, 3:6])
-            rel_pos = rel_pos + cfg.obs_pos_sigma_m * self._rng.standard_normal(rel_pos.shape) * vis
-            rel_vel = (
-                rel_vel + cfg.obs_vel_sigma_m_s * self._rng.standard_normal(rel_vel.shape) * vis
-            )
-        return encode_batch(
-            sub,
-            sim.t[idx],
-            state,
-            mean,
-            rel_pos,
-            rel_vel,
-            sim.vis[idx],
-            sim.prev_cmd[idx],
-            cfg.spacecraft,
-            self.layout,
-        )
+        return self._sim.observe(self._rng, idx)
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None

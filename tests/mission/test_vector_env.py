@@ -117,3 +117,34 @@ def test_tolerance_scale_loosens_completion():
     assert te.tolist() == [False, True] and info["final_info"]["success"][1]
     with pytest.raises(ValueError, match="scale"):
         venv.set_tolerance_scale(0.5)
+
+
+def test_sensor_noise_knob_reaches_observations():
+    from hybridorbit.mission import Perturbation
+
+    base = get_scenario_set("typical")
+    noisy = get_scenario_set("typical", perturbation=Perturbation(pos_sigma_m=30.0))
+    a, _ = OrbitControlVectorEnv(1, missions=base).reset(seed=0)
+    b, _ = OrbitControlVectorEnv(1, missions=noisy).reset(seed=0)
+    c, _ = OrbitControlVectorEnv(
+        1, missions=noisy, config=EnvConfig(mission_sensor_noise=False)
+    ).reset(seed=0)
+    assert not np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def test_batched_action_filter_and_bad_actions():
+    calls = []
+
+    def halve(t, state, rel_pos, rel_vel, mask, cmd):
+        calls.append(cmd.shape)
+        return 0.5 * cmd, {"scaled": 0.5}
+
+    venv = OrbitControlVectorEnv(3, missions=get_scenario_set("test")[:3], action_filter=halve)
+    venv.reset(seed=0)
+    _, _, _, _, info = venv.step(np.ones((3, 3), np.float32))
+    assert calls == [(3, 3)] and np.allclose(info["command"], 0.5)
+    assert info["filter"] == {"scaled": 0.5}
+    bad = np.zeros((3, 3), np.float32)
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        venv.step(bad)

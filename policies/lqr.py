@@ -35,7 +35,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -89,6 +89,11 @@ class LQRConfig:
     """Cancel the modelled drag (nominal atmosphere and Cd*A/m) along-track."""
     average_window_orbits: float = 1.0
     """Length of the boxcar average of mean elements, in orbital periods (0: no average)."""
+    transfer_gain_factor: float = 3.0
+    """u_scale multiplier while the mission's orbit task is a Transfer (standalone "lqr"): the
+    keeping loop's 2 h time constant misses the typical transfer deadline (3.5 orbits); 3x
+    meets it with margin (17.3e3 s of 24.9e3 s, 142.7 m/s; 5x: 153 m/s, 10x: 183 m/s, measured),
+    a linear-feedback low-thrust transfer."""
     average_below_m: float = 3000.0
     """Average only while |da| and a |di| are below this [m]: during a transfer-size error the
     orbit changes faster than the window and its T/2 lag would mislead the loop."""
@@ -195,7 +200,7 @@ class LQRStationKeeper:
         self.spacecraft = spacecraft or Spacecraft()
         self._mission: object = None
         self._fixed_ref: tuple[float, float] | None = None
-        self._gains: dict[tuple[int, int], Array] = {}
+        self._gains: dict[tuple[int, int, bool], Array] = {}
         self._filter = MeanElementFilter(0.0)
         self._last_t: float | None = None
         self._dt = self.config.dt_s
@@ -247,12 +252,16 @@ class LQRStationKeeper:
             return self._fixed_ref
         return ref
 
-    def gain(self, a_ref: float, dt_s: float) -> Array:
-        """Cached LQR gain for (a_ref rounded to 100 m, dt rounded to 0.1 s)."""
-        key = (round(a_ref / 100.0), round(dt_s * 10.0))
+    def gain(self, a_ref: float, dt_s: float, fast: bool = False) -> Array:
+        """Cached LQR gain for (a_ref rounded to 100 m, dt rounded to 0.1 s); ``fast`` scales
+        u_scale by ``transfer_gain_factor``."""
+        key = (round(a_ref / 100.0), round(dt_s * 10.0), fast)
         k = self._gains.get(key)
         if k is None:
-            k = lqr_gain(key[0] * 100.0, key[1] / 10.0, self.config)
+            cfg = self.config
+            if fast:
+                cfg = replace(cfg, u_scale_m_s2=cfg.u_scale_m_s2 * cfg.transfer_gain_factor)
+            k = lqr_gain(key[0] * 100.0, key[1] / 10.0, cfg)
             self._gains[key] = k
         return k
 
@@ -284,7 +293,10 @@ class LQRStationKeeper:
         shrunk = np.array([a_ref + da, de[0], de[1], inc_ref + di, mean[4], mean[5]])
         x = roe_error(shrunk, a_ref, inc_ref)
         self.last_error = x
-        accel = -self.gain(a_ref, self._dt) @ x
+        fast = False
+        if self._fixed_ref is None and self._mission is not None:
+            fast = hasattr(self._mission.orbit_task(t), "deadline_s")  # type: ignore[attr-defined]
+        accel = -self.gain(a_ref, self._dt, fast) @ x
         if self.config.drag_feedforward:
             accel = accel + self.drag_feedforward(state)
         return accel

@@ -176,6 +176,13 @@ def _hermite_min_distance(p0: Array, v0: Array, p1: Array, v1: Array, h: float) 
     Shapes: (M, 3) -> (M,). Newton on g(s) = p.p' from the straight-line guess; exact for
     straight relative motion, and the cubic captures the curvature of fast crossings.
     """
+    return _hermite_closest(p0, v0, p1, v1, h)[0]
+
+
+def _hermite_closest(
+    p0: Array, v0: Array, p1: Array, v1: Array, h: float
+) -> tuple[Array, Array, Array]:
+    """(min distance, time of it in the step [s], relative speed there) (M,) each."""
     c1 = h * v0
     c2 = -3.0 * p0 - 2.0 * c1 + 3.0 * p1 - h * v1
     c3 = 2.0 * p0 + c1 - 2.0 * p1 + h * v1
@@ -191,7 +198,19 @@ def _hermite_min_distance(p0: Array, v0: Array, p1: Array, v1: Array, h: float) 
         s = np.clip(s - g / np.where(np.abs(dg) > 1e-12, dg, 1e-12), 0.0, 1.0)
     ss = s[:, None]
     p = p0 + ss * (c1 + ss * (c2 + ss * c3))
-    return np.sqrt(np.minimum(np.minimum(_dot(p, p), _dot(p0, p0)), _dot(p1, p1)))
+    d1 = c1 + ss * (2.0 * c2 + ss * (3.0 * c3))
+    d = np.sqrt(np.minimum(np.minimum(_dot(p, p), _dot(p0, p0)), _dot(p1, p1)))
+    return d, s * h, np.sqrt(_dot(d1, d1)) / h
+
+
+def _time_inside(d_min: Array, t_star: Array, speed: Array, d_safe: Array, h: float) -> Array:
+    """Seconds of a step spent inside d_safe, straight-line passage through the closest point.
+
+    A crossing object is inside a 1 km sphere for a fraction of a second; counting whole steps
+    would make the collision term depend on where the step boundaries fall.
+    """
+    half = np.sqrt(np.maximum(d_safe**2 - d_min**2, 0.0)) / np.maximum(speed, 1e-9)
+    return np.maximum(np.minimum(t_star + half, h) - np.maximum(t_star - half, 0.0), 0.0)
 
 
 class BatchSim:
@@ -441,18 +460,22 @@ class BatchSim:
         d_end = np.where(vis1, np.sqrt(np.sum(rel_p1 * rel_p1, axis=2)), np.inf)
         both = self.vis & vis1
         d_min = d_end.copy()
+        dsafe = tbl.deb_dsafe
+        inside1 = vis1 & (d_end < dsafe)
+        # Objects that just appeared: the end sample stands for the step.
+        t_in = np.where(inside1 & ~both, dt, 0.0)
         if np.any(both):
             # Only the visible pairs (few per member): the Hermite search on compressed rows.
             ii, kk = np.nonzero(both)
-            d_min[ii, kk] = _hermite_min_distance(
+            d_pair, t_star, speed = _hermite_closest(
                 self.rel_pos[ii, kk], self.rel_vel[ii, kk], rel_p1[ii, kk], rel_v1[ii, kk], dt
             )
-        dsafe = tbl.deb_dsafe
+            d_min[ii, kk] = d_pair
+            t_in[ii, kk] = _time_inside(d_pair, t_star, speed, dsafe[ii, kk], dt)
         seen = both | vis1
         breach = seen & (d_min < dsafe)
         n_enter = np.sum(breach & ~self.inside, axis=1)
-        inside1 = vis1 & (d_end < dsafe)
-        inside_time = dt * np.sum(inside1, axis=1)
+        inside_time = np.sum(t_in, axis=1)
         self.violated |= breach
         closes = tbl.deb_exists & ~self.closed & (t1[:, None] >= tbl.deb_depart - 1e-9)
         n_passed = np.sum(closes & ~self.violated, axis=1)

@@ -96,3 +96,20 @@ def test_adaptive_weights_rule():
 def test_reward_config_validation():
     with pytest.raises(ValueError, match="fuel_eta"):
         RewardConfig(fuel_eta=-1.0)
+
+
+@pytest.mark.parametrize("dt", [20.0, 45.0])
+def test_crossing_breach_penalty_does_not_depend_on_step_boundaries(dt):
+    """The typical object passes 500 m away at 7 km/s: inside the 1 km sphere for ~0.25 s.
+    With dt = 20 s the TCA falls on a step boundary; the penalty must still match dt = 30 s."""
+
+    def collision_sum(step):
+        env = OrbitControlEnv(scenario="typical", config=EnvConfig(dt_s=step))
+        env.reset(seed=0)
+        total = 0.0
+        while env.sim.t[0] < 4700.0:
+            _, _, _, _, info = env.step(np.zeros(3, np.float32))
+            total += info["reward_terms"]["collision"]
+        return total
+
+    assert collision_sum(dt) == pytest.approx(collision_sum(30.0), rel=0.03)

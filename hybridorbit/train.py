@@ -261,8 +261,19 @@ def git_commit() -> str:
             text=True,
             check=True,
         ).stdout.strip()
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return ""
+    if Path(top).resolve() != root:
+        # Running from a copy of the tree inside the repository (a frozen snapshot of the
+        # working tree): HEAD alone does not identify the code.
+        return f"{head}+snapshot:{root.relative_to(Path(top).resolve())}"
     return head + ("-dirty" if dirty else "")
 
 
@@ -585,16 +596,21 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
         est = NavigationEstimate(t_s=0.0, state=np.asarray(mission.initial_state, float),
                                  covariance=np.eye(6))  # fmt: skip
         prev = np.zeros(3)
-        times = []
+        times = np.zeros((300, 2))
         with torch.inference_mode():
-            for _ in range(300):
+            for k in range(times.shape[0]):
                 t0 = time.perf_counter()
                 obs = encode_observation(est, mission, prev, layout=provider.layout, table=table)
+                t1 = time.perf_counter()
                 prev = agent.act(obs, deterministic=True)
-                times.append(time.perf_counter() - t0)
-        ms = 1e3 * np.asarray(times[50:])
-        result["decision_ms_p50"] = float(np.percentile(ms, 50))
-        result["decision_ms_p95"] = float(np.percentile(ms, 95))
+                times[k] = (t1 - t0, time.perf_counter() - t1)
+        ms = 1e3 * times[50:]
+        total = ms.sum(axis=1)
+        result["decision_ms_p50"] = float(np.percentile(total, 50))
+        result["decision_ms_p95"] = float(np.percentile(total, 95))
+        result["encode_ms_p50"] = float(np.percentile(ms[:, 0], 50))
+        result["actor_ms_p50"] = float(np.percentile(ms[:, 1], 50))
+        result["torch_threads"] = torch.get_num_threads()
     return result
 
 
@@ -612,6 +628,9 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
     from policies.sac.trainer import agent_class
     from policies.torch_utils import safe_load
 
+    from policies.torch_utils import configure_torch
+
+    configure_torch(1)  # as in training and in the loop: 1 thread is fastest at batch 1
     raw = safe_load(src)
     algo = str(raw.get("algo", ""))
     trainer_state = raw.get("extra", {}).get("trainer", {})
@@ -662,6 +681,7 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
     data = dst.read_bytes()
     card["size_bytes"] = len(data)
     card["sha256"] = hashlib.sha256(data).hexdigest()
+    dst.chmod(0o644)  # the atomic temp file is created 0600
     tmp = dst.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(card, indent=2))
     os.replace(tmp, dst.with_suffix(".json"))

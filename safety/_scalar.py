@@ -73,15 +73,22 @@ def crossing_row(
     gain: float,
     mass: float,
     horizon: float,
+    t_go_given: float | None = None,
+    miss_given: Vec | None = None,
+    cw: tuple[float, Sequence[Sequence[float]]] | None = None,
 ) -> tuple[float, float, float, float, bool, tuple[float, float, float]]:
     """One row (gx, gy, gz, b, active, m_hat) of the miss-distance barrier."""
     rx, ry, rz = rho
     vx, vy, vz = nu
     nn = max(vx * vx + vy * vy + vz * vz, _TINY)
-    t_go = -(rx * vx + ry * vy + rz * vz) / nn
+    if t_go_given is not None and miss_given is not None:
+        t_go = t_go_given
+        mx, my, mz = miss_given
+    else:
+        t_go = -(rx * vx + ry * vy + rz * vz) / nn
+        mx, my, mz = rx + vx * t_go, ry + vy * t_go, rz + vz * t_go
     t_pos = max(t_go, 0.0)
-    mx, my, mz = rx + vx * t_go, ry + vy * t_go, rz + vz * t_go
-    if acc is not None:
+    if acc is not None and t_go_given is None:
         inv = 1.0 / math.sqrt(nn)
         hx, hy, hz = vx * inv, vy * inv, vz * inv
         k2 = 0.5 * t_pos * t_pos
@@ -99,11 +106,40 @@ def crossing_row(
     else:
         inv_m = 1.0 / max(mn, _TINY)
         m_hat = (mx * inv_m, my * inv_m, mz * inv_m)
-    beta = dt * (t_pos - 0.5 * dt) if t_pos >= dt else 0.5 * t_pos * t_pos
-    s = -beta / mass
     b = -gain * (mn - d_req)
     active = 0.0 < t_go < horizon
-    return m_hat[0] * s, m_hat[1] * s, m_hat[2] * s, b, active, m_hat
+    if cw is None:
+        beta = dt * (t_pos - 0.5 * dt) if t_pos >= dt else 0.5 * t_pos * t_pos
+        s = -beta / mass
+        return m_hat[0] * s, m_hat[1] * s, m_hat[2] * s, b, active, m_hat
+    # Clohessy-Wiltshire lever, as safety.barriers.cw_miss_gradient
+    n, c = cw
+    inv = 1.0 / math.sqrt(nn)
+    hx, hy, hz = vx * inv, vy * inv, vz * inv
+    along = m_hat[0] * hx + m_hat[1] * hy + m_hat[2] * hz
+    px, py, pz = m_hat[0] - along * hx, m_hat[1] - along * hy, m_hat[2] - along * hz
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = c
+    mr = c00 * px + c01 * py + c02 * pz
+    mt = c10 * px + c11 * py + c12 * pz
+    mnn = c20 * px + c21 * py + c22 * pz
+    if t_pos >= dt:
+        tau, w = t_pos - 0.5 * dt, dt
+    else:
+        tau, w = 0.5 * t_pos, t_pos
+    nt = n * tau
+    sn, cs = math.sin(nt), math.cos(nt)
+    o_r = (sn * mr - 2.0 * (1.0 - cs) * mt) / n
+    o_t = (2.0 * (1.0 - cs) * mr + (4.0 * sn - 3.0 * nt) * mt) / n
+    o_n = sn * mnn / n
+    k = -w / mass
+    return (
+        k * (o_r * c00 + o_t * c10 + o_n * c20),
+        k * (o_r * c01 + o_t * c11 + o_n * c21),
+        k * (o_r * c02 + o_t * c12 + o_n * c22),
+        b,
+        active,
+        m_hat,
+    )
 
 
 def quad(e: Vec, cov: Sequence[Sequence[float]]) -> float:

@@ -26,6 +26,7 @@ __all__ = [
     "braking_barrier",
     "braking_rows",
     "crossing_rows",
+    "cw_miss_gradient",
     "fibonacci_directions",
     "polytope_circumradius",
     "rtn_basis",
@@ -178,6 +179,9 @@ def crossing_rows(
     gain: float,
     mass: float,
     horizon: float,
+    t_go_given: FloatArray | None = None,
+    miss_given: FloatArray | None = None,
+    cw: tuple[float, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, FloatArray]:
     """Miss-distance barrier rows g . F >= b for crossing conjunctions.
 
@@ -200,15 +204,27 @@ def crossing_rows(
     A head-on geometry (|m| ~ 0) has no miss direction; ``fallback_dir`` (K, 3), e.g. the
     radial unit vector, projected perpendicular to nu, is used instead.
 
+    A caller with a real propagator can pass the predicted time to go and miss vector
+    (``t_go_given`` (K,), ``miss_given`` (K, 3)) and ``cw = (n, C)``, the spacecraft's mean
+    motion [rad/s] and RTN basis: the lever arm is then the Clohessy-Wiltshire response of
+    the spacecraft's own near-circular orbit, B = C^T Phi_rv(tau) C w (Curtis eq. 7.53;
+    tau = t_go - dt/2, w = dt), which reduces to the straight-line (t_go - dt/2) dt I for
+    n t_go << 1 but differs in size and even sign over half an orbit (an along-track push
+    half an orbit ahead moves the spacecraft about 3 t_go per m/s, a radial one hardly).
+
     Shapes: rho, nu, acc (K, 3) m, m/s, m/s^2 (acc None: no drift); d_req (K,) m.
     Returns g (K, 3) [m/N], b (K,) m, h (K,) m, active (K,) bool (0 < t_go < horizon),
     t_go (K,) s, m_hat (K, 3).
     """
     nn = np.maximum(_rowdot(nu, nu), _TINY)
-    t_go = _rowdot(rho, nu) / -nn
+    if t_go_given is not None and miss_given is not None:
+        t_go = np.asarray(t_go_given, dtype=np.float64)
+        miss = np.array(miss_given, dtype=np.float64)
+    else:
+        t_go = _rowdot(rho, nu) / -nn
+        miss = rho + nu * t_go[:, None]
     t_pos = np.maximum(t_go, 0.0)
-    miss = rho + nu * t_go[:, None]
-    if acc is not None:
+    if acc is not None and t_go_given is None:
         nu_hat = nu / np.sqrt(nn)[:, None]
         drift = 0.5 * t_pos[:, None] ** 2 * acc
         drift -= _rowdot(drift, nu_hat)[:, None] * nu_hat
@@ -218,12 +234,47 @@ def crossing_rows(
     degenerate = mn < 1e-6 * np.maximum(np.sqrt(_rowdot(rho, rho)), 1.0)
     if degenerate.any():
         m_hat[degenerate] = _perpendicular(fallback_dir[degenerate], nu[degenerate])
-    beta = np.where(t_pos >= dt, dt * (t_pos - 0.5 * dt), 0.5 * t_pos * t_pos)
-    g = m_hat * (beta / -mass)[:, None]
+    if cw is None:
+        beta = np.where(t_pos >= dt, dt * (t_pos - 0.5 * dt), 0.5 * t_pos * t_pos)
+        g = m_hat * (beta / -mass)[:, None]
+    else:
+        nu_hat = nu / np.sqrt(nn)[:, None]
+        m_perp = m_hat - _rowdot(m_hat, nu_hat)[:, None] * nu_hat  # along nu: shifts TCA only
+        g = cw_miss_gradient(m_perp, t_pos, dt, cw[0], cw[1], mass)
     h = mn - d_req
     b = -gain * h
     active = (t_go > 0.0) & (t_go < horizon)
     return g, b, h, active, t_go, m_hat
+
+
+def cw_miss_gradient(
+    m_hat: FloatArray, t_go: FloatArray, dt: float, n: float, c: FloatArray, mass: float
+) -> FloatArray:
+    """Gradient g (K, 3) [m/N] of m_hat . miss with respect to an ECI thrust held for dt, for
+    the Clohessy-Wiltshire lever of a near-circular orbit with mean motion n (Curtis eq.
+    7.53, x radial, y along-track, z cross-track = the RTN rows of c):
+
+        Phi_rv(t) = [[ sin(nt)/n,          2 (1 - cos(nt))/n,       0        ],
+                     [-2 (1 - cos(nt))/n,  (4 sin(nt) - 3 n t)/n,   0        ],
+                     [ 0,                  0,                       sin(nt)/n]],
+
+    g = -(w/m) C^T Phi_rv(tau)^T C m_hat with tau = t_go - dt/2, w = dt (midpoint rule for the
+    held thrust; tau = t_go/2, w = t_go when t_go < dt). Relative = object minus spacecraft,
+    so the spacecraft's displacement enters with a minus sign.
+    """
+    long = t_go >= dt
+    tau = np.where(long, t_go - 0.5 * dt, 0.5 * t_go)
+    w = np.where(long, dt, t_go)
+    nt = n * tau
+    sn, cs = np.sin(nt), np.cos(nt)
+    m_rtn = m_hat @ c.T  # rows: (R, T, N) components
+    mr, mt, mn = m_rtn[:, 0], m_rtn[:, 1], m_rtn[:, 2]
+    # Phi^T m in RTN
+    out_r = (sn * mr - 2.0 * (1.0 - cs) * mt) / n
+    out_t = (2.0 * (1.0 - cs) * mr + (4.0 * sn - 3.0 * nt) * mt) / n
+    out_n = sn * mn / n
+    out = np.stack((out_r, out_t, out_n), axis=1) @ c
+    return out * (w / -mass)[:, None]
 
 
 def _perpendicular(e: FloatArray, nu: FloatArray) -> FloatArray:

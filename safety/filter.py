@@ -318,6 +318,8 @@ class CBFSafetyFilter:
             if not np.isfinite(a_sc).all():
                 raise ValueError("accel_drift must be finite")
         a_guar = self._f_guaranteed / mass
+        # mean motion of a circular orbit at |r|, for the CW lever of propagated conjunctions
+        self._mean_motion = math.sqrt(cfg.mu_m3ps2 / float(r @ r) ** 1.5)
         n_prox = n_cross = 0
         dacc: FloatArray | None = None
         if k > 0:
@@ -389,6 +391,9 @@ class CBFSafetyFilter:
                     cfg.gamma_crossing,
                     mass,
                     cfg.crossing_horizon_s,
+                    obstacles.time_to_ca,
+                    obstacles.miss_vector,
+                    None if obstacles.time_to_ca is None else (self._mean_motion, c),
                 )
                 if cov is not None:
                     var = np.einsum("ki,kij,kj->k", m_hat, cov, m_hat)
@@ -484,6 +489,9 @@ class CBFSafetyFilter:
         v0 = cfg.braking_v0_mps
         fb = c[0].tolist()
         ks = cfg.k_sigma
+        tca = None if obstacles.time_to_ca is None else obstacles.time_to_ca.tolist()
+        miss = None if obstacles.miss_vector is None else obstacles.miss_vector.tolist()
+        cw = None if tca is None else (self._mean_motion, c.tolist())
         rows: list[tuple[float, float, float]] = []
         bs: list[float] = []
         acts: list[bool] = []
@@ -501,6 +509,7 @@ class CBFSafetyFilter:
                 gx, gy, gz, bb, on, m_hat = _sc.crossing_row(
                     ri, vi, ai, d_cross + rad[i], fb, dt, cfg.gamma_crossing, mass,
                     cfg.crossing_horizon_s,
+                    None if tca is None else tca[i], None if miss is None else miss[i], cw,
                 )  # fmt: skip
                 if cov is not None:
                     bb += cfg.gamma_crossing * ks * math.sqrt(max(_sc.quad(m_hat, cov[i]), 0.0))

@@ -82,6 +82,15 @@ class Obstacles:
     the relative drift is accel_drift minus the spacecraft's drift given to the filter; without
     it, both are assumed to fall alike (zero relative drift)."""
 
+    time_to_ca: FloatArray | None = None
+    """Time to closest approach [s], (K,), from the caller's propagator, or None. Given with
+    ``miss_vector``, crossing barriers use this geometry instead of the straight-line
+    prediction, and the Clohessy-Wiltshire lever of the spacecraft's orbit for the thrust."""
+
+    miss_vector: FloatArray | None = None
+    """Predicted relative position at closest approach (object minus spacecraft, ECI) [m],
+    (K, 3), or None; given together with ``time_to_ca``."""
+
     kind: Any = None
     """Per object: 'auto' / 'proximity' / 'crossing' (or codes 0 / 1 / 2); None means all
     'auto'. Stored as an int64 array."""
@@ -108,6 +117,13 @@ class Obstacles:
         if self.accel_drift is not None:
             object.__setattr__(
                 self, "accel_drift", _as_float("accel_drift", self.accel_drift, (k, 3))
+            )
+        if (self.time_to_ca is None) != (self.miss_vector is None):
+            raise ValueError("Obstacles.time_to_ca and Obstacles.miss_vector go together")
+        if self.time_to_ca is not None:
+            object.__setattr__(self, "time_to_ca", _as_float("time_to_ca", self.time_to_ca, (k,)))
+            object.__setattr__(
+                self, "miss_vector", _as_float("miss_vector", self.miss_vector, (k, 3))
             )
         object.__setattr__(self, "kind", _as_kind(self.kind, k))
 

@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from safety import CBFSafetyFilter, Obstacles, SafetyConfig
-from safety.barriers import braking_barrier, braking_rows, crossing_rows
+from safety.barriers import (
+    braking_barrier,
+    braking_rows,
+    crossing_rows,
+    cw_miss_gradient,
+    rtn_basis,
+)
 
 from .test_qp_crosscheck import FILTERS, _instance
 
@@ -19,8 +25,18 @@ def test_float_path_builds_the_same_qp_as_the_batched_kernels():
     seen_kinds = set()
     for i in range(300):
         u, r, v, mass, obs = _instance(rng)
-        if obs.count and rng.random() < 0.4:  # drift and forced kinds too
+        if obs.count and rng.random() < 0.5:  # drift, forced kinds, propagated geometry
             kinds = rng.choice(["auto", "proximity", "crossing"], size=obs.count).tolist()
+            geo = {}
+            if rng.random() < 0.5:
+                nu = obs.rel_velocity
+                t_go = -np.einsum("ki,ki->k", obs.rel_position, nu) / np.einsum("ki,ki->k", nu, nu)
+                geo = {
+                    "time_to_ca": t_go + rng.normal(size=obs.count),
+                    "miss_vector": obs.rel_position
+                    + nu * t_go[:, None]
+                    + rng.normal(size=(obs.count, 3)),
+                }
             obs = Obstacles(
                 obs.rel_position,
                 obs.rel_velocity,
@@ -28,6 +44,7 @@ def test_float_path_builds_the_same_qp_as_the_batched_kernels():
                 covariance=obs.covariance,
                 accel_drift=rng.normal(size=(obs.count, 3)) * 1e-3,
                 kind=kinds,
+                **geo,
             )
         j = i % len(FILTERS)
         a1, r1 = fast[j].filter(u, r, v, mass, obs)
@@ -94,3 +111,32 @@ def test_crossing_lever_arm_and_direction():
     # miss grows by dt (t_go - dt/2) F / m when the spacecraft pushes along -m_hat
     np.testing.assert_allclose(g[0], [-30.0 * (300.0 - 15.0) / 500.0, 0.0, 0.0])
     assert h[0] == pytest.approx(-550.0) and b[0] == pytest.approx(275.0)
+
+
+def test_cw_lever_matches_clohessy_wiltshire_propagation():
+    """g . F equals m_hat . (minus the spacecraft's CW displacement at t_go) for a thrust held
+    over dt, to the midpoint rule's accuracy; and tends to the straight-line lever as n -> 0."""
+    from scipy.linalg import expm
+
+    from .test_closed_loop import _cw_matrix
+
+    n, dt, mass, t_go = 1.1e-3, 30.0, 500.0, 2700.0
+    r, v = np.array([7.0e6, 1.0e5, 3.0e5]), np.array([-100.0, 7.5e3, 300.0])
+    c = rtn_basis(r, v)
+    rng = np.random.default_rng(4)
+    m_hat = rng.normal(size=(5, 3))
+    m_hat /= np.linalg.norm(m_hat, axis=1)[:, None]
+    g = cw_miss_gradient(m_hat, np.full(5, t_go), dt, n, c, mass)
+    a = np.zeros((9, 9))
+    a[:6, :6] = _cw_matrix(n)
+    a[3:6, 6:9] = np.eye(3)
+    push = expm(a * dt)
+    coast = expm(_cw_matrix(n) * (t_go - dt))
+    for k in range(5):
+        f_eci = rng.normal(size=3)
+        x = push @ np.concatenate((np.zeros(6), c @ f_eci / mass))
+        disp_rtn = (coast @ x[:6])[:3]
+        expected = -m_hat[k] @ (c.T @ disp_rtn)
+        assert g[k] @ f_eci == pytest.approx(expected, rel=2e-3, abs=1e-9)
+    g0 = cw_miss_gradient(m_hat, np.full(5, 300.0), dt, 1e-9, c, mass)
+    np.testing.assert_allclose(g0, -m_hat * dt * (300.0 - dt / 2) / mass, rtol=1e-5, atol=1e-5)

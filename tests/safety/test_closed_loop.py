@@ -213,3 +213,61 @@ def test_crossing_margin_grows_with_uncertainty():
     d0, _, _ = _crossing_run(1000.0)
     d1, _, _ = _crossing_run(1000.0, sigma=100.0)
     assert d1 > d0 + 250.0  # k_sigma = 3 times 100 m along the miss direction
+
+
+def _cw_crossing_run(miss0, t_tca, propagated, dt=30.0, speed=1000.0, mass=500.0):
+    """Crossing seen from a spacecraft whose deviation from its reference orbit follows
+    Clohessy-Wiltshire (truth); the debris moves on a straight line relative to the reference.
+    With ``propagated`` the caller hands the filter the CW-propagated closest approach (what a
+    loop with an orbit propagator does); without it the filter predicts on a straight line."""
+    a_cw = _cw_matrix(N_MEAN)
+    phi, gam = _zoh(a_cw, dt)
+    rng = np.random.default_rng(8)
+    nu = rng.normal(size=3)
+    nu *= speed / np.linalg.norm(nu)
+    m_dir = np.cross(nu, rng.normal(size=3))
+    m_dir /= np.linalg.norm(m_dir)
+    deb0 = m_dir * miss0 - nu * t_tca  # debris relative to the reference at t = 0
+    x = np.zeros(6)  # spacecraft deviation from the reference (Hill = RTN here)
+    flt = CBFSafetyFilter(SafetyConfig(dt_s=dt))
+    grid = np.linspace(-300.0, 300.0, 6001)
+    forces, d_true = [], np.inf
+    for k in range(int(1.3 * t_tca / dt)):
+        t = k * dt
+        rho = deb0 + nu * t - x[:3]
+        rel_v = nu - x[3:]
+        kw = {}
+        if propagated:
+            # free CW propagation of the spacecraft around the straight-line TCA
+            t_go0 = t_tca - t
+            ts = t_go0 + grid
+            traj = np.stack([(expm(a_cw * s) @ x)[:3] for s in ts[::100]])
+            dense = np.array([np.interp(ts, ts[::100], traj[:, i]) for i in range(3)]).T
+            rel = deb0 + nu * (t + ts[:, None]) - dense
+            i_min = int(np.argmin(np.linalg.norm(rel, axis=1)))
+            kw = {"time_to_ca": [ts[i_min]], "miss_vector": rel[i_min][None]}
+        obs = Obstacles(rho[None], rel_v[None], [0.0], **kw)
+        u, _ = flt.filter([0.0, 0.0, 0.0], R_REF, V_REF, mass, obs, dt=dt)
+        forces.append(F_MAX * np.linalg.norm(u))
+        # true distance along the step (fine samples)
+        for s in np.linspace(0.0, dt, 61)[1:]:
+            ph, gm = _zoh(a_cw, s)
+            xs = ph @ x + gm @ (F_MAX * u / mass)
+            d_true = min(d_true, float(np.linalg.norm(deb0 + nu * (t + s) - xs[:3])))
+        x = phi @ x + gam @ (F_MAX * u / mass)
+    return d_true, np.array(forces)
+
+
+@pytest.mark.slow
+def test_crossing_with_orbital_lever_uses_the_propagated_geometry():
+    """Half an orbit ahead the straight-line model mispredicts the spacecraft's response (CW:
+    a radial push hardly moves it there, an along-track one by about 3 t_go per m/s). With the
+    caller's CW-propagated closest approach and the CW lever, the filter clears d_safe with
+    one small early command; on the straight-line model alone it still clears d_safe (the
+    barrier is re-evaluated every period) but keeps pushing and spends several times more."""
+    d_prop, f_prop = _cw_crossing_run(800.0, 2700.0, propagated=True)
+    d_line, f_line = _cw_crossing_run(800.0, 2700.0, propagated=False)
+    assert d_prop > 1000.0 and d_line > 1000.0
+    assert f_prop.max() < 0.05 * F_MAX
+    assert np.all(f_prop[len(f_prop) // 4 :] < 1e-3)  # all of it in the first quarter
+    assert f_prop.sum() < 0.3 * f_line.sum()

@@ -23,16 +23,22 @@ from hybridorbit.mission.tasks import Mission
 CHECKPOINT_METHODS = ("sac", "ddpg")
 
 
-def _sac(checkpoint: str | None) -> Any:
-    from policies.sac.policy import SACPolicy
+def _learned(cls_name: str, checkpoint: str | None) -> Any:
+    from policies.sac import policy as learned
+    from policies.torch_utils import configure_torch
 
-    return SACPolicy.from_checkpoint(checkpoint)
+    # One intra-op thread: batch-1 inference gains nothing from more, and two threads on two
+    # shared cores oversubscribe (benchmarks/results/sac.md).
+    configure_torch(num_threads=1, flush_denormal=True)
+    return getattr(learned, cls_name).from_checkpoint(checkpoint)
+
+
+def _sac(checkpoint: str | None) -> Any:
+    return _learned("SACPolicy", checkpoint)
 
 
 def _ddpg(checkpoint: str | None) -> Any:
-    from policies.sac.policy import DDPGPolicy
-
-    return DDPGPolicy.from_checkpoint(checkpoint)
+    return _learned("DDPGPolicy", checkpoint)
 
 
 def _lqr(checkpoint: str | None) -> Any:

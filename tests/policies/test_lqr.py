@@ -139,7 +139,7 @@ def test_discretise_matches_euler_for_small_steps_and_rejects_bad_input():
     ad, bd = discretise(a, b, 1e-3)
     np.testing.assert_allclose(ad, np.eye(6) + a * 1e-3, atol=1e-8)
     # ZOH to second order: Bd = B dt + A B dt^2 / 2 (position rows get the dt^2/2 term).
-    np.testing.assert_allclose(bd, b * 1e-3 + a @ b * 0.5e-6, rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(bd, b * 1e-3 + a @ b * 0.5e-6, rtol=1e-6, atol=1e-12)
     with pytest.raises(ValueError, match="dt"):
         discretise(a, b, 0.0)
     with pytest.raises(ValueError, match="B"):

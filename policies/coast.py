@@ -1,4 +1,4 @@
-"""The do-nothing controller: zero thrust. A reference for what the filter and the drift do alone."""
+"""The do-nothing controller: zero thrust. Shows what the filter and the drift do alone."""
 
 from __future__ import annotations
 

@@ -29,6 +29,7 @@ __all__ = [
     "cw_miss_gradient",
     "fibonacci_directions",
     "polytope_circumradius",
+    "propagated_closest_approach",
     "rtn_basis",
 ]
 
@@ -315,3 +316,76 @@ def polytope_circumradius(normals: FloatArray) -> float:
     halfspaces = np.hstack((normals, -np.ones((normals.shape[0], 1))))
     hs = HalfspaceIntersection(halfspaces, np.zeros(3))
     return float(np.max(np.linalg.norm(hs.intersections, axis=1)))
+
+
+def _accel_j2(x: FloatArray, mu: float, j2: float, r_e: float) -> FloatArray:
+    """Point-mass plus J2 gravity (Curtis eq. 12.30), x (M, 3) m -> (M, 3) m/s^2."""
+    r2 = _rowdot(x, x)
+    r = np.sqrt(r2)
+    z2 = x[:, 2] * x[:, 2] / r2
+    k = 1.5 * j2 * (r_e * r_e) / r2
+    base = -mu / (r2 * r)
+    f_xy = base * (1.0 + k * (1.0 - 5.0 * z2))
+    f_z = base * (1.0 + k * (3.0 - 5.0 * z2))
+    return x * np.stack((f_xy, f_xy, f_z), axis=1)
+
+
+def propagated_closest_approach(
+    r: FloatArray,
+    v: FloatArray,
+    rho: FloatArray,
+    nu: FloatArray,
+    horizon: float,
+    step: float,
+    mu: float,
+    j2: float,
+    r_e: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Time to go and miss vector of each object's next closest approach, propagating the
+    spacecraft and the objects on their own orbits (point mass + J2, RK4 with ``step``).
+
+    The search marches until the range rate rho . rho_dot turns from negative to positive;
+    inside that step the relative motion is straight to well under a metre (the differential
+    gravity of two objects a few km apart is ~1e-5 m/s^2), so the crossing is refined with the
+    straight-line formula. An object still separating is followed until it turns back (two
+    orbits meet again); one without a closest approach within the horizon gets t_go = +inf
+    (no barrier).
+
+    Shapes: r, v (3,) ECI of the spacecraft; rho, nu (K, 3) object minus spacecraft ->
+    t_go (K,) s, miss (K, 3) m.
+    """
+    k = rho.shape[0]
+    pos = np.vstack((r[None, :], r[None, :] + rho))
+    vel = np.vstack((v[None, :], v[None, :] + nu))
+    t_go = np.full(k, np.inf)
+    miss = rho.copy()
+    # Orbits that meet later may still be separating now: the first local minimum of the
+    # range (range rate turning from negative to positive) is the closest approach sought.
+    neg = _rowdot(rho, nu) < 0.0
+    pending = np.ones(k, dtype=bool)
+    t = 0.0
+    h = float(step)
+    while pending.any() and t < horizon:
+
+        def acc(x: FloatArray) -> FloatArray:
+            return _accel_j2(x, mu, j2, r_e)
+
+        k1v, k1r = acc(pos), vel
+        k2v, k2r = acc(pos + 0.5 * h * k1r), vel + 0.5 * h * k1v
+        k3v, k3r = acc(pos + 0.5 * h * k2r), vel + 0.5 * h * k2v
+        k4v, k4r = acc(pos + h * k3r), vel + h * k3v
+        pos = pos + (h / 6.0) * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
+        vel = vel + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        t += h
+        rel = pos[1:] - pos[0]
+        relv = vel[1:] - vel[0]
+        rr = _rowdot(rel, relv)
+        done = pending & neg & (rr >= 0.0)
+        neg = rr < 0.0
+        if done.any():
+            vv = np.maximum(_rowdot(relv[done], relv[done]), _TINY)
+            back = -rr[done] / vv  # <= 0: the closest point lies inside the last step
+            t_go[done] = t + back
+            miss[done] = rel[done] + relv[done] * back[:, None]
+            pending &= ~done
+    return t_go, miss

@@ -95,6 +95,19 @@ class SafetyConfig:
     crossing_horizon_s: float = 6000.0
     """Crossing barriers act only while 0 < t_go < horizon [s] (about one LEO orbit)."""
 
+    crossing_prediction: str = "straight"
+    """How crossing barriers predict the closest approach when the caller gives no
+    ``time_to_ca``/``miss_vector``: 'straight' (linearised relative motion, cheap, right in the
+    last minutes) or 'propagated' (spacecraft and objects on their own point-mass + J2 orbits,
+    RK4 at ``prediction_step_s``, with the Clohessy-Wiltshire thrust lever; about 1 ms per
+    call with crossings, and the right choice when objects are tracked half an orbit ahead)."""
+
+    prediction_step_s: float = 30.0
+    """RK4 step [s] of the 'propagated' prediction (RK4 at 30 s: metres per orbit in LEO)."""
+
+    j2: float = 1.08262668e-3
+    """Earth's J2 for the 'propagated' prediction (0 for point-mass gravity)."""
+
     corridor_alt_min_m: float | None = None
     """Optional lower altitude bound [m] above the spherical Earth radius ``r_earth_m``."""
 
@@ -166,6 +179,13 @@ class SafetyConfig:
         _check_positive("crossing_speed_threshold_mps", self.crossing_speed_threshold_mps)
         _check_positive("crossing_horizon_s", self.crossing_horizon_s)
         _check_positive("r_earth_m", self.r_earth_m)
+        if self.crossing_prediction not in ("straight", "propagated"):
+            raise ValueError(
+                f"SafetyConfig.crossing_prediction = {self.crossing_prediction!r}; "
+                "allowed: 'straight', 'propagated'"
+            )
+        _check_positive("prediction_step_s", self.prediction_step_s)
+        _check_nonneg("j2", self.j2)
         _check_positive("mu_m3ps2", self.mu_m3ps2)
         lo, hi = self.corridor_alt_min_m, self.corridor_alt_max_m
         if lo is not None and not math.isfinite(lo):

@@ -33,6 +33,7 @@ from .barriers import (
     crossing_rows,
     fibonacci_directions,
     polytope_circumradius,
+    propagated_closest_approach,
     rtn_basis,
 )
 from .config import SafetyConfig
@@ -187,6 +188,7 @@ class CBFSafetyFilter:
         self._group = np.full(nb, -1, dtype=np.int64)
         self._uncontrollable = np.zeros(nb)
         self._uncontrollable_any = False
+        self._geo: tuple[FloatArray | None, FloatArray | None] = (None, None)
         self._zero_slack = np.zeros(nb)
         corr = ["corridor_low", "corridor_high"]
         self._row_names = {
@@ -329,6 +331,9 @@ class CBFSafetyFilter:
                 if a_sc is None:
                     a_sc = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
                 dacc = obstacles.accel_drift - a_sc
+            self._geo = (obstacles.time_to_ca, obstacles.miss_vector)
+            if cfg.crossing_prediction == "propagated" and obstacles.time_to_ca is None:
+                self._geo = self._propagate_geometry(obstacles, r, v)
             if k <= self._scalar_max:
                 n_prox, n_cross = self._object_rows_scalar(
                     obstacles, dacc, a_guar, c, mass, dt, g_eci, b, act, group
@@ -391,9 +396,9 @@ class CBFSafetyFilter:
                     cfg.gamma_crossing,
                     mass,
                     cfg.crossing_horizon_s,
-                    obstacles.time_to_ca,
-                    obstacles.miss_vector,
-                    None if obstacles.time_to_ca is None else (self._mean_motion, c),
+                    self._geo[0],
+                    self._geo[1],
+                    None if self._geo[0] is None else (self._mean_motion, c),
                 )
                 if cov is not None:
                     var = np.einsum("ki,kij,kj->k", m_hat, cov, m_hat)
@@ -459,6 +464,36 @@ class CBFSafetyFilter:
         self._act, self._scale, self._group = act, scale, group
         return n_prox, n_cross
 
+    def _propagate_geometry(
+        self, obstacles: Obstacles, r: FloatArray, v: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Propagated (t_go, miss) for the crossing objects (``propagated_closest_approach``);
+        other objects keep their straight-line values (their rows do not use them)."""
+        cfg = self.config
+        rho, nu = obstacles.rel_position, obstacles.rel_velocity
+        nn = np.maximum(_rowdot(nu, nu), 1e-12)
+        t_go = -_rowdot(rho, nu) / nn
+        miss = rho + nu * t_go[:, None]
+        kind = obstacles.kind
+        fast = nn > cfg.crossing_speed_threshold_mps**2
+        crossing = np.where(kind == KIND_AUTO, fast, kind == KIND_CROSSING)
+        if crossing.any():
+            idx = np.flatnonzero(crossing)
+            t_p, m_p = propagated_closest_approach(
+                r,
+                v,
+                rho[idx],
+                nu[idx],
+                cfg.crossing_horizon_s,
+                cfg.prediction_step_s,
+                cfg.mu_m3ps2,
+                cfg.j2,
+                cfg.r_earth_m,
+            )
+            t_go[idx] = np.minimum(t_p, 1e12)  # inf -> far beyond any horizon (inactive)
+            miss[idx] = m_p
+        return t_go, miss
+
     def _object_rows_scalar(
         self,
         obstacles: Obstacles,
@@ -489,8 +524,9 @@ class CBFSafetyFilter:
         v0 = cfg.braking_v0_mps
         fb = c[0].tolist()
         ks = cfg.k_sigma
-        tca = None if obstacles.time_to_ca is None else obstacles.time_to_ca.tolist()
-        miss = None if obstacles.miss_vector is None else obstacles.miss_vector.tolist()
+        tca_a, miss_a = self._geo
+        tca = None if tca_a is None else tca_a.tolist()
+        miss = None if miss_a is None else miss_a.tolist()
         cw = None if tca is None else (self._mean_motion, c.tolist())
         rows: list[tuple[float, float, float]] = []
         bs: list[float] = []

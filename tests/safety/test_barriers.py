@@ -140,3 +140,45 @@ def test_cw_lever_matches_clohessy_wiltshire_propagation():
         assert g[k] @ f_eci == pytest.approx(expected, rel=2e-3, abs=1e-9)
     g0 = cw_miss_gradient(m_hat, np.full(5, 300.0), dt, 1e-9, c, mass)
     np.testing.assert_allclose(g0, -m_hat * dt * (300.0 - dt / 2) / mass, rtol=1e-5, atol=1e-5)
+
+
+def _two_body_j2(t, y, mu=3.986004418e14, j2=1.08262668e-3, re=6378137.0):
+    out = np.empty_like(y)
+    for i in range(0, y.size, 6):
+        x = y[i : i + 3]
+        r2 = x @ x
+        z2 = x[2] ** 2 / r2
+        k = 1.5 * j2 * re * re / r2
+        base = -mu / r2**1.5
+        f = np.array([1 + k * (1 - 5 * z2), 1 + k * (1 - 5 * z2), 1 + k * (3 - 5 * z2)])
+        out[i : i + 3] = y[i + 3 : i + 6]
+        out[i + 3 : i + 6] = base * f * x  # Curtis eq. 12.30 (J2 perturbation)
+    return out
+
+
+def test_propagated_closest_approach_matches_dop853():
+    """An encounter built backwards from its closest approach with scipy's DOP853 (point
+    mass + J2): the filter's RK4 search finds the same time and miss vector."""
+    from scipy.integrate import solve_ivp
+
+    from safety.barriers import propagated_closest_approach
+
+    mu = 3.986004418e14
+    r_tca = np.array([6878e3, 0.0, 0.0])
+    v_sc = np.array([0.0, np.sqrt(mu / 6878e3) * np.cos(0.3), np.sqrt(mu / 6878e3) * np.sin(0.3)])
+    v_deb = np.array([0.0, v_sc[1], -v_sc[2]])  # crossing plane: ~4.5 km/s relative
+    miss = np.array([0.0, 300.0, 600.0])
+    miss -= (miss @ (v_deb - v_sc)) / np.sum((v_deb - v_sc) ** 2) * (v_deb - v_sc)
+    y_tca = np.concatenate((r_tca, v_sc, r_tca + miss, v_deb))
+    back = solve_ivp(_two_body_j2, (0.0, -1800.0), y_tca, method="DOP853", rtol=1e-12, atol=1e-6)
+    y0 = back.y[:, -1]
+    t_go, m = propagated_closest_approach(
+        y0[:3], y0[3:6], (y0[6:9] - y0[:3])[None], (y0[9:] - y0[3:6])[None],
+        6000.0, 30.0, mu, 1.08262668e-3, 6378137.0,
+    )  # fmt: skip
+    assert t_go[0] == pytest.approx(1800.0, abs=0.01)
+    np.testing.assert_allclose(m[0], miss, atol=1.0)
+    # the straight-line model sees this pair separating (no encounter ahead) or far off
+    rho, nu = y0[6:9] - y0[:3], y0[9:] - y0[3:6]
+    t_line = -(rho @ nu) / (nu @ nu)
+    assert t_line < 0.0 or np.linalg.norm(rho + nu * t_line - miss) > 1e4

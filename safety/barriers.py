@@ -340,6 +340,7 @@ def propagated_closest_approach(
     mu: float,
     j2: float,
     r_e: float,
+    wait_for_approach: bool = False,
 ) -> tuple[FloatArray, FloatArray]:
     """Time to go and miss vector of each object's next closest approach, propagating the
     spacecraft and the objects on their own orbits (point mass + J2, RK4 with ``step``).
@@ -347,9 +348,12 @@ def propagated_closest_approach(
     The search marches until the range rate rho . rho_dot turns from negative to positive;
     inside that step the relative motion is straight to well under a metre (the differential
     gravity of two objects a few km apart is ~1e-5 m/s^2), so the crossing is refined with the
-    straight-line formula. An object still separating is followed until it turns back (two
-    orbits meet again); one without a closest approach within the horizon gets t_go = +inf
-    (no barrier).
+    straight-line formula. An object separating now (its closest approach just passed) gets
+    t_go = +inf (no barrier) unless ``wait_for_approach``, which follows it until the orbits
+    bring it back (two orbits at one altitude meet again half an orbit later); the filter
+    leaves that off, since it re-predicts every period and picks the object up once it
+    approaches, still far enough ahead to act with a small command. No closest approach
+    within the horizon also gives +inf.
 
     Shapes: r, v (3,) ECI of the spacecraft; rho, nu (K, 3) object minus spacecraft ->
     t_go (K,) s, miss (K, 3) m.
@@ -362,7 +366,7 @@ def propagated_closest_approach(
     # Orbits that meet later may still be separating now: the first local minimum of the
     # range (range rate turning from negative to positive) is the closest approach sought.
     neg = _rowdot(rho, nu) < 0.0
-    pending = np.ones(k, dtype=bool)
+    pending = np.ones(k, dtype=bool) if wait_for_approach else neg.copy()
     t = 0.0
     h = float(step)
     while pending.any() and t < horizon:

@@ -172,12 +172,25 @@ def test_propagated_closest_approach_matches_dop853():
     y_tca = np.concatenate((r_tca, v_sc, r_tca + miss, v_deb))
     back = solve_ivp(_two_body_j2, (0.0, -1800.0), y_tca, method="DOP853", rtol=1e-12, atol=1e-6)
     y0 = back.y[:, -1]
-    t_go, m = propagated_closest_approach(
+    args = (
         y0[:3], y0[3:6], (y0[6:9] - y0[:3])[None], (y0[9:] - y0[3:6])[None],
         6000.0, 30.0, mu, 1.08262668e-3, 6378137.0,
     )  # fmt: skip
+    t_go, m = propagated_closest_approach(*args, wait_for_approach=True)
     assert t_go[0] == pytest.approx(1800.0, abs=0.01)
     np.testing.assert_allclose(m[0], miss, atol=1.0)
+    # 1800 s before this TCA the pair is still separating from the previous node crossing:
+    # without waiting for the approach there is no encounter yet
+    t_now, _ = propagated_closest_approach(*args)
+    assert np.isinf(t_now[0])
+    y1 = solve_ivp(_two_body_j2, (0.0, -900.0), y_tca, method="DOP853", rtol=1e-12, atol=1e-6)
+    y1 = y1.y[:, -1]
+    t1, m1 = propagated_closest_approach(
+        y1[:3], y1[3:6], (y1[6:9] - y1[:3])[None], (y1[9:] - y1[3:6])[None],
+        6000.0, 30.0, mu, 1.08262668e-3, 6378137.0,
+    )  # fmt: skip
+    assert t1[0] == pytest.approx(900.0, abs=0.05)
+    np.testing.assert_allclose(m1[0], miss, atol=1.0)
     # the straight-line model sees this pair separating (no encounter ahead) or far off
     rho, nu = y0[6:9] - y0[:3], y0[9:] - y0[3:6]
     t_line = -(rho @ nu) / (nu @ nu)

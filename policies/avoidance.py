@@ -256,6 +256,7 @@ class AvoidancePlanner:
         horizon_end_s: float | None = None,
         prefer: str | None = None,
         prefer_ratio: float = 1.1,
+        a_now: float | None = None,
     ) -> Array | None:
         """RTN acceleration for this decision, or None when no avoidance thrust is needed.
 
@@ -265,6 +266,8 @@ class AvoidancePlanner:
         :param horizon_end_s: end of the prediction (e.g. the Avoid window's end) [s].
         :param prefer: a direction ("+T", ...) to take when it costs at most ``prefer_ratio``
             times the cheapest one.
+        :param a_now: the caller's (orbit-averaged) mean a [m] for the corridor check (default:
+            the instantaneous mean a, which carries J2 residuals when the truth J2 differs).
         """
         t = float(estimate.t_s)
         if self._last_t is not None and t > self._last_t:
@@ -301,7 +304,7 @@ class AvoidancePlanner:
             risky = future & ((conj.pc > self.config.pc_threshold) | (conj.distance < d_safe))
             if not np.any(risky) or t < self._rejected_until:
                 return None
-            plan = self.plan(estimate, conj, d_safe, a_ref, prefer, prefer_ratio)
+            plan = self.plan(estimate, conj, d_safe, a_ref, prefer, prefer_ratio, a_now)
             if plan is None:
                 # Nothing restores safety: retry later rather than every step.
                 self._rejected_until = t + 10 * self._dt
@@ -338,6 +341,7 @@ class AvoidancePlanner:
         a_ref: float | None = None,
         prefer: str | None = None,
         prefer_ratio: float = 1.1,
+        a_now: float | None = None,
     ) -> AvoidancePlan | None:
         """Cheapest single impulse restoring miss and Pc for all objects (None if none does)."""
         cfg = self.config
@@ -382,7 +386,7 @@ class AvoidancePlanner:
         ok_k = (dist >= cfg.miss_margin * d_safe) & (pc <= cfg.pc_margin * cfg.pc_threshold)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
         # Corridor: an along-track impulse moves the mean a by 2 s d_T / n.
-        da_now = float(mean[0]) - da_ref
+        da_now = (float(mean[0]) if a_now is None else float(a_now)) - da_ref
         da_new = da_now + 2.0 * mags[None, :] * dirs[:, 1:2] / n  # (D, S)
         in_corr = np.abs(da_new) <= max(cfg.corridor_m, abs(da_now))
         if math.isinf(a_ref):
@@ -396,7 +400,8 @@ class AvoidancePlanner:
         use = cost_corr if np.isfinite(cost_corr).any() else cost
         if not np.isfinite(use).any():
             return None
-        b, d = np.unravel_index(int(np.argmin(use)), use.shape)
+        b_idx, d_idx = np.unravel_index(int(np.argmin(use)), use.shape)
+        b, d = int(b_idx), int(d_idx)
         if prefer is not None and prefer in names:
             dp = names.index(prefer)
             bp = int(np.argmin(use[:, dp]))

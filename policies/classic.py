@@ -35,8 +35,8 @@ from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import Spacecraft
-from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.mission.tasks import Maintain, Transfer
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
 from policies.lqr import LQRConfig, LQRStationKeeper, in_no_thrust_window
 from policies.transfer_planner import (
@@ -111,6 +111,7 @@ class TraditionalPulsePolicy:
         """What the last decision did: keep, coast, avoid, transfer."""
         self._act_t: float | None = None
         self._act_dt = 30.0
+        self._mean = np.zeros(6)
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]."""
@@ -131,6 +132,8 @@ class TraditionalPulsePolicy:
         if state.shape != (7,) or not np.all(np.isfinite(state)):
             raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
         t = float(estimate.t_s)
+        # Orbit-averaged mean elements for every corridor decision (LQRStationKeeper.observe).
+        self._mean = self.keeper.observe(estimate)
         mission = self.mission
         orbit_task = mission.orbit_task(t) if mission is not None else None  # type: ignore[attr-defined]
         active = mission.active_task(t) if mission is not None else None  # type: ignore[attr-defined]
@@ -158,13 +161,13 @@ class TraditionalPulsePolicy:
         d_safe = getattr(active, "d_safe_m", None)
         end = getattr(active, "end_s", None)
         a_ref = self._a_ref(orbit_task)
-        return self.avoider.step(estimate, d_safe, a_ref, end, prefer=None)
+        return self.avoider.step(estimate, d_safe, a_ref, end, a_now=float(self._mean[0]))
 
     def _a_ref(self, orbit_task: object) -> float | None:
         if orbit_task is None:
             return None
         if hasattr(orbit_task, "a_ref_m"):
-            return float(orbit_task.a_ref_m)  # type: ignore[attr-defined]
+            return float(orbit_task.a_ref_m)
         return None
 
     def _earliest_burn(self, t: float, task: object) -> float:
@@ -283,14 +286,14 @@ class OptimisedClassicPolicy(TraditionalPulsePolicy):
         nxt = self._next_transfer(float(estimate.t_s))
         prefer = None
         if nxt is not None:
-            s = np.asarray(estimate.state, dtype=np.float64)
-            if float(nxt.a_target_m) > float(mean_elements(s[:3], s[3:6])[0]):  # type: ignore[attr-defined]
+            if float(nxt.a_target_m) > float(self._mean[0]):  # type: ignore[attr-defined]
                 prefer = "+T"
+        a_now = float(self._mean[0])
         if prefer is None:
-            return self.avoider.step(estimate, d_safe, self._a_ref(orbit_task), end)
+            return self.avoider.step(estimate, d_safe, self._a_ref(orbit_task), end, a_now=a_now)
         # +T towards the coming raise, within the corridor that is still in force.
         return self.avoider.step(
-            estimate, d_safe, self._a_ref(orbit_task), end, "+T", self.plus_t_ratio
+            estimate, d_safe, self._a_ref(orbit_task), end, "+T", self.plus_t_ratio, a_now
         )
 
     def _max_passes(self) -> int:
@@ -305,16 +308,15 @@ class OptimisedClassicPolicy(TraditionalPulsePolicy):
     def _keep(self, estimate: NavigationEstimate, orbit_task: object) -> Array:
         t = float(estimate.t_s)
         nxt = self._next_transfer(t)
-        if nxt is not None and hasattr(orbit_task, "a_ref_m"):
-            s = np.asarray(estimate.state, dtype=np.float64)
-            mean = mean_elements(s[:3], s[3:6])
-            da = abs(float(mean[0]) - float(orbit_task.a_ref_m))  # type: ignore[attr-defined]
-            di = abs(float(mean[3]) - float(orbit_task.inc_ref_rad))  # type: ignore[attr-defined]
-            inner_a = self.coast_fraction * float(orbit_task.da_corridor_m)  # type: ignore[attr-defined]
-            inner_i = self.coast_fraction * float(orbit_task.di_corridor_rad)  # type: ignore[attr-defined]
-            raising = float(nxt.a_target_m) > float(orbit_task.a_ref_m)  # type: ignore[attr-defined]
+        if isinstance(nxt, Transfer) and isinstance(orbit_task, Maintain):
+            mean = self._mean
+            da = abs(float(mean[0]) - orbit_task.a_ref_m)
+            di = abs(float(mean[3]) - orbit_task.inc_ref_rad)
+            inner_a = self.coast_fraction * orbit_task.da_corridor_m
+            inner_i = self.coast_fraction * orbit_task.di_corridor_rad
+            raising = nxt.a_target_m > orbit_task.a_ref_m
             # Above the reference before a raise is progress, not an error.
-            a_ok = da < inner_a or (raising and float(mean[0]) > float(orbit_task.a_ref_m))  # type: ignore[attr-defined]
+            a_ok = da < inner_a or (raising and float(mean[0]) > orbit_task.a_ref_m)
             if a_ok and di < inner_i:
                 self.mode = "coast"
                 self.keeper.accel_command(estimate)  # keep its averaging window current

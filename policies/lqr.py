@@ -94,7 +94,7 @@ class LQRConfig:
     keeping loop's 2 h time constant misses the typical transfer deadline (3.5 orbits); 3x
     meets it with margin (17.3e3 s of 24.9e3 s, 142.7 m/s; 5x: 153 m/s, 10x: 183 m/s, measured),
     a linear-feedback low-thrust transfer."""
-    average_below_m: float = 3000.0
+    average_below_m: float = 5000.0
     """Average only while |da| and a |di| are below this [m]: during a transfer-size error the
     orbit changes faster than the window and its T/2 lag would mislead the loop."""
 
@@ -203,6 +203,7 @@ class LQRStationKeeper:
         self._gains: dict[tuple[int, int, bool], Array] = {}
         self._filter = MeanElementFilter(0.0)
         self._last_t: float | None = None
+        self._obs: tuple[float, Array] | None = None
         self._dt = self.config.dt_s
         self.last_error: Array = np.zeros(5)
         """Rotated mean-ROE error X (5,) used at the last decision [m]."""
@@ -215,6 +216,7 @@ class LQRStationKeeper:
         self._fixed_ref = None
         self._filter.clear()
         self._last_t = None
+        self._obs = None
         self._dt = self.config.dt_s
 
     def act(self, estimate: NavigationEstimate) -> Array:
@@ -241,6 +243,7 @@ class LQRStationKeeper:
     def clear_history(self) -> None:
         """Drop the averaging window (call after a burn that changed the orbit)."""
         self._filter.clear()
+        self._obs = None
 
     def reference(self, estimate: NavigationEstimate, mean: Array) -> tuple[float, float]:
         """The (a_ref, inc_ref) in force: fixed, else the mission's, else the current orbit."""
@@ -265,25 +268,43 @@ class LQRStationKeeper:
             self._gains[key] = k
         return k
 
-    def accel_command(self, estimate: NavigationEstimate) -> Array:
-        """RTN acceleration (3,) [m/s^2] the LQR wants now (before normalising and clipping)."""
+    def observe(self, estimate: NavigationEstimate) -> Array:
+        """Averaged mean elements (6,) at ``estimate`` (updates the window once per time).
+
+        Use this, not the instantaneous mean elements, for corridor decisions: when the truth's
+        J2 differs from the nominal one (the high-perturbation set: J2 x 1.2) the first-order
+        theory leaves a ~2 km swing of mean a at 2u, which the one-orbit average removes.
+        """
         state = np.asarray(estimate.state, dtype=np.float64)
         if state.shape != (7,) or not np.all(np.isfinite(state)):
             raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
         t = float(estimate.t_s)
+        if self._obs is not None and self._obs[0] == t:
+            return self._obs[1]
         if self._last_t is not None and t > self._last_t:
             self._dt = t - self._last_t
         self._last_t = t
-        r, v = state[:3], state[3:6]
-        mean_now = mean_elements(r, v)
+        mean_now = mean_elements(state[:3], state[3:6])
         ref_a, ref_i = self.reference(estimate, mean_now)
         period = 2.0 * math.pi / mean_motion(ref_a)
         self._filter.window_s = self.config.average_window_orbits * period
-        big = max(abs(mean_now[0] - ref_a), ref_a * abs(mean_now[3] - ref_i))
-        if big > self.config.average_below_m:
+        # Judge "far from the reference" on the average when there is one: the instantaneous
+        # mean a swings ~2 km when the truth J2 differs from the nominal one.
+        prev = self._obs[1] if self._obs is not None else mean_now
+        big = max(abs(prev[0] - ref_a), ref_a * abs(prev[3] - ref_i))
+        big_now = max(abs(mean_now[0] - ref_a), ref_a * abs(mean_now[3] - ref_i))
+        if min(big, big_now) > self.config.average_below_m:
             self._filter.clear()
         mean = self._filter.update(t, mean_now)
+        self._obs = (t, mean)
+        return mean
 
+    def accel_command(self, estimate: NavigationEstimate) -> Array:
+        """RTN acceleration (3,) [m/s^2] the LQR wants now (before normalising and clipping)."""
+        mean = self.observe(estimate)
+        state = np.asarray(estimate.state, dtype=np.float64)
+        t = float(estimate.t_s)
+        ref_a, ref_i = self.reference(estimate, mean)
         a_ref, inc_ref = ref_a, ref_i
         da = float(mean[0] - a_ref)
         da = math.copysign(max(abs(da) - self.config.deadband_a_m, 0.0), da)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +42,9 @@ from hybridorbit.astro.elements import coe_to_rv, mean_elements, mean_to_true, t
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.astro.lambert import solve_lambert_batch
 from hybridorbit.mission.estimate import NavigationEstimate
+
+if TYPE_CHECKING:
+    from policies.lqr import LQRStationKeeper
 
 Array = NDArray[np.float64]
 
@@ -493,7 +497,7 @@ class LambertTransferPolicy:
         t_deadline: float = math.inf,
         config: TransferPlannerConfig | None = None,
         spacecraft: Spacecraft | None = None,
-        keeper: object | None = None,
+        keeper: LQRStationKeeper | None = None,
     ) -> None:
         from policies.lqr import LQRStationKeeper
 

@@ -162,8 +162,12 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
         debris_position_sigma_m=k * base.debris_position_sigma_m,
         debris_velocity_sigma_mps=k * base.debris_velocity_sigma_mps,
     )
+    # Propagated crossing prediction: the straight-line default misjudges conjunctions more than a
+    # few minutes ahead and let 4 of 8 new-threat missions breach d_safe (0 with propagation).
     safety_filter = (
-        CBFSafetyFilter(SafetyConfig(dt_s=setup.dt_s)) if setup.filter_on else PassThroughFilter()
+        CBFSafetyFilter(SafetyConfig(dt_s=setup.dt_s, crossing_prediction="propagated"))
+        if setup.filter_on
+        else PassThroughFilter()
     )
 
     def make_obstacles(rel_pos, rel_vel, radius, cov, kinds):  # type: ignore[no-untyped-def]

@@ -92,6 +92,8 @@ def bench_updates(n: int) -> dict[str, float]:
     out = {}
     for network in ("attention", "mlp"):
         out[network] = updates_per_s(SAC(LAYOUT, 3, sac_config(network)), rb, n)
+    small = NetworkConfig(network="attention", d_model=32, n_heads=2, n_res_blocks=N_RES)
+    out["attention d_model=32 heads=2"] = updates_per_s(SAC(LAYOUT, 3, SACConfig(net=small)), rb, n)
     return out
 
 
@@ -100,7 +102,9 @@ def bench_threads_denormal(n: int) -> dict[str, float]:
     out = {}
     for threads in (1, 2):
         torch.set_num_threads(threads)
-        out[f"threads={threads}"] = updates_per_s(SAC(LAYOUT, 3, sac_config("mlp")), rb, n)
+        # 2 threads can be >10x slower under contention: fewer updates keep the run short.
+        m = n if threads == 1 else max(10, n // 5)
+        out[f"threads={threads}"] = updates_per_s(SAC(LAYOUT, 3, sac_config("mlp")), rb, m)
     torch.set_num_threads(1)
     for flush in (True, False):
         torch.set_flush_denormal(flush)
@@ -188,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | --- | --- |")
     for k, v in ups.items():
         print(f"| {k} | {v:.1f} | {1e3 / v:.2f} |")
-    print(f"attention / mlp time ratio: {ups['mlp'] / ups['attention']:.2f}x")
+    print(f"attention / mlp time per update: {ups['mlp'] / ups['attention']:.2f}x")
 
     td = bench_threads_denormal(n_upd)
     print("\n## threads and flush_denormal (mlp network, updates/s)")

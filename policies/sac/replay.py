@@ -102,9 +102,9 @@ class ReplayBuffer:
 
         The arrays are stored in chronological order (oldest first), only the valid part.
         """
-        order = (np.arange(self.size) + (self.pos if self.size == self.capacity else 0)) % max(
-            self.capacity, 1
-        )
+        # Oldest first: a full ring starts at `pos`, a partial one at 0.
+        start = self.pos if self.size == self.capacity else 0
+        order = (start + np.arange(self.size)) % self.capacity
         return {
             "capacity": self.capacity,
             "obs_dim": self.obs_dim,
@@ -123,8 +123,6 @@ class ReplayBuffer:
                 raise ValueError(f"replay {name}={int(state[name])} in state, buffer has {mine}")
         self.pos = 0
         self.size = 0
-        obs = state["obs"]
-        assert isinstance(obs, torch.Tensor)
 
         def arr(key: str) -> np.ndarray:
             value = state[key]

@@ -43,7 +43,7 @@ def run_pendulum_sac(seed: int, n_envs: int = 4) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1800)  # ~4-8 min per seed on the shared 2-core machine
+@pytest.mark.timeout(3600)  # 7 min per seed idle; >30 min at load 10 on the 2 cores
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_sac_pendulum_reaches_minus_250(seed: int) -> None:
     mean_return, sps = run_pendulum_sac(seed)

@@ -347,21 +347,6 @@ def _target_point(mission: Mission, state: Array) -> tuple[Array, Array] | None:
     return r_t, v_t
 
 
-def _corridor_violation_s(mission: Mission, series: dict[str, np.ndarray], dt: float) -> float:
-    """Time spent outside the station-keeping corridor while a Maintain task is in force."""
-    t = series["t_s"]
-    mean = series["truth_mean"]
-    out = 0.0
-    for i, ti in enumerate(t):
-        task = mission.orbit_task(float(ti))
-        if isinstance(task, Maintain):
-            da = abs(mean[i, 0] - task.a_ref_m)
-            di = abs(mean[i, 3] - task.inc_ref_rad)
-            if da > task.da_corridor_m or di > task.di_corridor_rad:
-                out += dt
-    return out
-
-
 def episode_metrics(
     mission: Mission,
     series: dict[str, np.ndarray],
@@ -370,20 +355,26 @@ def episode_metrics(
     reason: str,
     env_cfg: EnvConfig,
 ) -> dict[str, Any]:
-    """Per-episode figures (issue "Metrics"); success means every objective of the mission met."""
+    """Per-episode figures (issue "Metrics").
+
+    Success is stricter than the environment's training flag: every objective of the mission met
+    (the maintain corridor never left, even before a transfer; no object inside d_safe; every
+    transfer within tolerance by its deadline; no thrust-limit or no-thrust-window penalty; no
+    collision, altitude floor or empty tank).
+    """
     ep = sim.episode_info(slice(0, 1))
     dv_total = float(ep["episode_dv_m_s"][0])
     has_transfer = bool(mission.transfers)
     transfer_done = bool(ep["transfer_done"][0]) if has_transfer else True
-    keepout_violations = int(np.sum(sim.violated[0]))
-    corridor_s = _corridor_violation_s(mission, series, env_cfg.dt_s)
+    keepout_violations = int(ep["n_violations"][0])
+    left_corridor = bool(ep["left_corridor"][0])
     pen = {k: float(np.sum(series[f"reward_{k}"])) for k in ("pen_limit", "pen_no_thrust")}
     constraint_ok = all(v == 0.0 for v in pen.values())
     bad_end = reason in ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
     success = (
         transfer_done
         and keepout_violations == 0
-        and corridor_s == 0.0
+        and not left_corridor
         and constraint_ok
         and not bad_end
     )
@@ -409,7 +400,7 @@ def episode_metrics(
         "success": bool(success),
         "transfer_done": transfer_done,
         "keepout_violations": keepout_violations,
-        "corridor_violation_s": corridor_s,
+        "left_corridor": left_corridor,
         "constraint_penalties": pen,
         "dv_total_m_s": dv_total,
         "propellant_kg": float(mission.initial_state[6] - final_state[6]),

@@ -190,6 +190,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PT",
         help="with --export: where the shipped policy goes (card: same name .json)",
     )
+    p.add_argument(
+        "--validate",
+        type=Path,
+        default=None,
+        metavar="CKPT",
+        help="instead of training: CKPT on the fixed validation missions of a stage "
+        "(--set start_stage=S, eval_episodes=N, eval_seed=K); prints JSON",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -428,6 +436,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        if args.validate is not None:
+            if not args.validate.is_file():
+                raise CliError(f"--validate {args.validate}: no such checkpoint")
+            vcfg, _ = resolve_config(args)
+            print(json.dumps(validate_checkpoint(args.validate, vcfg), indent=2))
+            return 0
         if args.export is not None:
             if args.ship_as is None:
                 raise CliError("--export needs --ship-as PT")
@@ -614,6 +628,29 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
     return result
 
 
+def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
+    """Deterministic policy of ``path`` on stage ``cfg.start_stage``'s fixed validation missions
+    (``cfg.eval_episodes`` of them from ``cfg.eval_seed``): the model-selection measure, kept
+    apart from the test set."""
+    from policies.sac.curriculum import CurriculumConfig
+    from policies.sac.trainer import agent_class, run_episodes, summarise
+    from policies.torch_utils import configure_torch, safe_load
+
+    configure_torch(1)
+    algo = str(safe_load(path).get("algo", ""))
+    provider = MissionProvider(filter_on=False, seed=0, dt_s=float(cfg.dt_s))
+    agent, _ = agent_class(algo).load(path, layout=provider.layout)
+    seeds = CurriculumConfig(
+        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed
+    ).validation_seeds(cfg.start_stage)
+    env = provider.make_validation_env(cfg.start_stage, seeds)
+    try:
+        records = run_episodes(env, provider, lambda o: agent.act(o, deterministic=True), seeds)
+    finally:
+        env.close()
+    return {"checkpoint": str(path), "stage": cfg.start_stage, **summarise(records)}
+
+
 def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Ship a trained checkpoint: evaluate it on the "test" set through the env, drop the
     optimiser moments and replay (a small file), write ``dst`` atomically and its JSON card.
@@ -626,9 +663,7 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
 
     from policies.sac.networks import layout_record
     from policies.sac.trainer import agent_class
-    from policies.torch_utils import safe_load
-
-    from policies.torch_utils import configure_torch
+    from policies.torch_utils import configure_torch, safe_load
 
     configure_torch(1)  # as in training and in the loop: 1 thread is fastest at batch 1
     raw = safe_load(src)

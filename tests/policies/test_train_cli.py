@@ -93,3 +93,16 @@ def test_bad_flags_exit_2_with_one_line(
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
+
+
+@pytest.mark.slow
+def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
+    # Stage 3 has debris, so the CBF filter acts; the replay must hold what reached the thrusters.
+    out = tmp_path / "filt"
+    proc = _run(*TINY, "--filter", "on", "--set", "start_stage=3", "--set", "curriculum=false",
+                "--set", "intervention_penalty=0.1", "--total-steps", "400", "--out", str(out))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ckpt = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)
+    action = ckpt["extra"]["trainer"]["replay"]["action"]
+    assert float(action.abs().max()) <= 1.0
+    assert json.loads((out / "config.json").read_text())["config"]["filter"] is True

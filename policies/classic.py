@@ -143,6 +143,10 @@ class TraditionalPulsePolicy:
             accel = self._avoid(estimate, active, orbit_task)
             if accel is not None:
                 self.mode = "avoid"
+                if not self.avoider.busy and np.any(accel != 0.0):
+                    # The impulse is complete: the averaging window holds the old orbit, whose
+                    # lag would hide the change from the next corridor decision.
+                    self.keeper.clear_history()
                 return accel
 
         # 2. Transfer burns.

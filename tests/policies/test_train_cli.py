@@ -99,8 +99,9 @@ def test_bad_flags_exit_2_with_one_line(
 def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
     # Stage 3 has debris, so the CBF filter acts; the replay must hold what reached the thrusters.
     out = tmp_path / "filt"
-    proc = _run(*TINY, "--filter", "on", "--set", "start_stage=3", "--set", "curriculum=false",
-                "--set", "intervention_penalty=0.1", "--total-steps", "400", "--out", str(out))  # fmt: skip
+    args = ["--filter", "on", "--set", "start_stage=3", "--set", "curriculum=false",
+            "--set", "intervention_penalty=0.1", "--total-steps", "400"]  # fmt: skip
+    proc = _run(*TINY, *args, "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-2000:]
     ckpt = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)
     action = ckpt["extra"]["trainer"]["replay"]["action"]

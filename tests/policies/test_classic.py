@@ -57,7 +57,7 @@ def test_typical_mission_completed_safely_near_the_bound(results, name):
     m = results[name].metrics
     assert m["success"] and m["transfer_done"]
     assert m["keepout_violations"] == 0
-    assert m["corridor_violation_s"] == 0.0
+    assert not m["left_corridor"]
     # The finite-burn losses of 20 N burns are real, but small against the impulsive floor
     # (and below the continuous-thrust Edelbaum figure, 149.9 m/s).
     assert 1.0 < m["dv_ratio_to_bound"] < 1.1

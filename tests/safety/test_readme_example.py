@@ -6,11 +6,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = Path(__file__).with_name("readme_example.py")
-NOTES = Path("/work/notes/SAFETY_README.md")  # the lead's draft; absent outside the session
+README = REPO / "README.md"
 
 
 def _run(code: str, tmp_path: Path) -> str:
@@ -37,9 +35,7 @@ def test_example_runs_and_intervenes(tmp_path):
 
 
 def test_readme_block_is_the_tested_example(tmp_path):
-    if not NOTES.exists():
-        pytest.skip("README draft not present")
-    blocks = re.findall(r"```python\n(.*?)```", NOTES.read_text(), flags=re.S)
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     assert blocks, "no python block"
     assert blocks[0].strip() == EXAMPLE.read_text().strip()
     _run(blocks[0], tmp_path)

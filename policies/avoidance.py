@@ -244,6 +244,12 @@ class AvoidancePlanner:
         self._since_assess = 0
 
     @property
+    def hold_until_s(self) -> float:
+        """Latest TCA among this episode's manoeuvres: keeping that would pull the orbit back
+        towards the reference waits until then ("then return to the reference")."""
+        return max((p.t_ca_s for p in self.plans), default=-math.inf)
+
+    @property
     def busy(self) -> bool:
         """True while a planned burn has not been fully delivered."""
         return self._active is not None

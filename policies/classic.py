@@ -156,7 +156,11 @@ class TraditionalPulsePolicy:
                 self.mode = "transfer"
                 return accel
 
-        # 3. Keeping.
+        # 3. Keeping, once the last avoidance manoeuvre's TCA has passed (before it, pulling
+        # the orbit back to the reference would undo the manoeuvre).
+        if t < self.avoider.hold_until_s + 60.0:
+            self.mode = "coast"
+            return self.keeper.drag_feedforward(state)
         return self._keep(estimate, orbit_task)
 
     def _avoid(

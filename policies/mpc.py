@@ -250,6 +250,9 @@ class MPCPolicy:
             )
             if accel is not None:
                 return accel
+        if t < self.avoider.hold_until_s + 60.0:
+            # Between an avoidance impulse and its TCA, correcting the orbit would undo it.
+            return self._ff.drag_feedforward(state)
         mean_now = mean_elements(state[:3], state[3:6])
         a_ref, inc_ref, task = self._reference(t, mean_now)
         period = 2 * math.pi / mean_motion(a_ref)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 from pathlib import Path
 
@@ -88,3 +89,19 @@ def test_wrong_algorithm_and_foreign_pickles_are_refused(tmp_path: Path) -> None
     assert not marker.exists()
     with pytest.raises(FileNotFoundError):
         SACPolicy.from_checkpoint(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize(("cls", "name"), [(SACPolicy, "sac_paper"), (DDPGPolicy, "ddpg_paper")])
+def test_shipped_policy_loads_with_this_code(cls: type, name: str, typical: object) -> None:
+    # Guards the shipped files against changes of the networks' parameter names or the layout.
+    ckpt = Path(__file__).resolve().parents[2] / "policies" / "checkpoints" / f"{name}.pt"
+    if not ckpt.exists():
+        pytest.skip(f"{ckpt.name} not shipped")
+    assert ckpt.stat().st_size < 5_000_000
+    card = json.loads(ckpt.with_suffix(".json").read_text())
+    assert card["obs_layout"]["version"] == ObsLayout().version
+    assert card["steps"] > 0 and card["evaluation"]["test_env"]["episodes"] == 20
+    policy = cls.from_checkpoint(ckpt)
+    policy.reset(typical)
+    a = policy.act(_estimate(typical))
+    assert a.shape == (3,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)

@@ -48,6 +48,9 @@ class DeltaVFit:
     """Curriculum stage whose episodes were fitted (None: all episodes)."""
     converged: bool
     """False when curve_fit failed and the numbers are a flat fallback (k = 0)."""
+    plateau_seen: bool = False
+    """k n >= 2: the data cover most of the decay, so dV_inf is measured rather than
+    extrapolated (with k n < 2 the asymptote, and the drop, are an extrapolation)."""
 
     @property
     def dv_start_mps(self) -> float:
@@ -76,8 +79,18 @@ def fit_dv_decay(dv_mps: Array, stage: int | None = None) -> DeltaVFit:
     head = float(np.mean(y[: max(1, y.size // 10)]))
     tail = float(np.mean(y[-max(1, y.size // 10) :]))
     p0 = (head - tail, 3.0 / y.size, tail)
-    # k >= 0 keeps the model a decay (or flat); dV0 may be negative if fuel use grows.
-    bounds = ([-np.inf, 0.0, -np.inf], [np.inf, 10.0, np.inf])
+    # k >= 0 keeps the model a decay (or flat); dV0 may be negative if fuel use grows. The
+    # amplitude and asymptote are kept within a few data ranges: on a nearly linear curve
+    # (k n << 1) they would otherwise run off to +-infinity together.
+    span = max(float(np.ptp(y)), 1e-6)
+    lo, hi = float(np.min(y)), max(float(np.max(y)), 1e-6)
+    # Delta-v is non-negative, so is its asymptote.
+    bounds = ([-3.0 * span, 0.0, max(0.0, lo - 2.0 * span)], [3.0 * span, 10.0, hi + 2.0 * span])
+    p0 = (
+        float(np.clip(p0[0], bounds[0][0], bounds[1][0])),
+        float(np.clip(p0[1], 1e-9, 10.0)),
+        float(np.clip(p0[2], bounds[0][2], bounds[1][2])),
+    )
     try:
         popt, _ = curve_fit(dv_model, n, y, p0=p0, bounds=bounds, maxfev=20_000)
         dv0, k, dv_inf = (float(p) for p in popt)
@@ -87,7 +100,8 @@ def fit_dv_decay(dv_mps: Array, stage: int | None = None) -> DeltaVFit:
         dv0, k, dv_inf, converged = 0.0, 0.0, float(np.mean(y)), False
     start = dv0 + dv_inf
     drop = dv0 / start if start > 0 else math.nan
-    return DeltaVFit(dv0, k, dv_inf, drop, int(y.size), stage, converged)
+    plateau = bool(converged and k * y.size >= 2.0)
+    return DeltaVFit(dv0, k, dv_inf, drop, int(y.size), stage, converged, plateau)
 
 
 def read_episode_log(path: str | os.PathLike[str]) -> dict[str, Array]:
@@ -169,6 +183,7 @@ def plot_training_curves(
             label=(
                 f"fit dV0={fit.dv0_mps:.1f} m/s, k={fit.k_per_episode:.3g}/ep, "
                 f"dV_inf={fit.dv_inf_mps:.1f} m/s, drop {100 * fit.drop_fraction:.0f}%"
+                + ("" if fit.plateau_seen else " (extrapolated: no plateau yet)")
             ),
         )
     ax_v.set_ylabel("total Delta-v [m/s]")

@@ -557,6 +557,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(
                 f"dV fit: dV0 {fit.dv0_mps:.1f} m/s, k {fit.k_per_episode:.4g}/episode, "
                 f"dV_inf {fit.dv_inf_mps:.1f} m/s, drop {100 * fit.drop_fraction:.0f}%"
+                + ("" if fit.plateau_seen else " (extrapolated: no plateau yet)")
             )
     return 0
 

@@ -93,7 +93,7 @@ def test_dv_fit_recovers_known_decay() -> None:
     n = np.arange(400)
     dv = 120.0 * np.exp(-0.02 * n) + 150.0 + rng.normal(0.0, 3.0, n.size)
     fit = fit_dv_decay(dv)
-    assert fit.converged
+    assert fit.converged and fit.plateau_seen
     assert fit.k_per_episode == pytest.approx(0.02, rel=0.1)
     assert fit.dv_inf_mps == pytest.approx(150.0, abs=2.0)
     assert fit.dv0_mps == pytest.approx(120.0, rel=0.08)

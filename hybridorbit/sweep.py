@@ -15,7 +15,6 @@ import argparse
 import itertools
 import json
 import logging
-import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
@@ -23,7 +22,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from hybridorbit.cli_common import OneLineParser
+from hybridorbit.cli_common import OneLineParser, fail
 from hybridorbit.io import atomic_write_json
 from hybridorbit.tables import write_tables
 
@@ -222,8 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         check_methods_available(config.methods)
     except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return fail(str(exc))
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     atomic_write_json(config.out / "sweep_config.json", asdict(config))
     records = run_sweep(config)

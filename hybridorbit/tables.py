@@ -147,21 +147,9 @@ def write_tables(records: Sequence[dict], out: Path) -> str:
     atomic_write_text(out / "summary.csv", buf.getvalue())
 
     table1_cols = [
-        "method",
-        "filter",
-        "n",
-        "success_rate",
-        "success_ci95",
-        "dv_mean_m_s",
-        "dv_std_m_s",
-        "dv_lower_bound_m_s",
-        "dv_over_bound",
-        "e_pos_m",
-        "e_vel_m_s",
-        "decision_p50_ms",
-        "decision_p99_ms",
-        "keepout_violations",
-        "filter_interventions",
+        c
+        for c in _COLUMNS
+        if c not in ("scenario", "noise", "knobs", "dv_ci95", "filter_relaxations")
     ]
     sections = []
     test_rows = [

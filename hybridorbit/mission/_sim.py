@@ -330,7 +330,12 @@ class BatchSim:
             self.pool_of[i] = pool
         self._indices = None
         self._debris_now(idx)
-        self.mean[idx] = mean_elements_fast(self.state[idx])
+        self.mean[idx] = self._truth_mean(self.state[idx], idx)
+
+    def _truth_mean(self, state: Array, idx: NDArray[np.int64] | slice) -> Array:
+        """Mean elements under each member's TRUTH J2: tolerances and corridors judge the real
+        orbit (with J2 x 1.2 the nominal short-period terms would leave a +-1.9 km ripple in a)."""
+        return mean_elements_fast(state, self._fm_base.mu, self._fm_base.j2 * self.j2s[idx])
 
     def mission(self, i: int) -> Mission:
         """The mission member i is running."""
@@ -389,7 +394,7 @@ class BatchSim:
             state = state.copy()
             state[:, :3] += ps * rng.standard_normal((n, 3))
             state[:, 3:6] += vs * rng.standard_normal((n, 3))
-            mean = mean_elements_fast(state)
+            mean = self._truth_mean(state, slice(None))
             m3 = vis[:, :, None]
             rel_pos = rel_pos + ps[:, :, None] * rng.standard_normal(rel_pos.shape) * m3
             rel_vel = rel_vel + vs[:, :, None] * rng.standard_normal(rel_vel.shape) * m3
@@ -483,7 +488,7 @@ class BatchSim:
         self.inside = inside1
         collision = np.any(seen & (d_min < cfg.hard_body_m), axis=1)
 
-        mean1 = mean_elements_fast(s1)
+        mean1 = self._truth_mean(s1, slice(None))
         a, ex, ey, inc = mean1[:, 0], mean1[:, 1], mean1[:, 2], mean1[:, 3]
         ecc = np.hypot(ex, ey)
         orbit, current, nxt = task_indices(tbl, t1)

@@ -102,9 +102,10 @@ def _build(
     mean = np.array(
         [[s.a0 + s.offset_a, 0.0, 0.0, s.i0 + s.offset_i, s.raan0, s.u0] for s in specs]
     )
-    r, v = mean_to_rv(
-        mean, base_fm.mu, base_fm.j2 * float(np.asarray(base_fm.j2_scale)), base_fm.r_body
-    )
+    # Mean elements under the TRUTH J2 (x pert.j2_scale): "a0 = 6878 km" is a statement about
+    # the real orbit, and with J2 x 1.2 the nominal-J2 short-period terms are 20 % off (+-1.9 km).
+    j2_truth = base_fm.j2 * float(np.asarray(base_fm.j2_scale)) * pert.j2_scale
+    r, v = mean_to_rv(mean, base_fm.mu, j2_truth, base_fm.r_body)
     mass = base_sc.wet_mass_kg * (1.0 + pert.mass_error)
     states = np.concatenate([r, v, np.full((len(specs), 1), mass)], axis=1)
     fm = Mission(

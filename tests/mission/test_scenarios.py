@@ -8,6 +8,7 @@ import pickle
 import numpy as np
 import pytest
 
+from hybridorbit.astro.constants import J2_EARTH
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission import Avoid, Maintain, Perturbation, Transfer, get_scenario_set
 from hybridorbit.mission.scenarios import orbit_period_s, sample_training_missions
@@ -63,7 +64,10 @@ def test_high_perturbation_is_the_test_set_with_scaled_truth():
     high = get_scenario_set("high-perturbation")
     for t, h in zip(test, high, strict=True):
         assert t.tasks == h.tasks
-        assert np.array_equal(t.initial_state, h.initial_state)
+        # Same orbit in the sense that matters: the same MEAN elements under each set's truth J2.
+        mean_t = mean_elements(t.initial_state[:3], t.initial_state[3:6], j2=J2_EARTH)
+        mean_h = mean_elements(h.initial_state[:3], h.initial_state[3:6], j2=1.2 * J2_EARTH)
+        np.testing.assert_allclose(mean_h[[0, 3]], mean_t[[0, 3]], rtol=1e-9)
         assert h.perturbation.density_scale == 1.5 and h.perturbation.j2_scale == 1.2
         assert h.truth_force_model().j2_scale == 1.2
         # Encounters re-placed with the perturbed truth: objects start elsewhere.

@@ -1,7 +1,7 @@
 """Missions, debris encounters, scenario sets, composite reward, observation and the envs.
 
 Importing this package registers ``hybridorbit/OrbitControl-v0`` with Gymnasium and never
-imports torch. API summary: /work/notes/ENV_API.md.
+imports torch. API summary: docs/ENV_API.md.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""Observation layout "obs-v1" and its batched encoder (paper eq. 2, /work/notes/OBS_CONTRACT.md).
+"""Observation layout "obs-v1" and its batched encoder (paper eq. 2, docs/OBS_CONTRACT.md).
 
     flat = [ own (16) | task_cur (11) | task_next (11) | debris_0..4 (12 each) | mask (5) ]
 
 The same encoder serves the env (truth or truth + noise) and the closed loop (UKF estimates
 through `encode_observation`), so a policy sees identical features in training and evaluation.
 Every feature is bounded or squashed to O(1); the meaning of each is in FEATURES below and in
-/work/notes/ENV_API.md.
+docs/ENV_API.md.
 """
 
 from __future__ import annotations

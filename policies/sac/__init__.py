@@ -1,6 +1,6 @@
 """Soft Actor-Critic agent: attention + residual networks, replay, curriculum.
 
-Public API (see /work/notes/SAC_API.md): ``SAC`` (agent), ``SACConfig``/``NetworkConfig``/
+Public API (see docs/SAC_API.md): ``SAC`` (agent), ``SACConfig``/``NetworkConfig``/
 ``DDPGConfig``/``TrainLoopConfig`` (frozen configs), ``TokenLayout`` (ObsLayout stand-in),
 ``ReplayBuffer``/``ReplayBatch``, ``train_off_policy``/``evaluate``/``EpisodeEnd`` (the loop).
 """

@@ -1,7 +1,7 @@
 """Actor and critic networks: token encoder + one attention layer + residual MLP (paper 3.1-3.2).
 
 The flat observation is split by a layout object (duck-typed on ``own_dim``, ``task_dim``,
-``n_tasks``, ``debris_dim``, ``n_debris_max`` and ``dim``; see /work/notes/OBS_CONTRACT.md)::
+``n_tasks``, ``debris_dim``, ``n_debris_max`` and ``dim``; see docs/OBS_CONTRACT.md)::
 
     flat = [own | task_0 .. task_{n_tasks-1} | debris_0 .. debris_{n_debris_max-1} | mask]
 

@@ -236,7 +236,7 @@ class DebrisTracks:
             restart = gated & (self._gated_run[rows] >= self.config.reinit_after_gated)
             if np.any(restart):
                 self.counters.reinitialisations += int(np.sum(restart))
-                log.warning("DebrisTracks: restarting %d track(s) from measurements", restart.sum())
+                log.info("DebrisTracks: restarting %d track(s) from measurements", restart.sum())
                 self.x[rows[restart]] = z[restart]
                 self.P[rows[restart]] = r[restart]
                 self.last_seen_s[rows[restart]] = t_s

@@ -222,7 +222,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_methods_available(config.methods)
     except (ValueError, FileNotFoundError) as exc:
         return fail(str(exc))
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    log.setLevel(logging.INFO)
     atomic_write_json(config.out / "sweep_config.json", asdict(config))
     records = run_sweep(config)
     tables = write_tables(records, config.out)

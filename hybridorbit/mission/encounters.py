@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.constants import R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step, state_derivative
 
 Array = NDArray[np.float64]
@@ -95,6 +96,11 @@ class EncounterSpec:
         """End of the object's tracking window [s]."""
         window = CROSSING_WINDOW_S if self.kind == "crossing" else PROXIMITY_WINDOW_S
         return self.tca_s + window
+
+
+MIN_PERIGEE_ALT_M: float = 250e3
+"""Lowest perigee altitude a generated crossing object may have [m] (stays out of the dense
+atmosphere over its whole tracking window, forward and backward)."""
 
 
 def debris_spacecraft(ballistic_m2_kg: Array | float) -> Spacecraft:
@@ -173,6 +179,13 @@ def place_object(r_sat: Array, v_sat: Array, spec: EncounterSpec) -> tuple[Array
         v_dir = _rot_about(r_hat, theta, t_hat)
         v_obj = v * (math.cos(gamma) * v_dir + math.sin(gamma) * r_hat)
         v_rel = v_obj - v_sat
+        perigee = float(np.linalg.norm(r_sat)) * (1.0 - abs(math.sin(gamma)))
+        if perigee < R_EARTH + MIN_PERIGEE_ALT_M:
+            raise ValueError(
+                f"EncounterSpec.flight_path_rad: {gamma:.4f} rad puts the object's perigee at "
+                f"{(perigee - R_EARTH) / 1e3:.0f} km altitude; allowed: perigee >= "
+                f"{MIN_PERIGEE_ALT_M / 1e3:.0f} km (|sin g| <= 1 - (R_E + floor) / |r|)"
+            )
     else:
         d = np.asarray(spec.rel_direction_rtn, dtype=np.float64)
         d = d / np.linalg.norm(d)

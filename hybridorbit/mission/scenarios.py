@@ -175,7 +175,10 @@ def _encounter(
     if kind == "crossing":
         if geometry == "new":
             speed = rng.uniform(10_000.0, 14_000.0)
-            fpa = rng.normal(0.0, 3.0 * DEG)
+            # Clipped: |v| = circular speed with flight-path angle g gives e = |sin g|, so beyond
+            # ~1.5 deg the object's perigee from 400-500 km dips under 250 km (into the dense
+            # atmosphere, where its backward propagation blew up to 1e12 m).
+            fpa = float(np.clip(rng.normal(0.0, 3.0 * DEG), -1.0 * DEG, 1.0 * DEG))
             miss_angle = rng.choice([-0.5 * math.pi, 0.5 * math.pi]) + rng.normal(0.0, 0.2)
         else:
             slow = rng.random() < 0.1

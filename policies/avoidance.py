@@ -73,8 +73,10 @@ class AvoidanceConfig:
     """Latest manoeuvre time before TCA [s] (the burn must end before TCA)."""
     max_horizon_s: float = 6000.0
     """Longest look-ahead of the prediction [s] (about one orbit)."""
-    corridor_m: float = 900.0
-    """Along-track candidates must keep |mean a - a_ref| below this, if any candidate does [m]."""
+    corridor_m: float = 800.0
+    """Along-track candidates must keep |mean a - a_ref| below this, if any candidate does [m].
+    200 m inside the 1 km corridor: finite-burn execution and the UKF's error overshoot the
+    planned da by up to ~120 m (900 m left the corridor on 3 of 20 test missions, 800 m on 1)."""
     directions: tuple[str, ...] = ("+T", "-T", "+R", "-R")
     """Candidate impulse directions in the own RTN frame."""
     n_magnitudes: int = 160

@@ -26,6 +26,8 @@ _COLUMNS = [
     "n",
     "success_rate",
     "success_ci95",
+    "complete_safe_rate",
+    "corridor_exits",
     "dv_mean_m_s",
     "dv_std_m_s",
     "dv_ci95",
@@ -48,6 +50,19 @@ def _group_key(rec: dict) -> tuple:
     return (job["method"], job["scenario"], flt, job["noise_scale"], knobs)
 
 
+_BAD_ENDS = ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
+
+
+def _complete_and_safe(rec: dict) -> bool:
+    """The looser criterion (the environment's training flag): every transfer done by its
+    deadline, no object inside d_safe, no bad end; the maintain corridor is not judged."""
+    return (
+        bool(rec["transfer_done"])
+        and rec["keepout_violations"] == 0
+        and rec["reason"] not in _BAD_ENDS
+    )
+
+
 def summary_rows(records: Sequence[dict]) -> list[dict]:
     """One row per (method, scenario, filter, noise, knobs) group with aggregate figures."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
@@ -57,6 +72,7 @@ def summary_rows(records: Sequence[dict]) -> list[dict]:
     for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
         recs = groups[key]
         succ = [bool(r["success"]) for r in recs]
+        complete_safe = [_complete_and_safe(r) for r in recs]
         lo, hi = success_interval(succ)
         dv = summarize([r["dv_total_m_s"] for r in recs])
         bound = summarize([r["dv_lower_bound_m_s"] for r in recs])
@@ -71,6 +87,8 @@ def summary_rows(records: Sequence[dict]) -> list[dict]:
                 "n": len(recs),
                 "success_rate": float(np.mean(succ)),
                 "success_ci95": f"[{lo:.2f}, {hi:.2f}]",
+                "complete_safe_rate": float(np.mean(complete_safe)),
+                "corridor_exits": int(sum(bool(r["left_corridor"]) for r in recs)),
                 "dv_mean_m_s": dv.mean,
                 "dv_std_m_s": dv.std,
                 "dv_ci95": f"[{dv.ci_low:.1f}, {dv.ci_high:.1f}]",
@@ -183,6 +201,8 @@ def write_tables(records: Sequence[dict], out: Path) -> str:
                     "n",
                     "success_rate",
                     "success_ci95",
+                    "complete_safe_rate",
+                    "corridor_exits",
                     "dv_mean_m_s",
                     "dv_std_m_s",
                     "dv_over_bound",
@@ -204,6 +224,8 @@ def write_tables(records: Sequence[dict], out: Path) -> str:
                     "knobs",
                     "n",
                     "success_rate",
+                    "complete_safe_rate",
+                    "corridor_exits",
                     "dv_mean_m_s",
                     "keepout_violations",
                     "filter_relaxations",

@@ -407,7 +407,9 @@ class MissionProvider:
             bool(info["transfer_done"]) or reason in ("complete", "deadline_missed")
         )
         in_corridor = float(terms.get("pen_corridor", 0.0)) > -1e-9
-        if reason == "complete":
+        if "success" in info:  # the env's own flag (same definition), when it provides one
+            success = bool(info["success"])
+        elif reason == "complete":
             success = not violated
         elif reason == "time_limit":
             success = not violated and in_corridor and not has_transfer

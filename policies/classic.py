@@ -38,7 +38,7 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.tasks import Maintain, Transfer
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
-from policies.lqr import LQRConfig, LQRStationKeeper, in_no_thrust_window
+from policies.lqr import LQRConfig, LQRStationKeeper, command_from_accel
 from policies.transfer_planner import (
     TransferExecutor,
     TransferPlan,
@@ -120,9 +120,9 @@ class TraditionalPulsePolicy:
             self._act_dt = t - self._act_t
         self._act_t = t
         accel = self.accel_command(estimate)
-        if in_no_thrust_window(self.mission, t, self._act_dt):
-            return np.zeros(3)
-        return np.clip(accel * float(estimate.state[6]) / self.spacecraft.f_max_n, -1.0, 1.0)
+        return command_from_accel(
+            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self.mission, t, self._act_dt
+        )
 
     # -- decision ----------------------------------------------------------------------------
 

@@ -133,6 +133,17 @@ def in_no_thrust_window(mission: object, t_s: float, dt_s: float = 0.0) -> bool:
     return any(t0 < t_end and t_s < t1 for t0, t1 in getattr(mission, "no_thrust_windows", ()))
 
 
+def command_from_accel(
+    accel_rtn: Array, mass_kg: float, f_max_n: float, mission: object, t_s: float, dt_s: float
+) -> Array:
+    """Normalised RTN command (3,) in [-1, 1] for an RTN acceleration [m/s^2]: F = m a / F_max,
+    clipped per axis, and zero when the step touches a no-thrust window (shared by every
+    acceleration-level controller: lqr, the classic planners, mpc)."""
+    if in_no_thrust_window(mission, t_s, dt_s):
+        return np.zeros(3)
+    return np.clip(np.asarray(accel_rtn) * mass_kg / f_max_n, -1.0, 1.0)
+
+
 def reference_of(mission: object, t_s: float) -> tuple[float, float] | None:
     """(a_ref, inc_ref) of the orbit task in force at ``t_s`` (Maintain or Transfer), or None.
 
@@ -222,9 +233,14 @@ class LQRStationKeeper:
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1] (zero inside the mission's no-thrust windows)."""
         accel = self.accel_command(estimate)
-        if in_no_thrust_window(self._mission, float(estimate.t_s), self._dt):
-            return np.zeros(3)
-        return np.clip(accel * estimate.state[6] / self.spacecraft.f_max_n, -1.0, 1.0)
+        return command_from_accel(
+            accel,
+            float(estimate.state[6]),
+            self.spacecraft.f_max_n,
+            self._mission,
+            float(estimate.t_s),
+            self._dt,
+        )
 
     # -- building blocks for the planners ----------------------------------------------------
 

@@ -46,7 +46,7 @@ from policies.lqr import (
     LQRStationKeeper,
     MeanElementFilter,
     _soft,
-    in_no_thrust_window,
+    command_from_accel,
     reference_of,
 )
 from policies.relative_motion import discretise, mean_motion, roe_error, roe_model
@@ -228,9 +228,9 @@ class MPCPolicy:
             self._act_dt = t - self._act_t
         self._act_t = t
         accel = self.accel_command(estimate)
-        if in_no_thrust_window(self._mission, t, self._act_dt):
-            return np.zeros(3)
-        return np.clip(accel * float(estimate.state[6]) / self.spacecraft.f_max_n, -1.0, 1.0)
+        return command_from_accel(
+            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self._mission, t, self._act_dt
+        )
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:
         """RTN acceleration (3,) [m/s^2]: the first MPC input plus the drag feed-forward."""

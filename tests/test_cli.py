@@ -36,6 +36,18 @@ def test_run_writes_config_metrics_series_and_figures(tmp_path):
         assert (out / "ep000" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
 
 
+def test_shipped_sac_runs_closed_loop_and_writes_every_output(tmp_path):
+    out = tmp_path / "sac"
+    proc = _run("hybridorbit.run", "--filter", "on", "--compare", "none", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["method"] == "sac" and metrics["scenario"] == "typical"
+    episode = metrics["per_episode"][0]
+    assert episode["steps"] > 100 and episode["dv_total_m_s"] > 0
+    for name in (*FIGURES, "timeseries.npz", "metrics.json"):
+        assert (out / "ep000" / name).stat().st_size > 0, name
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [

@@ -77,3 +77,14 @@ def test_knobs_are_applied_not_ignored():
     with pytest.raises(ValueError, match="not a Perturbation field"):
         apply_knobs(mission, (("densty_scale", 1.5),))
     assert scenario_size("test") == 20
+
+
+def test_typical_traditional_behind_ukf_and_filter_succeeds_safely():
+    # Issue 8's end-to-end case: the paper's traditional method through the UKF and the filter.
+    result = run_named_episode(EpisodeSetup(method="traditional", filter_on=True), "typical", 0)
+    m = result.metrics
+    assert m["success"], (m["reason"], m["left_corridor"], m["keepout_violations"])
+    assert m["keepout_violations"] == 0
+    assert m["min_distance_m"][0] > 1000.0
+    # Within 10 % of the physical floor (126.8 m/s transfer + drag + avoidance).
+    assert m["dv_lower_bound_m_s"] < m["dv_total_m_s"] < 1.1 * m["dv_lower_bound_m_s"]

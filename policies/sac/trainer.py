@@ -242,8 +242,10 @@ class EpisodeMetrics:
 class EnvProvider(Protocol):
     """Builds the vector envs of a curriculum stage and reads mission outcomes from infos."""
 
-    layout: LayoutLike
-    """Observation layout of every env this provider builds."""
+    @property
+    def layout(self) -> LayoutLike:
+        """Observation layout of every env this provider builds."""
+        ...
 
     def make_env(self, stage: int | str, n_envs: int, *, train: bool) -> gym.vector.VectorEnv:
         """Training vector env over stage ``stage`` (1..3), or a named scenario set (e.g.

@@ -38,7 +38,7 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.tasks import Maintain, Transfer
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
-from policies.lqr import LQRConfig, LQRStationKeeper, command_from_accel
+from policies.lqr import DecisionClock, LQRConfig, LQRStationKeeper, command_from_accel
 from policies.transfer_planner import (
     TransferExecutor,
     TransferPlan,
@@ -109,19 +109,16 @@ class TraditionalPulsePolicy:
         self._executors: dict[int, TransferExecutor] = {}
         self.mode = "keep"
         """What the last decision did: keep, coast, avoid, transfer."""
-        self._act_t: float | None = None
-        self._act_dt = 30.0
+        self._clock = DecisionClock()
         self._mean = np.zeros(6)
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]."""
         t = float(estimate.t_s)
-        if self._act_t is not None and t > self._act_t:
-            self._act_dt = t - self._act_t
-        self._act_t = t
+        dt = self._clock.tick(t)
         accel = self.accel_command(estimate)
         return command_from_accel(
-            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self.mission, t, self._act_dt
+            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self.mission, t, dt
         )
 
     # -- decision ----------------------------------------------------------------------------

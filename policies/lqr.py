@@ -133,6 +133,22 @@ def in_no_thrust_window(mission: object, t_s: float, dt_s: float = 0.0) -> bool:
     return any(t0 < t_end and t_s < t1 for t0, t1 in getattr(mission, "no_thrust_windows", ()))
 
 
+class DecisionClock:
+    """The decision period seen so far [s]: the gap between the last two decision times
+    (``default_s`` until a second decision arrives)."""
+
+    def __init__(self, default_s: float = 30.0) -> None:
+        self.last_s: float | None = None
+        self.period_s = default_s
+
+    def tick(self, t_s: float) -> float:
+        """Record a decision at ``t_s``; return the current period estimate [s]."""
+        if self.last_s is not None and t_s > self.last_s:
+            self.period_s = t_s - self.last_s
+        self.last_s = t_s
+        return self.period_s
+
+
 def command_from_accel(
     accel_rtn: Array, mass_kg: float, f_max_n: float, mission: object, t_s: float, dt_s: float
 ) -> Array:

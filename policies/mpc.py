@@ -42,6 +42,7 @@ from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
 from policies.lqr import (
+    DecisionClock,
     LQRConfig,
     LQRStationKeeper,
     MeanElementFilter,
@@ -209,8 +210,7 @@ class MPCPolicy:
         self.last_status = ""
         self._ff.reset(mission, seed)
         self.avoider.reset()
-        self._act_t: float | None = None
-        self._act_dt = 30.0
+        self._clock = DecisionClock()
 
     @property
     def last_trigger_pc(self) -> float:
@@ -224,12 +224,10 @@ class MPCPolicy:
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]; records the solve time."""
         t = float(estimate.t_s)
-        if self._act_t is not None and t > self._act_t:
-            self._act_dt = t - self._act_t
-        self._act_t = t
+        dt = self._clock.tick(t)
         accel = self.accel_command(estimate)
         return command_from_accel(
-            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self._mission, t, self._act_dt
+            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self._mission, t, dt
         )
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:

@@ -236,16 +236,8 @@ def _multi_task_spec(
     da_range: tuple[float, float] = (20e3, 200e3),
 ) -> _MissionSpec:
     """maintain -> avoid (n_debris objects) -> transfer, times sampled."""
-    a0 = rng.uniform(R_EARTH + 400e3, R_EARTH + 700e3)
-    i0 = rng.uniform(50.0, 100.0) * DEG
-    spec = _MissionSpec(
-        name=name,
-        seed=seed,
-        a0=a0,
-        i0=i0,
-        raan0=rng.uniform(0, 2 * math.pi),
-        u0=rng.uniform(0, 2 * math.pi),
-    )
+    spec = _random_orbit(rng, name, seed)
+    a0, i0 = spec.a0, spec.i0
     appear0 = rng.uniform(500.0, 2500.0)
     end = appear0
     for k in range(n_debris):
@@ -266,10 +258,30 @@ def _multi_task_spec(
         spec.duration = spec.transfer[3]
     else:
         spec.duration = _r10(end + 1200.0)
-    if rng.random() < 0.3:
-        t0 = _r10(rng.uniform(0.0, 0.6 * spec.duration))
-        spec.windows = ((t0, t0 + 600.0),)
+    spec.windows = _random_windows(rng, spec.duration)
     return spec
+
+
+def _random_orbit(rng: np.random.Generator, name: str, seed: int) -> _MissionSpec:
+    """A spec on a random LEO orbit: mean a 400-700 km altitude, i 50-100 deg, any RAAN/phase."""
+    a0 = rng.uniform(R_EARTH + 400e3, R_EARTH + 700e3)
+    i0 = rng.uniform(50.0, 100.0) * DEG
+    return _MissionSpec(
+        name=name,
+        seed=seed,
+        a0=a0,
+        i0=i0,
+        raan0=rng.uniform(0, 2 * math.pi),
+        u0=rng.uniform(0, 2 * math.pi),
+    )
+
+
+def _random_windows(rng: np.random.Generator, duration_s: float) -> tuple[tuple[float, float], ...]:
+    """With probability 0.3, one 600 s no-thrust window in the first 60 % of the mission."""
+    if rng.random() < 0.3:
+        t0 = _r10(rng.uniform(0.0, 0.6 * duration_s))
+        return ((t0, t0 + 600.0),)
+    return ()
 
 
 def _set_specs(name: str, seed: int, pert: Perturbation) -> list[_MissionSpec]:
@@ -323,22 +335,11 @@ def _training_spec(
     seed = int(rng.integers(0, 2**31 - 1))
     name = f"train-s{stage}-{k}"
     if stage == 1:
-        a0 = rng.uniform(R_EARTH + 400e3, R_EARTH + 700e3)
-        i0 = rng.uniform(50.0, 100.0) * DEG
-        spec = _MissionSpec(
-            name=name,
-            seed=seed,
-            a0=a0,
-            i0=i0,
-            raan0=rng.uniform(0, 2 * math.pi),
-            u0=rng.uniform(0, 2 * math.pi),
-            offset_a=rng.uniform(-800.0, 800.0),
-            offset_i=rng.uniform(-0.008, 0.008) * DEG,
-            duration=_r10(rng.uniform(3000.0, 9000.0)),
-        )
-        if rng.random() < 0.3:
-            t0 = _r10(rng.uniform(0.0, 0.6 * spec.duration))
-            spec.windows = ((t0, t0 + 600.0),)
+        spec = _random_orbit(rng, name, seed)
+        spec.offset_a = rng.uniform(-800.0, 800.0)
+        spec.offset_i = rng.uniform(-0.008, 0.008) * DEG
+        spec.duration = _r10(rng.uniform(3000.0, 9000.0))
+        spec.windows = _random_windows(rng, spec.duration)
         return spec
     if stage == 2:
         spec = _multi_task_spec(rng, name, seed, 0, "train", da_range=(5e3, 200e3))

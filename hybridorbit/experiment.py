@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from hybridorbit.loop import EpisodeResult, LoopConfig, run_episode
+from hybridorbit.mission._sim import EnvConfig
 from hybridorbit.mission.perturbations import Perturbation
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Mission
@@ -203,8 +204,6 @@ def run_named_episode(
         raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
     mission = apply_knobs(missions[index], knobs)
     p = parts or build_parts(setup, mission)
-    from hybridorbit.mission._sim import EnvConfig
-
     return run_episode(
         mission,
         p["policy"],

@@ -61,10 +61,6 @@ def build_parser() -> OneLineParser:
     return p
 
 
-def _save_series(path: Path, series: dict[str, np.ndarray]) -> None:
-    atomic_write_npz(path, **series)
-
-
 def _print_summary(method: str, scenario: str, episodes: list[dict], flt: str) -> None:
     succ = [e["success"] for e in episodes]
     lo, hi = success_interval(succ)
@@ -137,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for index in tqdm(range(n), desc=f"{args.policy} {args.scenario}", unit="ep"):
         result = experiment.run_named_episode(setup, args.scenario, index)
         ep_dir = out / f"ep{index:03d}"
-        _save_series(ep_dir / "timeseries.npz", result.series)
+        atomic_write_npz(ep_dir / "timeseries.npz", **result.series)
         atomic_write_json(ep_dir / "metrics.json", result.metrics)
         episodes.append(result.metrics)
         if args.no_figures:
@@ -156,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args.scenario,
                 index,
             )
-            _save_series(ep_dir / f"timeseries_{compare}.npz", other.series)
+            atomic_write_npz(ep_dir / f"timeseries_{compare}.npz", **other.series)
             comparison = other.series
         write_episode_figures(result.series, ep_dir, comparison=comparison)
     summary = {

@@ -357,10 +357,11 @@ def episode_metrics(
 ) -> dict[str, Any]:
     """Per-episode figures (issue "Metrics").
 
-    Success is stricter than the environment's training flag: every objective of the mission met
-    (the maintain corridor never left, even before a transfer; no object inside d_safe; every
-    transfer within tolerance by its deadline; no thrust-limit or no-thrust-window penalty; no
-    collision, altitude floor or empty tank).
+    Success: every objective of the mission met (the maintain corridor never left, even before
+    a transfer; no object inside d_safe; every transfer within tolerance by its deadline; no
+    thrust-limit or no-thrust-window penalty; no collision, altitude floor or empty tank). The
+    environment's ``success`` flag, which the trainer uses, is the same test minus the thrust
+    limit (a learned policy's tanh output never exceeds it).
     """
     ep = sim.episode_info(slice(0, 1))
     dv_total = float(ep["episode_dv_m_s"][0])

@@ -75,6 +75,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "eval_episodes": 16,
         "checkpoint_every_steps": 100_000,
         "log_every_steps": 5_000,
+        "action_deadband": 0.25,
     },
 }
 

@@ -613,9 +613,11 @@ class BatchSim:
     def episode_info(self, idx: NDArray[np.int64] | slice) -> dict[str, Any]:
         """Episode sums of the members ``idx`` (call before they are reset).
 
-        ``success``: no entry into any object's d_safe, and the mission complete (every transfer
-        reached by its deadline) or, without a transfer, the time limit reached without leaving
-        the maintain corridor.
+        ``success``: no entry into any object's d_safe, the maintain corridor never left (also
+        before a transfer), no thrust inside a no-thrust window, and the mission complete (every
+        transfer reached by its deadline) or, without a transfer, the time limit reached. The
+        trainer's curriculum and best-policy choice use this flag, so it is the reports' strict
+        success: a looser flag let the v3 policy promote while leaving the corridor every time.
         """
         tbl = self.table
         assert tbl is not None
@@ -623,7 +625,13 @@ class BatchSim:
         has_tr = is_tr.any(axis=1)
         reason = self.last_reason[idx]
         clean = ~self.violated[idx].any(axis=1)
-        success = clean & ((reason == 4) | (~has_tr & (reason == 6) & ~self.left_corridor[idx]))
+        no_thrust_ok = self.ep_terms[idx, TERMS.index("pen_no_thrust")] == 0.0
+        success = (
+            clean
+            & ~self.left_corridor[idx]
+            & no_thrust_ok
+            & ((reason == 4) | (~has_tr & (reason == 6)))
+        )
         return {
             "episode_reward_terms": {k: self.ep_terms[idx, j].copy() for j, k in enumerate(TERMS)},
             "episode_return": self.ep_return[idx].copy(),

@@ -15,11 +15,15 @@ worth more than stopping). Shaping is potential-based (Ng et al. 1999) on the De
 distance to the target, D = sqrt((v/2a da)^2 + (v di)^2 + (v/2 de)^2) [m/s] (Gauss's equations
 for tangential, normal and eccentricity burns), so an efficient burn earns ``shaping_per_m_s``
 per m/s. For the typical transfer D0 = 126 m/s: shaping + bonus = 126 + 50 = 176, against a fuel
-cost of 0.25 * 150 m/s * lambda (1..2) = 38-75 at Edelbaum's 150 m/s. Stopping earns 0.
+cost of 0.4 * 150 m/s * lambda (1..2) = 60-120 at Edelbaum's 150 m/s. Stopping earns 0 (and the
+deadline penalty). The fuel weight sets the Delta-v at which a transfer stops paying: with
+eta = 0.25 a burn broke even at 1 / (0.25 lambda) = 3.1x the shaping distance (lambda ~1.3),
+which is about what the v3 policy spent (2.4-3.3x); eta = 0.4 moves that to 1.9x.
 
 Adaptive weights w_i(t) (rule):
     risk   = max over visible objects of exp(-|t - TCA| / risk_tau_s)       (0 without objects)
     w_keep = mode weight (maintain 1, avoid 0.5, transfer/none 0) * (1 - risk)
+             (the keeping error; the corridor penalty is unweighted)
     w_coll = 1 + 2 risk
     w_fuel = lambda(t) (1 - 0.5 risk),  lambda(t) = 1 + fuel_lambda_gain * t / duration
     shaping and sparse terms are unweighted (weights on potential differences would break the
@@ -63,8 +67,11 @@ class RewardConfig:
     di/corridor_i, de/1e-3 * sqrt(0.5))."""
     keep_clip: float = 10.0
     """Cap on the normalised squared keeping error."""
-    corridor_kappa: float = 2.0
-    """Corridor exit penalty per 1000 s outside the maintain corridor (times w_keep)."""
+    corridor_kappa: float = 10.0
+    """Corridor exit penalty per 1000 s outside the maintain corridor. Not scaled by w_keep:
+    the corridor holds through avoidance windows too (reports judge it there), and at 2 per
+    1000 s scaled by w_keep it cost the v3 policy only 2-7 per episode, so it left the corridor
+    in every test mission."""
     collision_beta: float = 10.0
     """Collision: -beta * w_coll per entry into an object's d_safe, and per 100 s inside."""
     pass_bonus: float = 10.0
@@ -73,7 +80,7 @@ class RewardConfig:
     """Transfer shaping per m/s of Delta-v-equivalent distance removed."""
     transfer_bonus: float = 50.0
     """Sparse +gamma when the transfer target is reached (mean elements within tolerance)."""
-    fuel_eta: float = 0.25
+    fuel_eta: float = 0.4
     """Fuel: -eta * dV [m/s] * w_fuel."""
     fuel_lambda_gain: float = 1.0
     """lambda(t) = 1 + gain * t / duration (fuel dearer late in the mission)."""
@@ -157,7 +164,7 @@ def reward_terms(
         "smooth": -cfg.smooth_kappa * dcmd2,
         "pen_limit": -cfg.limit_kappa * excess2 * dt / 100.0,
         "pen_no_thrust": -cfg.no_thrust_kappa * no_thrust_time_x_cmd / 100.0,
-        "pen_corridor": -cfg.corridor_kappa * weights["keep"] * outside_corridor * rate,
+        "pen_corridor": -cfg.corridor_kappa * outside_corridor * rate,
         "terminal": -terminal_penalty,
     }
 

@@ -33,11 +33,42 @@ import numpy as np
 import torch
 
 from policies.sac.config import NetworkConfig, SACConfig
-from policies.sac.networks import Actor, Critic, LayoutLike, TokenLayout, layout_dim, layout_record
+from policies.sac.networks import (
+    Actor,
+    Critic,
+    LayoutLike,
+    TokenLayout,
+    layout_dim,
+    layout_record,
+    squashed_gaussian_sample,
+)
 from policies.sac.replay import ReplayBatch
 from policies.torch_utils import atomic_save, freeze, polyak_update, safe_load
 
 CHECKPOINT_FORMAT = "hybridorbit-offpolicy-v1"
+
+
+def deadband(action: np.ndarray, width: float) -> np.ndarray:
+    """Thrust command of a raw action: per axis 0 for |a| <= width, else
+    sign(a) (|a| - width) / (1 - width), so the map is continuous and onto [-1, 1].
+
+    Why: a tanh-Gaussian policy never outputs exactly zero, and the critic cannot resolve the
+    fuel of a 2 % residual thrust, so without a deadband the learned policy thrusts a little on
+    every step (the v3 policy spent 40-100 m/s while keeping). Real thrusters have a minimum
+    impulse bit too.
+    """
+    a = np.asarray(action)
+    if width <= 0.0:
+        return a
+    return (np.sign(a) * np.maximum(np.abs(a) - width, 0.0) / (1.0 - width)).astype(a.dtype)
+
+
+def inverse_deadband(command: np.ndarray, width: float) -> np.ndarray:
+    """A raw action whose ``deadband`` is ``command`` (0 for 0: the band's centre)."""
+    c = np.asarray(command)
+    if width <= 0.0:
+        return c
+    return np.where(c == 0.0, 0.0, np.sign(c) * (width + np.abs(c) * (1.0 - width))).astype(c.dtype)
 
 
 def make_adam(params: Any, lr: float) -> torch.optim.Adam:
@@ -76,11 +107,21 @@ class OffPolicyAgent:
     def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         raise NotImplementedError
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Normalised action(s) in [-1, 1].
+    @property
+    def action_deadband(self) -> float:
+        """Deadband width of the thrust command (0 for checkpoints older than the field)."""
+        return float(getattr(self.config, "action_deadband", 0.0))
+
+    def to_command(self, action: np.ndarray) -> np.ndarray:
+        """Thrust command of raw actor outputs (the deadband; identity when it is 0)."""
+        return deadband(action, self.action_deadband)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False, raw: bool = False) -> np.ndarray:
+        """Normalised thrust command(s) in [-1, 1].
 
         :param obs: one observation (D,) or a batch (N, D).
         :param deterministic: True for the policy's mode (evaluation), False to explore.
+        :param raw: return the actor's output before the deadband (what the replay stores).
         :return: (A,) for one observation, (N, A) for a batch; float32.
         """
         x = np.asarray(obs, dtype=np.float32)
@@ -89,7 +130,7 @@ class OffPolicyAgent:
             raise ValueError(f"obs last axis={x.shape[-1]} must equal layout dim={self.obs_dim}")
         with torch.inference_mode():
             a = self._act_tensor(torch.from_numpy(x.reshape(-1, self.obs_dim)), deterministic)
-        out = a.numpy()
+        out = a.numpy() if raw else self.to_command(a.numpy())
         return out[0] if single else out
 
     # -- learning -------------------------------------------------------------------------------
@@ -214,8 +255,16 @@ class SAC(OffPolicyAgent):
         q_targ = self.critic_targ(next_obs, next_act).amin(dim=0)  # min(q1_targ, q2_targ)
         return rew + self.config.gamma * (1.0 - term) * (q_targ - alpha * next_logp)
 
-    def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
-        """One SAC gradient step (critic, actor, temperature, Polyak). See the module docstring."""
+    def update(
+        self, batch: ReplayBatch, n_demo: int = 0, bc_weight: float = 0.0
+    ) -> dict[str, torch.Tensor]:
+        """One SAC gradient step (critic, actor, temperature, Polyak). See the module docstring.
+
+        :param n_demo: the last ``n_demo`` rows of ``batch`` are expert demonstrations.
+        :param bc_weight: behaviour-cloning weight on those rows (TD3+BC-style scale):
+            J_pi += bc_weight * mean|Q| * E_demo |tanh(mu(s)) - a_demo|^2, with mean|Q| detached
+            so that the weight is relative to the Q term whatever the reward scale.
+        """
         obs, act, rew, next_obs, term = batch_to_tensors(batch)
         cfg = self.config
         alpha = self.log_alpha.detach().exp()
@@ -231,9 +280,16 @@ class SAC(OffPolicyAgent):
             p.requires_grad_(False)
         with torch.no_grad():
             obs_feat = self.critic.encoder(obs)
-        pi_act, logp = self.actor.sample(obs, self.generator)
+        mean, log_std = self.actor(obs)
+        assert log_std is not None
+        pi_act, logp = squashed_gaussian_sample(mean, log_std, self.generator)
         q_pi = self.critic.q_from_features(obs_feat, pi_act).amin(dim=0)
         actor_loss = (alpha * logp - q_pi).mean()
+        bc_loss = None
+        if n_demo > 0 and bc_weight > 0.0:
+            diff = torch.tanh(mean[-n_demo:]) - act[-n_demo:]
+            bc_loss = diff.square().sum(dim=-1).mean()
+            actor_loss = actor_loss + bc_weight * q_pi.detach().abs().mean() * bc_loss
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
@@ -248,6 +304,8 @@ class SAC(OffPolicyAgent):
             "entropy": -logp_d.mean(),
             "q_mean": q.detach().mean(),
         }
+        if bc_loss is not None:
+            out["bc_loss"] = bc_loss.detach()
         if cfg.learn_alpha:
             alpha_loss = -(self.log_alpha * (logp_d + self.target_entropy)).mean()
             self.alpha_opt.zero_grad(set_to_none=True)
@@ -257,6 +315,27 @@ class SAC(OffPolicyAgent):
 
         polyak_update(self.critic_targ, self.critic, cfg.tau)
         return out
+
+    def pretrain_actor(
+        self, obs: np.ndarray, act: np.ndarray, log_std_target: float | None = None
+    ) -> torch.Tensor:
+        """One behaviour-cloning step of the actor on expert pairs; returns the cloning loss.
+
+        E |tanh(mu(s)) - a_demo|^2, plus (if ``log_std_target`` is given) E (log_std -
+        log_std_target)^2 so that the cloned policy does not start exploring with the unit std
+        of a fresh head (tanh(N(mu, 1)) burns fuel on every step and undoes the cloning).
+        """
+        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        a = torch.from_numpy(np.ascontiguousarray(act, dtype=np.float32))
+        mean, log_std = self.actor(o)
+        bc = (torch.tanh(mean) - a).square().sum(dim=-1).mean()
+        loss = bc
+        if log_std_target is not None and log_std is not None:
+            loss = loss + (log_std - log_std_target).square().mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_opt.step()
+        return bc.detach()
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, target networks, optimisers, log_alpha and the sampling generator state."""

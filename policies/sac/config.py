@@ -25,6 +25,11 @@ def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool
         raise ValueError(f"{name}={value!r} must lie in {bracket}{lo}, {hi}]")
 
 
+def _check_deadband(value: float) -> None:
+    if not 0.0 <= value < 0.9:
+        raise ValueError(f"action_deadband={value!r} must lie in [0, 0.9)")
+
+
 @dataclass(frozen=True)
 class NetworkConfig:
     """Sizes and kind of the actor and critic networks (paper sections 3.1-3.2)."""
@@ -87,8 +92,12 @@ class SACConfig:
     """Target policy entropy; None means -|A| (Haarnoja et al. 2018b section 5)."""
     learn_alpha: bool = True
     """Tune alpha automatically (eq. 18 of Haarnoja et al. 2018b); False keeps init_alpha."""
+    action_deadband: float = 0.0
+    """Per-axis deadband of the thrust command, in [0, 0.9): |a_i| <= d gives no thrust, the
+    rest maps linearly onto (0, 1] (``policies.sac.agent.deadband``). See TrainConfig."""
 
     def __post_init__(self) -> None:
+        _check_deadband(self.action_deadband)
         _check_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
         _check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
@@ -113,8 +122,11 @@ class DDPGConfig:
     """Adam learning rate of the critic (Lillicrap et al. 2015 section 7: 1e-3)."""
     exploration_noise: float = 0.1
     """Standard deviation of the Gaussian noise added to the normalised action when exploring."""
+    action_deadband: float = 0.0
+    """Per-axis deadband of the thrust command (as ``SACConfig.action_deadband``)."""
 
     def __post_init__(self) -> None:
+        _check_deadband(self.action_deadband)
         _check_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
         _check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
         for name in ("actor_lr", "critic_lr"):

@@ -40,16 +40,21 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
-from policies.sac.agent import SAC, OffPolicyAgent
+from policies.sac.agent import SAC, OffPolicyAgent, inverse_deadband
 from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig
 from policies.sac.curriculum import Curriculum, CurriculumConfig, StageDecision
+from policies.sac.demonstrations import bc_weight_at
 from policies.sac.networks import LayoutLike
-from policies.sac.replay import ReplayBuffer
+from policies.sac.replay import ReplayBatch, ReplayBuffer
 from policies.torch_utils import configure_torch
 
 logger = logging.getLogger(__name__)
 
 TRAINER_FORMAT = "hybridorbit-trainer-v1"
+
+BC_LOG_STD_TARGET = math.log(0.1)
+"""Pre-tanh std the cloned actor starts from: 3 axes at std 0.1 have entropy -2.6, next to the
+target entropy -3, so the temperature need not first undo a unit-std exploration."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -145,6 +150,23 @@ class TrainConfig:
     """Evaluate the final policy on the scenario set ``test`` and write eval_test.json."""
     figure: bool = True
     """Write figure 4.1 (fig_training.png) into the run folder at the end."""
+    action_deadband: float = 0.0
+    """Per-axis deadband of the thrust command in [0, 0.9): raw actions with |a_i| <= d give no
+    thrust on axis i (``policies.sac.agent.deadband``); the replay stores raw actions, the env
+    gets the command. Stored in the agent's config, so deployment applies the same map."""
+    demo_policy: str = ""
+    """Expert controller whose transitions seed a demonstration buffer ("" = none; one of
+    traditional, classic, lqr, mpc). SAC only; see ``policies.sac.demonstrations``."""
+    demo_steps: int = 0
+    """Demonstration transitions to collect before training (cycling through every stage)."""
+    demo_fraction: float = 0.25
+    """Share of each update batch drawn from the demonstrations, in (0, 1)."""
+    bc_weight: float = 0.0
+    """Initial behaviour-cloning weight on the demonstration rows (relative to mean|Q|)."""
+    bc_decay_steps: int = 0
+    """Transitions over which bc_weight decays linearly to 0 (0 = constant)."""
+    bc_pretrain_updates: int = 0
+    """Behaviour-cloning updates of the actor alone before the first transition."""
 
     def __post_init__(self) -> None:
         if self.algo not in ("sac", "ddpg"):
@@ -173,9 +195,30 @@ class TrainConfig:
             raise ValueError(f"dt_s={self.dt_s!r} must be >= 0 (0 = env default)")
         if self.intervention_penalty < 0:
             raise ValueError(f"intervention_penalty={self.intervention_penalty!r} must be >= 0")
+        self._check_demonstrations()
         # The nested configs validate the rest (gamma, lrs, sizes, thresholds).
         self.agent_config()
         self.curriculum_config()
+
+    def _check_demonstrations(self) -> None:
+        from policies.sac.demonstrations import DEMO_POLICIES
+
+        for name in ("demo_steps", "bc_decay_steps", "bc_pretrain_updates"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name}={value!r} must be an integer >= 0")
+        if self.demo_policy not in ("", *DEMO_POLICIES):
+            raise ValueError(
+                f"demo_policy={self.demo_policy!r} must be '' or one of {DEMO_POLICIES}"
+            )
+        if (self.demo_steps > 0) != (self.demo_policy != ""):
+            raise ValueError("demo_policy and demo_steps: set both (or neither)")
+        if self.demo_steps > 0 and self.algo != "sac":
+            raise ValueError(f"demo_steps={self.demo_steps}: demonstrations need algo='sac'")
+        if not 0.0 < self.demo_fraction < 1.0:
+            raise ValueError(f"demo_fraction={self.demo_fraction!r} must lie in (0, 1)")
+        if not (math.isfinite(self.bc_weight) and self.bc_weight >= 0.0):
+            raise ValueError(f"bc_weight={self.bc_weight!r} must be finite and >= 0")
 
     def network_config(self) -> NetworkConfig:
         """The actor/critic network settings."""
@@ -198,6 +241,7 @@ class TrainConfig:
                 actor_lr=self.actor_lr,
                 critic_lr=self.critic_lr,
                 exploration_noise=self.exploration_noise,
+                action_deadband=self.action_deadband,
             )
         return SACConfig(
             net=net,
@@ -208,6 +252,7 @@ class TrainConfig:
             alpha_lr=self.alpha_lr,
             init_alpha=self.init_alpha,
             target_entropy=self.target_entropy,
+            action_deadband=self.action_deadband,
         )
 
     def curriculum_config(self) -> CurriculumConfig:
@@ -491,6 +536,7 @@ TRAIN_COLUMNS = (
     "alpha_loss",
     "entropy",
     "q_mean",
+    "bc_loss",
     "steps_per_s",
     "updates_per_s",
     "wall_s",
@@ -556,6 +602,8 @@ class Trainer:
             self.agent.load_state_dict(warm.state_dict())
             logger.info("networks initialised from %s", cfg.init_from)
         self.replay = ReplayBuffer(cfg.replay_capacity, self.agent.obs_dim, self.agent.act_dim)
+        self.demos: ReplayBuffer | None = None
+        self.demo_summary: dict[str, float] = {}
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
         self.curriculum = Curriculum(cfg.curriculum_config())
         self.steps = 0
@@ -586,9 +634,12 @@ class Trainer:
             "curriculum": self.curriculum.state_dict(),
             "train_config": dataclasses.asdict(self.cfg),
             "last_validation": dict(self.last_validation),
+            "demo_summary": dict(self.demo_summary),
         }
         if with_replay:
             state["replay"] = self.replay.state_dict()
+            if self.demos is not None:
+                state["demos"] = self.demos.state_dict()
         return state
 
     def save_checkpoint(self, path: Path | None = None) -> Path:
@@ -623,6 +674,12 @@ class Trainer:
             self.replay.load_state_dict(state["replay"])
         else:
             logger.warning("%s holds no replay buffer: resume is not exact", path)
+        self.demo_summary = dict(state.get("demo_summary", {}))
+        if "demos" in state:
+            demos = state["demos"]
+            size = int(demos["capacity"])
+            self.demos = ReplayBuffer(size, self.agent.obs_dim, self.agent.act_dim)
+            self.demos.load_state_dict(demos)
         for name in ("episodes.csv", "train.csv", "eval.csv"):
             CsvLog.truncate_after(self.run_dir / name, self.steps)
 
@@ -640,6 +697,49 @@ class Trainer:
             self._env_stage = stage
         obs, _ = self._env.reset(seed=self._segment_seed())
         return np.asarray(obs, dtype=np.float32)
+
+    # -- demonstrations -------------------------------------------------------------------------
+    def _prepare_demonstrations(self) -> None:
+        """Collect the expert buffer (deterministic in the seed) and pretrain the actor on it.
+
+        On a resume from a checkpoint with a replay the buffer comes from the checkpoint; the
+        pretraining runs only in a fresh run (no update yet).
+        """
+        cfg = self.cfg
+        if cfg.demo_steps <= 0:
+            return
+        if self.demos is None:
+            from policies.sac.demonstrations import collect_demonstrations
+
+            env_config = getattr(self.provider, "env_config", None)
+            if env_config is None:
+                raise ValueError("demo_steps: demonstrations need the mission env provider")
+            self.demos, self.demo_summary = collect_demonstrations(
+                cfg.demo_policy,
+                cfg.demo_steps,
+                stages=list(range(1, cfg.n_stages + 1)),
+                seed=cfg.seed,
+                env_config=env_config,
+                progress=cfg.progress,
+                action_deadband=cfg.action_deadband,
+            )
+        if self.updates == 0 and cfg.bc_pretrain_updates > 0:
+            assert isinstance(self.agent, SAC)
+            for _ in range(cfg.bc_pretrain_updates):
+                b = self.demos.sample(cfg.batch_size, self.rng)
+                loss = self.agent.pretrain_actor(b.obs, b.action, BC_LOG_STD_TARGET)
+            logger.info("actor pretrained on demonstrations: bc loss %.4f", float(loss))
+
+    def _sample_batch(self) -> tuple[ReplayBatch, int]:
+        """An update batch: online transitions, then ``demo_fraction`` of demonstrations."""
+        cfg = self.cfg
+        if self.demos is None:
+            return self.replay.sample(cfg.batch_size, self.rng), 0
+        n_demo = max(1, round(cfg.batch_size * cfg.demo_fraction))
+        online = self.replay.sample(cfg.batch_size - n_demo, self.rng)
+        demo = self.demos.sample(n_demo, self.rng)
+        parts = (np.concatenate([a, b]) for a, b in zip(online, demo, strict=True))
+        return ReplayBatch(*parts), n_demo
 
     # -- validation -----------------------------------------------------------------------------
     def validate(self, stage: int | None = None) -> dict[str, float]:
@@ -694,6 +794,7 @@ class Trainer:
             dynamic_ncols=True,
         )
 
+        self._prepare_demonstrations()
         obs = self._start_segment()
         env = self._env
         assert env is not None
@@ -719,13 +820,13 @@ class Trainer:
                 space = env.single_action_space
                 assert isinstance(space, gym.spaces.Box)
                 low, high = space.low.astype(np.float32), space.high.astype(np.float32)
-                if self.replay.size < cfg.learning_starts:
+                if self.replay.size < cfg.learning_starts and self.demos is None:
                     action = self.rng.uniform(-1.0, 1.0, size=(n, self.agent.act_dim))
                     action = action.astype(np.float32)
                 else:
-                    action = self.agent.act(obs, deterministic=False)
+                    action = self.agent.act(obs, deterministic=False, raw=True)
                 next_obs, reward, terminated, truncated, info = env.step(
-                    scale_action(action, low, high)
+                    scale_action(self.agent.to_command(action), low, high)
                 )
                 next_obs = np.asarray(next_obs, dtype=np.float32)
                 reward = np.asarray(reward, dtype=np.float64)
@@ -733,11 +834,12 @@ class Trainer:
                 terminated = np.asarray(terminated, dtype=bool)
                 done = terminated | np.asarray(truncated, dtype=bool)
                 if cfg.filter:
-                    applied = np.asarray(self.provider.applied_action(info, action), np.float32)
+                    commanded = self.agent.to_command(action)
+                    applied = np.asarray(self.provider.applied_action(info, commanded), np.float32)
                     if cfg.intervention_penalty > 0:
-                        penalty = np.sum((applied - action) ** 2, axis=1, dtype=np.float64)
+                        penalty = np.sum((applied - commanded) ** 2, axis=1, dtype=np.float64)
                         reward = reward - cfg.intervention_penalty * penalty
-                    stored_action = applied
+                    stored_action = inverse_deadband(applied, self.agent.action_deadband)
                 if mode is AutoresetMode.SAME_STEP:
                     valid = np.ones(n, dtype=bool)
                     real_next = next_obs.copy()
@@ -785,8 +887,13 @@ class Trainer:
 
                 if self.replay.size >= cfg.learning_starts:
                     self.budget += n_new * cfg.utd_ratio
+                    bc = bc_weight_at(self.steps, cfg.bc_weight, cfg.bc_decay_steps)
                     while self.budget >= 1.0:
-                        losses = self.agent.update(self.replay.sample(cfg.batch_size, self.rng))
+                        batch, n_demo = self._sample_batch()
+                        if n_demo:
+                            losses = self.agent.update(batch, n_demo=n_demo, bc_weight=bc)
+                        else:
+                            losses = self.agent.update(batch)
                         self.updates += 1
                         self.budget -= 1.0
                 bar.update(n_new)

@@ -78,9 +78,12 @@ def test_finishing_the_typical_transfer_beats_stopping():
     )
     # The Delta-v-equivalent distance is close to the impulsive bound (126.8 m/s, DESIGN.md).
     assert d0 == pytest.approx(126.8, rel=0.05)
-    gain = cfg.shaping_per_m_s * d0 + cfg.transfer_bonus
+    # Finishing (shaping + bonus, no deadline penalty) against stopping, at the latest lambda and
+    # Edelbaum's 149.9 m/s: clearly positive (DESIGN.md learning probes): more than 30 % of the
+    # finishing value survives the worst-case fuel bill.
+    gain = cfg.shaping_per_m_s * d0 + cfg.transfer_bonus + cfg.deadline_terminal
     worst_fuel = cfg.fuel_eta * (1 + cfg.fuel_lambda_gain) * 149.9
-    assert gain - worst_fuel > 80.0
+    assert gain - worst_fuel > 0.3 * gain
 
 
 def test_adaptive_weights_rule():

@@ -47,6 +47,9 @@ from policies.torch_utils import atomic_save, freeze, polyak_update, safe_load
 
 CHECKPOINT_FORMAT = "hybridorbit-offpolicy-v1"
 
+CLONE_COAST_BELOW = 0.02
+"""Expert commands below this fraction of F_max count as coasting for behaviour cloning."""
+
 
 def deadband(action: np.ndarray, width: float) -> np.ndarray:
     """Thrust command of a raw action: per axis 0 for |a| <= width, else
@@ -61,6 +64,13 @@ def deadband(action: np.ndarray, width: float) -> np.ndarray:
     if width <= 0.0:
         return a
     return (np.sign(a) * np.maximum(np.abs(a) - width, 0.0) / (1.0 - width)).astype(a.dtype)
+
+
+def deadband_tensor(action: torch.Tensor, width: float) -> torch.Tensor:
+    """``deadband`` on a tensor (differentiable outside the band, zero gradient inside)."""
+    if width <= 0.0:
+        return action
+    return action.sign() * (action.abs() - width).clamp(min=0.0) / (1.0 - width)
 
 
 def inverse_deadband(command: np.ndarray, width: float) -> np.ndarray:
@@ -262,8 +272,8 @@ class SAC(OffPolicyAgent):
 
         :param n_demo: the last ``n_demo`` rows of ``batch`` are expert demonstrations.
         :param bc_weight: behaviour-cloning weight on those rows (TD3+BC-style scale):
-            J_pi += bc_weight * mean|Q| * E_demo |tanh(mu(s)) - a_demo|^2, with mean|Q| detached
-            so that the weight is relative to the Q term whatever the reward scale.
+            J_pi += bc_weight * mean|Q| * cloning error (``_cloning_error``), with mean|Q|
+            detached so that the weight is relative to the Q term whatever the reward scale.
         """
         obs, act, rew, next_obs, term = batch_to_tensors(batch)
         cfg = self.config
@@ -287,8 +297,7 @@ class SAC(OffPolicyAgent):
         actor_loss = (alpha * logp - q_pi).mean()
         bc_loss = None
         if n_demo > 0 and bc_weight > 0.0:
-            diff = torch.tanh(mean[-n_demo:]) - act[-n_demo:]
-            bc_loss = diff.square().sum(dim=-1).mean()
+            bc_loss = self._cloning_error(mean[-n_demo:], act[-n_demo:])
             actor_loss = actor_loss + bc_weight * q_pi.detach().abs().mean() * bc_loss
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -316,19 +325,35 @@ class SAC(OffPolicyAgent):
         polyak_update(self.critic_targ, self.critic, cfg.tau)
         return out
 
+    def _cloning_error(self, mean: torch.Tensor, demo_action: torch.Tensor) -> torch.Tensor:
+        """Per-axis cloning error, summed over axes and averaged over rows.
+
+        Where the expert's command is below ``CLONE_COAST_BELOW`` (coasting, or the 1e-3-level
+        trims of an LQR keeper) the error is the actor's own command c(tanh(mu))^2: any output
+        inside the deadband is right. Elsewhere it is the raw-space error (tanh(mu) - a_demo)^2,
+        whose gradient also reaches a mean that sits inside the band. A raw-space error on the
+        trims would pull the mean onto the band's edge, where exploration noise fires at random.
+        """
+        w = self.action_deadband
+        a = torch.tanh(mean)
+        coast = deadband_tensor(demo_action, w).abs() < CLONE_COAST_BELOW
+        err = torch.where(coast, deadband_tensor(a, w).square(), (a - demo_action).square())
+        return err.sum(dim=-1).mean()
+
     def pretrain_actor(
         self, obs: np.ndarray, act: np.ndarray, log_std_target: float | None = None
     ) -> torch.Tensor:
         """One behaviour-cloning step of the actor on expert pairs; returns the cloning loss.
 
-        E |tanh(mu(s)) - a_demo|^2, plus (if ``log_std_target`` is given) E (log_std -
-        log_std_target)^2 so that the cloned policy does not start exploring with the unit std
-        of a fresh head (tanh(N(mu, 1)) burns fuel on every step and undoes the cloning).
+        The cloning error of ``update`` (``_cloning_error``), plus (if
+        ``log_std_target`` is given) E (log_std - log_std_target)^2 so that the cloned policy
+        does not start exploring with the unit std of a fresh head (tanh(N(mu, 1)) burns fuel
+        on every step and undoes the cloning).
         """
         o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
         a = torch.from_numpy(np.ascontiguousarray(act, dtype=np.float32))
         mean, log_std = self.actor(o)
-        bc = (torch.tanh(mean) - a).square().sum(dim=-1).mean()
+        bc = self._cloning_error(mean, a)
         loss = bc
         if log_std_target is not None and log_std is not None:
             loss = loss + (log_std - log_std_target).square().mean()

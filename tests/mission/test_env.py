@@ -260,3 +260,23 @@ def test_new_threat_fills_all_five_slots():
         if te or tr:
             break
     assert seen.tolist() == [1.0] * 5
+
+
+def test_success_needs_the_corridor_kept_before_the_transfer():
+    # One full tangential step raises mean a by ~2.2 km (2a/v * 1.2 m/s): out of the 1 km
+    # corridor; one opposite step brings it back, and the transfer target (a0 + 500 m) is then
+    # met at once when the transfer starts. Complete, but not a success: the corridor was left.
+    m = transfer_mission(da=500.0, di_deg=0.0, start=1800.0)
+    env = OrbitControlEnv(missions=[m])
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0], np.float32))
+    assert info["mean_elements"][0] - A0 > 1000.0
+    _, _, _, _, info = env.step(np.array([0.0, -1.0, 0.0], np.float32))
+    assert abs(info["mean_elements"][0] - A0) < 1000.0
+    while True:
+        _, _, te, tr, info = env.step(np.zeros(3, np.float32))
+        if te or tr:
+            break
+    assert info["reason"] == "complete" and info["transfer_done"]
+    assert info["left_corridor"] and not info["success"]
+    assert info["episode_reward_terms"]["pen_corridor"] < 0.0

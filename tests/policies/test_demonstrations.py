@@ -134,7 +134,7 @@ def test_train_cli_with_demonstrations_stores_them_and_logs_bc(tmp_path: Path) -
         "--total-steps", "300", "--set", "n_envs=2", "--set", "eval_every_steps=1000",
         "--set", "log_every_steps=100", "--set", "demo_policy=lqr", "--set", "demo_steps=200",
         "--set", "bc_weight=0.5", "--set", "bc_pretrain_updates=20",
-        "--set", "action_deadband=0.25",
+        "--set", "action_deadband=0.25", "--set", "learning_starts=100",
     ]  # fmt: skip
     proc = subprocess.run(
         [sys.executable, "-m", "hybridorbit.train", *args],

@@ -94,6 +94,10 @@ def bench_updates(n: int) -> dict[str, float]:
         out[network] = updates_per_s(SAC(LAYOUT, 3, sac_config(network)), rb, n)
     small = NetworkConfig(network="attention", d_model=32, n_heads=2, n_res_blocks=N_RES)
     out["attention d_model=32 heads=2"] = updates_per_s(SAC(LAYOUT, 3, SACConfig(net=small)), rb, n)
+    # The shipped policy's sizes (train preset "paper"): d_model 32, 4 heads, hidden 128.
+    for network in ("attention", "mlp"):
+        net = NetworkConfig(network=network, d_model=32, n_heads=4, n_res_blocks=1, hidden=128)  # type: ignore[arg-type]
+        out[f"paper preset {network}"] = updates_per_s(SAC(LAYOUT, 3, SACConfig(net=net)), rb, n)
     return out
 
 
@@ -193,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in ups.items():
         print(f"| {k} | {v:.1f} | {1e3 / v:.2f} |")
     print(f"attention / mlp time per update: {ups['mlp'] / ups['attention']:.2f}x")
+    paper = ups["paper preset mlp"] / ups["paper preset attention"]
+    print(f"paper preset attention / mlp time per update: {paper:.2f}x")
 
     td = bench_threads_denormal(n_upd)
     print("\n## threads and flush_denormal (mlp network, updates/s)")

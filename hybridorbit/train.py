@@ -242,6 +242,8 @@ def resolve_config(args: argparse.Namespace, base: dict[str, Any] | None = None)
     values.update(explicit)
     try:
         cfg = TrainConfig(**{k: v for k, v in values.items() if k in types})
+        if cfg.reward:
+            make_provider("mission", cfg)  # the env's own checks of the reward overrides
     except ValueError as exc:
         raise CliError(str(exc)) from None
     return cfg, explicit
@@ -366,10 +368,22 @@ class MissionProvider:
     no entry into any object's safety distance.
     """
 
-    def __init__(self, filter_on: bool, seed: int, dt_s: float = 0.0, pool_size: int = 256) -> None:
-        from hybridorbit.mission import EnvConfig, ObsLayout
+    def __init__(
+        self,
+        filter_on: bool,
+        seed: int,
+        dt_s: float = 0.0,
+        pool_size: int = 256,
+        reward: dict[str, float] | None = None,
+    ) -> None:
+        from hybridorbit.mission import EnvConfig, ObsLayout, RewardConfig
 
-        self.env_config = EnvConfig(dt_s=dt_s) if dt_s > 0 else EnvConfig()
+        known = {f.name for f in dataclasses.fields(RewardConfig)}
+        unknown = sorted(set(reward or {}) - known)
+        if unknown:
+            raise ValueError(f"reward: unknown field(s) {unknown}, allowed {sorted(known)}")
+        env = {"reward": RewardConfig(**(reward or {}))}
+        self.env_config = EnvConfig(dt_s=dt_s, **env) if dt_s > 0 else EnvConfig(**env)
         self.layout = ObsLayout(n_debris_max=self.env_config.n_debris_max)
         self.filter_on = filter_on
         self.seed = seed
@@ -431,7 +445,14 @@ def make_provider(env: str, cfg: Any) -> Any:
     """The env provider of the trainer: the mission env or Pendulum (sanity)."""
     if env == "pendulum":
         return PendulumProvider()
-    return MissionProvider(filter_on=bool(cfg.filter), seed=int(cfg.seed), dt_s=float(cfg.dt_s))
+    from policies.sac.trainer import reward_overrides
+
+    return MissionProvider(
+        filter_on=bool(cfg.filter),
+        seed=int(cfg.seed),
+        dt_s=float(cfg.dt_s),
+        reward=reward_overrides(str(cfg.reward)),
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -150,6 +150,9 @@ class TrainConfig:
     """Evaluate the final policy on the scenario set ``test`` and write eval_test.json."""
     figure: bool = True
     """Write figure 4.1 (fig_training.png) into the run folder at the end."""
+    reward: str = ""
+    """Reward weight overrides of the mission env, "name=value,name=value" over
+    ``hybridorbit.mission.RewardConfig`` fields (e.g. "fuel_eta=0.25"); "" = the defaults."""
     action_deadband: float = 0.0
     """Per-axis deadband of the thrust command in [0, 0.9): raw actions with |a_i| <= d give no
     thrust on axis i (``policies.sac.agent.deadband``); the replay stores raw actions, the env
@@ -196,6 +199,7 @@ class TrainConfig:
         if self.intervention_penalty < 0:
             raise ValueError(f"intervention_penalty={self.intervention_penalty!r} must be >= 0")
         self._check_demonstrations()
+        reward_overrides(self.reward)
         # The nested configs validate the rest (gamma, lrs, sizes, thresholds).
         self.agent_config()
         self.curriculum_config()
@@ -267,6 +271,20 @@ class TrainConfig:
             eval_episodes=self.eval_episodes,
             eval_seed=self.eval_seed,
         )
+
+
+def reward_overrides(text: str) -> dict[str, float]:
+    """Parse ``TrainConfig.reward`` ("name=value,..."); the env checks names and ranges."""
+    out: dict[str, float] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"reward={text!r}: {item!r} must look like name=number") from None
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

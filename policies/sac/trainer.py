@@ -150,6 +150,11 @@ class TrainConfig:
     """Evaluate the final policy on the scenario set ``test`` and write eval_test.json."""
     figure: bool = True
     """Write figure 4.1 (fig_training.png) into the run folder at the end."""
+    tolerance_scales: str = ""
+    """Transfer-tolerance factors per curriculum stage, "s1,s2,s3" in [1, 100] (missing stages
+    1): stage k trains and validates with every transfer tolerance (a, e, i) times s_k, so a
+    learner that cannot yet circularise still earns the bonus; the test-set evaluation always
+    uses the true tolerances. "" = 1 everywhere. Needs an env with ``set_tolerance_scale``."""
     reward: str = ""
     """Reward weight overrides of the mission env, "name=value,name=value" over
     ``hybridorbit.mission.RewardConfig`` fields (e.g. "fuel_eta=0.25"); "" = the defaults."""
@@ -200,6 +205,7 @@ class TrainConfig:
             raise ValueError(f"intervention_penalty={self.intervention_penalty!r} must be >= 0")
         self._check_demonstrations()
         reward_overrides(self.reward)
+        self.tolerance_scale(1)
         # The nested configs validate the rest (gamma, lrs, sizes, thresholds).
         self.agent_config()
         self.curriculum_config()
@@ -223,6 +229,27 @@ class TrainConfig:
             raise ValueError(f"demo_fraction={self.demo_fraction!r} must lie in (0, 1)")
         if not (math.isfinite(self.bc_weight) and self.bc_weight >= 0.0):
             raise ValueError(f"bc_weight={self.bc_weight!r} must be finite and >= 0")
+
+    def tolerance_scale(self, stage: int) -> float:
+        """The transfer-tolerance factor of curriculum ``stage`` (``tolerance_scales``)."""
+        scales: list[float] = []
+        for item in filter(None, (p.strip() for p in self.tolerance_scales.split(","))):
+            try:
+                value = float(item)
+            except ValueError:
+                value = math.nan
+            if not 1.0 <= value <= 100.0:
+                raise ValueError(
+                    f"tolerance_scales={self.tolerance_scales!r}: {item!r} must be a number in "
+                    "[1, 100]"
+                )
+            scales.append(value)
+        if len(scales) > self.n_stages:
+            raise ValueError(
+                f"tolerance_scales={self.tolerance_scales!r}: at most n_stages={self.n_stages} "
+                "values"
+            )
+        return scales[stage - 1] if stage <= len(scales) else 1.0
 
     def network_config(self) -> NetworkConfig:
         """The actor/critic network settings."""
@@ -712,6 +739,7 @@ class Trainer:
             if self._env is not None:
                 self._env.close()
             self._env = self.provider.make_env(stage, self.cfg.n_envs, train=True)
+            self._apply_tolerance(self._env, stage)
             self._env_stage = stage
         obs, _ = self._env.reset(seed=self._segment_seed())
         return np.asarray(obs, dtype=np.float32)
@@ -759,12 +787,22 @@ class Trainer:
         parts = (np.concatenate([a, b]) for a, b in zip(online, demo, strict=True))
         return ReplayBatch(*parts), n_demo
 
+    def _apply_tolerance(self, env: Any, stage: int) -> None:
+        scale = self.cfg.tolerance_scale(stage)
+        if scale == 1.0:
+            return
+        setter = getattr(env, "set_tolerance_scale", None)
+        if setter is None:
+            raise ValueError("tolerance_scales: this env has no set_tolerance_scale")
+        setter(scale)
+
     # -- validation -----------------------------------------------------------------------------
     def validate(self, stage: int | None = None) -> dict[str, float]:
         """Deterministic policy on the stage's fixed validation missions."""
         stage = self.curriculum.stage if stage is None else stage
         seeds = self.curriculum.config.validation_seeds(stage)
         env = self.provider.make_validation_env(stage, seeds)
+        self._apply_tolerance(env, stage)
         try:
             records = run_episodes(env, self.provider, self._act_det, seeds)
         finally:

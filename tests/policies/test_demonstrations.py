@@ -154,3 +154,45 @@ def test_train_cli_with_demonstrations_stores_them_and_logs_bc(tmp_path: Path) -
     bc = [r.split(",")[header.index("bc_loss")] for r in rows[1:]]
     assert any(v not in ("", "nan") and float(v) >= 0.0 for v in bc)
     assert json.loads((out / "config.json").read_text())["config"]["demo_policy"] == "lqr"
+
+
+@pytest.mark.parametrize("text", ["0.5", "1,200", "a", "1,1,1,1"])
+def test_bad_tolerance_scales_name_the_field(text: str) -> None:
+    with pytest.raises(ValueError, match="tolerance_scales"):
+        TrainConfig(tolerance_scales=text)
+
+
+def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> None:
+    from hybridorbit.mission.vector_env import OrbitControlVectorEnv
+    from hybridorbit.train import MissionProvider
+    from policies.sac.trainer import Trainer
+    from tests.mission.helpers import transfer_mission
+
+    cfg = TrainConfig(tolerance_scales="1,30", n_envs=2, total_steps=10)
+    assert [cfg.tolerance_scale(s) for s in (1, 2, 3)] == [1.0, 30.0, 1.0]
+    trainer = Trainer(cfg, MissionProvider(filter_on=False, seed=0), tmp_path)
+    # A coasting spacecraft, transfer target 20 km above (tolerance 1 km): met at once with the
+    # stage-2 factor 30, never with stage 1's.
+    mission = transfer_mission(da=20e3, di_deg=0.0, start=60.0, deadline=600.0)
+    reasons = {}
+    for stage in (1, 2):
+        env = OrbitControlVectorEnv(1, missions=[mission])
+        trainer._apply_tolerance(env, stage)
+        env.reset(seed=0)
+        for _ in range(30):
+            _, _, term, trunc, info = env.step(np.zeros((1, 3), np.float32))
+            if term[0] or trunc[0]:
+                break
+        reasons[stage] = str(info["reason"][0])
+    assert reasons == {1: "deadline_missed", 2: "complete"}
+
+
+def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> None:
+    from hybridorbit.train import PendulumProvider
+    from policies.sac.trainer import Trainer
+
+    cfg = TrainConfig(tolerance_scales="3", network="mlp")
+    trainer = Trainer(cfg, PendulumProvider(), tmp_path)
+    env = trainer.provider.make_validation_env(1, [0])
+    with pytest.raises(ValueError, match="set_tolerance_scale"):
+        trainer._apply_tolerance(env, 1)

@@ -242,8 +242,9 @@ def resolve_config(args: argparse.Namespace, base: dict[str, Any] | None = None)
     values.update(explicit)
     try:
         cfg = TrainConfig(**{k: v for k, v in values.items() if k in types})
-        if cfg.reward:
-            make_provider("mission", cfg)  # the env's own checks of the reward overrides
+        from policies.sac.trainer import reward_overrides
+
+        reward_config(reward_overrides(cfg.reward))  # the env's own checks, before any work
     except ValueError as exc:
         raise CliError(str(exc)) from None
     return cfg, explicit
@@ -362,10 +363,9 @@ class MissionProvider:
     seed); validation envs get a fixed list of missions drawn from the validation seeds, one per
     member; a scenario-set name ("test", "typical", ...) gives that set, one mission per member.
 
-    Mission success (env-level; the closed-loop metrics are the lead's): the episode ends
-    "complete" (every transfer reached within its deadline) or, for a mission without a
-    transfer, at its time limit having stayed inside the maintain corridor; in both cases with
-    no entry into any object's safety distance.
+    Mission success is the env's ``success`` flag: no entry into any object's safety distance,
+    the maintain corridor never left, no thrust in a no-thrust window, and every transfer
+    reached within its deadline (or, without a transfer, the time limit reached).
     """
 
     def __init__(
@@ -376,13 +376,9 @@ class MissionProvider:
         pool_size: int = 256,
         reward: dict[str, float] | None = None,
     ) -> None:
-        from hybridorbit.mission import EnvConfig, ObsLayout, RewardConfig
+        from hybridorbit.mission import EnvConfig, ObsLayout
 
-        known = {f.name for f in dataclasses.fields(RewardConfig)}
-        unknown = sorted(set(reward or {}) - known)
-        if unknown:
-            raise ValueError(f"reward: unknown field(s) {unknown}, allowed {sorted(known)}")
-        env = {"reward": RewardConfig(**(reward or {}))}
+        env = {"reward": reward_config(reward or {})}
         self.env_config = EnvConfig(dt_s=dt_s, **env) if dt_s > 0 else EnvConfig(**env)
         self.layout = ObsLayout(n_debris_max=self.env_config.n_debris_max)
         self.filter_on = filter_on
@@ -415,21 +411,10 @@ class MissionProvider:
     def metrics(self, info: dict[str, Any]) -> Any:
         from policies.sac.trainer import EpisodeMetrics
 
+        # The env's own flag (``BatchSim.episode_info``: every vector-env final info holds it),
+        # so training, validation and the reports judge success one way.
         reason = str(info.get("reason", ""))
-        terms = info.get("episode_reward_terms", {})
-        violated = float(terms.get("collision", 0.0)) < 0.0 or reason == "collision"
-        has_transfer = "transfer_done" in info and (
-            bool(info["transfer_done"]) or reason in ("complete", "deadline_missed")
-        )
-        in_corridor = float(terms.get("pen_corridor", 0.0)) > -1e-9
-        if "success" in info:  # the env's own flag (same definition), when it provides one
-            success = bool(info["success"])
-        elif reason == "complete":
-            success = not violated
-        elif reason == "time_limit":
-            success = not violated and in_corridor and not has_transfer
-        else:
-            success = False
+        success = bool(info["success"])
         return EpisodeMetrics(
             dv_mps=float(info.get("episode_dv_m_s", np.nan)), success=success, reason=reason
         )
@@ -439,6 +424,17 @@ class MissionProvider:
 
     def set_policy(self, fn: Any) -> None:
         return None
+
+
+def reward_config(overrides: dict[str, float]) -> Any:
+    """``RewardConfig`` with ``overrides``; unknown names and bad values raise ValueError."""
+    from hybridorbit.mission import RewardConfig
+
+    known = {f.name for f in dataclasses.fields(RewardConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"reward: unknown field(s) {unknown}, allowed {sorted(known)}")
+    return RewardConfig(**overrides)
 
 
 def make_provider(env: str, cfg: Any) -> Any:

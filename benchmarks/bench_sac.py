@@ -98,6 +98,10 @@ def bench_updates(n: int) -> dict[str, float]:
     for network in ("attention", "mlp"):
         net = NetworkConfig(network=network, d_model=32, n_heads=4, n_res_blocks=1, hidden=128)  # type: ignore[arg-type]
         out[f"paper preset {network}"] = updates_per_s(SAC(LAYOUT, 3, SACConfig(net=net)), rb, n)
+    shared = NetworkConfig(d_model=32, n_heads=4, n_res_blocks=1, hidden=128, share_encoder=True)
+    out["paper preset attention, shared encoder"] = updates_per_s(
+        SAC(LAYOUT, 3, SACConfig(net=shared)), rb, n
+    )
     return out
 
 
@@ -199,6 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"attention / mlp time per update: {ups['mlp'] / ups['attention']:.2f}x")
     paper = ups["paper preset mlp"] / ups["paper preset attention"]
     print(f"paper preset attention / mlp time per update: {paper:.2f}x")
+    shared = ups["paper preset mlp"] / ups["paper preset attention, shared encoder"]
+    print(f"paper preset attention with shared encoder / mlp time per update: {shared:.2f}x")
 
     td = bench_threads_denormal(n_upd)
     print("\n## threads and flush_denormal (mlp network, updates/s)")

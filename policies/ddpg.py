@@ -54,7 +54,7 @@ class DDPG(OffPolicyAgent):
         self._critic_params = list(self.critic.parameters())
 
     def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
-        a = self.actor.deterministic(obs)
+        a = self.actor.deterministic(self.actor_input(obs))
         if deterministic or self.config.exploration_noise == 0.0:
             return a
         noise = torch.randn(a.shape, generator=self.generator, dtype=a.dtype)
@@ -65,10 +65,14 @@ class DDPG(OffPolicyAgent):
         obs, act, rew, next_obs, term = batch_to_tensors(batch)
         cfg = self.config
         with torch.no_grad():
-            next_act = self.actor_targ.deterministic(next_obs)
-            q_targ = self.critic_targ(next_obs, next_act)[0]
+            next_feat = self.critic_targ.encoder(next_obs)
+            # Shared encoder: the target actor reads the target critic's features.
+            next_in = next_feat if self.shares_encoder else next_obs
+            next_act = self.actor_targ.deterministic(next_in)
+            q_targ = self.critic_targ.q_from_features(next_feat, next_act)[0]
             y = rew + cfg.gamma * (1.0 - term) * q_targ
-        q = self.critic(obs, act)[0]
+        feat = self.critic.encoder(obs)
+        q = self.critic.q_from_features(feat, act)[0]
         critic_loss = (q - y).square().mean()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -76,9 +80,15 @@ class DDPG(OffPolicyAgent):
 
         for p in self._critic_params:
             p.requires_grad_(False)
-        with torch.no_grad():
-            obs_feat = self.critic.encoder(obs)
-        actor_loss = -self.critic.q_from_features(obs_feat, self.actor.deterministic(obs))[0].mean()
+        if self.shares_encoder:
+            obs_feat = feat.detach()  # pre-step features, as in SAC.update
+            actor_in = obs_feat
+        else:
+            with torch.no_grad():
+                obs_feat = self.critic.encoder(obs)
+            actor_in = obs
+        pi_act = self.actor.deterministic(actor_in)
+        actor_loss = -self.critic.q_from_features(obs_feat, pi_act)[0].mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()

@@ -100,6 +100,9 @@ class OffPolicyAgent:
 
     algo: ClassVar[str] = ""
     config_cls: ClassVar[type] = SACConfig
+    actor: Actor
+    critic: Critic
+    critic_targ: Critic
 
     def __init__(self, layout: LayoutLike, act_dim: int, config: Any, seed: int) -> None:
         if act_dim < 1:
@@ -142,6 +145,19 @@ class OffPolicyAgent:
             a = self._act_tensor(torch.from_numpy(x.reshape(-1, self.obs_dim)), deterministic)
         out = a.numpy() if raw else self.to_command(a.numpy())
         return out[0] if single else out
+
+    @property
+    def shares_encoder(self) -> bool:
+        """True when the actor reads the critic's encoder features (``share_encoder``)."""
+        return bool(getattr(self.config.net, "share_encoder", False))
+
+    def actor_input(self, obs: torch.Tensor, critic: torch.nn.Module | None = None) -> torch.Tensor:
+        """What the actor reads: ``obs``, or with ``share_encoder`` the features
+        ``critic.encoder(obs)`` (default ``self.critic``) computed without gradient."""
+        if not self.shares_encoder:
+            return obs
+        with torch.no_grad():
+            return (critic if critic is not None else self.critic).encoder(obs)
 
     # -- learning -------------------------------------------------------------------------------
     def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
@@ -247,9 +263,10 @@ class SAC(OffPolicyAgent):
         return float(self.log_alpha.exp())
 
     def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        x = self.actor_input(obs)
         if deterministic:
-            return self.actor.deterministic(obs)
-        a, _ = self.actor.sample(obs, self.generator)
+            return self.actor.deterministic(x)
+        a, _ = self.actor.sample(x, self.generator)
         return a
 
     @torch.no_grad()
@@ -261,7 +278,7 @@ class SAC(OffPolicyAgent):
         Only true termination cuts the bootstrap; time-limit truncations are stored with
         terminated = 0 and bootstrap from their real final observation.
         """
-        next_act, next_logp = self.actor.sample(next_obs, self.generator)
+        next_act, next_logp = self.actor.sample(self.actor_input(next_obs), self.generator)
         q_targ = self.critic_targ(next_obs, next_act).amin(dim=0)  # min(q1_targ, q2_targ)
         return rew + self.config.gamma * (1.0 - term) * (q_targ - alpha * next_logp)
 
@@ -280,7 +297,8 @@ class SAC(OffPolicyAgent):
         alpha = self.log_alpha.detach().exp()
 
         y = self.td_target(rew, next_obs, term, alpha)
-        q = self.critic(obs, act)  # (2, B): q1, q2
+        feat = self.critic.encoder(obs)
+        q = self.critic.q_from_features(feat, act)  # (2, B): q1, q2
         critic_loss = 0.5 * (q - y).square().mean(dim=1).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -288,9 +306,16 @@ class SAC(OffPolicyAgent):
 
         for p in self._critic_params:
             p.requires_grad_(False)
-        with torch.no_grad():
-            obs_feat = self.critic.encoder(obs)
-        mean, log_std = self.actor(obs)
+        if self.shares_encoder:
+            # The encoder features from before the critic step (one attention pass saved);
+            # the actor and the Q heads read them, nothing trains the encoder through them.
+            obs_feat = feat.detach()
+            actor_in = obs_feat
+        else:
+            with torch.no_grad():
+                obs_feat = self.critic.encoder(obs)
+            actor_in = obs
+        mean, log_std = self.actor(actor_in)
         assert log_std is not None
         pi_act, logp = squashed_gaussian_sample(mean, log_std, self.generator)
         q_pi = self.critic.q_from_features(obs_feat, pi_act).amin(dim=0)
@@ -352,7 +377,7 @@ class SAC(OffPolicyAgent):
         """
         o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
         a = torch.from_numpy(np.ascontiguousarray(act, dtype=np.float32))
-        mean, log_std = self.actor(o)
+        mean, log_std = self.actor(self.actor_input(o))
         bc = self._cloning_error(mean, a)
         loss = bc
         if log_std_target is not None and log_std is not None:

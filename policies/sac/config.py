@@ -51,6 +51,11 @@ class NetworkConfig:
     """Lower clamp of the Gaussian actor's log standard deviation (pre-tanh)."""
     log_std_max: float = 2.0
     """Upper clamp of the Gaussian actor's log standard deviation (pre-tanh)."""
+    share_encoder: bool = False
+    """SAC with the attention network: the actor reads the critic's encoder features (without
+    gradient: only the critic loss trains the encoder, as in SAC-AE / DrQ) instead of owning an
+    encoder. One update then runs the attention 3 times forward and once backward instead of
+    5 and 2 (benchmarks/results/sac.md)."""
 
     def __post_init__(self) -> None:
         if self.network not in ("attention", "mlp"):
@@ -64,6 +69,11 @@ class NetworkConfig:
         _check_positive_int("hidden", self.hidden)
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation={self.activation!r} must be one of {ACTIVATIONS}")
+        if self.share_encoder and self.network != "attention":
+            raise ValueError(
+                f"share_encoder=True needs network='attention' (got network={self.network!r}): "
+                "the MLP network has no encoder to share"
+            )
         if not self.log_std_min < self.log_std_max:
             raise ValueError(
                 f"log_std_min={self.log_std_min} must be < log_std_max={self.log_std_max}"

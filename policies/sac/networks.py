@@ -22,6 +22,11 @@ then a linear output). The critic members are stored as one *ensemble* (weights 
 ``(E, in, out)`` applied with ``torch.baddbmm``) so that q1 and q2 are computed in one fused
 forward/backward instead of two.
 
+Encoder sharing (``NetworkConfig.share_encoder``): the actor can read the critic's encoder output,
+detached, instead of owning an encoder (SAC-AE, Yarats et al. 2021; DrQ): only the critic loss
+trains the encoder, and one update runs the attention 3 times forward and once backward (not 5
+and 2), which is where the attention network's update cost goes (benchmarks/results/sac.md).
+
 Critic design choice: the action is concatenated to the pooled encoding (not fed as a token).
 That keeps the attention at ``1 + n_tasks + n_debris_max`` tokens and lets both Q members share
 one encoder pass; the twin heads stay independent, which is what the clipped double-Q target
@@ -291,7 +296,9 @@ def _make_encoder(layout: LayoutLike, net: NetworkConfig) -> tuple[nn.Module, in
 class Actor(nn.Module):
     """Gaussian (SAC) or deterministic (DDPG) actor over ``act_dim`` normalised axes.
 
-    ``forward(obs)`` returns the pre-tanh mean and the clamped log std, each (B, act_dim);
+    With ``net.share_encoder`` the actor owns no encoder and its input is the critic encoder's
+    features (B, 2 d_model) instead of the observation. ``forward(obs)`` returns the pre-tanh
+    mean and the clamped log std, each (B, act_dim);
     for a deterministic actor, ``log_std`` is None and the action is ``tanh(mean)``.
     """
 
@@ -303,7 +310,12 @@ class Actor(nn.Module):
         self.stochastic = stochastic
         self.log_std_min = net.log_std_min
         self.log_std_max = net.log_std_max
-        self.encoder, feat_dim = _make_encoder(layout, net)
+        if net.share_encoder:
+            # The agent feeds the critic encoder's features (``OffPolicyAgent.actor_input``).
+            self.encoder: nn.Module = nn.Identity()
+            feat_dim = 2 * net.d_model
+        else:
+            self.encoder, feat_dim = _make_encoder(layout, net)
         out = 2 * act_dim if stochastic else act_dim
         self.head = ResidualMLP(1, feat_dim, out, net.hidden, net.n_res_blocks, net.activation)
 

@@ -108,6 +108,10 @@ class TrainConfig:
     """Width of the residual MLP heads."""
     n_res_blocks: int = 2
     """Residual blocks per head."""
+    share_encoder: bool = False
+    """The actor reads the critic's attention encoder (detached) instead of owning one
+    (``NetworkConfig.share_encoder``: 3 attention passes forward and 1 backward per update
+    instead of 5 and 2)."""
     curriculum: bool = True
     """Train through the 3-stage curriculum; False trains on ``start_stage`` only."""
     start_stage: int = 1
@@ -259,6 +263,7 @@ class TrainConfig:
             n_heads=self.n_heads,
             n_res_blocks=self.n_res_blocks,
             hidden=self.hidden,
+            share_encoder=self.share_encoder,
         )
 
     def agent_config(self) -> SACConfig | DDPGConfig:

@@ -151,7 +151,7 @@ class OffPolicyAgent:
         """True when the actor reads the critic's encoder features (``share_encoder``)."""
         return bool(getattr(self.config.net, "share_encoder", False))
 
-    def actor_input(self, obs: torch.Tensor, critic: torch.nn.Module | None = None) -> torch.Tensor:
+    def actor_input(self, obs: torch.Tensor, critic: Critic | None = None) -> torch.Tensor:
         """What the actor reads: ``obs``, or with ``share_encoder`` the features
         ``critic.encoder(obs)`` (default ``self.critic``) computed without gradient."""
         if not self.shares_encoder:

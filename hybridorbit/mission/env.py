@@ -45,16 +45,7 @@ def batch_filter_from(action_filter: ActionFilter) -> BatchFilter:
         out = np.empty_like(cmd)
         records = []
         for i in range(cmd.shape[0]):
-            ids = np.flatnonzero(mask[i])
-            est = NavigationEstimate(
-                t_s=float(t[i]),
-                state=state[i].copy(),
-                covariance=np.zeros((6, 6)),
-                debris_ids=ids.astype(np.int64),
-                debris_rel_position=rel_pos[i, ids].copy(),
-                debris_rel_velocity=rel_vel[i, ids].copy(),
-                debris_covariance=np.zeros((ids.size, 6, 6)),
-            )
+            est = NavigationEstimate.from_truth(t[i], state[i], rel_pos[i], rel_vel[i], mask[i])
             c, rec = action_filter(est, cmd[i].copy())
             out[i] = np.asarray(c, dtype=np.float64)
             records.append(rec)

@@ -46,3 +46,33 @@ class NavigationEstimate:
     def n_debris(self) -> int:
         """Number of tracked objects K."""
         return int(self.debris_ids.shape[0])
+
+    @classmethod
+    def from_truth(
+        cls,
+        t_s: float,
+        state: Array,
+        rel_position: Array,
+        rel_velocity: Array,
+        visible: NDArray[np.bool_],
+        covariance: Array | None = None,
+        debris_covariance: Array | None = None,
+    ) -> NavigationEstimate:
+        """A perfect navigator's estimate from simulator truth (one member of a batch).
+
+        :param state: own state (7,); ``rel_position``/``rel_velocity`` (M, 3) for all M mission
+            objects, of which the ``visible`` (M,) ones become tracks.
+        :param covariance: own (6, 6) covariance to report (default zeros: exact truth).
+        :param debris_covariance: one (6, 6) covariance given to every track (default zeros).
+        """
+        ids = np.flatnonzero(visible)
+        deb_cov = np.zeros((6, 6)) if debris_covariance is None else debris_covariance
+        return cls(
+            t_s=float(t_s),
+            state=np.array(state, dtype=np.float64),
+            covariance=np.zeros((6, 6)) if covariance is None else np.array(covariance),
+            debris_ids=ids.astype(np.int64),
+            debris_rel_position=np.array(rel_position[ids], dtype=np.float64),
+            debris_rel_velocity=np.array(rel_velocity[ids], dtype=np.float64),
+            debris_covariance=np.broadcast_to(deb_cov, (ids.size, 6, 6)).copy(),
+        )

@@ -41,16 +41,14 @@ def perfect_estimate(sim: Any, row: int = 0) -> Any:
     """The navigation estimate a perfect navigator would give for member ``row`` of a BatchSim."""
     from hybridorbit.mission.estimate import NavigationEstimate
 
-    ids = np.flatnonzero(sim.vis[row])
-    deb_cov = np.diag([_DEBRIS_POS_SIGMA_M**2] * 3 + [_DEBRIS_VEL_SIGMA_M_S**2] * 3)
-    return NavigationEstimate(
-        t_s=float(sim.t[row]),
-        state=sim.state[row].copy(),
+    return NavigationEstimate.from_truth(
+        sim.t[row],
+        sim.state[row],
+        sim.rel_pos[row],
+        sim.rel_vel[row],
+        sim.vis[row],
         covariance=np.diag([1.0] * 3 + [1e-4] * 3),
-        debris_ids=ids.astype(np.int64),
-        debris_rel_position=sim.rel_pos[row, ids].copy(),
-        debris_rel_velocity=sim.rel_vel[row, ids].copy(),
-        debris_covariance=np.broadcast_to(deb_cov, (ids.size, 6, 6)).copy(),
+        debris_covariance=np.diag([_DEBRIS_POS_SIGMA_M**2] * 3 + [_DEBRIS_VEL_SIGMA_M_S**2] * 3),
     )
 
 

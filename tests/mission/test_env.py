@@ -280,3 +280,25 @@ def test_success_needs_the_corridor_kept_before_the_transfer():
     assert info["reason"] == "complete" and info["transfer_done"]
     assert info["left_corridor"] and not info["success"]
     assert info["episode_reward_terms"]["pen_corridor"] < 0.0
+
+
+def test_navigation_estimate_from_truth_tracks_only_visible_objects_and_copies() -> None:
+    from hybridorbit.mission.estimate import NavigationEstimate
+
+    state = np.arange(7.0)
+    rel_pos = np.arange(12.0).reshape(4, 3)
+    rel_vel = -rel_pos
+    visible = np.array([False, True, False, True])
+    est = NavigationEstimate.from_truth(5.0, state, rel_pos, rel_vel, visible)
+    assert est.debris_ids.tolist() == [1, 3] and est.n_debris == 2
+    np.testing.assert_array_equal(est.debris_rel_position, rel_pos[[1, 3]])
+    np.testing.assert_array_equal(est.debris_rel_velocity, -rel_pos[[1, 3]])
+    assert est.covariance.shape == (6, 6) and not est.covariance.any()
+    assert est.debris_covariance.shape == (2, 6, 6) and not est.debris_covariance.any()
+    state[0] = rel_pos[1, 0] = 99.0  # the estimate must not alias the simulator's arrays
+    assert est.state[0] == 0.0 and est.debris_rel_position[0, 0] == 3.0
+    cov = np.eye(6)
+    est2 = NavigationEstimate.from_truth(
+        0.0, state, rel_pos, rel_vel, visible, debris_covariance=cov
+    )
+    np.testing.assert_array_equal(est2.debris_covariance[1], cov)

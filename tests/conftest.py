@@ -14,3 +14,16 @@ def _restore_denormals():
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_flush_denormal(False)
+
+
+@pytest.fixture
+def one_torch_thread():
+    # Two intra-op threads on the shared 2-core machine ran the SAC bandit test 30x slower (71 s
+    # vs 2.3 s): oversubscription. The library's choice is 1 thread (configure_torch). Modules
+    # that train networks use it with `pytestmark = pytest.mark.usefixtures("one_torch_thread")`.
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -21,14 +21,7 @@ LAYOUT = TokenLayout(own_dim=12, task_dim=10, n_tasks=2, debris_dim=8, n_debris_
 SMALL = NetworkConfig(network="attention", d_model=16, n_heads=2, n_res_blocks=1, hidden=32)
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    # Two intra-op threads on the shared 2-core machine ran the bandit test 30x slower (71 s vs
-    # 2.3 s): oversubscription. The library's choice is 1 thread (configure_torch).
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def random_batch(n: int, obs_dim: int, act_dim: int, seed: int = 0) -> ReplayBatch:

@@ -22,14 +22,7 @@ LAYOUT = TokenLayout(own_dim=12, task_dim=10, n_tasks=2, debris_dim=8, n_debris_
 NET = NetworkConfig(network="attention", d_model=32, n_heads=4, n_res_blocks=1, hidden=64)
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    # Two intra-op threads on the shared 2-core machine ran the bandit test 30x slower (71 s vs
-    # 2.3 s): oversubscription. The library's choice is 1 thread (configure_torch).
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_obs(batch: int, n_real: int | np.ndarray, seed: int = 0) -> torch.Tensor:

@@ -20,12 +20,7 @@ SHARED = NetworkConfig(d_model=16, n_heads=2, n_res_blocks=1, hidden=32, share_e
 OWN = NetworkConfig(d_model=16, n_heads=2, n_res_blocks=1, hidden=32)
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def encoder_calls(agent: SAC | DDPG) -> dict[str, int]:

@@ -652,9 +652,10 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
 def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
     """Deterministic policy of ``path`` on stage ``cfg.start_stage``'s fixed validation missions
     (``cfg.eval_episodes`` of them from ``cfg.eval_seed``): the model-selection measure, kept
-    apart from the test set."""
+    apart from the test set. The transfer tolerances are those of ``cfg.tolerance_scales`` for
+    that stage (true ones by default), as in training."""
     from policies.sac.curriculum import CurriculumConfig
-    from policies.sac.trainer import agent_class, run_episodes, summarise
+    from policies.sac.trainer import agent_class, apply_tolerance_scale, run_episodes, summarise
     from policies.torch_utils import configure_torch, safe_load
 
     configure_torch(1)
@@ -665,11 +666,18 @@ def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
         eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed
     ).validation_seeds(cfg.start_stage)
     env = provider.make_validation_env(cfg.start_stage, seeds)
+    scale = cfg.tolerance_scale(cfg.start_stage)
+    apply_tolerance_scale(env, scale)
     try:
         records = run_episodes(env, provider, lambda o: agent.act(o, deterministic=True), seeds)
     finally:
         env.close()
-    return {"checkpoint": str(path), "stage": cfg.start_stage, **summarise(records)}
+    return {
+        "checkpoint": str(path),
+        "stage": cfg.start_stage,
+        "tolerance_scale": scale,
+        **summarise(records),
+    }
 
 
 def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> dict[str, Any]:

@@ -377,6 +377,17 @@ def build_agent(cfg: TrainConfig, layout: LayoutLike, act_dim: int = 3) -> OffPo
     return SAC(layout, act_dim, sac_cfg, seed=cfg.seed)
 
 
+def apply_tolerance_scale(env: Any, scale: float) -> None:
+    """Multiply the transfer tolerances of ``env``'s missions by ``scale`` (``tolerance_scales``);
+    1 leaves any env alone, another factor needs ``env.set_tolerance_scale``."""
+    if scale == 1.0:
+        return
+    setter = getattr(env, "set_tolerance_scale", None)
+    if setter is None:
+        raise ValueError("tolerance_scales: this env has no set_tolerance_scale")
+    setter(scale)
+
+
 def agent_class(algo: str) -> type[OffPolicyAgent]:
     """The agent class stored under ``algo`` in checkpoints."""
     if algo == "ddpg":
@@ -793,13 +804,7 @@ class Trainer:
         return ReplayBatch(*parts), n_demo
 
     def _apply_tolerance(self, env: Any, stage: int) -> None:
-        scale = self.cfg.tolerance_scale(stage)
-        if scale == 1.0:
-            return
-        setter = getattr(env, "set_tolerance_scale", None)
-        if setter is None:
-            raise ValueError("tolerance_scales: this env has no set_tolerance_scale")
-        setter(scale)
+        apply_tolerance_scale(env, self.cfg.tolerance_scale(stage))
 
     # -- validation -----------------------------------------------------------------------------
     def validate(self, stage: int | None = None) -> dict[str, float]:

@@ -107,3 +107,26 @@ def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
     action = ckpt["extra"]["trainer"]["replay"]["action"]
     assert float(action.abs().max()) <= 1.0
     assert json.loads((out / "config.json").read_text())["config"]["filter"] is True
+
+
+def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
+    """A coasting policy (actor output 0) never meets a stage-2 transfer target with the true
+    tolerances; with every tolerance x100 the targets lie inside them from the start."""
+    from hybridorbit.mission import ObsLayout
+    from hybridorbit.train import validate_checkpoint
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+    from policies.sac.trainer import TrainConfig
+
+    agent = SAC(ObsLayout(), 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)))
+    with torch.no_grad():
+        agent.actor.head.out.weight.zero_()
+        agent.actor.head.out.bias.zero_()
+    path = agent.save(tmp_path / "coast.pt")
+    rates = {}
+    for scales in ("", "1,100"):
+        cfg = TrainConfig(start_stage=2, eval_episodes=4, tolerance_scales=scales)
+        out = validate_checkpoint(path, cfg)
+        assert out["dv_mean_mps"] == 0.0  # it really coasts
+        rates[out["tolerance_scale"]] = out["success_rate"]
+    assert rates == {1.0: 0.0, 100.0: 1.0}

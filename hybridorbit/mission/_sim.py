@@ -236,6 +236,7 @@ class BatchSim:
         self.inside = np.zeros((n, k_n), bool)
         self.closed = np.zeros((n, k_n), bool)
         self.left_corridor = np.zeros(n, bool)
+        self.was_outside = np.zeros(n, bool)
         self.tol_scale = np.ones(n)
         self.pos_sigma = np.zeros(n)
         self.vel_sigma = np.zeros(n)
@@ -311,6 +312,7 @@ class BatchSim:
         self.inside[idx] = False
         self.closed[idx] = False
         self.left_corridor[idx] = False
+        self.was_outside[idx] = False
         cfg = self.cfg
         use = cfg.mission_sensor_noise
         self.pos_sigma[idx] = (
@@ -508,6 +510,8 @@ class BatchSim:
             0.0,
         )
         outside = is_maint & ((np.abs(da) > tol_a) | (np.abs(di) > tol_i))
+        corridor_exits = outside & ~self.was_outside  # also a maintain begun outside
+        self.was_outside = outside
         self.left_corridor |= outside
         done_now = self.done_task[rows, oi]
         active_tr = (o_mode == 3) & ~done_now
@@ -567,6 +571,7 @@ class BatchSim:
             weights,
             keep_err2,
             outside,
+            corridor_exits.astype(np.float64),
             n_enter.astype(np.float64),
             inside_time,
             n_passed.astype(np.float64),

@@ -23,7 +23,7 @@ which is about what the v3 policy spent (2.4-3.3x); eta = 0.4 moves that to 1.9x
 Adaptive weights w_i(t) (rule):
     risk   = max over visible objects of exp(-|t - TCA| / risk_tau_s)       (0 without objects)
     w_keep = mode weight (maintain 1, avoid 0.5, transfer/none 0) * (1 - risk)
-             (the keeping error; the corridor penalty is unweighted)
+             (the keeping error; the corridor penalty, a rate plus 25 per exit, is unweighted)
     w_coll = 1 + 2 risk
     w_fuel = lambda(t) (1 - 0.5 risk),  lambda(t) = 1 + fuel_lambda_gain * t / duration
     shaping and sparse terms are unweighted (weights on potential differences would break the
@@ -72,6 +72,12 @@ class RewardConfig:
     the corridor holds through avoidance windows too (reports judge it there), and at 2 per
     1000 s scaled by w_keep it cost the v3 policy only 2-7 per episode, so it left the corridor
     in every test mission."""
+    corridor_exit_penalty: float = 25.0
+    """Once per exit from the maintain corridor (and per maintain begun outside it). The rate
+    above let brief excursions pass: on 24 stage-3 validation missions a tolerance-curriculum
+    policy (v4e) left the corridor in all 24, each time in an avoidance window, and the
+    shipped v4 in 17 (12 in avoidance windows), which fails the strict success at a cost of
+    0.3-3 reward. 25 puts an exit on a par with entering an object's d_safe (10 (1 + 2 risk))."""
     collision_beta: float = 10.0
     """Collision: -beta * w_coll per entry into an object's d_safe, and per 100 s inside."""
     pass_bonus: float = 10.0
@@ -139,6 +145,7 @@ def reward_terms(
     weights: dict[str, Array],
     keep_err2: Array,
     outside_corridor: Array,
+    n_corridor_exits: Array,
     n_enter: Array,
     inside_time_s: Array,
     n_passed: Array,
@@ -164,7 +171,8 @@ def reward_terms(
         "smooth": -cfg.smooth_kappa * dcmd2,
         "pen_limit": -cfg.limit_kappa * excess2 * dt / 100.0,
         "pen_no_thrust": -cfg.no_thrust_kappa * no_thrust_time_x_cmd / 100.0,
-        "pen_corridor": -cfg.corridor_kappa * outside_corridor * rate,
+        "pen_corridor": -cfg.corridor_kappa * outside_corridor * rate
+        - cfg.corridor_exit_penalty * n_corridor_exits,
         "terminal": -terminal_penalty,
     }
 

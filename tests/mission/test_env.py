@@ -302,3 +302,24 @@ def test_navigation_estimate_from_truth_tracks_only_visible_objects_and_copies()
         0.0, state, rel_pos, rel_vel, visible, debris_covariance=cov
     )
     np.testing.assert_array_equal(est2.debris_covariance[1], cov)
+
+
+def test_corridor_exit_penalty_counts_each_exit_once():
+    # One full tangential step leaves the 1 km corridor (+2.2 km), the opposite step returns,
+    # a third leaves again and a coasting step stays out: 3 steps outside, 2 exits. The rate
+    # part is the outside time (30 s steps) at corridor_kappa per 1000 s; the rest must be
+    # exactly 2 x corridor_exit_penalty.
+    from hybridorbit.mission.reward import RewardConfig
+
+    rc = RewardConfig()
+    env = OrbitControlEnv(missions=[maintain_only(3000.0)])
+    env.reset(seed=0)
+    pen, outside_s = 0.0, 0.0
+    for thrust in (1.0, -1.0, 1.0, 0.0):
+        _, _, _, _, info = env.step(np.array([0.0, thrust, 0.0], np.float32))
+        pen += info["reward_terms"]["pen_corridor"]
+        outside = abs(info["mean_elements"][0] - A0) > 1000.0
+        outside_s += 30.0 * outside
+    assert outside_s == 90.0
+    rate_part = rc.corridor_kappa * outside_s / 1000.0
+    assert pen == pytest.approx(-(rate_part + 2 * rc.corridor_exit_penalty))

@@ -57,9 +57,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         "test_eval": False,
     },
     # The shipped policy: sized for the 2-hour budget on 2 shared cores (see training.md).
+    # Session 3: the actor shares the critic's encoder (1.4x the steps per wall second) and
+    # stages 1-2 train with the transfer tolerances x3 and x2 (stage 3 and the test: x1).
     "paper": {
         "total_steps": 1_200_000,
-        "max_wall_s": 7_000.0,
+        "max_wall_s": 4_500.0,
+        "share_encoder": True,
+        "tolerance_scales": "3,2,1",
         "n_envs": 16,
         "learning_starts": 10_000,
         "utd_ratio": 0.25,

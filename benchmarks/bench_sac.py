@@ -205,6 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"paper preset attention / mlp time per update: {paper:.2f}x")
     shared = ups["paper preset mlp"] / ups["paper preset attention, shared encoder"]
     print(f"paper preset attention with shared encoder / mlp time per update: {shared:.2f}x")
+    # The yardstick: an SB3-sized SAC step (256x256 MLP), which the attention must not
+    # multiply; our "mlp" row is that network (input layer + one residual block of 256).
+    sb3 = ups["mlp"] / ups["paper preset attention, shared encoder"]
+    print(f"paper preset attention with shared encoder / SB3-sized mlp (hidden 256): {sb3:.2f}x")
 
     td = bench_threads_denormal(n_upd)
     print("\n## threads and flush_denormal (mlp network, updates/s)")

@@ -80,13 +80,7 @@ class DDPG(OffPolicyAgent):
 
         for p in self._critic_params:
             p.requires_grad_(False)
-        if self.shares_encoder:
-            obs_feat = feat.detach()  # pre-step features, as in SAC.update
-            actor_in = obs_feat
-        else:
-            with torch.no_grad():
-                obs_feat = self.critic.encoder(obs)
-            actor_in = obs
+        obs_feat, actor_in = self._actor_loss_inputs(obs, feat)
         pi_act = self.actor.deterministic(actor_in)
         actor_loss = -self.critic.q_from_features(obs_feat, pi_act)[0].mean()
         self.actor_opt.zero_grad(set_to_none=True)

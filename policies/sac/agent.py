@@ -151,13 +151,29 @@ class OffPolicyAgent:
         """True when the actor reads the critic's encoder features (``share_encoder``)."""
         return bool(getattr(self.config.net, "share_encoder", False))
 
-    def actor_input(self, obs: torch.Tensor, critic: Critic | None = None) -> torch.Tensor:
+    def actor_input(self, obs: torch.Tensor) -> torch.Tensor:
         """What the actor reads: ``obs``, or with ``share_encoder`` the features
-        ``critic.encoder(obs)`` (default ``self.critic``) computed without gradient."""
+        ``self.critic.encoder(obs)`` computed without gradient."""
         if not self.shares_encoder:
             return obs
         with torch.no_grad():
-            return (critic if critic is not None else self.critic).encoder(obs)
+            return self.critic.encoder(obs)
+
+    def _actor_loss_inputs(
+        self, obs: torch.Tensor, feat: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Q-head features, actor input) for the actor loss, called after the critic step.
+
+        Shared encoder: the critic's features ``feat`` of ``obs`` from before its step, detached
+        (one attention pass saved; nothing trains the encoder through them). Own encoder: the
+        stepped critic's features under no_grad (dQ/da only) and ``obs`` for the actor's encoder.
+        """
+        if self.shares_encoder:
+            obs_feat = feat.detach()
+            return obs_feat, obs_feat
+        with torch.no_grad():
+            obs_feat = self.critic.encoder(obs)
+        return obs_feat, obs
 
     # -- learning -------------------------------------------------------------------------------
     def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
@@ -306,15 +322,7 @@ class SAC(OffPolicyAgent):
 
         for p in self._critic_params:
             p.requires_grad_(False)
-        if self.shares_encoder:
-            # The encoder features from before the critic step (one attention pass saved);
-            # the actor and the Q heads read them, nothing trains the encoder through them.
-            obs_feat = feat.detach()
-            actor_in = obs_feat
-        else:
-            with torch.no_grad():
-                obs_feat = self.critic.encoder(obs)
-            actor_in = obs
+        obs_feat, actor_in = self._actor_loss_inputs(obs, feat)
         mean, log_std = self.actor(actor_in)
         assert log_std is not None
         pi_act, logp = squashed_gaussian_sample(mean, log_std, self.generator)

@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import stats
+
+# scipy.stats is imported inside the functions that use it: importing it costs ~0.5 s, more than
+# the rest of `python -m hybridorbit.run --help` together (tests/test_startup.py).
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,8 @@ def summarize(values: ArrayLike, confidence: float = 0.95) -> Summary:
     if n == 1:
         return Summary(mean, 0.0, mean, mean, 1)
     std = float(np.std(x, ddof=1))
+    from scipy import stats
+
     half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * std / np.sqrt(n)
     return Summary(mean, std, mean - half, mean + half, n)
 
@@ -52,6 +56,8 @@ def success_interval(successes: Sequence[bool], confidence: float = 0.95) -> tup
     if n == 0:
         return float("nan"), float("nan")
     p = float(np.mean(successes))
+    from scipy import stats
+
     z = float(stats.norm.ppf(0.5 + confidence / 2))
     denom = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / denom
@@ -71,6 +77,8 @@ def paired_one_tailed_t(a: ArrayLike, b: ArrayLike) -> tuple[float, float]:
     keep = np.isfinite(x) & np.isfinite(y)
     if keep.sum() < 2:
         return float("nan"), float("nan")
+    from scipy import stats
+
     result = stats.ttest_rel(x[keep], y[keep], alternative="less")
     return float(result.statistic), float(result.pvalue)
 

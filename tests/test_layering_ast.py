@@ -34,11 +34,12 @@ KNOWN_VIOLATIONS = {
     # The closed loop reuses the env's batched simulator (truth, reward, termination) and its
     # closest-approach fit; both want a public home in hybridorbit.mission.
     ("hybridorbit.loop", "hybridorbit.mission._sim", "private"),
-    # EnvConfig lives in the private simulator module; export it from hybridorbit.mission.
+    # EnvConfig is exported by hybridorbit.mission already: import it from there.
     ("hybridorbit.experiment", "hybridorbit.mission._sim", "private"),
 }
 
-# Of our packages, what each layer may import besides itself; None: no restriction by layer.
+# Of our packages, what each layer may import besides itself (modules outside every layer, the
+# CLIs and experiment wiring, are free).
 ALLOWED = {
     "safety": (),
     "estimation": ("hybridorbit.astro", "hybridorbit.mission"),

@@ -41,7 +41,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_discrete_are
 
-from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import Spacecraft, accel_drag
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
@@ -361,8 +360,3 @@ class LQRStationKeeper:
         a_drag = accel_drag(r[None], v[None], ballistic)[0]
         t_hat = rtn_basis(r, v)[1]
         return np.array([0.0, -float(a_drag @ t_hat), 0.0])
-
-
-def circular_speed(a: float) -> float:
-    """sqrt(mu / a) [m/s]."""
-    return math.sqrt(MU_EARTH / a)

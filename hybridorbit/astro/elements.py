@@ -37,13 +37,6 @@ def _wrap(angle: Array) -> Array:
     return np.mod(angle, TWO_PI)
 
 
-def _angle_between(u: Array, w: Array) -> Array:
-    """Angle from unit-ish vector u to w in [0, pi], robust near 0 and pi (atan2 form)."""
-    cross = np.linalg.norm(np.cross(u, w), axis=-1)
-    dot = np.einsum("...i,...i->...", u, w)
-    return np.arctan2(cross, dot)
-
-
 def rv_to_coe(r: ArrayLike, v: ArrayLike, mu: float = MU_EARTH) -> Array:
     """Classical elements from ECI position and velocity (Curtis algorithm 4.2).
 

@@ -339,14 +339,6 @@ def _take(arr: Array, idx: NDArray[np.int64], fill: float = 0.0) -> Array:
     return np.where(idx >= 0, arr[rows, np.maximum(idx, 0)], fill)
 
 
-def rtn_rows(r: Array, v: Array) -> Array:
-    """RTN basis rows (N, 3, 3) for states (N, 3) (as `astro.frames.rtn_basis`)."""
-    r_hat = r / np.linalg.norm(r, axis=1, keepdims=True)
-    h = np.cross(r, v)
-    n_hat = h / np.linalg.norm(h, axis=1, keepdims=True)
-    return np.stack([r_hat, np.cross(n_hat, r_hat), n_hat], axis=1)
-
-
 def _log_ratio(x: Array, ref: Array) -> Array:
     return np.clip(np.log10(np.maximum(x, 1e-3) / ref) / 3.0, -2.0, 3.0)
 

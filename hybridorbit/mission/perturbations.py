@@ -83,18 +83,6 @@ class Perturbation:
         """A validated copy with some fields changed."""
         return replace(self, **changes)  # type: ignore[arg-type]
 
-    @property
-    def is_nominal(self) -> bool:
-        """True when no truth or actuator dispersion is set (sensor noise aside)."""
-        return (
-            self.density_scale == 1.0
-            and self.j2_scale == 1.0
-            and self.cd_scale == 1.0
-            and self.mass_error == 0.0
-            and self.thrust_mag_error == 0.0
-            and self.thrust_misalign_rad == 0.0
-        )
-
 
 def truth_force_model(pert: Perturbation, base: ForceModel | None = None) -> ForceModel:
     """The truth force model of a mission: the base model with density and J2 scaled."""

@@ -75,7 +75,8 @@ class Obstacles:
     """Hard-body radius [m], (K,), >= 0; added to the kind's d_safe."""
 
     covariance: FloatArray | None = None
-    """Relative-position covariance [m^2], (K, 3, 3), or None (no uncertainty margin)."""
+    """Relative-position covariance [m^2], (K, 3, 3), positive semi-definite, or None (no
+    uncertainty margin)."""
 
     accel_drift: FloatArray | None = None
     """Object's own drift acceleration (gravity, J2, drag) [m/s^2], (K, 3), or None. With it,
@@ -83,8 +84,8 @@ class Obstacles:
     it, both are assumed to fall alike (zero relative drift)."""
 
     time_to_ca: FloatArray | None = None
-    """Time to closest approach [s], (K,), from the caller's propagator, or None. Given with
-    ``miss_vector``, crossing barriers use this geometry instead of the straight-line
+    """Time to closest approach [s], (K,), >= 0, from the caller's propagator, or None. Given
+    with ``miss_vector``, crossing barriers use this geometry instead of the straight-line
     prediction, and the Clohessy-Wiltshire lever of the spacecraft's orbit for the thrust."""
 
     miss_vector: FloatArray | None = None
@@ -113,6 +114,18 @@ class Obstacles:
             diag = np.einsum("kii->ki", cov)
             if np.any(diag < 0.0):
                 raise ValueError("Obstacles.covariance has negative variances; must be PSD")
+            # The margins use sqrt(e' P e) along any direction e: an indefinite P has directions
+            # of negative variance, so it is refused rather than silently clipped. Eigenvalues
+            # of the symmetric part down to -1e-9 of the largest are rounding, not indefiniteness.
+            eig = np.linalg.eigvalsh(0.5 * (cov + np.transpose(cov, (0, 2, 1))))
+            tol = 1e-9 * np.maximum(np.max(np.abs(eig), axis=1), 1e-300)
+            bad = np.flatnonzero(eig[:, 0] < -tol)
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(
+                    f"Obstacles.covariance[{i}] has eigenvalue {eig[i, 0]!r} m^2; must be "
+                    "positive semi-definite (all eigenvalues >= 0)"
+                )
             object.__setattr__(self, "covariance", cov)
         if self.accel_drift is not None:
             object.__setattr__(
@@ -121,7 +134,14 @@ class Obstacles:
         if (self.time_to_ca is None) != (self.miss_vector is None):
             raise ValueError("Obstacles.time_to_ca and Obstacles.miss_vector go together")
         if self.time_to_ca is not None:
-            object.__setattr__(self, "time_to_ca", _as_float("time_to_ca", self.time_to_ca, (k,)))
+            tca = _as_float("time_to_ca", self.time_to_ca, (k,))
+            if np.any(tca < 0.0):
+                # A closest approach in the past is no conjunction to plan for: the caller's
+                # propagator should report the next one (or leave the object out).
+                raise ValueError(
+                    f"Obstacles.time_to_ca has {tca.min()!r} s; allowed range is >= 0 s"
+                )
+            object.__setattr__(self, "time_to_ca", tca)
             object.__setattr__(
                 self, "miss_vector", _as_float("miss_vector", self.miss_vector, (k, 3))
             )

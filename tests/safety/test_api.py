@@ -65,6 +65,18 @@ def test_bad_obstacles_raise_value_error():
         Obstacles([[1.0, 0, 0]], [[0.0, 0, 0]], [1.0], covariance=np.eye(3))
 
 
+def test_indefinite_covariance_and_negative_time_to_ca_are_refused():
+    indefinite = np.array([[[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])  # eig -1
+    with pytest.raises(ValueError, match=r"Obstacles\.covariance.*positive semi-definite"):
+        Obstacles([[1.0, 0, 0]], [[0.0, 0, 0]], [1.0], covariance=indefinite)
+    with pytest.raises(ValueError, match=r"Obstacles\.time_to_ca.*-5.*>= 0"):
+        Obstacles([[1.0, 0, 0]], [[0.0, 0, 0]], [1.0], time_to_ca=[-5.0], miss_vector=[[0, 0, 0]])
+    # rounding-level negative eigenvalues of a PSD matrix are accepted
+    q = np.random.default_rng(0).normal(size=(3, 2))
+    Obstacles([[1.0, 0, 0]], [[0.0, 0, 0]], [1.0], covariance=(q @ q.T)[None])
+    Obstacles([[1.0, 0, 0]], [[0.0, 0, 0]], [1.0], time_to_ca=[0.0], miss_vector=[[1, 0, 0]])
+
+
 def test_bad_call_arguments_raise_value_error():
     flt = CBFSafetyFilter()
     with pytest.raises(ValueError, match="u_nominal_rtn"):

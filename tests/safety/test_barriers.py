@@ -32,7 +32,8 @@ def test_float_path_builds_the_same_qp_as_the_batched_kernels():
                 nu = obs.rel_velocity
                 t_go = -np.einsum("ki,ki->k", obs.rel_position, nu) / np.einsum("ki,ki->k", nu, nu)
                 geo = {
-                    "time_to_ca": t_go + rng.normal(size=obs.count),
+                    # next closest approach: never in the past (Obstacles refuses t < 0)
+                    "time_to_ca": np.abs(t_go + rng.normal(size=obs.count)),
                     "miss_vector": obs.rel_position
                     + nu * t_go[:, None]
                     + rng.normal(size=(obs.count, 3)),

@@ -101,7 +101,7 @@ def _task_windows(mission: Mission, end_s: float) -> tuple[list[str], list[float
 
 
 def dv_lower_bound(mission: Mission, spacecraft_ballistic_m2_kg: float) -> dict[str, float]:
-    """Physical Delta-v floor of the mission [m/s] (DESIGN.md "Fuel reference").
+    """Physical Delta-v floor of the mission [m/s] (docs/ARCHITECTURE.md "Fuel reference").
 
     Impulsive optimum of each transfer (Hohmann with the optimal plane-change split) from the
     orbit held before it, plus drag make-up over the mission at the initial altitude (truth

@@ -60,7 +60,7 @@ class AvoidanceConfig:
     """Trigger thresholds and planning settings of the avoidance planner."""
 
     pc_threshold: float = 1e-4
-    """Pc above which a manoeuvre is triggered (DESIGN.md)."""
+    """Pc above which a manoeuvre is triggered (docs/ARCHITECTURE.md, mission defaults)."""
     hard_body_m: float = 10.0
     """Combined hard-body radius [m]."""
     d_safe_m: float = 1000.0

@@ -15,7 +15,7 @@ class Policy(Protocol):
     """A controller: reset with the mission plan, then one normalised RTN command per decision.
 
     ``act`` returns a (3,) array in [-1, 1]^3: thrust along radial, transverse and normal of the
-    spacecraft's RTN frame as a fraction of F_max per axis (DESIGN.md, paper eq. 3). It sees only
+    spacecraft's RTN frame as a fraction of F_max per axis (paper eq. 3). It sees only
     the navigation estimate, never the truth; the safety filter acts on its output afterwards.
     """
 

@@ -2,7 +2,7 @@
 
 Design (why this and not a CW regulator on the osculating state):
 
-* The corridor is on MEAN a and i (DESIGN.md). The osculating CW state of a J2 orbit carries a
+* The corridor is on MEAN a and i. The osculating CW state of a J2 orbit carries a
   ~19 km short-period swing of a; a regulator on it either spends fuel fighting J2 or must be
   detuned until it is useless. The error here is the mean-element error (`astro.elements.
   mean_elements`), further averaged over the last orbit (a boxcar of one period removes every

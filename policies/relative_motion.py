@@ -13,7 +13,7 @@ Three models, all linear time-invariant, all in SI units:
   where the relative state is osculating and long arcs matter (avoidance over several hours).
 * Mean relative orbital elements in the frame that rotates with the argument of latitude
   (`roe_model`): the state the LQR and MPC keep. Why this one: the station-keeping corridor is
-  on MEAN a and i (DESIGN.md), and the osculating CW state of a J2 orbit carries ~19 km of
+  on MEAN a and i (docs/ARCHITECTURE.md); the osculating CW state of a J2 orbit has ~19 km of
   short-period a oscillation that a CW regulator would spend fuel fighting. Written in mean
   elements the error is nearly constant between thrusts, and along-track position (which the
   corridor does not constrain and the drag decay drives) is simply not a state, so no fuel goes

@@ -18,7 +18,7 @@ def coast_runs():
 
 
 def test_unfiltered_coast_meets_the_planned_miss(coast_runs):
-    # The typical scenario plants a 500 m miss (DESIGN.md: predicted approach under 1 km); with
+    # The typical scenario plants a 500 m miss (a predicted approach under the 1 km d_safe); with
     # nobody thrusting the closed loop must see exactly that geometry.
     _, off = coast_runs
     assert off.metrics["min_distance_m"][0] == pytest.approx(500.0, rel=0.01)
@@ -63,7 +63,7 @@ def test_series_follow_the_contract(coast_runs):
 def test_lower_bound_of_the_typical_mission_is_the_textbook_transfer():
     mission = get_scenario_set("typical")[0]
     bound = dv_lower_bound(mission, 2.2 * 2.0 / 500.0)
-    # DESIGN.md: 126.8 m/s impulsive optimum for 6878 km / 98 deg -> 7078 km / 98.5 deg.
+    # 126.8 m/s impulsive optimum for 6878 km / 98 deg -> 7078 km / 98.5 deg.
     assert bound["transfer"] == pytest.approx(126.8, abs=0.1)
     assert 0.0 < bound["drag"] < 1.0
     assert bound["total"] > bound["transfer"]

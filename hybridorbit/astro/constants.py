@@ -1,4 +1,4 @@
-"""Physical constants, SI units (DESIGN.md physics defaults).
+"""Physical constants, SI units (docs/ARCHITECTURE.md, physics defaults).
 
 Values: EGM-96/WGS-84 gravity parameter and radius, J2 from EGM-2008 (Vallado 2013,
 table D-1), IERS mean Earth rotation rate, standard gravity (CGPM 1901).

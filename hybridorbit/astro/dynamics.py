@@ -58,7 +58,7 @@ class ForceModel:
 
 @dataclass(frozen=True)
 class Spacecraft:
-    """Spacecraft physical parameters (DESIGN.md: 500 kg wet, 20 N per axis, Isp 220 s)."""
+    """Spacecraft physical parameters (500 kg wet, 400 kg dry, 20 N per axis, Isp 220 s)."""
 
     wet_mass_kg: float = 500.0
     """Initial mass including propellant [kg]."""

@@ -192,8 +192,8 @@ def mean_elements(
     Returns (..., 6) = a [m], ex = e cos(argp), ey = e sin(argp), inc [rad], raan [rad],
     u [rad] (the osculating argument of latitude, kept as a phase only).
 
-    Why: under J2 the osculating a of a circular 500 km, 98 deg orbit swings ~19 km twice per orbit
-    (DESIGN.md); tolerances and rewards need the orbit-averaged (mean) values. The short-period
+    Why: under J2 the osculating a of a circular 500 km, 98 deg orbit swings ~19 km twice per orbit;
+    tolerances and rewards need the orbit-averaged (mean) values. The short-period
     terms are the first-order J2 solution of Gauss's variational equations about a circular
     reference (Kozai 1959 for a and i; the e-vector terms are those of Eckstein-Ustinov theory for
     e -> 0), with k = 3/2 J2 (R/a)^2, s = sin^2 i:

@@ -1,9 +1,9 @@
 """Delta-v references: Hohmann, combined a + i transfer, Edelbaum, drag make-up, avoidance bound.
 
-These are the fuel yardsticks every report prints (DESIGN.md "Fuel reference"). SI throughout:
-radii and semi-major axes in metres, angles in radians, Delta-v in m/s. The closed forms are
-batched (NumPy broadcasting over any leading shape); ``combined_transfer_dv`` runs one bounded
-scalar minimisation per element because the optimal split has no closed form.
+These are the fuel yardsticks every report prints (docs/ARCHITECTURE.md "Fuel reference").
+SI throughout: radii and semi-major axes in metres, angles in radians, Delta-v in m/s. The
+closed forms are batched (NumPy broadcasting over any leading shape); ``combined_transfer_dv``
+runs one bounded scalar minimisation per element because the optimal split has no closed form.
 """
 
 from __future__ import annotations

@@ -66,9 +66,9 @@ class EnvConfig:
     """Settings of the environments (single and vector)."""
 
     dt_s: float = 30.0
-    """Decision period [s] (DESIGN.md: 30-60 s)."""
+    """Decision period [s] (30 s for every shipped result and policy)."""
     substeps: int | None = None
-    """RK4 substeps per decision; None: ceil(dt_s / 10 s) (10 s substeps, as DESIGN.md)."""
+    """RK4 substeps per decision; None: ceil(dt_s / 10 s) (10 s substeps)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights."""
     altitude_floor_m: float = 200e3

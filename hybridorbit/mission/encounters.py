@@ -1,6 +1,6 @@
 """Debris encounters built from the geometry a scenario needs, and debris ephemerides.
 
-Construction (issue 3, DESIGN.md "Two kinds of encounter"): choose the time of closest approach
+Construction (docs/ARCHITECTURE.md "Two kinds of encounter"): choose the time of closest approach
 (TCA), the miss vector in the encounter plane and the relative velocity; propagate the
 spacecraft's NO-THRUST truth trajectory to TCA with the same dynamics the env uses (RK4, 10 s
 steps, two-body + J2 + drag); place the object at r_sat(TCA) + miss with v_sat(TCA) + v_rel

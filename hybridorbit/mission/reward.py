@@ -10,7 +10,7 @@ transfer shaping telescopes (potential differences) and the event terms (enterin
 encounter passed, the transfer reached, a terminal failure) count once per event, so the episode
 return of a given thrust history does not depend on the control period.
 
-Scale (DESIGN.md learning probes: finishing a transfer at the bound's Delta-v must be clearly
+Scale (learning probes: finishing a transfer at the bound's Delta-v must be clearly
 worth more than stopping). Shaping is potential-based (Ng et al. 1999) on the Delta-v-equivalent
 distance to the target, D = sqrt((v/2a da)^2 + (v di)^2 + (v/2 de)^2) [m/s] (Gauss's equations
 for tangential, normal and eccentricity burns), so an efficient burn earns ``shaping_per_m_s``

@@ -1,6 +1,6 @@
 """Scenario sets (fixed seeds, the same for every method) and the training distribution.
 
-Sets (paper sec. 4.2 and tables 1-2, DESIGN.md "The paper's scenarios"):
+Sets (paper sec. 4.2 and tables 1-2; docs/ARCHITECTURE.md):
 
 * ``typical``: mean a0 = 6878 km, i0 = 98 deg, e = 0, station keeping from t = 0; a crossing
   object appears at t = 2000 s with planned TCA 4000 s and miss 500 m (predicted approach under

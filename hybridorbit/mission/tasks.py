@@ -1,6 +1,6 @@
 """Tasks, debris objects and the mission timeline: pure, pickleable data.
 
-A mission is an uploaded plan (DESIGN.md): the whole timeline is known ahead, so a controller can
+A mission is an uploaded plan: the whole timeline is known ahead, so a controller can
 prepare for the next task. Targets, corridors and tolerances are on MEAN elements
 (`astro.elements.mean_elements`), because the osculating a swings ~19 km under J2.
 """

@@ -115,7 +115,7 @@ class OrbitControlVectorEnv(VectorEnv):
         self, scale: float, env_ids: Sequence[int] | NDArray[np.int64] | None = None
     ) -> None:
         """Loosen the transfer tolerances of members ``env_ids`` (all by default) by ``scale``
-        in [1, 100] (curriculum: start loose, tighten step by step to 1; DESIGN.md probes).
+        in [1, 100] (curriculum: start loose, tighten step by step to 1).
         Applies at once; the success flag then refers to the loosened tolerances."""
         if not 1.0 <= scale <= 100.0:
             raise ValueError(f"scale: got {scale}, allowed [1, 100]")

@@ -323,7 +323,7 @@ def j2_day() -> tuple[np.ndarray, np.ndarray]:
 def test_mean_a_constant_while_osculating_swings(j2_day: tuple[np.ndarray, np.ndarray]) -> None:
     osc, mean = j2_day
     osc_swing = np.ptp(osc[:, 0])
-    # Osculating a swings by 2 k a sin^2 i = 3 J2 R^2/a sin^2 i, about 19 km (DESIGN.md).
+    # Osculating a swings by 2 k a sin^2 i = 3 J2 R^2/a sin^2 i, about 19 km.
     k_swing = 3 * J2_EARTH * R_EARTH**2 / 6878e3 * np.sin(98 * DEG) ** 2
     assert osc_swing == pytest.approx(k_swing, rel=0.05)
     assert 17e3 < osc_swing < 21e3

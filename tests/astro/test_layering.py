@@ -1,5 +1,6 @@
-"""Layering (DESIGN.md): hybridorbit.astro imports no torch, osqp, filterpy or gymnasium, and the
-name ``safety`` is this repository's package, not the PyPI tool of the same name."""
+"""Layering (docs/ARCHITECTURE.md): hybridorbit.astro imports no torch, osqp, filterpy or
+gymnasium, and the name ``safety`` is this repository's package, not the PyPI tool of the
+same name."""
 
 from __future__ import annotations
 

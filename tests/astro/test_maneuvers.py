@@ -2,8 +2,9 @@
 
 Truths: Vallado (2013) Example 6-1 (Hohmann LEO -> GEO, 3.935224 km/s); the paper's transfer
 6878 km / 98 deg -> 7078 km / 98.5 deg: 126.8 m/s impulsive with the optimal plane-change split,
-149.9 m/s Edelbaum (DESIGN.md "Fuel reference"); drag make-up against the drag integrated along a
-propagated orbit; the avoidance bound against the Jacobian of full two-body propagation.
+149.9 m/s Edelbaum (docs/ARCHITECTURE.md "Fuel reference"); drag make-up against the drag
+integrated along a propagated orbit; the avoidance bound against the Jacobian of full two-body
+propagation.
 """
 
 from __future__ import annotations

@@ -64,7 +64,7 @@ def test_control_period_does_not_reweight_the_return():
 
 def test_finishing_the_typical_transfer_beats_stopping():
     """Shaping + bonus for the typical transfer exceed the fuel cost at Edelbaum's 149.9 m/s
-    (DESIGN.md) even at the largest fuel weight, by a wide margin."""
+    (docs/ARCHITECTURE.md, transfer shaping) even at the largest fuel weight, by a wide margin."""
     cfg = RewardConfig()
     d0 = float(
         dv_distance(
@@ -76,10 +76,10 @@ def test_finishing_the_typical_transfer_beats_stopping():
             np.array(98.5 * DEG),
         )
     )
-    # The Delta-v-equivalent distance is close to the impulsive bound (126.8 m/s, DESIGN.md).
+    # The Delta-v-equivalent distance is close to the impulsive bound (126.8 m/s).
     assert d0 == pytest.approx(126.8, rel=0.05)
     # Finishing (shaping + bonus, no deadline penalty) against stopping, at the latest lambda and
-    # Edelbaum's 149.9 m/s: clearly positive (DESIGN.md learning probes): more than 30 % of the
+    # Edelbaum's 149.9 m/s: clearly positive (the reward's scale rule): more than 30 % of the
     # finishing value survives the worst-case fuel bill.
     gain = cfg.shaping_per_m_s * d0 + cfg.transfer_bonus + cfg.deadline_terminal
     worst_fuel = cfg.fuel_eta * (1 + cfg.fuel_lambda_gain) * 149.9

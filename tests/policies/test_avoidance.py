@@ -56,7 +56,7 @@ def _fly(mission, planner, keeper, cov=COV):
 def test_typical_encounter_is_avoided_with_a_small_impulse():
     mission = get_scenario_set("typical")[0]
     d = mission.debris[0]
-    assert d.miss_m < d.d_safe_m  # the scenario's threat (DESIGN.md)
+    assert d.miss_m < d.d_safe_m  # the scenario's threat: a planned 500 m miss
     planner, keeper = AvoidancePlanner(), LQRStationKeeper()
     keeper.reset(mission)
     dv, (miss_d, miss_v, v_rel) = _fly(mission, planner, keeper)

@@ -26,7 +26,7 @@ def test_paper_transfer_plan_within_2_percent_of_optimal_split_bound():
     state = mean_state(A0, I0, u=1.0)
     plan = plan_transfer(state, 0.0, AT, IT * DEG, 0.0, 20000.0)
     bound = float(combined_transfer_dv(A0, I0 * DEG, AT, IT * DEG)[0])
-    assert abs(bound - 126.8) < 0.05  # the paper's figure (DESIGN.md)
+    assert abs(bound - 126.8) < 0.05  # the paper's figure (docs/ARCHITECTURE.md)
     assert plan.dv_total >= bound * (1 - 1e-3)  # cannot beat the impulsive optimum
     assert plan.dv_total < 1.02 * bound
     # The split lands near the bound's: the second (slower) burn turns more of the plane.

@@ -21,7 +21,7 @@ from hybridorbit.mission.perturbations import Perturbation
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Mission
 
-CHECKPOINT_METHODS = ("sac", "ddpg")
+CHECKPOINT_METHODS = ("sac", "ddpg", "hybrid")
 
 
 def _learned(cls_name: str, checkpoint: str | None) -> Any:
@@ -66,6 +66,22 @@ def _mpc(checkpoint: str | None) -> Any:
     return MPCPolicy()
 
 
+def _hybrid(checkpoint: str | None) -> Any:
+    from policies.hybrid import HybridPolicy
+    from policies.torch_utils import configure_torch
+
+    configure_torch(num_threads=1, flush_denormal=True)
+    return HybridPolicy.from_checkpoint(checkpoint)
+
+
+def _traditional_smc(checkpoint: str | None) -> Any:
+    # The hybrid with a zero planner: the traditional plan, kept by the sliding-mode tracker
+    # (the ablation that shows the learned planner's own share).
+    from policies.hybrid import HybridPolicy
+
+    return HybridPolicy(None, name="traditional_smc")
+
+
 def _coast(checkpoint: str | None) -> Any:
     from policies.coast import CoastPolicy
 
@@ -80,6 +96,8 @@ POLICY_FACTORIES: dict[str, Callable[[str | None], Any]] = {
     "mpc": _mpc,
     "ddpg": _ddpg,
     "coast": _coast,
+    "hybrid": _hybrid,
+    "traditional_smc": _traditional_smc,
 }
 
 

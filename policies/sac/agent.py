@@ -87,8 +87,16 @@ def make_adam(params: Any, lr: float) -> torch.optim.Adam:
 
 
 def batch_to_tensors(batch: ReplayBatch) -> tuple[torch.Tensor, ...]:
+    """(obs, action, reward, next_obs, terminated) as tensors (``gamma_power`` is read apart)."""
     # from_numpy shares memory: replay sampling already produced fresh float32 copies.
-    return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in batch)
+    return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in batch[:5])
+
+
+def gamma_power_tensor(batch: ReplayBatch) -> torch.Tensor | None:
+    """The batch's semi-MDP discount exponents (B,), or None for one-period transitions."""
+    if batch.gamma_power is None:
+        return None
+    return torch.from_numpy(np.ascontiguousarray(batch.gamma_power, dtype=np.float32))
 
 
 class OffPolicyAgent:
@@ -287,16 +295,24 @@ class SAC(OffPolicyAgent):
 
     @torch.no_grad()
     def td_target(
-        self, rew: torch.Tensor, next_obs: torch.Tensor, term: torch.Tensor, alpha: torch.Tensor
+        self,
+        rew: torch.Tensor,
+        next_obs: torch.Tensor,
+        term: torch.Tensor,
+        alpha: torch.Tensor,
+        gamma_power: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """y = r + gamma (1 - terminated) (min_j Q_targ_j(s', a') - alpha log pi(a'|s')), (B,).
+        """y = r + gamma^k (1 - terminated) (min_j Q_targ_j(s', a') - alpha log pi(a'|s')), (B,).
 
         Only true termination cuts the bootstrap; time-limit truncations are stored with
-        terminated = 0 and bootstrap from their real final observation.
+        terminated = 0 and bootstrap from their real final observation. ``gamma_power`` k (B,)
+        is the number of base periods a semi-MDP transition spans (Sutton, Precup & Singh 1999,
+        eq. 9: an option lasting k steps discounts its successor by gamma^k); None means k = 1.
         """
         next_act, next_logp = self.actor.sample(self.actor_input(next_obs), self.generator)
         q_targ = self.critic_targ(next_obs, next_act).amin(dim=0)  # min(q1_targ, q2_targ)
-        return rew + self.config.gamma * (1.0 - term) * (q_targ - alpha * next_logp)
+        discount = self.config.gamma if gamma_power is None else self.config.gamma**gamma_power
+        return rew + discount * (1.0 - term) * (q_targ - alpha * next_logp)
 
     def update(
         self, batch: ReplayBatch, n_demo: int = 0, bc_weight: float = 0.0
@@ -312,7 +328,7 @@ class SAC(OffPolicyAgent):
         cfg = self.config
         alpha = self.log_alpha.detach().exp()
 
-        y = self.td_target(rew, next_obs, term, alpha)
+        y = self.td_target(rew, next_obs, term, alpha, gamma_power_tensor(batch))
         feat = self.critic.encoder(obs)
         q = self.critic.q_from_features(feat, act)  # (2, B): q1, q2
         critic_loss = 0.5 * (q - y).square().mean(dim=1).sum()

@@ -10,13 +10,16 @@ import torch
 
 class ReplayBatch(NamedTuple):
     """A sampled batch. Shapes: obs (B, D) float32, action (B, A) float32, reward (B,) float32,
-    next_obs (B, D) float32, terminated (B,) float32 (1.0 = true termination, no bootstrap)."""
+    next_obs (B, D) float32, terminated (B,) float32 (1.0 = true termination, no bootstrap),
+    gamma_power (B,) float32 or None: the bootstrap is discounted by gamma**gamma_power (a
+    semi-MDP transition that spans k base periods has k; None means 1 for every row)."""
 
     obs: np.ndarray
     action: np.ndarray
     reward: np.ndarray
     next_obs: np.ndarray
     terminated: np.ndarray
+    gamma_power: np.ndarray | None = None
 
 
 class ReplayBuffer:
@@ -44,6 +47,7 @@ class ReplayBuffer:
         self.reward = np.zeros((capacity,), dtype=np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.terminated = np.zeros((capacity,), dtype=np.float32)
+        self.gamma_power = np.ones((capacity,), dtype=np.float32)
         self.pos = 0
         """Index the next transition is written to."""
         self.size = 0
@@ -59,13 +63,18 @@ class ReplayBuffer:
         reward: np.ndarray,
         next_obs: np.ndarray,
         terminated: np.ndarray,
+        gamma_power: np.ndarray | None = None,
     ) -> None:
         """Append N transitions. Shapes: obs (N, D), action (N, A), reward (N,), next_obs (N, D),
-        terminated (N,) (bool or 0/1). A single transition may be passed without the N axis."""
+        terminated (N,) (bool or 0/1), gamma_power (N,) (None: 1, one base period each). A single
+        transition may be passed without the N axis."""
         obs = np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
         n = obs.shape[0]
         if n == 0:
             return
+        power = np.ones(n) if gamma_power is None else np.asarray(gamma_power).reshape(n)
+        if not np.all(np.isfinite(power) & (power > 0)):
+            raise ValueError("gamma_power: every entry must be finite and > 0 (base periods)")
         if n > self.capacity:
             # Only the newest `capacity` transitions can survive anyway.
             keep = slice(n - self.capacity, n)
@@ -74,6 +83,7 @@ class ReplayBuffer:
             reward = np.asarray(reward).reshape(n)[keep]
             next_obs = np.asarray(next_obs).reshape(n, self.obs_dim)[keep]
             terminated = np.asarray(terminated).reshape(n)[keep]
+            power = power[keep]
             n = self.capacity
         idx = (self.pos + np.arange(n)) % self.capacity
         self.obs[idx] = obs
@@ -81,6 +91,7 @@ class ReplayBuffer:
         self.reward[idx] = np.asarray(reward, dtype=np.float32).reshape(n)
         self.next_obs[idx] = np.asarray(next_obs, dtype=np.float32).reshape(n, self.obs_dim)
         self.terminated[idx] = np.asarray(terminated, dtype=np.float32).reshape(n)
+        self.gamma_power[idx] = power
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
@@ -95,6 +106,7 @@ class ReplayBuffer:
             self.reward[idx],
             self.next_obs[idx],
             self.terminated[idx],
+            self.gamma_power[idx],
         )
 
     def state_dict(self) -> dict[str, torch.Tensor | int]:
@@ -114,6 +126,7 @@ class ReplayBuffer:
             "reward": torch.from_numpy(self.reward[order]),
             "next_obs": torch.from_numpy(self.next_obs[order]),
             "terminated": torch.from_numpy(self.terminated[order]),
+            "gamma_power": torch.from_numpy(self.gamma_power[order]),
         }
 
     def load_state_dict(self, state: dict[str, torch.Tensor | int]) -> None:
@@ -129,4 +142,8 @@ class ReplayBuffer:
             assert isinstance(value, torch.Tensor)
             return value.numpy()
 
-        self.add(arr("obs"), arr("action"), arr("reward"), arr("next_obs"), arr("terminated"))
+        # Buffers saved before the semi-MDP column existed hold one-period transitions.
+        power = arr("gamma_power") if "gamma_power" in state else None
+        self.add(
+            arr("obs"), arr("action"), arr("reward"), arr("next_obs"), arr("terminated"), power
+        )

@@ -1,0 +1,459 @@
+"""Train the hybrid's planner (`policies.hybrid`): SAC on semi-MDP decisions in the closed loop.
+
+    python -m hybridorbit.train_hybrid --seed 0 --out runs/hybrid-s0 [--episodes N] [--resume]
+    (also: python -m hybridorbit.train --preset hybrid ...)
+
+Why the closed loop and not the vector env: the planner's action changes the classic plan
+(Lambert transfer, Pc-triggered avoidance, keeping references), whose planners run once per
+event per member in Python; a planner decision spans 30 steps of 30 s, so an episode has ~10-30
+decisions and ~2 s of closed loop. Training on exactly what is evaluated (truth simulator,
+sensors, the shared UKF navigator, the shared CBF safety filter built by
+`hybridorbit.experiment.build_parts`) removes every train/test gap of filter or estimator
+configuration; the cost is one process stepping one episode at a time.
+
+Per episode: draw a training mission (`sample_training_mission`, stage 3 with probability
+``p_stage3``, else stage 2: the test and generalisation sets are never drawn), draw the domain
+randomisation (`draw_randomisation`: density, J2 and Cd scales, thrust magnitude and pointing
+error, sensor-noise scale, debris count), fly it with the stochastic planner, turn its
+decisions into semi-MDP transitions (`policies.hybrid.semi_mdp_transitions`), then run
+``updates_per_transition`` SAC updates per new transition. The curriculum widens the
+randomisation linearly from nominal to its full ranges over ``dr_ramp_episodes``.
+
+Every ``validate_every`` episodes the deterministic planner flies a fixed validation set (12
+stage-3 missions, half of them at density x1.5 / J2 x1.2 / noise x4); the best by (strict
+success, -Delta-v) is kept as ``best.pt``; episode 0 validates the zero-action planner (the
+traditional plan tracked by SMC) as the baseline the learning must beat. Every episode's seeds
+derive from (seed, episode), and ``last.pt`` (agent, optimiser, replay, counters) is written
+atomically every ``checkpoint_every`` episodes: ``--resume`` continues bit for bit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hybridorbit.cli_common import OneLineParser, fail
+from hybridorbit.io import atomic_write_json
+
+__all__ = ["HybridTrainConfig", "draw_randomisation", "main", "validation_missions"]
+
+
+@dataclass(frozen=True)
+class HybridTrainConfig:
+    """Settings of one planner training run (one default per knob)."""
+
+    seed: int = 0
+    """Seeds the networks, the missions, the randomisation and the sensor noise."""
+    episodes: int = 3000
+    """Training episodes (closed-loop missions)."""
+    max_wall_s: float = 6600.0
+    """Stop after this much wall time [s] (checked between episodes)."""
+    gamma: float = 0.998
+    """Discount per 30 s loop step (0.94 per 15-minute decision; horizon ~4 h)."""
+    batch_size: int = 128
+    """SAC minibatch."""
+    updates_per_transition: float = 4.0
+    """SAC updates per new planner transition."""
+    learning_starts: int = 256
+    """Transitions stored before the first update."""
+    replay_capacity: int = 200_000
+    """Replay size (transitions)."""
+    lr: float = 3e-4
+    """Actor, critic and temperature learning rate."""
+    init_alpha: float = 0.05
+    """Initial entropy temperature (small: exploration stays near the classic plan)."""
+    target_entropy: float = -6.0
+    """SAC target entropy [nats] (-1.5 per axis: a ~0.1-0.2 spread around the mean)."""
+    d_model: int = 32
+    """Attention width of the token encoder."""
+    hidden: int = 128
+    """Residual MLP width."""
+    p_stage3: float = 0.85
+    """Probability of a stage-3 (maintain + avoid + transfer) mission, else stage 2."""
+    dr_ramp_episodes: int = 400
+    """Episodes over which the randomisation widens from nominal to its full ranges."""
+    validate_every: int = 50
+    """Episodes between validations."""
+    checkpoint_every: int = 10
+    """Episodes between ``last.pt`` writes."""
+    tracker: str = "smc"
+    """The hybrid's keeping tracker: "smc" or "lqr" (`policies.hybrid.HybridConfig.tracker`)."""
+
+    def __post_init__(self) -> None:
+        ints = ("episodes", "batch_size", "learning_starts", "replay_capacity", "d_model", "hidden")
+        for name in (*ints, "validate_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"HybridTrainConfig.{name}: must be an int >= 1, got {v!r}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**31):
+            raise ValueError(
+                f"HybridTrainConfig.seed: must be an int in [0, 2^31), got {self.seed}"
+            )
+        if self.tracker not in ("smc", "lqr"):
+            raise ValueError(f"HybridTrainConfig.tracker: 'smc' or 'lqr', got {self.tracker!r}")
+        if not (isinstance(self.dr_ramp_episodes, int) and self.dr_ramp_episodes >= 0):
+            raise ValueError(
+                "HybridTrainConfig.dr_ramp_episodes: must be an int >= 0, "
+                f"got {self.dr_ramp_episodes}"
+            )
+        checks = {
+            "max_wall_s": (1.0, 1e6),
+            "gamma": (0.5, 0.99999),
+            "updates_per_transition": (0.0, 64.0),
+            "lr": (1e-7, 1e-1),
+            "init_alpha": (1e-6, 10.0),
+            "target_entropy": (-50.0, 10.0),
+            "p_stage3": (0.0, 1.0),
+        }
+        for name, (lo, hi) in checks.items():
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"HybridTrainConfig.{name}: must lie in [{lo}, {hi}], got {v!r}")
+
+
+# Full randomisation ranges (uniform unless noted). The high-perturbation set (density x1.5,
+# J2 x1.2) and the noise sweep (x2, x4, x8) lie inside them; their missions never do.
+DR_RANGES: dict[str, tuple[float, float]] = {
+    "density_scale": (0.6, 1.7),
+    "j2_scale": (0.9, 1.3),
+    "cd_scale": (0.9, 1.1),
+    "thrust_mag_error": (-0.05, 0.05),
+    "thrust_misalign_rad": (0.0, 0.02),
+    "noise_scale": (0.5, 8.0),  # log-uniform
+}
+N_DEBRIS_RANGE = (1, 4)
+
+
+def draw_randomisation(rng: np.random.Generator, width: float) -> dict[str, float]:
+    """One episode's perturbation knobs and sensor-noise scale, ``width`` in [0, 1] of the
+    full `DR_RANGES` around nominal (1 for scales, 0 for errors, noise x1)."""
+    out: dict[str, float] = {}
+    for name, (lo, hi) in DR_RANGES.items():
+        nominal = 0.0 if name.startswith("thrust") else 1.0
+        if name == "noise_scale":
+            lo_w = math.exp(width * math.log(lo))
+            hi_w = math.exp(width * math.log(hi))
+            out[name] = float(math.exp(rng.uniform(math.log(lo_w), math.log(hi_w))))
+            continue
+        out[name] = float(
+            rng.uniform(nominal + width * (lo - nominal), nominal + width * (hi - nominal))
+        )
+    out["n_debris"] = float(rng.integers(N_DEBRIS_RANGE[0], N_DEBRIS_RANGE[1] + 1))
+    return out
+
+
+def _training_mission(cfg: HybridTrainConfig, episode: int, width: float) -> tuple[Any, float]:
+    from hybridorbit.mission.perturbations import Perturbation
+    from hybridorbit.mission.scenarios import sample_training_mission
+
+    rng = np.random.default_rng([cfg.seed, 1, episode])
+    knobs = draw_randomisation(rng, width)
+    stage = 3 if rng.random() < cfg.p_stage3 else 2
+    pert = Perturbation(
+        density_scale=knobs["density_scale"],
+        j2_scale=knobs["j2_scale"],
+        cd_scale=knobs["cd_scale"],
+        thrust_mag_error=knobs["thrust_mag_error"],
+        thrust_misalign_rad=knobs["thrust_misalign_rad"],
+        n_debris=int(knobs["n_debris"]),
+    )
+    return sample_training_mission(rng, stage, pert), knobs["noise_scale"]
+
+
+def validation_missions(seed: int = 0) -> list[tuple[Any, float]]:
+    """The fixed validation set: 12 stage-3 missions (mission, noise scale); the last six with
+    density x1.5, J2 x1.2 and noise x4. Drawn from their own seed, never from the test sets."""
+    from hybridorbit.mission.perturbations import Perturbation
+    from hybridorbit.mission.scenarios import sample_training_mission
+
+    rng = np.random.default_rng([seed, 99])
+    out = []
+    for k in range(12):
+        hard = k >= 6
+        pert = Perturbation(density_scale=1.5, j2_scale=1.2) if hard else Perturbation()
+        out.append((sample_training_mission(rng, 3, pert), 4.0 if hard else 1.0))
+    return out
+
+
+def run_closed_loop(policy: Any, mission: Any, noise_scale: float, rng: np.random.Generator) -> Any:
+    """One closed-loop episode of ``policy`` behind the shared navigator and safety filter."""
+    from hybridorbit.experiment import EpisodeSetup, build_parts
+    from hybridorbit.loop import LoopConfig, run_episode
+    from hybridorbit.mission._sim import EnvConfig
+
+    setup = EpisodeSetup(method="coast", filter_on=True, noise_scale=noise_scale)
+    parts = build_parts(setup, mission)
+    return run_episode(
+        mission,
+        policy,
+        parts["navigator"],
+        parts["safety_filter"],
+        parts["own_sensor"],
+        parts["debris_sensor"],
+        rng,
+        LoopConfig(env=EnvConfig(dt_s=setup.dt_s)),
+        parts["make_obstacles"],
+    )
+
+
+class PlannerTrainer:
+    """State of one training run: agent, replay, counters; ``run()`` trains to the budget."""
+
+    def __init__(self, cfg: HybridTrainConfig, out: Path) -> None:
+        import torch
+
+        from hybridorbit.mission.observation import ObsLayout
+        from policies.hybrid import ACTION_NAMES, HybridConfig, HybridPolicy
+        from policies.sac.agent import SAC
+        from policies.sac.config import NetworkConfig, SACConfig
+        from policies.sac.replay import ReplayBuffer
+        from policies.torch_utils import configure_torch
+
+        configure_torch(num_threads=1, flush_denormal=True)
+        self.cfg = cfg
+        self.out = out
+        self.layout = ObsLayout()
+        self.hybrid_config = HybridConfig(tracker=cfg.tracker)
+        net = NetworkConfig(d_model=cfg.d_model, hidden=cfg.hidden, share_encoder=True)
+        sac_cfg = SACConfig(
+            gamma=cfg.gamma,
+            actor_lr=cfg.lr,
+            critic_lr=cfg.lr,
+            alpha_lr=cfg.lr,
+            init_alpha=cfg.init_alpha,
+            target_entropy=cfg.target_entropy,
+            net=net,
+        )
+        self.agent = SAC(self.layout, len(ACTION_NAMES), sac_cfg, seed=cfg.seed)
+        # Zero mean head: the untrained planner's deterministic action is exactly the classic
+        # plan, so learning starts from it (and episode 0's validation measures it).
+        with torch.no_grad():
+            out_layer = self.agent.actor.head.out
+            out_layer.weight[..., : len(ACTION_NAMES)] = 0.0
+            out_layer.bias[..., : len(ACTION_NAMES)] = 0.0
+        self.replay = ReplayBuffer(cfg.replay_capacity, self.layout.dim, len(ACTION_NAMES))
+        self.episode = 0
+        self.updates = 0
+        self.wall_s = 0.0
+        self.best: tuple[float, float] = (-1.0, -math.inf)
+        self.policy_cls = HybridPolicy
+
+    # -- persistence -----------------------------------------------------------------------------
+
+    def _extra(self) -> dict[str, Any]:
+        return {
+            "episode": self.episode,
+            "updates": self.updates,
+            "wall_s": self.wall_s,
+            "best_success": self.best[0],
+            "best_neg_dv": self.best[1],
+            "replay": self.replay.state_dict(),
+            "hybrid_config": dataclasses.asdict(self.hybrid_config),
+            "train_config": json.dumps(dataclasses.asdict(self.cfg)),
+        }
+
+    def save(self, name: str, with_replay: bool = True) -> Path:
+        extra = self._extra()
+        if not with_replay:
+            extra.pop("replay")
+        return self.agent.save(self.out / name, extra)
+
+    def resume(self, path: Path) -> None:
+        from policies.sac.agent import SAC
+
+        agent, extra = SAC.load(path, layout=self.layout)
+        self.agent = agent
+        self.replay.load_state_dict(extra["replay"])
+        self.episode = int(extra["episode"])
+        self.updates = int(extra["updates"])
+        self.wall_s = float(extra["wall_s"])
+        self.best = (float(extra["best_success"]), float(extra["best_neg_dv"]))
+
+    # -- training --------------------------------------------------------------------------------
+
+    def planner(self, deterministic: bool) -> Any:
+        import torch
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            with torch.inference_mode():
+                return np.asarray(self.agent.act(obs, deterministic=deterministic))
+
+        return act
+
+    def validate(self) -> dict[str, float]:
+        rows = []
+        for k, (mission, noise) in enumerate(validation_missions()):
+            policy = self.policy_cls(self.planner(True), self.hybrid_config, self.layout)
+            res = run_closed_loop(policy, mission, noise, np.random.default_rng([7, k]))
+            rows.append((float(res.metrics["success"]), float(res.metrics["dv_total_m_s"])))
+        arr = np.asarray(rows)
+        return {
+            "success": float(arr[:, 0].mean()),
+            "success_nominal": float(arr[:6, 0].mean()),
+            "success_hard": float(arr[6:, 0].mean()),
+            "dv_mean_m_s": float(arr[:, 1].mean()),
+        }
+
+    def train_episode(self) -> dict[str, Any]:
+        from policies.hybrid import semi_mdp_transitions
+
+        cfg = self.cfg
+        width = 1.0 if cfg.dr_ramp_episodes == 0 else min(1.0, self.episode / cfg.dr_ramp_episodes)
+        mission, noise = _training_mission(cfg, self.episode, width)
+        policy = self.policy_cls(self.planner(False), self.hybrid_config, self.layout)
+        res = run_closed_loop(
+            policy, mission, noise, np.random.default_rng([cfg.seed, 2, self.episode])
+        )
+        tr = semi_mdp_transitions(policy.decisions, res.series["reward_total"], cfg.gamma)
+        self.replay.add(tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminated, tr.gamma_power)
+        losses: dict[str, float] = {}
+        if len(self.replay) >= cfg.learning_starts:
+            rng = np.random.default_rng([cfg.seed, 4, self.episode])
+            n_updates = round(cfg.updates_per_transition * len(tr.reward))
+            for _ in range(n_updates):
+                out = self.agent.update(self.replay.sample(cfg.batch_size, rng))
+                self.updates += 1
+            if n_updates:
+                losses = {k: float(v) for k, v in out.items()}
+        return {
+            "episode": self.episode,
+            "mission": mission.name,
+            "noise_scale": round(noise, 3),
+            "dr_width": round(width, 3),
+            "decisions": len(tr.reward),
+            "return": float(np.sum(res.series["reward_total"])),
+            "success": bool(res.metrics["success"]),
+            "dv_m_s": float(res.metrics["dv_total_m_s"]),
+            "reason": str(res.metrics["reason"]),
+            "updates": self.updates,
+            "critic_loss": losses.get("critic_loss", float("nan")),
+            "alpha": losses.get("alpha", float("nan")),
+        }
+
+    def run(self, progress: bool = True) -> None:
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        log_path = self.out / "episodes.csv"
+        val_path = self.out / "validation.csv"
+        start = time.perf_counter() - self.wall_s
+        bar = tqdm(total=cfg.episodes, initial=self.episode, disable=not progress, unit="ep")
+        if self.episode == 0:
+            self._validate_and_keep(val_path, start)
+        while self.episode < cfg.episodes and time.perf_counter() - start < cfg.max_wall_s:
+            row = self.train_episode()
+            self.episode += 1
+            self.wall_s = time.perf_counter() - start
+            row["wall_s"] = round(self.wall_s, 1)
+            _append_csv(log_path, row)
+            bar.update(1)
+            bar.set_postfix(succ=row["success"], dv=f"{row['dv_m_s']:.0f}", upd=self.updates)
+            if self.episode % cfg.validate_every == 0:
+                self._validate_and_keep(val_path, start)
+            if self.episode % cfg.checkpoint_every == 0:
+                self.save("last.pt")
+        self.save("last.pt")
+        bar.close()
+
+    def _validate_and_keep(self, val_path: Path, start: float) -> None:
+        val = self.validate()
+        score = (val["success"], -val["dv_mean_m_s"])
+        improved = score > self.best
+        if improved:
+            self.best = score
+            self.save("best.pt", with_replay=False)
+        row = {"episode": self.episode, "updates": self.updates, **val, "best": improved}
+        row["wall_s"] = round(time.perf_counter() - start, 1)
+        _append_csv(val_path, row)
+
+
+def _append_csv(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+        fh.flush()
+
+
+def _truncate_csv(path: Path, episodes: int) -> None:
+    """Drop rows past ``episodes`` (written after the checkpoint being resumed)."""
+    if not path.exists():
+        return
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return
+    keep = [r for r in rows if int(r["episode"]) < episodes]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(keep)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = OneLineParser(prog="python -m hybridorbit.train_hybrid", description=__doc__.split("\n")[0])
+    p.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/hybrid-s<seed>)"
+    )
+    p.add_argument("--seed", type=int, default=HybridTrainConfig.seed)
+    p.add_argument("--episodes", type=int, default=HybridTrainConfig.episodes)
+    p.add_argument("--max-wall-s", type=float, default=HybridTrainConfig.max_wall_s)
+    p.add_argument("--validate-every", type=int, default=HybridTrainConfig.validate_every)
+    p.add_argument("--tracker", default=HybridTrainConfig.tracker, help="smc or lqr")
+    p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = HybridTrainConfig(
+            seed=args.seed,
+            episodes=args.episodes,
+            max_wall_s=args.max_wall_s,
+            validate_every=args.validate_every,
+            tracker=args.tracker,
+        )
+    except ValueError as exc:
+        return fail(str(exc).replace("HybridTrainConfig.", "--").replace("_", "-"))
+    out = args.out or Path("runs") / f"hybrid-s{cfg.seed}"
+    if out.exists() and not out.is_dir():
+        return fail(f"--out: {out} exists and is not a folder")
+    last = out / "last.pt"
+    if args.resume and not last.is_file():
+        return fail(f"--resume: {last} does not exist")
+    if not args.resume and last.exists():
+        return fail(f"--out: {out} already holds a run (last.pt); pass --resume or another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return fail(f"--out: cannot create {out}: {exc.strerror}")
+    trainer = PlannerTrainer(cfg, out)
+    if args.resume:
+        trainer.resume(last)
+        _truncate_csv(out / "episodes.csv", trainer.episode)
+    atomic_write_json(out / "config.json", {"train": dataclasses.asdict(cfg), "argv": sys.argv})
+    trainer.run(progress=not args.no_progress)
+    print(
+        f"{trainer.episode} episodes, {trainer.updates} updates, {trainer.wall_s:.0f} s; "
+        f"best validation success {trainer.best[0]:.3f}, dv {-trainer.best[1]:.1f} m/s -> {out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

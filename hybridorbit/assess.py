@@ -430,7 +430,7 @@ def plan_avoidance(
     (1) back-propagate both objects from TCA by lead_orbits primary periods; (2) forward again
     with the primary nominal and with FD_DV_M_S impulses along R, T and N -> S (3x3); (3) the
     linear min-norm problem (:func:`_min_norm_dv`); (4) verification by true propagation over a
-    few scales of the linear dv; the smallest scale with Pc <= pc_max is returned.
+    few scales of the linear dv; the smallest scale with Pc < pc_max is returned.
     """
     if not records:
         return []
@@ -488,7 +488,7 @@ def plan_avoidance(
     results = []
     for i in range(k):
         sl = slice(i * n_sc, (i + 1) * n_sc)
-        ok = np.nonzero(pc[sl] <= pc_max)[0]
+        ok = np.nonzero(pc[sl] < pc_max)[0]
         j = int(ok[0]) if ok.size else n_sc - 1
         idx = i * n_sc + j
         results.append(
@@ -597,7 +597,7 @@ def _parser() -> OneLineParser:
 def _table(results: list[Assessment], lead_orbits: float) -> str:
     head = (
         f"{'primary':<14} {'secondary':<18} {'TCA (UTC)':<23} {'miss m':>8} {'vrel m/s':>8} "
-        f"{'HBR':>5} {'Pc':>9} {'Pc CDM':>9} {'2D':>3}  {'dv RTN m/s':<26} {'|dv|':>6} "
+        f"{'HBR':>5} {'Pc':>9} {'Pc CDM':>9} {'2D':>3}  {'dv RTN mm/s':<26} {'|dv|':>6} "
         f"{'Pc after':>9} {'miss aft':>8}"
     )
     lines = [head, "-" * len(head)]
@@ -608,10 +608,10 @@ def _table(results: list[Assessment], lead_orbits: float) -> str:
         if m is None:
             tail = f"{'none (Pc <= ' + format(a.pc_max, 'g') + ')':<26} {'':>6} {'':>9} {'':>8}"
         else:
-            d = m.dv_rtn_m_s
-            vec = f"[{d[0]:+.3f} {d[1]:+.3f} {d[2]:+.3f}]"
+            d = 1e3 * m.dv_rtn_m_s  # mm/s at this edge: CARA-set burns are mm/s to cm/s
+            vec = f"[{d[0]:+.2f} {d[1]:+.2f} {d[2]:+.2f}]"
             flag = "" if m.converged else "!"
-            tail = f"{vec:<26} {m.dv_m_s:6.3f} {m.pc_after:9.2e} {m.miss_after_m:8.0f}{flag}"
+            tail = f"{vec:<26} {1e3 * m.dv_m_s:6.2f} {m.pc_after:9.2e} {m.miss_after_m:8.0f}{flag}"
         lines.append(
             f"{r.primary.name[:14]:<14} {r.secondary.name[:18]:<18} {r.tca_iso[:23]:<23} "
             f"{a.miss_distance_m:8.0f} {a.relative_speed_m_s:8.1f} {r.hbr_m:5.1f} {a.pc:9.2e} "

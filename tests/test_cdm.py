@@ -308,3 +308,42 @@ def test_low_speed_file_parses() -> None:
     rec = read_cdm(TROPICS)
     assert np.linalg.norm(rec.v_rel_m_s) < 1.0
     assert _pc(rec) == pytest.approx(4.514373246174853e-81, rel=1e-2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Mission from a CDM
+# ---------------------------------------------------------------------------------------------
+
+
+def test_mission_from_cdm_reproduces_the_conjunction() -> None:
+    from hybridorbit.astro.dynamics import ForceModel, Spacecraft
+    from hybridorbit.mission.cdm_mission import mission_from_cdm
+    from hybridorbit.mission.encounters import GEN_STEP_S, propagate_rows
+    from hybridorbit.mission.tasks import Avoid, Maintain
+
+    rec = read_cdm(HST)
+    mission = mission_from_cdm(rec, lead_orbits=1.0)
+    (deb,) = mission.debris
+    maintain, avoid = mission.tasks
+    assert isinstance(maintain, Maintain) and isinstance(avoid, Avoid)
+    assert avoid.start_s <= deb.tca_s < avoid.end_s and avoid.debris == (0,)
+    assert deb.tca_s % 30.0 == 0 and 5500 < deb.tca_s < 5900  # one ~95 min HST orbit
+    assert deb.kind == "crossing" and mission.duration_s > avoid.end_s
+    assert 6.8e6 < maintain.a_ref_m < 7.0e6
+    # Without thrust, the env's dynamics bring both back to the CDM's TCA states.
+    sat = propagate_rows(
+        mission.initial_state[None], np.array([deb.tca_s]), GEN_STEP_S, ForceModel(), Spacecraft()
+    )[0]
+    obj = mission.debris_truth_states(deb.tca_s)[0]
+    assert np.linalg.norm(sat[:3] - rec.primary.r_m) < 0.05
+    assert np.linalg.norm(obj[:3] - rec.secondary.r_m) < 0.05
+    assert np.linalg.norm(obj[:3] - sat[:3]) == pytest.approx(deb.miss_m, abs=0.1)
+
+
+def test_mission_from_cdm_low_speed_is_proximity_and_checks_args() -> None:
+    from hybridorbit.mission.cdm_mission import mission_from_cdm
+
+    mission = mission_from_cdm(read_cdm(TROPICS), lead_orbits=0.5)
+    assert mission.debris[0].kind == "proximity"
+    with pytest.raises(ValueError, match="lead_orbits"):
+        mission_from_cdm(read_cdm(TROPICS), lead_orbits=0.0)

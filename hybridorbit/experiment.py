@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hybridorbit.loop import EpisodeResult, LoopConfig, run_episode
-from hybridorbit.mission._sim import EnvConfig
+from hybridorbit.mission import EnvConfig
 from hybridorbit.mission.perturbations import Perturbation
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Mission

@@ -190,7 +190,7 @@ def run_closed_loop(policy: Any, mission: Any, noise_scale: float, rng: np.rando
     """One closed-loop episode of ``policy`` behind the shared navigator and safety filter."""
     from hybridorbit.experiment import EpisodeSetup, build_parts
     from hybridorbit.loop import LoopConfig, run_episode
-    from hybridorbit.mission._sim import EnvConfig
+    from hybridorbit.mission import EnvConfig
 
     setup = EpisodeSetup(method="coast", filter_on=True, noise_scale=noise_scale)
     parts = build_parts(setup, mission)

@@ -34,11 +34,6 @@ KNOWN_VIOLATIONS = {
     # The closed loop reuses the env's batched simulator (truth, reward, termination) and its
     # closest-approach fit; both want a public home in hybridorbit.mission.
     ("hybridorbit.loop", "hybridorbit.mission._sim", "private"),
-    # EnvConfig is exported by hybridorbit.mission already: import it from there.
-    ("hybridorbit.experiment", "hybridorbit.mission._sim", "private"),
-    # The planner trainer takes EnvConfig from the private module: import it from
-    # hybridorbit.mission.
-    ("hybridorbit.train_hybrid", "hybridorbit.mission._sim", "private"),
     # A mission module reads the CDM reader's Conjunction, which sits above the mission layer:
     # move the reader's data types down (or cdm_mission up, beside hybridorbit.cdm).
     ("hybridorbit.mission.cdm_mission", "hybridorbit.cdm", "layer"),

@@ -106,7 +106,8 @@ def crossing_row(
     else:
         inv_m = 1.0 / max(mn, _TINY)
         m_hat = (mx * inv_m, my * inv_m, mz * inv_m)
-    b = -gain * (mn - d_req)
+    # closest approach inside this period: the last chance, the whole deficit (gain 1)
+    b = -(1.0 if t_go <= dt else gain) * (mn - d_req)
     active = 0.0 < t_go < horizon
     if cw is None:
         beta = dt * (t_pos - 0.5 * dt) if t_pos >= dt else 0.5 * t_pos * t_pos

@@ -28,9 +28,11 @@ __all__ = [
     "crossing_rows",
     "cw_miss_gradient",
     "fibonacci_directions",
+    "keep_out_rows",
     "polytope_circumradius",
     "propagated_closest_approach",
     "rtn_basis",
+    "swept_min_distance",
 ]
 
 _TINY = 1e-12
@@ -200,7 +202,8 @@ def crossing_rows(
     (|m+| >= m_hat . m+, so the half-space is sufficient for |m+| >= d_req), and the
     discrete class-K condition h(k+1) >= (1 - gain) h(k) (Agrawal & Sreenath 2017) asks that a
     fraction ``gain`` of a deficit be removed each period: small commands, early, since the
-    lever arm beta grows with the time to go.
+    lever arm beta grows with the time to go. When the closest approach falls inside this
+    period (t_go <= dt) there is no later period, and the whole deficit is asked for (gain 1).
 
     A head-on geometry (|m| ~ 0) has no miss direction; ``fallback_dir`` (K, 3), e.g. the
     radial unit vector, projected perpendicular to nu, is used instead.
@@ -243,7 +246,8 @@ def crossing_rows(
         m_perp = m_hat - _rowdot(m_hat, nu_hat)[:, None] * nu_hat  # along nu: shifts TCA only
         g = cw_miss_gradient(m_perp, t_pos, dt, cw[0], cw[1], mass)
     h = mn - d_req
-    b = -gain * h
+    # A closest approach inside this period is the last chance: the whole deficit must go now.
+    b = -np.where(t_go <= dt, 1.0, gain) * h
     active = (t_go > 0.0) & (t_go < horizon)
     return g, b, h, active, t_go, m_hat
 
@@ -393,3 +397,107 @@ def propagated_closest_approach(
             miss[done] = rel[done] + relv[done] * back[:, None]
             pending &= ~done
     return t_go, miss
+
+
+def _drift_position(p: FloatArray, w: FloatArray, acc: FloatArray | None, t: FloatArray):
+    """p + w t + acc t^2 / 2 for (K, 3) states and times t (K,)."""
+    q = p + w * t[:, None]
+    if acc is not None:
+        q = q + 0.5 * acc * (t * t)[:, None]
+    return q
+
+
+def keep_out_rows(
+    p: FloatArray,
+    w: FloatArray,
+    acc: FloatArray | None,
+    d_req: FloatArray,
+    a_max: float,
+    dt: float,
+    mass: float,
+    fallback_dir: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Rows g . F >= b that keep the whole hold interval outside the keep-out sphere.
+
+    Over the period the relative position is q(t) - t^2/2 F/m, with q(t) = p + w t + acc t^2/2
+    the drift-only motion (object minus spacecraft, thrust F held). For any unit vector e,
+    |x| >= e . x, so
+
+        e . q(t) - (t^2 / (2 m)) e . F >= d_req
+
+    is a sufficient (not merely first-order) condition for |q(t) - t^2/2 F/m| >= d_req at that
+    t. The row is placed at the time that is most at risk for some admissible command, the
+    smallest lower bound |q(t)| - a_max t^2/2 among t = 0, the drift-only closest approach
+    t* = -(p . w)/|w|^2 clipped to [0, dt], and t = dt, with e = q(t)/|q(t)| (there the
+    condition is tight at F = 0). On a head-on line (q(t) ~ 0) e is ``fallback_dir`` made
+    perpendicular to w, as for crossings. The filter checks the resulting command against
+    the exact closest approach (:func:`swept_min_distance`) and re-places the row there if it
+    was not the binding time.
+
+    At t = 0 the row has no thrust lever (g = 0): an object already inside the sphere cannot
+    be helped within the period, which the filter reports as relaxed.
+
+    Shapes: p, w, acc (K, 3) m, m/s, m/s^2 (acc None: no drift); d_req (K,) m; a_max the
+    largest thrust acceleration any admissible command gives [m/s^2]; fallback_dir (K, 3).
+    Returns g (K, 3) [m/N], b (K,) m, t_eval (K,) s, e (K, 3) unit row directions.
+    """
+    k = p.shape[0]
+    ww = np.maximum(_rowdot(w, w), _TINY)
+    t_star = np.clip(-_rowdot(p, w) / ww, 0.0, dt)
+    cand = np.stack((np.zeros(k), t_star, np.full(k, dt)), axis=1)  # (K, 3)
+    lbs = np.empty((k, 3))
+    for j in range(3):
+        q = _drift_position(p, w, acc, cand[:, j])
+        lbs[:, j] = np.sqrt(_rowdot(q, q)) - 0.5 * a_max * cand[:, j] ** 2
+    t_eval = cand[np.arange(k), np.argmin(lbs, axis=1)]
+    q = _drift_position(p, w, acc, t_eval)
+    qn = np.sqrt(_rowdot(q, q))
+    e = q / np.maximum(qn, _TINY)[:, None]
+    degenerate = qn < 1e-6 * np.maximum(np.sqrt(_rowdot(p, p)), 1.0)
+    if degenerate.any():
+        e[degenerate] = _perpendicular(fallback_dir[degenerate], w[degenerate])
+    g = e * (-0.5 * t_eval * t_eval / mass)[:, None]
+    b = d_req - _rowdot(e, q)
+    return g, b, t_eval, e
+
+
+def swept_min_distance(
+    p: FloatArray, w: FloatArray, acc: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """Exact minimum over t in [0, dt] of |p + w t + acc t^2 / 2| and where it is reached.
+
+    d/dt |x(t)|^2 / 2 = x . x' is the cubic (acc.acc/2) t^3 + (3/2 acc.w) t^2 + (w.w + p.acc) t
+    + p.w; the minimum lies at t = 0, t = dt or one of its real roots inside (found as the
+    eigenvalues of the companion matrices, all rows at once), or, when the cubic degenerates
+    (acc ~ 0), at the straight-line closest approach, which is also tried.
+
+    Shapes: p, w, acc (K, 3) -> d_min (K,) m, t_min (K,) s.
+    """
+    k = p.shape[0]
+    c3 = 0.5 * _rowdot(acc, acc)
+    c2 = 1.5 * _rowdot(acc, w)
+    c1 = _rowdot(w, w) + _rowdot(p, acc)
+    c0 = _rowdot(p, w)
+    ts = [np.zeros(k), np.full(k, dt), np.clip(-c0 / np.maximum(_rowdot(w, w), _TINY), 0.0, dt)]
+    cubic = c3 > 1e-30
+    if cubic.any():
+        comp = np.zeros((k, 3, 3))
+        inv = 1.0 / np.where(cubic, c3, 1.0)
+        comp[:, 0, 0], comp[:, 0, 1], comp[:, 0, 2] = -c2 * inv, -c1 * inv, -c0 * inv
+        comp[:, 1, 0] = comp[:, 2, 1] = 1.0
+        with np.errstate(all="ignore"):
+            roots = np.linalg.eigvals(comp)
+        real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1.0))
+        for j in range(3):
+            ok = cubic & real[:, j]
+            ts.append(np.where(ok, np.clip(roots[:, j].real, 0.0, dt), 0.0))
+    t_all = np.stack(ts, axis=1)  # (K, M)
+    pos = (
+        p[:, None, :]
+        + w[:, None, :] * t_all[:, :, None]
+        + 0.5 * acc[:, None, :] * (t_all * t_all)[:, :, None]
+    )
+    dist = np.sqrt(np.einsum("kmi,kmi->km", pos, pos))
+    j_min = np.argmin(dist, axis=1)
+    rows = np.arange(k)
+    return dist[rows, j_min], t_all[rows, j_min]

@@ -67,10 +67,10 @@ class SafetyConfig:
     its gradient bounded (by a / v0) at the keep-out boundary."""
 
     d_safe_crossing_m: float = 1000.0
-    """Required miss distance of crossing conjunctions [m] (DESIGN.md: 1 km)."""
+    """Required miss distance of crossing conjunctions [m] (docs/ARCHITECTURE.md: 1 km)."""
 
     d_safe_proximity_m: float = 200.0
-    """Keep-out radius around proximity objects [m] (DESIGN.md: 200 m)."""
+    """Keep-out radius around proximity objects [m] (docs/ARCHITECTURE.md: 200 m)."""
 
     proximity_buffer_m: float = 1.0
     """Extra keep-out radius [m] on top of d_safe_proximity_m: a nominal controller that pushes
@@ -90,7 +90,9 @@ class SafetyConfig:
     """Objects whose relative speed exceeds this [m/s] are treated as crossing conjunctions
     (miss-distance barrier); slower ones as proximity objects (keep-out sphere). A braking
     barrier at 10 m/s with 0.02 m/s^2 would already start braking 2.5 km out, so faster
-    objects are better handled through their miss distance. Overridable per object."""
+    objects are better handled through their miss distance. The measured speed decides: an
+    object's 'crossing' label can add the crossing barrier to a slow object, a 'proximity'
+    label cannot take it from a fast one."""
 
     crossing_horizon_s: float = 6000.0
     """Crossing barriers act only while 0 < t_go < horizon [s] (about one LEO orbit)."""

@@ -12,6 +12,37 @@ The barrier rows are built in ECI newtons (g . F >= b) and mapped to a with the 
 (F_eci = f_max C^T a); each row is scaled to unit norm so that tolerances mean the same
 for every row. The linear slack penalty is exact (Nocedal & Wright, Numerical Optimization,
 sec. 17.2): when the barriers can all hold, the slacks are zero.
+
+Keep-out over the whole period. The barriers are conditions at the control instants; an object
+can cross the sphere between two of them (400 m ahead closing at 30 m/s crosses all of it in a
+30 s period). So every object that some admissible command could bring inside the sphere
+within the period (a cheap certificate: |rho| - |w| dt - (|a_drift| + a_max) dt^2/2 below
+d_keep) gets a second row, a sufficient half-space at the time most at risk
+(``safety.barriers.keep_out_rows``), and the command is then checked against the exact closest
+approach of the relative motion under it over [0, dt] (``swept_min_distance``). A breach
+re-places the row at the breaching time and re-solves once; a breach that remains means no
+command keeps the sphere clear: ``relaxed`` is set, ``keep_out_deficit_m`` says how deep, and
+the command is the best push there is (the QP's answer, or a box vertex, edge or face
+command that cuts the worst entry by at least 1 cm). Objects are classified by their measured
+relative speed (above ``crossing_speed_threshold_mps``: crossing), whatever their label; a
+'crossing' label can add the miss-distance barrier to a slow object, a 'proximity' label
+cannot take it from a fast one.
+
+``SafetyRecord.status``: one value per call, the first that applies in this order:
+
+    'no_thrust'          a no-thrust window: zero command, barriers not evaluated
+    'nonfinite_nominal'  the nominal had NaN/inf: replaced by zero, then filtered (fallback)
+    'fallback'           the QP failed its check warm and cold: closed-form command (fallback)
+    'relaxed'            some barrier cannot hold (slack used, a row with no authority that is
+                         violated, or the sphere entered within the period): best effort
+    'solved_cold'        every barrier holds, after the cold re-solve of a failed warm one
+    'solved'             every barrier holds, the QP changed the nominal (or found it best)
+    'nominal_safe'       the box-clipped nominal satisfies everything: returned unchanged
+    'pass_through'       ``PassThroughFilter``: box clipping only, nothing checked
+
+So 'nominal_safe' always comes with active=False, relaxed=False, fallback=False; 'relaxed',
+'solved' and 'solved_cold' never with fallback=True; relaxed=True only with 'relaxed',
+'fallback' or 'nonfinite_nominal'. The flags stay independent facts (``safety.STATUSES``).
 """
 
 from __future__ import annotations
@@ -32,12 +63,14 @@ from .barriers import (
     braking_rows,
     crossing_rows,
     fibonacci_directions,
+    keep_out_rows,
     polytope_circumradius,
     propagated_closest_approach,
     rtn_basis,
+    swept_min_distance,
 )
 from .config import SafetyConfig
-from .obstacles import KIND_AUTO, KIND_CROSSING, Obstacles
+from .obstacles import KIND_CROSSING, Obstacles
 from .records import SafetyRecord
 
 __all__ = ["CBFSafetyFilter", "PassThroughFilter", "QPData"]
@@ -48,9 +81,17 @@ FloatArray = NDArray[np.float64]
 
 _INF = 1.0e30  # OSQP_INFTY: OSQP treats bounds beyond it as infinite
 _BOX_NAMES = ("box_R", "box_T", "box_N")
-_GROUP_PROX, _GROUP_CROSS, _GROUP_CORR = 0, 1, 2
+_GROUP_PROX, _GROUP_CROSS, _GROUP_CORR, _GROUP_KEEP = 0, 1, 2, 3
 _ROW_SCALE_MIN = 1.0e-12  # a barrier row this small has no control authority
 _SCALAR_MAX = 8
+_KEEP_TOL_M = 1.0e-9  # predicted entry [m] below which the keep-out sphere counts as clear
+_BEST_PUSH_GAIN_M = 0.01  # smallest reduction of the entry [m] worth leaving the QP's answer for
+# Candidate commands of the best-effort push when no command keeps a sphere clear: every
+# vertex, edge midpoint and face centre of the thrust box (the QP's own answer is added).
+_BOX_CANDIDATES = np.array(
+    [(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if x or y or z],
+    dtype=np.float64,
+)
 
 
 class QPData:
@@ -105,7 +146,9 @@ class CBFSafetyFilter:
       through a braking-distance barrier (relative degree 1, feasible under bounded thrust);
     * crossing conjunctions: predicted miss distance at closest approach
       >= d_safe_crossing + radius + k sigma + buffer, while 0 < t_go < horizon;
-    * optional altitude corridor (two braking barriers on |r|).
+    * optional altitude corridor (two braking barriers on |r|);
+    * keep-out over the period: for every object that could reach the sphere within it, a
+      row at the time most at risk and an exact closest-approach check of the command.
 
     The QP is set up once with a fixed sparsity pattern (``max_obstacles`` rows; unused rows
     get inert bounds) and updated per call with warm start. Each solution is checked against
@@ -132,6 +175,9 @@ class CBFSafetyFilter:
         # Thrust acceleration guaranteed in every direction: the box gives f_max along any
         # unit vector e (max of e . a over the box is |e|_1 >= 1), the norm polytope its inradius.
         self._f_guaranteed = min(cfg.f_max_n, self.norm_inner_radius_n)
+        # Largest |F| any admissible command gives (box diagonal, or the norm limit): bounds
+        # how far thrust can move an object within one period (keep-out certificate).
+        self._f_any_max = min(math.sqrt(3.0) * cfg.f_max_n, cfg.norm_limit_n or math.inf)
         # Up to this many objects the rows are built in floats (faster than numpy calls).
         self._scalar_max = _SCALAR_MAX
         self._qpsolver: str | None = (
@@ -141,9 +187,11 @@ class CBFSafetyFilter:
 
     # ------------------------------------------------------------------ QP structure
     def _build(self, cap: int) -> None:
-        """Set up the fixed-pattern QP for ``cap`` obstacle rows plus two corridor rows."""
+        """Set up the fixed-pattern QP: ``cap`` object barrier rows, ``cap`` keep-out rows (the
+        sphere over the whole period, in force only when some command could enter it), two
+        corridor rows."""
         cfg = self.config
-        nb = cap + 2
+        nb = 2 * cap + 2
         nf = self._norm_dirs.shape[0]
         n = 3 + nb
         m = 3 + 2 * nb + nf
@@ -191,11 +239,17 @@ class CBFSafetyFilter:
         self._geo: tuple[FloatArray | None, FloatArray | None] = (None, None)
         self._zero_slack = np.zeros(nb)
         corr = ["corridor_low", "corridor_high"]
+        keep = [f"keep_out[{i}]" for i in range(cap)]
         self._row_names = {
-            _GROUP_PROX: [f"proximity[{i}]" for i in range(cap)] + corr,
-            _GROUP_CROSS: [f"crossing[{i}]" for i in range(cap)] + corr,
-            _GROUP_CORR: [f"corridor[{i}]" for i in range(cap)] + corr,
+            grp: [f"{name}[{i}]" for i in range(cap)] + keep + corr
+            for grp, name in (
+                (_GROUP_PROX, "proximity"),
+                (_GROUP_CROSS, "crossing"),
+                (_GROUP_CORR, "corridor"),
+                (_GROUP_KEEP, "keep_out"),
+            )
         }
+        self._sweep: tuple[Any, ...] | None = None
         self._solver: Any = None
         self._ext: Any = None
         if self._qpsolver is None:
@@ -324,6 +378,9 @@ class CBFSafetyFilter:
         self._mean_motion = math.sqrt(cfg.mu_m3ps2 / float(r @ r) ** 1.5)
         n_prox = n_cross = 0
         dacc: FloatArray | None = None
+        self._sweep = None
+        self._ctx = (c, mass, dt)
+        risky: list[int] | NDArray[np.int64] = []
         if k > 0:
             assert obstacles is not None
             rho, nu = obstacles.rel_position, obstacles.rel_velocity
@@ -335,16 +392,17 @@ class CBFSafetyFilter:
             if cfg.crossing_prediction == "propagated" and obstacles.time_to_ca is None:
                 self._geo = self._propagate_geometry(obstacles, r, v)
             if k <= self._scalar_max:
-                n_prox, n_cross = self._object_rows_scalar(
+                n_prox, n_cross, risky = self._object_rows_scalar(
                     obstacles, dacc, a_guar, c, mass, dt, g_eci, b, act, group
                 )
         if k > self._scalar_max:
             assert obstacles is not None
             kind = obstacles.kind
-            fast = _rowdot(nu, nu) > cfg.crossing_speed_threshold_mps**2
-            crossing = (
-                fast if not kind.any() else np.where(kind == KIND_AUTO, fast, kind == KIND_CROSSING)
-            )
+            nn2 = _rowdot(nu, nu)
+            # Measured speed decides: a label can ask for the crossing barrier, never take it
+            # away from a fast object (no braking barrier can stop 30 m/s within a sphere).
+            crossing = (nn2 > cfg.crossing_speed_threshold_mps**2) | (kind == KIND_CROSSING)
+            risky = np.flatnonzero(self._keep_out_risk(obstacles, dacc, mass, dt, nn2))
             n_cross_kind = int(np.count_nonzero(crossing))
             cov = obstacles.covariance
             # Both kernels run on all K rows and the rows are picked by kind afterwards: the
@@ -414,6 +472,10 @@ class CBFSafetyFilter:
                 b[:k] = np.where(crossing, b_c, b_p)
                 act[:k] = on | ~crossing
                 group[:k] = np.where(crossing, _GROUP_CROSS, _GROUP_PROX)
+        if len(risky):
+            assert obstacles is not None
+            idx = np.asarray(risky, dtype=np.int64)
+            self._keep_out_block(obstacles, idx, dacc, c, mass, dt, g_eci, b, act, group)
         if need_sc_drift:
             extra = np.zeros(3)
             grav = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
@@ -421,8 +483,8 @@ class CBFSafetyFilter:
                 extra = a_sc - grav
             r1, v1 = _kepler_rk4(r, v, dt, cfg.mu_m3ps2, extra)
             for row, alt, sigma in (
-                (cap, cfg.corridor_alt_min_m, 1.0),
-                (cap + 1, cfg.corridor_alt_max_m, -1.0),
+                (2 * cap, cfg.corridor_alt_min_m, 1.0),
+                (2 * cap + 1, cfg.corridor_alt_max_m, -1.0),
             ):
                 if alt is None:
                     continue
@@ -454,7 +516,8 @@ class CBFSafetyFilter:
             g_a[weak] = 0.0
         elif self._uncontrollable_any:
             self._uncontrollable = np.zeros(nb)
-        self._uncontrollable_any = bool(weak.any())
+        # Only a violated row without authority is a relaxation; one that holds anyway is not.
+        self._uncontrollable_any = bool(weak.any()) and bool(self._uncontrollable.any())
         scale[~act] = 1.0
         # Inactive rows have g = 0 and b = -inf: inert bounds in the fixed pattern.
         self._G = g_a / scale[:, None]
@@ -463,6 +526,145 @@ class CBFSafetyFilter:
         self._b = b
         self._act, self._scale, self._group = act, scale, group
         return n_prox, n_cross
+
+    def _keep_out_risk(
+        self,
+        obstacles: Obstacles,
+        dacc: FloatArray | None,
+        mass: float,
+        dt: float,
+        nn2: FloatArray,
+    ) -> NDArray[np.bool_]:
+        """Objects some admissible command could bring inside the keep-out sphere within this
+        period (the batched twin of the certificate in ``_object_rows_scalar``)."""
+        cfg = self.config
+        rho = obstacles.rel_position
+        reach = np.sqrt(nn2) * dt + 0.5 * (self._f_any_max / mass) * dt * dt
+        if dacc is not None:
+            reach = reach + 0.5 * dt * dt * np.sqrt(_rowdot(dacc, dacc))
+        d_keep = cfg.d_safe_proximity_m + cfg.proximity_buffer_m + obstacles.radius
+        if obstacles.covariance is not None:
+            trace = np.einsum("kii->k", obstacles.covariance)
+            d_keep = d_keep + cfg.k_sigma * np.sqrt(np.maximum(trace, 0.0))
+        out: NDArray[np.bool_] = np.sqrt(_rowdot(rho, rho)) - reach < d_keep
+        return out
+
+    def _keep_out_block(
+        self,
+        obstacles: Obstacles,
+        idx: NDArray[np.int64],
+        dacc: FloatArray | None,
+        c: FloatArray,
+        mass: float,
+        dt: float,
+        g_eci: FloatArray,
+        b: FloatArray,
+        act: NDArray[np.bool_],
+        group: NDArray[np.int64],
+    ) -> None:
+        """Keep-out rows (``safety.barriers.keep_out_rows``) for the objects in ``idx``, in the
+        second block of the pattern, and what the exact post-solve check needs."""
+        cfg = self.config
+        p = obstacles.rel_position[idx]
+        w = obstacles.rel_velocity[idx]
+        acc = None if dacc is None else dacc[idx]
+        d_keep = cfg.d_safe_proximity_m + obstacles.radius[idx]
+        g, bb, _, e = keep_out_rows(
+            p,
+            w,
+            acc,
+            d_keep + cfg.proximity_buffer_m,
+            self._f_any_max / mass,
+            dt,
+            mass,
+            np.broadcast_to(c[0], (idx.size, 3)),
+        )
+        d_row = d_keep + cfg.proximity_buffer_m
+        if obstacles.covariance is not None:
+            # The rows keep the k-sigma margin; the exact check (what ``relaxed`` reports) is
+            # on the sphere itself, like the other barriers whose margins show up as slack.
+            var = np.einsum("ki,kij,kj->k", e, obstacles.covariance[idx], e)
+            margin = cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
+            d_row = d_row + margin
+            bb = bb + margin
+        rows = self._cap + idx
+        g_eci[rows], b[rows], act[rows], group[rows] = g, bb, True, _GROUP_KEEP
+        self._sweep = (idx, p, w, np.zeros_like(p) if acc is None else acc, d_keep, d_row)
+
+    def _keep_out_deficit(self, a: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Exact entry into each checked keep-out sphere over the period under the normalised
+        command a: (deficit d_keep - min |rho(t)| (K_s,) m, time of the minimum (K_s,) s,
+        the thrust acceleration acting on the relative motion (3,) m/s^2)."""
+        assert self._sweep is not None
+        _, p, w, acc, d_keep, _ = self._sweep
+        c, mass, dt = self._ctx
+        a_rel = -(self.config.f_max_n / mass) * (c.T @ a)  # object minus spacecraft
+        d_min, t_min = swept_min_distance(p, w, acc + a_rel, dt)
+        return d_keep - d_min, t_min, a_rel
+
+    def _relinearise_keep_out(self, a: FloatArray) -> bool:
+        """Move the keep-out rows that ``a`` breaks to the time and direction of its exact
+        closest approach (a sufficient half-space again, see ``keep_out_rows``); True when a
+        row changed."""
+        deficit, t_min, a_rel = self._keep_out_deficit(a)
+        bad = deficit > _KEEP_TOL_M
+        if not bad.any():
+            return False
+        cfg = self.config
+        idx, p, w, acc, _, d_row = self._sweep  # type: ignore[misc]
+        c, mass, _ = self._ctx
+        changed = False
+        for j in np.flatnonzero(bad):
+            t = float(t_min[j])
+            q = p[j] + w[j] * t + 0.5 * acc[j] * t * t  # drift only
+            qf = q + 0.5 * a_rel * t * t  # under the command a
+            n = float(np.sqrt(qf @ qf))
+            if t <= 0.0 or n < 1e-9:
+                continue  # no lever (now) or no direction: the first placement stands
+            e = qf / n
+            g_a = (-0.5 * t * t / mass) * (c @ e) * cfg.f_max_n
+            scale = float(np.sqrt(g_a @ g_a))
+            if scale < _ROW_SCALE_MIN:
+                continue
+            row = self._cap + int(idx[j])
+            self._G[row] = g_a / scale
+            self._b[row] = (d_row[j] - float(e @ q)) / scale
+            self._scale[row] = scale
+            self._act[row] = True
+            changed = True
+        if changed:
+            self._Ax[self._g_index] = self._G.T.ravel()
+            self._l[3 : 3 + self._nb] = self._b
+        return changed
+
+    def _best_push(self, a_qp: FloatArray) -> FloatArray:
+        """When no command keeps every sphere clear: among the QP's answer and the box's
+        vertices, edge midpoints and face centres (inside the norm polytope), the command with
+        the smallest exact worst entry (the QP's answer unless another one is at least
+        ``_BEST_PUSH_GAIN_M`` better), then the one nearest the QP's answer."""
+        cand = np.vstack((a_qp[None, :], _BOX_CANDIDATES))
+        if self._nf:
+            worst = np.max(cand @ self._norm_dirs.T, axis=1)
+            cand = cand * np.minimum(1.0, self._norm_bound / np.maximum(worst, 1e-300))[:, None]
+        assert self._sweep is not None
+        _, p, w, acc, d_keep, _ = self._sweep
+        c, mass, dt = self._ctx
+        ks, m = p.shape[0], cand.shape[0]
+        a_rel = -(self.config.f_max_n / mass) * (cand @ c)  # (M, 3) ECI, object minus spacecraft
+        d_min, _ = swept_min_distance(
+            np.tile(p, (m, 1)),
+            np.tile(w, (m, 1)),
+            np.tile(acc, (m, 1)) + np.repeat(a_rel, ks, axis=0),
+            dt,
+        )
+        worst_entry = np.max((np.tile(d_keep, m) - d_min).reshape(m, ks), axis=1)
+        dev = np.linalg.norm(cand - a_qp, axis=1)
+        best = int(np.lexsort((dev, np.round(worst_entry, 9)))[0])
+        # The QP's answer also serves the other barriers (braking, corridor): it is replaced
+        # only for a real gain, not for the millimetres a sideways push buys on a braking pass.
+        if worst_entry[best] > worst_entry[0] - _BEST_PUSH_GAIN_M:
+            return a_qp
+        return np.asarray(cand[best], dtype=np.float64)
 
     def _propagate_geometry(
         self, obstacles: Obstacles, r: FloatArray, v: FloatArray
@@ -474,9 +676,7 @@ class CBFSafetyFilter:
         nn = np.maximum(_rowdot(nu, nu), 1e-12)
         t_go = -_rowdot(rho, nu) / nn
         miss = rho + nu * t_go[:, None]
-        kind = obstacles.kind
-        fast = nn > cfg.crossing_speed_threshold_mps**2
-        crossing = np.where(kind == KIND_AUTO, fast, kind == KIND_CROSSING)
+        crossing = (nn > cfg.crossing_speed_threshold_mps**2) | (obstacles.kind == KIND_CROSSING)
         if crossing.any():
             idx = np.flatnonzero(crossing)
             t_p, m_p = propagated_closest_approach(
@@ -506,7 +706,7 @@ class CBFSafetyFilter:
         b: FloatArray,
         act: NDArray[np.bool_],
         group: NDArray[np.int64],
-    ) -> tuple[int, int]:
+    ) -> tuple[int, int, list[int]]:
         """Object rows one by one in floats (``safety._scalar``): the fast path for few
         objects. Same rows as the batched kernels (tests/safety/test_barriers.py)."""
         cfg = self.config
@@ -532,15 +732,27 @@ class CBFSafetyFilter:
         bs: list[float] = []
         acts: list[bool] = []
         groups: list[int] = []
+        risky: list[int] = []
+        a_any = self._f_any_max / mass
+        d_keep0 = cfg.d_safe_proximity_m + cfg.proximity_buffer_m
         n_prox = n_cross = 0
         for i in range(k):
             ri, vi = rho[i], nu[i]
             ai = None if drift is None else drift[i]
-            kd = kinds[i]
-            if kd == KIND_AUTO:
-                is_cross = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2] > thr2
-            else:
-                is_cross = kd == KIND_CROSSING
+            vv = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2]
+            # measured speed decides; a 'crossing' label may only add the crossing barrier
+            is_cross = vv > thr2 or kinds[i] == KIND_CROSSING
+            # Keep-out certificate: |rho(t)| >= |rho| - |w| t - (|acc| + a_max) t^2 / 2 for any
+            # admissible command, so above d_keep at t = dt the sphere cannot be reached.
+            reach = math.sqrt(vv) * dt + 0.5 * a_any * dt * dt
+            if ai is not None:
+                reach += 0.5 * dt * dt * math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2)
+            d_keep = d_keep0 + rad[i]
+            if cov is not None:
+                ci = cov[i]
+                d_keep += ks * math.sqrt(max(ci[0][0] + ci[1][1] + ci[2][2], 0.0))
+            if math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2) - reach < d_keep:
+                risky.append(i)
             if is_cross:
                 gx, gy, gz, bb, on, m_hat = _sc.crossing_row(
                     ri, vi, ai, d_cross + rad[i], fb, dt, cfg.gamma_crossing, mass,
@@ -576,7 +788,7 @@ class CBFSafetyFilter:
         b[:k] = bs
         act[:k] = acts
         group[:k] = groups
-        return n_prox, n_cross
+        return n_prox, n_cross, risky
 
     def _run(
         self,
@@ -607,39 +819,79 @@ class CBFSafetyFilter:
                 dev > 0.0, dev, None, not finite, "no_thrust", 0, t0, (), 0, 0
             )
         n_prox, n_cross = self._assemble(c, r, v, mass, obstacles, accel_drift, step)
-        G, b = self._G, self._b
-        self._Ax[self._g_index] = G.T.ravel()
+        self._Ax[self._g_index] = self._G.T.ravel()
         self._q[:3] = -self._w * a_clip
-        self._l[3 : 3 + self._nb] = b
+        self._l[3 : 3 + self._nb] = self._b
 
-        status0 = "nominal_safe" if finite else "nonfinite_nominal"
         if self._nominal_safe(a_clip):
-            dev = float(np.sqrt((a_clip - a_nom) @ (a_clip - a_nom)))
-            return a_clip, self._record(
-                False, dev, self._zero_slack, not finite, status0, 0, t0, (), n_prox, n_cross
+            breach = self._sweep is not None and bool(
+                (self._keep_out_deficit(a_clip)[0] > _KEEP_TOL_M).any()
             )
+            if not breach and not self._uncontrollable_any:
+                dev = float(np.sqrt((a_clip - a_nom) @ (a_clip - a_nom)))
+                status0 = "nominal_safe" if finite else "nonfinite_nominal"
+                return a_clip, self._record(
+                    False, dev, self._zero_slack, not finite, status0, 0, t0, (), n_prox, n_cross
+                )
+            if not (breach and self._relinearise_keep_out(a_clip)):
+                # Every row holds, yet a sphere is entered where no row can move (the object
+                # is inside now), or a row has no authority (an object at 0 m, a mass so large
+                # that thrust moves nothing): nothing to solve, and not safe either.
+                a = self._best_push(a_clip) if breach else a_clip
+                return self._finish(a, a_nom, a_clip, finite, "solved", 0, t0, n_prox, n_cross)
 
-        x, status, iters = self._solve(warm=True)
-        fallback = not finite
-        if x is None or not self._feasible(x[:3], x[3:]):
-            x, status, iters2 = self._solve(warm=False)
-            iters += iters2
-            if x is None or not self._feasible(x[:3], x[3:]):
-                _LOG.warning("safety: QP check failed after cold re-solve (%s); fallback", status)
-                x = np.concatenate((self._closed_form(a_clip), np.zeros(self._nb)))
-                status, fallback = "fallback", True
-            else:
-                status = "solved_cold" if status == "solved" else status
-        if not finite:
-            status = "nonfinite_nominal"
+        x, how, iters = self._solve_checked(a_clip)
         a = np.minimum(np.maximum(x[:3], -1.0), 1.0)
+        if self._sweep is not None and self._relinearise_keep_out(a):
+            # The first placement of a keep-out row was not where this command comes closest.
+            x2, how2, iters2 = self._solve_checked(a_clip)
+            iters += iters2
+            if how2 != "fallback":
+                a, how = np.minimum(np.maximum(x2[:3], -1.0), 1.0), how2
+        if self._sweep is not None and (self._keep_out_deficit(a)[0] > _KEEP_TOL_M).any():
+            a = self._best_push(a)  # no command keeps every sphere clear: the best there is
+        return self._finish(a, a_nom, a_clip, finite, how, iters, t0, n_prox, n_cross)
+
+    def _solve_checked(self, a_clip: FloatArray) -> tuple[FloatArray, str, int]:
+        """Warm solve, checked; a failed check is re-solved cold, then replaced by the
+        closed-form fallback. Returns (x, 'solved' | 'solved_cold' | 'fallback', iterations)."""
+        x, status, iters = self._solve(warm=True)
+        if x is not None and self._feasible(x[:3], x[3:]):
+            return x, "solved", iters
+        x, status, iters2 = self._solve(warm=False)
+        iters += iters2
+        if x is not None and self._feasible(x[:3], x[3:]):
+            return x, "solved_cold", iters
+        _LOG.warning("safety: QP check failed after cold re-solve (%s); fallback", status)
+        return np.concatenate((self._closed_form(a_clip), np.zeros(self._nb))), "fallback", iters
+
+    def _finish(
+        self,
+        a: FloatArray,
+        a_nom: FloatArray,
+        a_clip: FloatArray,
+        finite: bool,
+        how: str,
+        iters: int,
+        t0: float,
+        n_prox: int,
+        n_cross: int,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """The record of a command that needed more than the nominal check (see the status
+        table in the module docstring for the precedence)."""
+        G, b = self._G, self._b
         slack = np.maximum(b - G @ a, 0.0)  # inactive rows: b = -inf, slack 0
+        deficit = 0.0
+        if self._sweep is not None:
+            deficit = max(float(np.max(self._keep_out_deficit(a)[0])), 0.0)
         d = a - a_clip
         active = bool(np.sqrt(d @ d) > 1e-9)
         dev = float(np.sqrt((a - a_nom) @ (a - a_nom)))
         names = self._active_names(a, a_nom, slack) if active else ()
+        fallback = how == "fallback" or not finite
+        status = how if finite else "nonfinite_nominal"
         return a, self._record(
-            active, dev, slack, fallback, status, iters, t0, names, n_prox, n_cross
+            active, dev, slack, fallback, status, iters, t0, names, n_prox, n_cross, deficit
         )
 
     def _feasible(self, a: FloatArray, s: FloatArray) -> bool:
@@ -792,18 +1044,28 @@ class CBFSafetyFilter:
         names: tuple[str, ...],
         n_prox: int,
         n_cross: int,
+        keep_out_deficit: float = 0.0,
     ) -> SafetyRecord:
         relax_tol = self.config.relax_tol
         sp_ = sc_ = sr_ = 0.0
         relaxed = False
         if slack is not None:
-            relaxed = bool(slack.max() > relax_tol or self._uncontrollable_any)
+            relaxed = bool(
+                slack.max() > relax_tol
+                or self._uncontrollable_any
+                or keep_out_deficit > _KEEP_TOL_M
+            )
             if relaxed:
                 phys = slack * self._scale + self._uncontrollable
                 grp = self._group
                 sp_ = float(np.max(phys[grp == _GROUP_PROX], initial=0.0))
                 sc_ = float(np.max(phys[grp == _GROUP_CROSS], initial=0.0))
                 sr_ = float(np.max(phys[grp == _GROUP_CORR], initial=0.0))
+        # One status per call, by precedence: the most important fact wins (module docstring).
+        if status not in ("no_thrust", "nonfinite_nominal", "fallback") and relaxed:
+            status = "relaxed"
+        elif fallback and status not in ("no_thrust", "nonfinite_nominal"):
+            status = "fallback"
         return SafetyRecord(
             active=active,
             deviation=dev,
@@ -819,6 +1081,7 @@ class CBFSafetyFilter:
             active_constraints=names,
             n_proximity=n_prox,
             n_crossing=n_cross,
+            keep_out_deficit_m=keep_out_deficit,
         )
 
 

@@ -7,7 +7,19 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["SafetyCounters", "SafetyRecord"]
+__all__ = ["STATUSES", "SafetyCounters", "SafetyRecord"]
+
+STATUSES: tuple[str, ...] = (
+    "nominal_safe",
+    "solved",
+    "solved_cold",
+    "relaxed",
+    "fallback",
+    "nonfinite_nominal",
+    "no_thrust",
+    "pass_through",
+)
+"""Every value of ``SafetyRecord.status``; the meaning of each is in :mod:`safety.filter`."""
 
 
 class SafetyRecord(NamedTuple):
@@ -32,15 +44,18 @@ class SafetyRecord(NamedTuple):
     """Largest slack used by an altitude-corridor barrier (m/s)."""
 
     relaxed: bool
-    """Some barrier could not hold and was relaxed through its penalised slack."""
+    """Some barrier could not hold: relaxed through its penalised slack, violated without
+    control authority (an object at 0 m), or a keep-out sphere entered within the period
+    (``keep_out_deficit_m`` > 0)."""
 
     fallback: bool
     """The command did not come from a verified QP solution: a non-finite nominal, a failed
     check after warm and cold solves (closed-form fallback), or a solver error."""
 
     status: str
-    """'nominal_safe' (no solve needed), 'solved', 'solved_cold', 'fallback', 'no_thrust',
-    'nonfinite_nominal', 'pass_through' or the backend's status text."""
+    """One of ``STATUSES``, by precedence: 'no_thrust', 'nonfinite_nominal', 'fallback',
+    'relaxed', 'solved_cold', 'solved', 'nominal_safe' ('pass_through' for the null filter);
+    the table is in :mod:`safety.filter`."""
 
     iterations: int
     """Solver iterations (0 when no QP was solved)."""
@@ -56,6 +71,11 @@ class SafetyRecord(NamedTuple):
 
     n_crossing: int = 0
     """Crossing barriers in force this call (ahead and within the horizon)."""
+
+    keep_out_deficit_m: float = 0.0
+    """Deepest predicted entry into a keep-out sphere during the hold interval [m]: the
+    largest d_keep - min_t |rho(t)| over the objects, from the exact closest approach of the
+    relative motion under the returned command; 0 when every sphere stays clear."""
 
 
 @dataclass

@@ -136,7 +136,9 @@ def _obstacles_from(estimate: NavigationEstimate, mission: Mission, make_obstacl
     ids = estimate.debris_ids
     if ids.size == 0:
         return None
-    kinds = [mission.debris[int(i)].kind for i in ids]
+    # The filter classifies each object by its measured relative speed ("auto"): the mission's
+    # label is what the scenario meant to build, not what the sensors see closing in.
+    kinds = ["auto"] * int(ids.size)
     return make_obstacles(
         estimate.debris_rel_position,
         estimate.debris_rel_velocity,

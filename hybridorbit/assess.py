@@ -205,13 +205,18 @@ class Assessment:
             "pc_method_valid": v.valid,
             "validity": {
                 "reasons": list(v.reasons),
-                "encounter_duration_s": v.encounter_duration_s,
-                "orbit_period_s": v.orbit_period_s,
-                "vrel_uncertainty_ratio": v.vrel_uncertainty_ratio,
+                "encounter_duration_s": _finite(v.encounter_duration_s),
+                "orbit_period_s": _finite(v.orbit_period_s),
+                "vrel_uncertainty_ratio": _finite(v.vrel_uncertainty_ratio),
             },
             "covariance_repairs": list(r.repairs),
             "maneuver": man,
         }
+
+
+def _finite(x: float) -> float | None:
+    """JSON has no inf/NaN: those become null."""
+    return x if math.isfinite(x) else None
 
 
 def _iso(t: datetime) -> str:
@@ -236,7 +241,8 @@ def method_validity(record: Conjunction) -> Validity:
 
     The 2D method assumes rectilinear relative motion with negligible velocity uncertainty over
     the encounter (Chan 2008 ch. 2). Three checks, in the spirit of CARA's usage-violation
-    classes (Hall 2021):
+    classes (Hall et al. 2019, "Implementation recommendations and usage boundaries for the
+    two-dimensional probability of collision calculation"):
 
     1. low relative speed: |v_rel| < MIN_RELATIVE_SPEED_M_S;
     2. long encounter: T = 2 K sigma_a / |v_rel| > MAX_DURATION_FRACTION * P, with sigma_a the
@@ -350,7 +356,7 @@ def true_encounter(
 # ---------------------------------------------------------------------------------------------
 
 
-def _foster(m2: Array, c2: Array, hbr: Array) -> Array:
+def _foster(m2: Array, c2: Array, hbr: Array | float) -> Array:
     return np.atleast_1d(collision_probability_2d(m2, c2, hbr))
 
 

@@ -482,9 +482,11 @@ def _object(ctx: _Ctx, d: dict[str, _Entry], label: str) -> CDMObject:
     cov_eci = rot.T @ cov @ rot
     cov_eci = 0.5 * (cov_eci + cov_eci.T)
     cd_am = d.get("CD_AREA_OVER_MASS")
-    cd = _number(ctx, "CD_AREA_OVER_MASS", cd_am) if cd_am is not None else None
-    if cd is not None and cd < 0:
-        raise ctx.error("CD_AREA_OVER_MASS", cd_am.line, f"value {cd} (allowed: >= 0 m**2/kg)")
+    cd = None
+    if cd_am is not None:
+        cd = _number(ctx, "CD_AREA_OVER_MASS", cd_am)
+        if cd < 0:
+            raise ctx.error("CD_AREA_OVER_MASS", cd_am.line, f"value {cd} (allowed: >= 0 m**2/kg)")
     for a in (r, v, cov, cov_eci):
         a.setflags(write=False)
     return CDMObject(

@@ -48,6 +48,12 @@ def _lqr(checkpoint: str | None) -> Any:
     return LQRStationKeeper()
 
 
+def _smc(checkpoint: str | None) -> Any:
+    from policies.smc import SlidingModeKeeper
+
+    return SlidingModeKeeper()
+
+
 def _traditional(checkpoint: str | None) -> Any:
     from policies.classic import TraditionalPulsePolicy
 
@@ -93,6 +99,7 @@ POLICY_FACTORIES: dict[str, Callable[[str | None], Any]] = {
     "traditional": _traditional,
     "classic": _classic,
     "lqr": _lqr,
+    "smc": _smc,
     "mpc": _mpc,
     "ddpg": _ddpg,
     "coast": _coast,

@@ -76,9 +76,10 @@ against a day's 31 m of decay); K_e = 2e-4 (e by 1e-4 in 1 h), phi_e = 2e-4 (tau
 K_i = 4e-4 (0.01 deg in 2.4 h), phi_i = 0.008 deg (tau_i = 1.9 h). Transfer (standalone, while
 a Transfer is the orbit task and its target is not yet reached): K_a = 0.02 m/s^2 (half the
 per-axis limit, so that the e channel's 0-2x modulation of the raising thrust fits under it),
-K_i = 0.04 (the limit), K_e = 2e-3 on top of the modulation; phi_a = 40 km, phi_e = 2e-3,
-phi_i = 0.05 deg: time constants of minutes, safe because the compensated estimate does not
-lag the keeper's own thrust.
+K_i = 0.04 (the limit), K_e = 2e-3 on top of the modulation; phi_a = 80 km (tau_a = 37 min:
+40 km left a +-3 km ringing and 172 m/s, 120 km 157 m/s but only 0.2 km of margin on a at the
+deadline, measured on the typical transfer), phi_e = 2e-3, phi_i = 0.05 deg: time constants of
+minutes, safe because the compensated estimate does not lag the keeper's own thrust.
 """
 
 from __future__ import annotations
@@ -162,12 +163,16 @@ class SMCConfig:
     modulation of the a channel's thrust)."""
     transfer_gain_inc_m_s2: float = 0.04
     """Switching gain of the i channel during a Transfer [m/s^2] (the per-axis limit)."""
-    transfer_layer_a_m: float = 40.0e3
+    transfer_layer_a_m: float = 80.0e3
     """Boundary layer on a during a Transfer [m]."""
     transfer_layer_ecc: float = 2.0e-3
     """Boundary layer on |e| during a Transfer [-]."""
     transfer_layer_inc_rad: float = 0.05 * DEG
     """Boundary layer on i during a Transfer [rad]."""
+    transfer_ramp_orbits: float = 0.0
+    """The transfer's a gain ramps up linearly over this many orbits from the Transfer's start
+    [-] (0: a step). A linear ramp over exactly one period leaves the e guiding centre where it
+    was; a step of thrust f moves it by 2 f / (n v) (4.7e-3 for 0.02 m/s^2)."""
     handover_fraction: float = 0.5
     """A Transfer counts as reached (keeping gains from then on) when the averaged a, e and i
     errors are all within this fraction of the task's tolerances [-], in (0, 1]."""
@@ -196,6 +201,7 @@ class SMCConfig:
             "deadband_inc_rad",
             "integral_gain_per_s",
             "average_window_orbits",
+            "transfer_ramp_orbits",
         ):
             _check_range(name, getattr(self, name), 0.0, math.inf)
         _check_range("node_cos_min", self.node_cos_min, 0.0, 1.0, high_open=True)
@@ -577,7 +583,9 @@ class SlidingModeBatch:
             u_mid = self._pending_u + 0.5 * np.sqrt(MU_EARTH / a_p**3) * dt
             p = self._pending
             rate = np.empty((self.n_members, 4))
-            rate[:, 0] = gve_element_rates(p[:, 0], u_mid, a_p)[:, 0]
+            # a: the e channel's modulation of T is not zero-mean while it removes a large e
+            # (the reduced thrust delays the raise), so a counts every T the keeper applied.
+            rate[:, 0] = gve_element_rates(p[:, 0] + p[:, 1], u_mid, a_p)[:, 0]
             # e: the a channel's T moves e too (the circle about the guiding centre).
             rate[:, 1:3] = gve_element_rates(p[:, 0] + p[:, 1], u_mid, a_p)[:, 1:3]
             rate[:, 3] = gve_element_rates(p[:, 2], u_mid, a_p)[:, 3]
@@ -606,7 +614,8 @@ class SlidingModeBatch:
         """RTN acceleration (N, 3) [m/s^2] for the last ``observe``d elements.
 
         :param a_ref: reference mean a (N,) or scalar [m]; ``inc_ref`` [rad] likewise.
-        :param transfer: (N,) bool or scalar: use the transfer gains for those members.
+        :param transfer: (N,) or scalar in [0, 1]: 0 keeping gains, > 0 the transfer gains for
+            those members, with the a channel's gain scaled by the value (the start-up ramp).
         :param ecc_ref: reference e-vector (N, 2) (default 0).
         """
         cfg = self.config
@@ -619,10 +628,12 @@ class SlidingModeBatch:
         if ecc_ref is not None:
             err[:, 1:3] -= np.asarray(ecc_ref, dtype=np.float64)
         err[:, 3] = mean[:, 3] - np.broadcast_to(np.asarray(inc_ref, dtype=np.float64), (n_m,))
-        fast = np.broadcast_to(np.asarray(transfer, dtype=bool), (n_m,))
+        weight = np.broadcast_to(np.asarray(transfer, dtype=np.float64), (n_m,))
+        fast = weight > 0.0
         k_keep, phi_keep, db = cfg.keeping_gains()
         k_tr, phi_tr, _ = cfg.transfer_gains()
         k = np.where(fast[:, None], k_tr, k_keep)
+        k[:, 0] = np.where(fast, np.maximum(weight * k_tr[0], k_keep[0]), k[:, 0])
         phi = np.where(fast[:, None], phi_tr, phi_keep)
         ff = drag_feedforward_rtn(s, self.spacecraft) if cfg.drag_feedforward else None
         amax = self.spacecraft.f_max_n / s[:, 6]
@@ -773,15 +784,16 @@ class SlidingModeKeeper:
         self._obs_t = t
         return self._batch.observe(t, state[None])[0].copy()
 
-    def _transfer_mode(self, t: float, mean: Array) -> bool:
+    def _transfer_mode(self, t: float, mean: Array) -> float:
+        """0 (keeping) or the transfer's a-gain weight in (0, 1] (start-up ramp)."""
         if self._fixed_ref is not None or self._mission is None:
-            return False
+            return 0.0
         task = self._mission.orbit_task(t)  # type: ignore[attr-defined]
         if task is None or not hasattr(task, "deadline_s"):
-            return False
+            return 0.0
         key = id(task)
         if key in self._reached:
-            return False
+            return 0.0
         f = self.config.handover_fraction
         e_err = math.hypot(float(mean[1]), float(mean[2])) - float(task.ecc_target)
         if (
@@ -790,8 +802,16 @@ class SlidingModeKeeper:
             and abs(e_err) < f * float(task.tol_ecc)
         ):
             self._reached.add(key)
-            return False
-        return True
+            return 0.0
+        ramp_s = (
+            self.config.transfer_ramp_orbits
+            * 2.0
+            * math.pi
+            / math.sqrt(MU_EARTH / float(task.a_target_m) ** 3)
+        )
+        if ramp_s <= 0.0:
+            return 1.0
+        return float(min(1.0, max((t - float(task.start_s)) / ramp_s, 1e-3)))
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:
         """RTN acceleration (3,) [m/s^2] the keeper wants now (clipped to F_max / m per axis)."""
@@ -799,7 +819,7 @@ class SlidingModeKeeper:
         t = float(estimate.t_s)
         a_ref, inc_ref = self.reference(estimate, mean)
         fast = self._transfer_mode(t, mean)
-        self.mode = "transfer" if fast else "keep"
+        self.mode = "transfer" if fast > 0.0 else "keep"
         state = np.asarray(estimate.state, dtype=np.float64)[None]
         accel = self._batch.command(state, a_ref, inc_ref, fast)[0]
         self.last_error = self._batch.surface[0].copy()

@@ -316,3 +316,23 @@ def test_bad_inputs_raise():
         pol.act(bad)
     with pytest.raises(ValueError, match="error"):
         sliding_mode_accel(np.zeros((2, 3)), np.zeros(2), np.full(2, A0), 0.04, 1, 1, 0)
+
+
+def test_standalone_flies_the_typical_transfer_by_its_deadline():
+    # The "smc" policy on the typical mission's timeline (maintain, then the transfer to
+    # 7078 km / 98.5 deg; no avoidance: it is a tracker): at the deadline the mean a, i and e
+    # are within the Transfer's tolerances, at a Delta-v between the impulsive bound (127 m/s)
+    # and 1.35x it.
+    from hybridorbit.mission.scenarios import get_scenario_set
+    from tests.policies._closed_loop import run
+
+    mission = get_scenario_set("typical")[0]
+    task = mission.tasks[-1]
+    pol = SlidingModeKeeper()
+    pol.reset(mission)
+    out = run(pol.act, mission.initial_state, mission.duration_s, dt_s=DT)
+    last = out["mean"][-1]
+    assert abs(last[0] - task.a_target_m) < task.tol_a_m
+    assert abs(last[3] - task.inc_target_rad) < task.tol_inc_rad
+    assert math.hypot(last[1], last[2]) < task.tol_ecc
+    assert 127.0 < out["dv"][-1] < 1.35 * 127.0, out["dv"][-1]

@@ -58,13 +58,15 @@ Averaging and lag compensation. The error uses a one-orbit boxcar of the mean el
 removes every harmonic of u that first-order theory leaves, e.g. the ~2 km swing of mean a at
 2u when the truth J2 is 1.2 x nominal, and averages estimator noise). A boxcar lags a ramp by
 half a window (2.8 ks): harmless for the keeping gains (time constants ~2 h, like the LQR's),
-fatal for a transfer (a raise of 72 m/s would be seen 200 km late). So the averager is fed
-x - C, where C integrates the orbit-averaged (secular) element rates of the law the keeper
-KNOWS was applied (closed form per channel: 2 K_a sat / n, (K_T + w_R K_e / 2) g / v, K_i sat
-wbar / v), and C is added back: the estimate is then current for the keeper's own thrust and
-still smooth for everything else. Every periodic effect of the thrust (the a channel's T makes
-e oscillate at u, the e channel's T makes a oscillate at u, i steps at the nodes) is left to
-the boxcar, which averages it out (the guiding centre is what the corridor is on). Thrust counts as
+fatal for a transfer (a raise at 36 m/s would be seen 100 km late). So the averager is fed
+x - C, where C integrates the GVE rates (at the step's mid-phase) of the thrust the keeper
+KNOWS was applied, and C is added back, so the estimate is current for the keeper's own thrust
+and smooth for everything else: i from the i channel (its node-by-node steps are real, and a
+guiding-centre estimate overshot by half a step), e from all of the keeper's R and T (the e
+channel then works on the guiding centre: the circle of radius 2 f_T / (n v) that steady T
+thrust draws about it is subtracted in the kernel), a from all of its T (the modulation of the
+raise is not zero-mean while a large e is removed). The ripple left (a at u from the
+modulation, the J2 harmonics) is the boxcar's to remove. Thrust counts as
 applied only when `act` sends it or a planner confirms it with `note_applied`: a planner that
 asks `accel_command` and then coasts or burns otherwise gets the plain (lagged) boxcar.
 

@@ -182,7 +182,8 @@ class DebrisTracks:
         index = {int(i): j for j, i in enumerate(self.ids)}
         for meas in measurements:
             try:
-                checked = validate_measurement(meas.z, meas.covariance)
+                # floored: a noise-free tracker reports R = 0 (module docstring of estimation.ukf)
+                checked = validate_measurement(meas.z, meas.covariance, floor=True)
                 oid = int(meas.object_id)
             except (AttributeError, TypeError, ValueError) as exc:
                 checked = f"malformed record ({exc})"

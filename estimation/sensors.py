@@ -1,8 +1,9 @@
 """Sensor models: GNSS-like own-state fixes and a debris tracking (conjunction screening) feed.
 
-Every measurement is drawn from a ``numpy.random.Generator`` passed by the caller (DESIGN.md:
-randomness only from passed generators), so the same seed gives the same measurement stream.
-Noise levels, biases and dropout probabilities are the sweep knobs of ``SensorConfig``.
+Every measurement is drawn from a ``numpy.random.Generator`` passed by the caller
+(docs/ARCHITECTURE.md: randomness only from passed generators), so the same seed gives the
+same measurement stream. Noise levels, biases and dropout probabilities are the sweep knobs of
+``SensorConfig``.
 
 Conventions: SI units, ECI axes; own measurements are z = (r, v) (6,); debris measurements are
 relative to the spacecraft (object minus spacecraft) and come with their 6x6 covariance, as a
@@ -80,7 +81,11 @@ class SensorConfig:
 
     @property
     def own_covariance(self) -> Array:
-        """Reported own-fix covariance (6, 6) [m^2, m^2/s^2] (diagonal; biases not included)."""
+        """Reported own-fix covariance (6, 6) [m^2, m^2/s^2] (diagonal; biases not included).
+
+        Zero for a noise-free sensor: the filters add their measurement floor (0.1 m, 1e-4 m/s,
+        ``estimation.ukf.MEAS_POSITION_SIGMA_FLOOR_M``), the report stays what the sensor says.
+        """
         return np.diag(
             [self.own_position_sigma_m**2] * 3 + [self.own_velocity_sigma_mps**2] * 3
         ).astype(np.float64)

@@ -46,6 +46,22 @@ Numerical choices, and why:
   skip; an innovation outside the chi-square gate is not folded in; a run of gated innovations or a
   window-mean NIS far above its chi-square band declares divergence and reinitialises the filter
   from the measurement (counted).
+- A fix must also be a plausible orbit state (``plausible_orbit_state``): radius between the
+  Earth's surface and ``UKFConfig.plausible_radius_max_m`` (5e7 m, beyond GEO), speed between
+  0.5 x circular and 1.2 x escape speed at that radius. An all-zero fix (r = 0) is rejected and
+  counted (``rejected_measurements``) rather than becoming a state whose next predict divides
+  by zero.
+- Re-initialisation after a run of gated fixes is robust to outliers: the fixes of the run are
+  propagated with the nominal model to the current epoch and the target is the mean of those
+  that agree with their component-wise median (Mahalanobis distance inside the gate, with the
+  position variance grown by the velocity variance times the age), and only if they are a
+  majority. A run of random outliers has no consistent majority and re-initialises nothing; a
+  real divergence (the fixes agree, the filter does not) still does.
+- Measurement covariance floor: every fix's covariance has diag(0.1 m, 1e-4 m/s)^2 added
+  (``MEAS_POSITION_SIGMA_FLOOR_M``, ``MEAS_VELOCITY_SIGMA_FLOOR_MPS``; also for debris tracks).
+  A noise-free sensor reports R = 0, which is singular: without the floor every fix is rejected
+  and navigation is off. The floor is 1e-4 of the GNSS variances (10 m, 0.05 m/s), so it changes
+  nothing else; an indefinite covariance stays indefinite and is still rejected.
 """
 
 from __future__ import annotations
@@ -71,12 +87,15 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "DU_M",
+    "MEAS_POSITION_SIGMA_FLOOR_M",
+    "MEAS_VELOCITY_SIGMA_FLOOR_MPS",
     "PARAM_UNIT",
     "VU_MPS",
     "BatchedUnscentedKalmanFilter",
     "OrbitUKF",
     "UKFConfig",
     "UKFCounters",
+    "plausible_orbit_state",
     "validate_measurement",
 ]
 
@@ -90,6 +109,12 @@ PARAM_UNIT: float = 1e-5
 """Filter-internal unit of an estimated scale factor: x_filter = PARAM_UNIT * k."""
 
 _RV_SCALE = np.array([DU_M] * 3 + [VU_MPS] * 3)
+
+MEAS_POSITION_SIGMA_FLOOR_M: float = 0.1
+"""Floor of the measurement position noise [m] per axis, added in quadrature to every fix."""
+MEAS_VELOCITY_SIGMA_FLOOR_MPS: float = 1e-4
+"""Floor of the measurement velocity noise [m/s] per axis, added in quadrature to every fix."""
+_R_FLOOR = np.diag([MEAS_POSITION_SIGMA_FLOOR_M**2] * 3 + [MEAS_VELOCITY_SIGMA_FLOOR_MPS**2] * 3)
 
 
 @dataclass(frozen=True)
@@ -136,6 +161,12 @@ class UKFConfig:
     """Initial 1-sigma of the J2 scale [-]."""
     j2_scale_rw: float = 1e-6
     """Random-walk intensity of the J2 scale [1/sqrt(s)]."""
+    plausible_radius_max_m: float = 5.0e7
+    """Largest plausible radius of a fix [m] (beyond GEO); the smallest is the Earth's radius."""
+    plausible_speed_min_frac: float = 0.5
+    """Smallest plausible speed of a fix, as a fraction of the circular speed at its radius."""
+    plausible_speed_max_frac: float = 1.2
+    """Largest plausible speed of a fix, as a multiple of the escape speed at its radius."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -156,6 +187,17 @@ class UKFConfig:
                 raise ValueError(f"UKFConfig.{name}: must be finite and >= 0, got {value}")
         if not self.j2_scale_rw >= 0:
             raise ValueError(f"UKFConfig.j2_scale_rw: must be >= 0, got {self.j2_scale_rw}")
+        r_max = self.plausible_radius_max_m
+        if not (math.isfinite(r_max) and r_max > R_EARTH):
+            raise ValueError(
+                f"UKFConfig.plausible_radius_max_m: must be finite and > {R_EARTH} m, got {r_max}"
+            )
+        lo, hi = self.plausible_speed_min_frac, self.plausible_speed_max_frac
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo and hi > 0.0):
+            raise ValueError(
+                "UKFConfig.plausible_speed_min_frac / plausible_speed_max_frac: must be finite, "
+                f">= 0 and > 0, got {lo}, {hi}"
+            )
         for name in ("gate_probability", "nis_window_probability"):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:
@@ -227,10 +269,37 @@ def _is_pd(m: Array) -> bool:
     return True
 
 
+def plausible_orbit_state(
+    z: ArrayLike,
+    radius_max_m: float = 5.0e7,
+    speed_min_frac: float = 0.5,
+    speed_max_frac: float = 1.2,
+) -> str | None:
+    """None when the state (6,) = r [m], v [m/s] can be an Earth orbit, else the reason.
+
+    Plausible: R_EARTH <= |r| <= radius_max_m and speed_min_frac sqrt(mu/|r|) <= |v| <=
+    speed_max_frac sqrt(2 mu/|r|) (a fraction of circular speed up to a margin over escape).
+    """
+    zz = np.asarray(z, dtype=np.float64).reshape(-1)
+    r = float(np.linalg.norm(zz[:3]))
+    if not (R_EARTH <= r <= radius_max_m):
+        return f"implausible radius {r:.6g} m (allowed {R_EARTH:.6g} to {radius_max_m:.6g} m)"
+    v = float(np.linalg.norm(zz[3:6]))
+    lo = speed_min_frac * math.sqrt(MU_EARTH / r)
+    hi = speed_max_frac * math.sqrt(2.0 * MU_EARTH / r)
+    if not (lo <= v <= hi):
+        return f"implausible speed {v:.6g} m/s at radius {r:.6g} m (allowed {lo:.6g} to {hi:.6g})"
+    return None
+
+
 def validate_measurement(
-    z: ArrayLike, covariance: ArrayLike, dim: int = 6
+    z: ArrayLike, covariance: ArrayLike, dim: int = 6, floor: bool = False
 ) -> tuple[Array, Array] | str:
-    """(z, R) as float arrays when well-formed, else a reason string (never raises)."""
+    """(z, R) as float arrays when well-formed, else a reason string (never raises).
+
+    With ``floor`` (the filters' measurement model) R gets diag(0.1 m, 1e-4 m/s)^2 added before
+    the definiteness check, so a noise-free sensor's R = 0 is usable; see the module docstring.
+    """
     try:
         zz = np.asarray(z, dtype=np.float64)
         rr = np.asarray(covariance, dtype=np.float64)
@@ -245,6 +314,8 @@ def validate_measurement(
     if not np.all(np.isfinite(rr)):
         return "covariance not finite"
     rr = 0.5 * (rr + rr.T)
+    if floor and dim == 6:
+        rr = rr + _R_FLOOR
     if not _is_pd(rr):
         return "covariance not positive definite"
     return zz, rr
@@ -302,6 +373,11 @@ class OrbitUKF:
         self.last_nis = float("nan")
         self._nis: deque[float] = deque(maxlen=c.nis_window)
         self._gated_run = 0
+        # The gated fixes of the current run, SI, propagated along with the filter: (state (6,),
+        # covariance (6, 6), age [s]); the candidates of a robust re-initialisation.
+        self._gated_fixes: deque[tuple[Array, Array, float]] = deque(
+            maxlen=c.divergence_gated_steps
+        )
         self._sigmas_fresh = False
         self._initialised = False
 
@@ -333,6 +409,7 @@ class OrbitUKF:
         self.timing = _Timing()
         self._nis.clear()
         self._gated_run = 0
+        self._gated_fixes.clear()
         self.last_nis = float("nan")
         self._sigmas_fresh = False
         self._initialised = True
@@ -475,6 +552,8 @@ class OrbitUKF:
             self._sigmas_fresh = True
         self.mass_kg = self._mass_next
         self._condition()
+        if self._gated_fixes:
+            self._age_gated_fixes(dt_s, thrust)
         self.counters.predicts += 1
         self.timing.predict_s += time.perf_counter() - t0
 
@@ -500,7 +579,16 @@ class OrbitUKF:
             self.counters.rejected_measurements += 1
             log.warning("OrbitUKF: measurement rejected: no covariance")
             return "rejected"
-        checked = validate_measurement(z, covariance)
+        checked = validate_measurement(z, covariance, floor=True)
+        if not isinstance(checked, str):
+            c = self.config
+            why = plausible_orbit_state(
+                checked[0],
+                c.plausible_radius_max_m,
+                c.plausible_speed_min_frac,
+                c.plausible_speed_max_frac,
+            )
+            checked = checked if why is None else why
         if isinstance(checked, str):
             self.counters.rejected_measurements += 1
             log.warning("OrbitUKF: measurement rejected: %s", checked)
@@ -516,11 +604,25 @@ class OrbitUKF:
             self.counters.gated_measurements += 1
             self._gated_run += 1
             log.info("OrbitUKF: innovation gated (NIS %.1f > %.1f)", nis, self.gate)
+            self._gated_fixes.append((checked[0], checked[1], 0.0))
             if self._gated_run >= self.config.divergence_gated_steps:
-                self._reinitialise(zs, rs, f"{self._gated_run} gated measurements in a row")
+                target = self._consistent_target()
+                if target is None:
+                    log.warning(
+                        "OrbitUKF: %d gated fixes in a row but no consistent majority among "
+                        "them (outliers): not reinitialising",
+                        self._gated_run,
+                    )
+                    return "gated"
+                self._reinitialise(
+                    target[0] / _RV_SCALE,
+                    target[1] / np.outer(_RV_SCALE, _RV_SCALE),
+                    f"{self._gated_run} gated measurements in a row",
+                )
                 return "reinitialised"
             return "gated"
         self._gated_run = 0
+        self._gated_fixes.clear()
         self._nis.append(nis)
         if len(self._nis) == self._nis.maxlen and np.mean(self._nis) > self.nis_window_limit:
             self._reinitialise(zs, rs, f"window-mean NIS {np.mean(self._nis):.1f}")
@@ -532,6 +634,53 @@ class OrbitUKF:
         self._condition()
         self.counters.updates += 1
         return "updated"
+
+    def _age_gated_fixes(self, dt_s: float, thrust: Array) -> None:
+        """Carry the stored gated fixes to the new epoch with the nominal model."""
+        n = len(self._gated_fixes)
+        states = np.empty((n, 7))
+        states[:, :6] = [f[0] for f in self._gated_fixes]
+        states[:, 6] = self.mass_kg
+        substeps = max(1, math.ceil(dt_s / self.config.max_substep_s - 1e-9))
+        out = propagate(
+            states,
+            np.broadcast_to(thrust, (n, 3)),
+            dt_s,
+            substeps,
+            self.force_model,
+            self.spacecraft,
+            check=False,
+        )
+        aged = [(out[i, :6], f[1], f[2] + dt_s) for i, f in enumerate(self._gated_fixes)]
+        self._gated_fixes.clear()
+        self._gated_fixes.extend(aged)
+
+    def _consistent_target(self) -> tuple[Array, Array] | None:
+        """Mean state and covariance (SI) of the gated fixes that agree with their median, if
+        they are a majority and a plausible orbit; None otherwise (see the module docstring)."""
+        states = np.array([f[0] for f in self._gated_fixes])
+        if not np.all(np.isfinite(states)):
+            return None
+        med = np.median(states, axis=0)
+        ok = np.zeros(len(states), dtype=bool)
+        for i, (z, r, age) in enumerate(self._gated_fixes):
+            cov = r.copy()
+            # A fix carried over `age` seconds has its velocity error spread into position.
+            var_v = float(np.mean(np.diag(r)[3:]))
+            cov[:3, :3] += np.eye(3) * var_v * age * age
+            d = (z - med) / _RV_SCALE
+            cov_c = cov / np.outer(_RV_SCALE, _RV_SCALE)
+            ok[i] = float(d @ np.linalg.solve(cov_c, d)) <= self.gate
+        if int(ok.sum()) < len(states) // 2 + 1:
+            return None
+        target = states[ok].mean(axis=0)
+        c = self.config
+        if plausible_orbit_state(
+            target, c.plausible_radius_max_m, c.plausible_speed_min_frac, c.plausible_speed_max_frac
+        ):
+            return None
+        cov_t = np.mean([self._gated_fixes[i][1] for i in np.flatnonzero(ok)], axis=0)
+        return target, cov_t
 
     def _reinitialise(self, zs: Array, rs: Array, reason: str) -> None:
         self.counters.reinitialisations += 1
@@ -549,4 +698,5 @@ class OrbitUKF:
         self.kf.x, self.kf.P = x, p
         self._nis.clear()
         self._gated_run = 0
+        self._gated_fixes.clear()
         self._sigmas_fresh = False

@@ -8,6 +8,7 @@ from scipy.stats import chi2
 
 from estimation import DebrisTrackConfig, DebrisTracker, DebrisTracks, SensorConfig
 from estimation.sensors import DebrisMeasurement
+from estimation.ukf import MEAS_POSITION_SIGMA_FLOOR_M, MEAS_VELOCITY_SIGMA_FLOOR_MPS
 from hybridorbit.astro.dynamics import ForceModel, propagate
 from tests.estimation.harness import initial_truth
 
@@ -63,7 +64,9 @@ def test_reported_covariance_includes_own_uncertainty_and_ids_sorted() -> None:
     ids, rho, _rho_dot, p = tracks.report(own_p)
     assert list(ids) == [2, 5]
     np.testing.assert_array_equal(rho[1], np.ones(3))
-    np.testing.assert_allclose(p[0], cov + own_p)
+    # a new track starts from the fix's covariance with the measurement floor added
+    floor = np.diag([MEAS_POSITION_SIGMA_FLOOR_M**2] * 3 + [MEAS_VELOCITY_SIGMA_FLOOR_MPS**2] * 3)
+    np.testing.assert_allclose(p[0], cov + floor + own_p)
 
 
 def test_bad_debris_measurements_rejected_and_stale_tracks_dropped() -> None:

@@ -14,9 +14,11 @@ __all__ = ["KIND_AUTO", "KIND_CROSSING", "KIND_PROXIMITY", "Obstacles"]
 KIND_AUTO = 0
 """Choose the barrier from the relative speed (``SafetyConfig.crossing_speed_threshold_mps``)."""
 KIND_PROXIMITY = 1
-"""Keep-out sphere with a braking-distance barrier (slow, nearby objects)."""
+"""Keep-out sphere with a braking-distance barrier (slow, nearby objects). Only a wish: an
+object measured faster than the threshold is treated as a crossing all the same."""
 KIND_CROSSING = 2
-"""Barrier on the predicted miss distance at closest approach (fast crossings)."""
+"""Barrier on the predicted miss distance at closest approach (fast crossings); also honoured
+for a slow object."""
 
 _KIND_NAMES = {"auto": KIND_AUTO, "proximity": KIND_PROXIMITY, "crossing": KIND_CROSSING}
 
@@ -94,7 +96,8 @@ class Obstacles:
 
     kind: Any = None
     """Per object: 'auto' / 'proximity' / 'crossing' (or codes 0 / 1 / 2); None means all
-    'auto'. Stored as an int64 array."""
+    'auto'. Stored as an int64 array. The measured relative speed decides first (see
+    ``KIND_PROXIMITY``); every object also gets the keep-out check over the period."""
 
     def __post_init__(self) -> None:
         pos = np.asarray(self.rel_position, dtype=np.float64)

@@ -21,7 +21,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from hybridorbit.cli_common import OneLineParser, fail
+from hybridorbit.cli_common import (
+    OneLineParser,
+    check_noise_scale,
+    check_out_dir,
+    check_seed,
+    fail,
+)
 from hybridorbit.io import atomic_write_json, atomic_write_npz
 from hybridorbit.metrics import aggregate, success_interval
 from hybridorbit.sweep import METHODS, SCENARIOS
@@ -48,8 +54,15 @@ def build_parser() -> OneLineParser:
     p.add_argument("--policy", choices=METHODS, default="sac")
     p.add_argument("--scenario", choices=SCENARIOS, default="typical")
     p.add_argument("--episodes", type=int, default=None, help="first N missions of the set")
-    p.add_argument("--seed", type=int, default=0, help="scenario-set and sensor-noise seed")
-    p.add_argument("--noise", type=float, default=1.0, help="x default sensor noise")
+    p.add_argument(
+        "--seed", type=int, default=0, help="scenario-set and sensor-noise seed, [0, 2**32 - 1]"
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=1.0,
+        help="x default sensor noise, [0, 100] (0: the sensors' minimum noise floor)",
+    )
     p.add_argument("--checkpoint", default=None, help="learned policy file (default: shipped)")
     p.add_argument(
         "--compare",
@@ -93,14 +106,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from hybridorbit import experiment
 
-    if args.noise < 0:
-        return fail(f"--noise: must be >= 0, got {args.noise}")
-    if args.episodes is not None and args.episodes < 1:
-        return fail(f"--episodes: must be >= 1, got {args.episodes}")
     compare = None if args.compare in ("none", args.policy) else args.compare
-    if compare is not None and compare not in experiment.POLICY_FACTORIES:
-        return fail(f"--compare: unknown policy {compare!r}")
+    out = args.out or experiment.default_out_dir(args.policy, args.scenario, args.seed)
+    # Every flag is checked before the first write: a bad value must not leave a config.json
+    # (or a half-made run folder) behind.
     try:
+        check_noise_scale("--noise", args.noise)
+        check_seed("--seed", args.seed)
+        if args.episodes is not None and args.episodes < 1:
+            raise ValueError(f"--episodes: got {args.episodes}, allowed integers >= 1")
+        if compare is not None and compare not in experiment.POLICY_FACTORIES:
+            raise ValueError(f"--compare: unknown policy {compare!r}")
+        check_out_dir("--out", out)
         experiment.check_methods_available([args.policy], args.checkpoint)
         if compare is not None:
             experiment.check_methods_available([compare])
@@ -108,7 +125,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(str(exc))
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
-    out = args.out or experiment.default_out_dir(args.policy, args.scenario, args.seed)
     setup = experiment.EpisodeSetup(
         method=args.policy,
         filter_on=args.filter == "on",
@@ -118,16 +134,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     n_total = experiment.scenario_size(args.scenario, args.seed)
     n = min(args.episodes or n_total, n_total)
-    atomic_write_json(
-        out / "config.json",
-        {
-            "setup": asdict(setup),
-            "scenario": args.scenario,
-            "episodes": n,
-            "compare": compare,
-            "command": " ".join(["python -m hybridorbit.run", *(argv or sys.argv[1:])]),
-        },
-    )
+    try:
+        atomic_write_json(
+            out / "config.json",
+            {
+                "setup": asdict(setup),
+                "scenario": args.scenario,
+                "episodes": n,
+                "compare": compare,
+                "command": " ".join(["python -m hybridorbit.run", *(argv or sys.argv[1:])]),
+            },
+        )
+    except OSError as exc:  # what check_out_dir cannot see (read-only mount, quota, ...)
+        return fail(f"--out {out}: cannot write: {exc}")
     episodes = []
     t_start = time.perf_counter()
     for index in tqdm(range(n), desc=f"{args.policy} {args.scenario}", unit="ep"):

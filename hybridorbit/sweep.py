@@ -5,16 +5,29 @@
 
 One JSON result file per episode, written atomically under ``OUT/episodes/``; a restarted sweep
 skips every episode whose file exists, so an interrupted sweep resumes where it stopped and ends
-with the same tables. Episodes run in local processes by default, or on Ray with
+with the same tables; a result file found empty or truncated is named in a warning and its
+episode recomputed. Episodes run in local processes by default, or on Ray with
 ``--backend ray [--address ...]`` (optional extra ``hybridorbit[ray]``).
+
+Flags are checked before anything is written (one line on stderr, exit code 2): noise scales in
+[0, 100], seed in [0, 2**32 - 1], ``--max-episodes`` >= 1, ``--workers`` in [1, MAX_WORKERS]
+(and never more processes than episodes left to run), every ``--knobs`` value within the
+`Perturbation` range on every mission it will be applied to. Local workers end within
+``PARENT_POLL_S`` seconds when the sweep's main process dies, even by SIGKILL.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import itertools
 import json
 import logging
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
@@ -22,14 +35,36 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from hybridorbit.cli_common import OneLineParser, fail
+from hybridorbit.cli_common import (
+    OneLineParser,
+    check_noise_scale,
+    check_out_dir,
+    check_seed,
+    fail,
+)
 from hybridorbit.io import atomic_write_json
 from hybridorbit.tables import write_tables
 
 log = logging.getLogger(__name__)
 
-METHODS = ("sac", "traditional", "classic", "lqr", "mpc", "ddpg", "coast")
+METHODS = (
+    "sac",
+    "traditional",
+    "classic",
+    "lqr",
+    "mpc",
+    "ddpg",
+    "coast",
+    "smc",
+    "hybrid",
+    "traditional_smc",
+)
 SCENARIOS = ("typical", "test", "high-perturbation", "new-threat")
+MAX_WORKERS = min(64, 4 * (os.cpu_count() or 1))
+"""Most local worker processes a sweep starts: episodes are CPU-bound, so more than a few per
+core only adds memory and fork time (every worker forks up front)."""
+PARENT_POLL_S = 0.5
+"""How often a local worker checks that the sweep's main process is still alive [s]."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +133,63 @@ def result_path(out: Path, job: EpisodeJob) -> Path:
     return out / "episodes" / f"{job.key}.json"
 
 
+def effective_workers(requested: int, n_jobs: int) -> int:
+    """Worker processes to start: ``requested`` capped at MAX_WORKERS and at ``n_jobs``."""
+    return max(1, min(requested, MAX_WORKERS, n_jobs))
+
+
+def read_result(path: Path) -> dict | None:
+    """The episode record at ``path``; None (and a warning naming the file) when it is missing
+    its content: empty, truncated or not a JSON object (a copy cut short, a full disk)."""
+    try:
+        record = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        log.warning("sweep: unreadable result file %s (%s); the episode is recomputed", path, exc)
+        return None
+    if not isinstance(record, dict):
+        log.warning("sweep: result file %s holds no JSON object; the episode is recomputed", path)
+        return None
+    return record
+
+
+def _parent_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _end_with_parent(parent_pid: int) -> None:
+    """Worker initializer: end this worker when the sweep's main process ends.
+
+    A SIGKILLed main process leaves its pool workers blocked on the task queue forever (they
+    hold its pipe themselves, so they never see EOF). On Linux PR_SET_PDEATHSIG has the kernel
+    kill the worker at once; everywhere, a daemon thread polls whether the parent changed
+    (re-parenting happens at death, even while the dead parent is an unreaped zombie).
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - exotic libc
+            pass
+    ppid = os.getppid()
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != ppid or not _parent_alive(parent_pid):
+                os.kill(os.getpid(), signal.SIGKILL)
+            time.sleep(PARENT_POLL_S)
+
+    # The parent may have died before prctl ran: the first check in watch() catches that too.
+    threading.Thread(target=watch, name="sweep-parent-watch", daemon=True).start()
+
+
 def _run_and_store(job: EpisodeJob, out: Path) -> str:
     from hybridorbit.experiment import run_episode_job
 
@@ -108,16 +200,23 @@ def _run_and_store(job: EpisodeJob, out: Path) -> str:
 
 
 def _local_results(jobs: Sequence[EpisodeJob], out: Path, workers: int) -> Iterator[str]:
+    workers = effective_workers(workers, len(jobs))
     if workers <= 1:
         for job in jobs:
             yield _run_and_store(job, out)
         return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    pool = ProcessPoolExecutor(
+        max_workers=workers, initializer=_end_with_parent, initargs=(os.getpid(),)
+    )
+    try:
         pending: set[Future[str]] = {pool.submit(_run_and_store, job, out) for job in jobs}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 yield fut.result()
+    finally:
+        # On a failed episode (or Ctrl-C) drop the queued ones instead of running them all.
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _ray_results(jobs: Sequence[EpisodeJob], out: Path, address: str | None) -> Iterator[str]:
@@ -142,7 +241,7 @@ def run_sweep(config: SweepConfig, set_sizes: Callable[[str], int] | None = None
 
         set_sizes = scenario_size
     jobs = enumerate_jobs(config, set_sizes)
-    todo = [job for job in jobs if not result_path(config.out, job).exists()]
+    todo = [job for job in jobs if read_result(result_path(config.out, job)) is None]
     log.info("sweep: %d episodes, %d already done", len(jobs), len(jobs) - len(todo))
     results = (
         _ray_results(todo, config.out, config.address)
@@ -151,7 +250,14 @@ def run_sweep(config: SweepConfig, set_sizes: Callable[[str], int] | None = None
     )
     for _ in tqdm(results, total=len(todo), desc="episodes", unit="ep", disable=not todo):
         pass
-    return [json.loads(result_path(config.out, job).read_text()) for job in jobs]
+    records = []
+    for job in jobs:
+        path = result_path(config.out, job)
+        record = read_result(path)
+        if record is None:
+            raise ValueError(f"sweep: result file {path} is missing or unreadable after its run")
+        records.append(record)
+    return records
 
 
 def _parse_knob_set(text: str) -> tuple[tuple[str, float], ...]:
@@ -163,8 +269,45 @@ def _parse_knob_set(text: str) -> tuple[tuple[str, float], ...]:
         name, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--knobs: expected name=value, got {item!r}")
-        pairs.append((name.strip(), float(value)))
+        try:
+            number = float(value)
+        except ValueError:
+            raise ValueError(f"--knobs: {item!r}: {value.strip()!r} is not a number") from None
+        pairs.append((name.strip(), number))
     return tuple(pairs)
+
+
+def check_knob_sets(
+    knob_sets: Sequence[tuple[tuple[str, float], ...]],
+    scenarios: Sequence[str],
+    seed: int,
+    max_episodes: int | None,
+) -> None:
+    """ValueError naming the knob unless every set applies to every mission it will meet.
+
+    Scale knobs multiply the scenario's own value, so a value can be fine on "test" and out of
+    range on "high-perturbation": the missions themselves are the only complete check.
+    """
+    from hybridorbit.experiment import apply_knobs
+    from hybridorbit.mission.perturbations import Perturbation
+    from hybridorbit.mission.scenarios import get_scenario_set
+
+    fields = sorted(Perturbation.__dataclass_fields__)
+    for knobs in knob_sets:
+        text = ",".join(f"{k}={v:g}" for k, v in knobs)
+        for name, _ in knobs:
+            # Not hasattr: Perturbation has methods and properties that are no knobs.
+            if name not in Perturbation.__dataclass_fields__:
+                raise ValueError(f"--knobs {text}: unknown knob {name!r}; choose from {fields}")
+        if not knobs:
+            continue
+        for scenario in scenarios:
+            missions = get_scenario_set(scenario, seed=seed)[:max_episodes]
+            for mission in missions:
+                try:
+                    apply_knobs(mission, knobs)
+                except (ValueError, TypeError, OverflowError) as exc:
+                    raise ValueError(f"--knobs {text} on {scenario!r}: {exc}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -187,9 +330,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="perturbation sets, each 'name=value,...' (e.g. density_scale=1.5)",
     )
     p.add_argument("--filter", nargs="+", default=["on"], choices=["on", "off"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-episodes", type=int, default=None)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0, help="scenario-set seed, [0, 2**32 - 1]")
+    p.add_argument(
+        "--max-episodes", type=int, default=None, help="first N (>= 1) missions of each set"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help=f"local worker processes, [1, {MAX_WORKERS}] (never more than episodes to run)",
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
@@ -200,10 +350,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if any(n < 0 for n in args.noise):
-            raise ValueError(f"--noise: multipliers must be >= 0, got {args.noise}")
-        if args.workers < 1:
-            raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+        for noise in args.noise:
+            check_noise_scale("--noise", noise)
+        check_seed("--seed", args.seed)
+        if args.max_episodes is not None and args.max_episodes < 1:
+            raise ValueError(f"--max-episodes: got {args.max_episodes}, allowed integers >= 1")
+        if not 1 <= args.workers <= MAX_WORKERS:
+            raise ValueError(
+                f"--workers: got {args.workers}, allowed integers in [1, {MAX_WORKERS}]"
+            )
+        check_out_dir("--out", args.out)
         config = SweepConfig(
             methods=tuple(args.methods),
             scenarios=tuple(args.scenarios),
@@ -217,14 +373,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             backend=args.backend,
             address=args.address,
         )
+        check_knob_sets(config.knob_sets, config.scenarios, config.seed, config.max_episodes)
         from hybridorbit.experiment import check_methods_available
 
         check_methods_available(config.methods)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, ImportError) as exc:
         return fail(str(exc))
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     log.setLevel(logging.INFO)
-    atomic_write_json(config.out / "sweep_config.json", asdict(config))
+    try:
+        atomic_write_json(config.out / "sweep_config.json", asdict(config))
+    except OSError as exc:  # what check_out_dir cannot see (read-only mount, quota, ...)
+        return fail(f"--out {config.out}: cannot write: {exc}")
     records = run_sweep(config)
     tables = write_tables(records, config.out)
     print(tables)

@@ -115,3 +115,80 @@ def test_sweep_killed_halfway_resumes_to_the_same_results(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert _episode_records(cut) == _episode_records(full)
     assert (cut / "tables.md").read_text().count("|") > 10
+
+
+# Every flag is checked before anything is written: a bad value leaves no run folder behind.
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--noise", "nan"], "--noise"),
+        (["--noise", "inf"], "--noise"),
+        (["--noise", "1e300"], "--noise"),
+        (["--seed", "-1"], "--seed"),
+        (["--seed", str(2**32)], "--seed"),
+        (["--episodes", "0"], "--episodes"),
+    ],
+)
+def test_run_rejects_out_of_range_values_before_writing(tmp_path, args, needle):
+    out = tmp_path / "run"
+    proc = _run("hybridorbit.run", "--policy", "coast", *args, "--out", str(out), timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert "allowed" in lines[0] or "must" in lines[0], lines[0]
+    assert not out.exists()
+
+
+def _unwritable_dir(tmp_path: Path) -> Path:
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    return locked
+
+
+@pytest.mark.parametrize("cli", ["hybridorbit.run", "hybridorbit.sweep"])
+@pytest.mark.parametrize("where", ["file", "below-file", "unwritable"])
+def test_out_that_cannot_be_a_folder_exits_2(tmp_path, cli, where):
+    if where == "unwritable" and os.geteuid() == 0:
+        pytest.skip("root writes into a read-only folder anyway")
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder\n")
+    out = {
+        "file": afile,
+        "below-file": afile / "sub",
+        "unwritable": _unwritable_dir(tmp_path) / "sub",
+    }[where]
+    extra = ["--policy", "coast"] if cli == "hybridorbit.run" else ["--methods", "coast"]
+    proc = _run(cli, *extra, "--out", str(out), timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--out" in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert afile.read_text() == "not a folder\n"
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--noise", "nan"], "--noise"),
+        (["--noise", "1", "inf"], "--noise"),
+        (["--noise", "1e300"], "--noise"),
+        (["--seed", "-1"], "--seed"),
+        (["--knobs", "density_scale=nan"], "--knobs"),
+        (["--knobs", "density_scale=abc"], "--knobs"),
+        (["--knobs", "density_scale=100"], "--knobs"),
+        (["--knobs", "no_such_knob=1"], "--knobs"),
+        (["--knobs", "replace=1"], "--knobs"),
+        (["--knobs", "density_scale"], "--knobs"),
+        (["--max-episodes", "0"], "--max-episodes"),
+        (["--max-episodes", "-1"], "--max-episodes"),
+        (["--workers", "0"], "--workers"),
+        (["--workers", "100000"], "--workers"),
+    ],
+)
+def test_sweep_rejects_bad_values_before_writing(tmp_path, args, needle):
+    out = tmp_path / "sweep"
+    proc = _run("hybridorbit.sweep", "--methods", "coast", *args, "--out", str(out), timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert not out.exists()

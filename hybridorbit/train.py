@@ -34,6 +34,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from hybridorbit.cli_common import check_out_dir
+
 logger = logging.getLogger("hybridorbit.train")
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -464,7 +466,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not args.validate.is_file():
                 raise CliError(f"--validate {args.validate}: no such checkpoint")
             vcfg, _ = resolve_config(args)
-            print(json.dumps(validate_checkpoint(args.validate, vcfg), indent=2))
+            try:
+                report = validate_checkpoint(args.validate, vcfg)
+            except ValueError as exc:  # a foreign, mismatched or non-finite checkpoint
+                raise CliError(f"--validate {args.validate}: {exc}") from None
+            print(json.dumps(report, indent=2))
             return 0
         if args.export is not None:
             if args.ship_as is None:
@@ -472,7 +478,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not args.export.is_file():
                 raise CliError(f"--export {args.export}: no such checkpoint")
             logging.basicConfig(level=getattr(logging, args.log_level))
-            card = export_policy(args.export, args.ship_as, argv)
+            try:
+                card = export_policy(args.export, args.ship_as, argv)
+            except ValueError as exc:  # a foreign, mismatched or non-finite checkpoint
+                raise CliError(f"--export {args.export}: {exc}") from None
             ev = card["evaluation"]["test_env"]
             print(
                 f"shipped {args.ship_as} ({card['size_bytes'] / 1e6:.2f} MB): test success "
@@ -498,6 +507,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise CliError(f"--resume cannot change {', '.join(changed)} (trajectory fields)")
         else:
             cfg, _ = resolve_config(args)
+        preset = args.preset or "custom"
+        out: Path = args.out or Path("runs") / f"{preset}-{cfg.algo}-s{cfg.seed}"
+        try:
+            check_out_dir("--out", out)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     except CliError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -506,18 +521,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=getattr(logging, args.log_level),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    preset = args.preset or "custom"
-    out: Path = args.out or Path("runs") / f"{preset}-{cfg.algo}-s{cfg.seed}"
     if not args.resume and (out / "checkpoint.pt").exists():
         print(
             f"{parser.prog}: error: {out} already holds a run; use --resume or another --out",
             file=sys.stderr,
         )
         return 2
-    out.mkdir(parents=True, exist_ok=True)
     from policies.sac.trainer import Trainer
 
+    # Everything that can refuse its input (the warm-start or resume checkpoint: missing,
+    # foreign, non-finite weights) runs before config.json is written, so a refused run leaves
+    # no config behind (and a refused resume keeps the old one).
+    created = not out.exists()
     provider = make_provider(args.env, cfg)
+    try:
+        trainer = Trainer(cfg, provider, out)
+        if args.resume:
+            trainer.load_checkpoint(out / "checkpoint.pt")
+    except (ValueError, FileNotFoundError) as exc:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        print(f"{parser.prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     command = " ".join(
         ["python -m hybridorbit.train", *(argv if argv is not None else sys.argv[1:])]
     )
@@ -536,15 +561,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         meta["resume_history"] = [*old.get("resume_history", []), meta["resumed_from"]]
         meta.pop("resumed_from")
         meta["command"], meta["first_command"] = command, old.get("first_command", old["command"])
-    (out / "config.json").write_text(json.dumps(meta, indent=2))
-
-    trainer = Trainer(cfg, provider, out)
+    # allow_nan=False: the config was validated finite; a NaN here is a bug to see at once.
+    (out / "config.json").write_text(json.dumps(meta, indent=2, allow_nan=False))
     if args.resume:
-        try:
-            trainer.load_checkpoint(out / "checkpoint.pt")
-        except ValueError as exc:
-            print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-            return 2
         logger.info("resumed %s at step %d, stage %d", out, trainer.steps, trainer.curriculum.stage)
     summary = trainer.train()
     logger.info(

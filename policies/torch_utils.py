@@ -50,8 +50,55 @@ def atomic_save(obj: Any, path: str | os.PathLike[str]) -> Path:
 
 
 def safe_load(path: str | os.PathLike[str]) -> Any:
-    """``torch.load(path, weights_only=True)``: tensors, primitives and containers only."""
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """``torch.load(path, weights_only=True)``: tensors, primitives and containers only.
+
+    :raises FileNotFoundError: no such file.
+    :raises ValueError: naming the file, for anything torch cannot read as a weights-only
+        checkpoint (truncated, foreign pickle, not a checkpoint at all).
+    """
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (FileNotFoundError, IsADirectoryError):
+        raise
+    except Exception as exc:  # UnpicklingError, RuntimeError, EOFError, ...: torch varies
+        raise ValueError(f"{path}: not a loadable checkpoint: {exc}") from exc
+
+
+def first_non_finite(state: Any, prefix: str = "") -> tuple[str, int, int] | None:
+    """(dotted name, non-finite count, size) of the first floating tensor in ``state`` (nested
+    dicts, lists and tuples, in their order) that holds NaN or inf; None when all are finite."""
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() or state.is_complex():
+            bad = int((~torch.isfinite(state)).sum())
+            if bad:
+                return prefix or "<tensor>", bad, state.numel()
+        return None
+    if isinstance(state, dict):
+        items: Any = state.items()
+    elif isinstance(state, list | tuple):
+        items = enumerate(state)
+    else:
+        return None
+    for key, value in items:
+        found = first_non_finite(value, f"{prefix}.{key}" if prefix else str(key))
+        if found is not None:
+            return found
+    return None
+
+
+def check_finite_state(state: Any, path: str | os.PathLike[str], prefix: str = "") -> None:
+    """ValueError naming ``path`` and the first tensor of ``state`` with NaN or inf values.
+
+    A diverged run saves NaN weights without complaint; loaded, every command is NaN, the
+    safety filter zeroes it and the run "succeeds" at coasting. Refusing at load says why.
+    """
+    found = first_non_finite(state, prefix)
+    if found is not None:
+        name, bad, size = found
+        raise ValueError(
+            f"{path}: non-finite weights: tensor {name} holds {bad} NaN/inf value(s) of {size}; "
+            "refusing the checkpoint (did the run diverge?)"
+        )
 
 
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:

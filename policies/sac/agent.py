@@ -43,7 +43,13 @@ from policies.sac.networks import (
     squashed_gaussian_sample,
 )
 from policies.sac.replay import ReplayBatch
-from policies.torch_utils import atomic_save, freeze, polyak_update, safe_load
+from policies.torch_utils import (
+    atomic_save,
+    check_finite_state,
+    freeze,
+    polyak_update,
+    safe_load,
+)
 
 CHECKPOINT_FORMAT = "hybridorbit-offpolicy-v1"
 
@@ -224,8 +230,12 @@ class OffPolicyAgent:
 
         :param layout: the env's layout; if given, its five integers and version must equal the
             checkpoint's, else ``ValueError`` says which differ. None rebuilds a ``TokenLayout``.
+        :raises ValueError: naming the file: unreadable, another format or algorithm, another
+            layout, or a tensor with NaN/inf values (named too).
         """
         ckpt = safe_load(path)
+        if not isinstance(ckpt, dict):
+            raise ValueError(f"{path}: holds a {type(ckpt).__name__}, not an agent checkpoint")
         if ckpt.get("format") != CHECKPOINT_FORMAT or ckpt.get("algo") != cls.algo:
             raise ValueError(
                 f"{path}: format={ckpt.get('format')!r} algo={ckpt.get('algo')!r}, "
@@ -242,6 +252,8 @@ class OffPolicyAgent:
                 )
         else:
             layout = TokenLayout(**stored)
+        # Networks, targets, optimiser moments and log_alpha: none may be NaN or inf.
+        check_finite_state(ckpt["agent"], path)
         cfg = dict(ckpt["config"])
         cfg["net"] = NetworkConfig(**cfg["net"])
         agent = cls(layout, int(ckpt["act_dim"]), cls.config_cls(**cfg), seed=int(ckpt["seed"]))

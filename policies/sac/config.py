@@ -1,12 +1,15 @@
 """Frozen configuration dataclasses for the off-policy agents (SAC, DDPG) and their training loop.
 
 Every field has a docstring; bad values raise ``ValueError`` naming the field, its value and the
-allowed range (STYLE.md). The dataclasses hold only primitives so that ``dataclasses.asdict``
-is safe to store in a ``weights_only`` checkpoint and to write as TOML/JSON beside a run.
+allowed range (docs/ARCHITECTURE.md). NaN and infinity fail every check: a NaN learning rate
+trains nothing and says nothing, so it must stop the run before it starts. The dataclasses hold
+only primitives so that ``dataclasses.asdict`` is safe to store in a ``weights_only`` checkpoint
+and to write as TOML/JSON beside a run.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -18,11 +21,26 @@ def _check_positive_int(name: str, value: int) -> None:
         raise ValueError(f"{name}={value!r} must be an integer >= 1")
 
 
+LR_RANGE: tuple[float, float] = (0.0, 1.0)
+"""Adam learning rates: (0, 1]."""
+EXPLORATION_NOISE_RANGE: tuple[float, float] = (0.0, 10.0)
+"""DDPG exploration std on the normalised action: [0, 10] (beyond, every action saturates)."""
+
+
 def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    ok = (lo < value <= hi) if lo_open else (lo <= value <= hi)
+    ok = math.isfinite(value) and ((lo < value <= hi) if lo_open else (lo <= value <= hi))
     if not ok:
         bracket = "(" if lo_open else "["
         raise ValueError(f"{name}={value!r} must lie in {bracket}{lo}, {hi}]")
+
+
+def _check_lr(name: str, value: float) -> None:
+    _check_range(name, value, *LR_RANGE, lo_open=True)
+
+
+def _check_finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be a finite number")
 
 
 def _check_deadband(value: float) -> None:
@@ -74,6 +92,8 @@ class NetworkConfig:
                 f"share_encoder=True needs network='attention' (got network={self.network!r}): "
                 "the MLP network has no encoder to share"
             )
+        _check_finite("log_std_min", self.log_std_min)
+        _check_finite("log_std_max", self.log_std_max)
         if not self.log_std_min < self.log_std_max:
             raise ValueError(
                 f"log_std_min={self.log_std_min} must be < log_std_max={self.log_std_max}"
@@ -91,11 +111,11 @@ class SACConfig:
     tau: float = 0.005
     """Polyak factor of the target critics: theta_targ <- (1 - tau) theta_targ + tau theta."""
     actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
+    """Adam learning rate of the actor, in (0, 1]."""
     critic_lr: float = 3e-4
-    """Adam learning rate of the twin critics (and their shared encoder)."""
+    """Adam learning rate of the twin critics (and their shared encoder), in (0, 1]."""
     alpha_lr: float = 3e-4
-    """Adam learning rate of log_alpha (the entropy temperature)."""
+    """Adam learning rate of log_alpha (the entropy temperature), in (0, 1]."""
     init_alpha: float = 1.0
     """Initial entropy temperature alpha (> 0)."""
     target_entropy: float | None = None
@@ -110,10 +130,13 @@ class SACConfig:
         _check_deadband(self.action_deadband)
         _check_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
         _check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
-        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
-            value = getattr(self, name)
-            if not value > 0.0:
-                raise ValueError(f"{name}={value!r} must be > 0")
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            _check_lr(name, getattr(self, name))
+        _check_finite("init_alpha", self.init_alpha)
+        if not self.init_alpha > 0.0:
+            raise ValueError(f"init_alpha={self.init_alpha!r} must be finite and > 0")
+        if self.target_entropy is not None:
+            _check_finite("target_entropy", self.target_entropy)
 
 
 @dataclass(frozen=True)
@@ -127,11 +150,12 @@ class DDPGConfig:
     tau: float = 0.005
     """Polyak factor of the target actor and critic."""
     actor_lr: float = 1e-4
-    """Adam learning rate of the actor (Lillicrap et al. 2015 section 7: 1e-4)."""
+    """Adam learning rate of the actor, (0, 1] (Lillicrap et al. 2015 section 7: 1e-4)."""
     critic_lr: float = 1e-3
-    """Adam learning rate of the critic (Lillicrap et al. 2015 section 7: 1e-3)."""
+    """Adam learning rate of the critic, (0, 1] (Lillicrap et al. 2015 section 7: 1e-3)."""
     exploration_noise: float = 0.1
-    """Standard deviation of the Gaussian noise added to the normalised action when exploring."""
+    """Standard deviation of the Gaussian noise added to the normalised action when exploring,
+    in [0, 10]."""
     action_deadband: float = 0.0
     """Per-axis deadband of the thrust command (as ``SACConfig.action_deadband``)."""
 
@@ -140,11 +164,8 @@ class DDPGConfig:
         _check_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
         _check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
         for name in ("actor_lr", "critic_lr"):
-            value = getattr(self, name)
-            if not value > 0.0:
-                raise ValueError(f"{name}={value!r} must be > 0")
-        if self.exploration_noise < 0.0:
-            raise ValueError(f"exploration_noise={self.exploration_noise!r} must be >= 0")
+            _check_lr(name, getattr(self, name))
+        _check_range("exploration_noise", self.exploration_noise, *EXPLORATION_NOISE_RANGE)
 
 
 @dataclass(frozen=True)
@@ -174,8 +195,8 @@ class TrainLoopConfig:
         _check_positive_int("total_steps", self.total_steps)
         if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
             raise ValueError(f"learning_starts={self.learning_starts!r} must be an integer >= 0")
-        if not self.utd_ratio > 0.0:
-            raise ValueError(f"utd_ratio={self.utd_ratio!r} must be > 0")
+        if not (math.isfinite(self.utd_ratio) and self.utd_ratio > 0.0):
+            raise ValueError(f"utd_ratio={self.utd_ratio!r} must be finite and > 0")
         _check_positive_int("batch_size", self.batch_size)
         _check_positive_int("replay_capacity", self.replay_capacity)
         _check_positive_int("num_threads", self.num_threads)

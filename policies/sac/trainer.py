@@ -55,6 +55,10 @@ TRAINER_FORMAT = "hybridorbit-trainer-v1"
 BC_LOG_STD_TARGET = math.log(0.1)
 """Pre-tanh std the cloned actor starts from: 3 axes at std 0.1 have entropy -2.6, next to the
 target entropy -3, so the temperature need not first undo a unit-std exploration."""
+SEED_RANGE: tuple[int, int] = (0, 2**32 - 1)
+"""Allowed master seeds (numpy seed sequences take non-negative integers)."""
+EVAL_SEED_RANGE: tuple[int, int] = (0, 2**31 - 1)
+"""Allowed validation base seeds (stage seeds add 1000 per stage and the mission index)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -67,7 +71,7 @@ class TrainConfig:
     algo: Literal["sac", "ddpg"] = "sac"
     """Learning algorithm: "sac" (the paper's agent) or "ddpg" (its learned baseline)."""
     seed: int = 0
-    """Master seed: network init, env resets, replay sampling, warm-up actions."""
+    """Master seed: network init, env resets, replay sampling, warm-up actions; [0, 2**32 - 1]."""
     total_steps: int = 200_000
     """Environment transitions to collect, summed over the sub-envs."""
     max_wall_s: float = 0.0
@@ -83,7 +87,8 @@ class TrainConfig:
     replay_capacity: int = 500_000
     """Replay buffer size in transitions."""
     gamma: float = 0.995
-    """Discount (DESIGN.md: about 0.995 at 30-60 s decisions lets the agent see a transfer)."""
+    """Discount (docs/ARCHITECTURE.md: about 0.995 at 30-60 s decisions lets the agent see a
+    transfer)."""
     tau: float = 0.005
     """Polyak factor of the target networks."""
     actor_lr: float = 3e-4
@@ -97,7 +102,7 @@ class TrainConfig:
     target_entropy: float = -3.0
     """Target policy entropy (SAC; -|A| = -3 for RTN thrust)."""
     exploration_noise: float = 0.2
-    """Gaussian exploration noise std on the normalised action (DDPG)."""
+    """Gaussian exploration noise std on the normalised action (DDPG), [0, 10]."""
     network: Literal["attention", "mlp"] = "attention"
     """Network kind (attention = the paper's token network)."""
     d_model: int = 64
@@ -129,13 +134,15 @@ class TrainConfig:
     eval_episodes: int = 16
     """Missions per validation batch (deterministic policy, fixed seeds)."""
     eval_seed: int = 900_000
-    """Base seed of the validation missions."""
+    """Base seed of the validation missions, [0, 2**31 - 1]."""
     dt_s: float = 0.0
     """Decision period of the env [s]; 0 = the env's default (EnvConfig.dt_s)."""
     reward_scale: float = 1.0
     """Factor on every reward before it is stored (SAC's Q scale vs the entropy term)."""
     init_from: str = ""
-    """Start the networks from this checkpoint's weights (a warm start, not a resume)."""
+    """Start the networks from this checkpoint's weights (a warm start, not a resume); the file
+    must exist when the config is made. Every float field must be finite; learning rates lie in
+    (0, 1]."""
     filter: bool = False
     """Train behind the safety filter (the filtered action is stored in the replay)."""
     intervention_penalty: float = 0.0
@@ -197,8 +204,17 @@ class TrainConfig:
                 raise ValueError(f"{name}={value!r} must be an integer >= 1")
         if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
             raise ValueError(f"learning_starts={self.learning_starts!r} must be an integer >= 0")
+        # NaN and inf first: every range test below is a comparison, and NaN passes "not < 0".
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type == "float" and not math.isfinite(value):
+                raise ValueError(f"{f.name}={value!r} must be a finite number")
+        for name, (lo, hi) in (("seed", SEED_RANGE), ("eval_seed", EVAL_SEED_RANGE)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
+                raise ValueError(f"{name}={value!r} must be an integer in [{lo}, {hi}]")
         if self.max_wall_s < 0:
-            raise ValueError(f"max_wall_s={self.max_wall_s!r} must be >= 0")
+            raise ValueError(f"max_wall_s={self.max_wall_s!r} must be >= 0 (0 = no limit)")
         if not self.utd_ratio > 0:
             raise ValueError(f"utd_ratio={self.utd_ratio!r} must be > 0")
         if not self.reward_scale > 0:
@@ -207,6 +223,19 @@ class TrainConfig:
             raise ValueError(f"dt_s={self.dt_s!r} must be >= 0 (0 = env default)")
         if self.intervention_penalty < 0:
             raise ValueError(f"intervention_penalty={self.intervention_penalty!r} must be >= 0")
+        # Both algorithms' own fields, whichever algo runs: a bad value must not wait for the
+        # day someone switches algo to surface (agent_config below builds only one of them).
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            value = getattr(self, name)
+            if not 0.0 < value <= 1.0:
+                raise ValueError(f"{name}={value!r} must lie in (0, 1]")
+        if not self.init_alpha > 0:
+            raise ValueError(f"init_alpha={self.init_alpha!r} must be > 0")
+        if not 0.0 <= self.exploration_noise <= 10.0:
+            raise ValueError(f"exploration_noise={self.exploration_noise!r} must lie in [0, 10]")
+        if self.init_from and not Path(self.init_from).is_file():
+            # Checked here, not when the trainer starts: by then the run folder is written.
+            raise ValueError(f"init_from={self.init_from!r}: no such checkpoint file")
         self._check_demonstrations()
         reward_overrides(self.reward)
         self.tolerance_scale(1)

@@ -130,3 +130,153 @@ def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
         assert out["dv_mean_mps"] == 0.0  # it really coasts
         rates[out["tolerance_scale"]] = out["success_rate"]
     assert rates == {1.0: 0.0, 100.0: 1.0}
+
+
+# Values the config must refuse (each names its field); before any file is written.
+BAD_SETTINGS = [
+    ("dt_s", "nan"),
+    ("dt_s", "inf"),
+    ("max_wall_s", "nan"),
+    ("max_wall_s", "inf"),
+    ("actor_lr", "nan"),
+    ("actor_lr", "inf"),
+    ("critic_lr", "inf"),
+    ("alpha_lr", "nan"),
+    ("init_alpha", "inf"),
+    ("target_entropy", "nan"),
+    ("exploration_noise", "-0.1"),
+    ("exploration_noise", "nan"),
+    ("utd_ratio", "inf"),
+    ("reward_scale", "inf"),
+    ("intervention_penalty", "inf"),
+    ("gamma", "nan"),
+    ("eval_seed", "-1"),
+    ("seed", "-1"),
+    ("init_from", "/nonexistent/warm.pt"),
+]
+
+
+@pytest.mark.parametrize(("name", "raw"), BAD_SETTINGS)
+def test_bad_set_values_exit_2_before_writing(
+    tmp_path: Path, name: str, raw: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert main(["--preset", "smoke", "--set", f"{name}={raw}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and name in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("name", "raw"), BAD_SETTINGS)
+def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
+    from policies.sac.trainer import TrainConfig
+
+    value = raw if name == "init_from" else (int(raw) if "seed" in name else float(raw))
+    with pytest.raises(ValueError, match=name):
+        TrainConfig(**{name: value})
+
+
+@pytest.mark.parametrize("algo", ["sac", "ddpg"])
+def test_nested_agent_configs_refuse_non_finite_values(algo: str) -> None:
+    from policies.sac.config import DDPGConfig, SACConfig
+
+    cls = SACConfig if algo == "sac" else DDPGConfig
+    for name in ("actor_lr", "critic_lr", "gamma", "tau"):
+        with pytest.raises(ValueError, match=name):
+            cls(**{name: float("inf") if name.endswith("lr") else float("nan")})
+
+
+def test_flag_max_wall_s_nan_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert main(["--preset", "smoke", "--max-wall-s", "nan", "--out", str(out)]) == 2
+    assert "max_wall_s" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_out_that_is_a_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert main(["--preset", "smoke", "--out", str(afile)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--out" in err, err
+
+
+def _nan_checkpoint(path: Path, algo: str = "sac") -> Path:
+    """A small agent on the env's layout whose actor output layer is NaN."""
+    from hybridorbit.mission import ObsLayout
+    from policies.ddpg import DDPG
+    from policies.sac.agent import SAC
+    from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig
+
+    net = NetworkConfig(d_model=16, n_heads=2, hidden=32)
+    agent = (
+        SAC(ObsLayout(), 3, SACConfig(net=net))
+        if algo == "sac"
+        else DDPG(ObsLayout(), 3, DDPGConfig(net=net))
+    )
+    with torch.no_grad():
+        agent.actor.head.out.weight[0, 0] = float("nan")
+    return agent.save(path)
+
+
+@pytest.mark.parametrize("algo", ["sac", "ddpg"])
+def test_checkpoint_with_nan_weights_is_refused_naming_file_and_tensor(
+    tmp_path: Path, algo: str
+) -> None:
+    from policies.sac.policy import DDPGPolicy, SACPolicy
+    from policies.sac.trainer import agent_class
+
+    path = _nan_checkpoint(tmp_path / "nan.pt", algo)
+    with pytest.raises(ValueError, match=r"nan\.pt.*actor\.head\.out\.weight"):
+        agent_class(algo).load(path)
+    policy_cls = SACPolicy if algo == "sac" else DDPGPolicy
+    with pytest.raises(ValueError, match=r"non-finite.*actor\.head\.out\.weight"):
+        policy_cls.from_checkpoint(path)
+
+
+def test_finite_checkpoint_still_loads(tmp_path: Path) -> None:
+    from hybridorbit.mission import ObsLayout
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+
+    agent = SAC(ObsLayout(), 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)))
+    loaded, _ = SAC.load(agent.save(tmp_path / "ok.pt"))
+    for name, w in agent.actor.state_dict().items():
+        assert torch.equal(w, loaded.actor.state_dict()[name]), name
+
+
+def test_garbage_checkpoint_is_a_value_error_naming_the_file(tmp_path: Path) -> None:
+    from policies.sac.agent import SAC
+
+    bad = tmp_path / "garbage.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match=r"garbage\.pt"):
+        SAC.load(bad)
+
+
+def test_train_refuses_nan_checkpoints_with_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _nan_checkpoint(tmp_path / "nan.pt")
+    out = tmp_path / "run"
+    assert main(["--preset", "smoke", "--set", f"init_from={path}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "non-finite" in err, err
+    assert not out.exists()
+    assert main(["--validate", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "non-finite" in err, err
+
+
+def test_run_cli_refuses_nan_checkpoint_with_exit_2(tmp_path: Path) -> None:
+    path = _nan_checkpoint(tmp_path / "nan.pt")
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hybridorbit.run", "--policy", "sac", "--checkpoint", str(path),
+         "--no-figures", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "non-finite" in lines[0], proc.stderr
+    assert not out.exists()

@@ -31,7 +31,7 @@ from hybridorbit.astro.maneuvers import (
     drag_makeup_dv,
 )
 from hybridorbit.metrics import percentiles, total_variation
-from hybridorbit.mission._sim import BatchSim, EnvConfig, MissionPool, _hermite_min_distance
+from hybridorbit.mission import BatchSim, EnvConfig, MissionPool, hermite_min_distance
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.reward import TERMS
 from hybridorbit.mission.tasks import Avoid, Maintain, Mission, Transfer
@@ -320,7 +320,7 @@ def _min_distance_between_samples(rel_pos: Array, rel_vel: Array, dt: float) -> 
     both = np.isfinite(rel_pos[:-1, :, 0]) & np.isfinite(rel_pos[1:, :, 0])
     ii, kk = np.nonzero(both)
     if ii.size:
-        d = _hermite_min_distance(
+        d = hermite_min_distance(
             rel_pos[ii, kk], rel_vel[ii, kk], rel_pos[ii + 1, kk], rel_vel[ii + 1, kk], dt
         )
         out[ii, kk] = np.fmin(out[ii, kk], d)

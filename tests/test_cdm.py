@@ -317,7 +317,7 @@ def test_low_speed_file_parses() -> None:
 
 def test_mission_from_cdm_reproduces_the_conjunction() -> None:
     from hybridorbit.astro.dynamics import ForceModel, Spacecraft
-    from hybridorbit.mission.cdm_mission import mission_from_cdm
+    from hybridorbit.cdm_mission import mission_from_cdm
     from hybridorbit.mission.encounters import GEN_STEP_S, propagate_rows
     from hybridorbit.mission.tasks import Avoid, Maintain
 
@@ -341,7 +341,7 @@ def test_mission_from_cdm_reproduces_the_conjunction() -> None:
 
 
 def test_mission_from_cdm_low_speed_is_proximity_and_checks_args() -> None:
-    from hybridorbit.mission.cdm_mission import mission_from_cdm
+    from hybridorbit.cdm_mission import mission_from_cdm
 
     mission = mission_from_cdm(read_cdm(TROPICS), lead_orbits=0.5)
     assert mission.debris[0].kind == "proximity"

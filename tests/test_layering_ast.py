@@ -31,12 +31,6 @@ KNOWN_VIOLATIONS = {
     # Demonstrations build the expert controller by name through the experiment wiring
     # (inside a function); pass the expert Policy in instead.
     ("policies.sac.demonstrations", "hybridorbit.experiment", "layer"),
-    # The closed loop reuses the env's batched simulator (truth, reward, termination) and its
-    # closest-approach fit; both want a public home in hybridorbit.mission.
-    ("hybridorbit.loop", "hybridorbit.mission._sim", "private"),
-    # A mission module reads the CDM reader's Conjunction, which sits above the mission layer:
-    # move the reader's data types down (or cdm_mission up, beside hybridorbit.cdm).
-    ("hybridorbit.mission.cdm_mission", "hybridorbit.cdm", "layer"),
 }
 
 # Of our packages, what each layer may import besides itself (modules outside every layer, the

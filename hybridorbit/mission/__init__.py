@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import gymnasium as _gym
 
-from hybridorbit.mission._sim import REASONS, EnvConfig, MissionPool
+from hybridorbit.mission._sim import REASONS, BatchSim, EnvConfig, MissionPool, hermite_min_distance
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.observation import (
     DEFAULT_LAYOUT,
@@ -44,6 +44,7 @@ __all__ = [
     "SCENARIO_SETS",
     "TERMS",
     "Avoid",
+    "BatchSim",
     "Debris",
     "EnvConfig",
     "Maintain",
@@ -58,6 +59,7 @@ __all__ = [
     "compile_missions",
     "encode_observation",
     "get_scenario_set",
+    "hermite_min_distance",
     "sample_training_mission",
     "sample_training_missions",
     "split_tokens",

@@ -170,7 +170,7 @@ def _dot(a: Array, b: Array) -> Array:
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
-def _hermite_min_distance(p0: Array, v0: Array, p1: Array, v1: Array, h: float) -> Array:
+def hermite_min_distance(p0: Array, v0: Array, p1: Array, v1: Array, h: float) -> Array:
     """Min |p(s)| over a step of the cubic Hermite interpolant of relative states.
 
     Shapes: (M, 3) -> (M,). Newton on g(s) = p.p' from the straight-line guess; exact for

@@ -14,7 +14,8 @@ Units at this edge: km, hours, degrees, newtons (SI inside the arrays).
 - ``plot_trajectory_3d``: ECI trajectory, Earth wireframe, debris tracks, closest approaches.
 - ``plot_thrust_rtn``: the paper's figure 4.2 (a)-(c), filtered RTN thrust per method.
 - ``plot_element_errors``: mean a and inclination error to the active target with the tolerance.
-- ``plot_distances``: distance to each object (log) with each d_safe.
+- ``plot_distances``: distance to each object (log) with each d_safe and its true closest
+  approach (``closest_approaches``: between decisions, as metrics.json's ``min_distance_m``).
 - ``plot_estimation_errors``: navigation error against the filter's 3-sigma.
 - ``write_episode_figures``: all of the above with fixed file names.
 """
@@ -600,8 +601,53 @@ def plot_element_errors(
     return _save(fig, path, dpi)
 
 
+def closest_approaches(series: Series) -> list[tuple[float, float] | None]:
+    """Per object, (time [s], distance [m]) of its closest approach; None if never visible.
+
+    The distance is the minimum of the loop's ``min_distance_step_m`` (the closest approach
+    inside each decision interval, by cubic Hermite interpolation), the number metrics.json
+    reports as ``min_distance_m``. A crossing object moves kilometres per decision, so the
+    sampled ``distance_m`` can be tens of km where the true pass was 3 km. Series without
+    ``min_distance_step_m`` (older files) fall back to the sampled minimum. The time inside the
+    interval is the straight-line closest point of the relative motion from ``truth_state`` and
+    ``debris_state`` (the interval start when those are missing).
+    """
+    t = _float(series, "t_s", ()).reshape(-1)
+    n = t.size
+    k_obj = _n_objects(series, n)
+    sampled = _float(series, "distance_m").reshape(n, k_obj)
+    between = sampled
+    if "min_distance_step_m" in series:
+        between = _float(series, "min_distance_step_m")
+        if between.shape != sampled.shape:
+            raise ValueError(
+                f"series['min_distance_step_m'] has shape {between.shape}; expected "
+                f"{sampled.shape} like distance_m"
+            )
+    have_states = "truth_state" in series and "debris_state" in series
+    out: list[tuple[float, float] | None] = []
+    for k in range(k_obj):
+        d = np.where(np.isfinite(between[:, k]) & (between[:, k] > 0), between[:, k], np.inf)
+        if not np.isfinite(d).any():
+            out.append(None)
+            continue
+        i = int(np.argmin(d))
+        t_star = float(t[i])
+        # Strictly below both samples: the approach lies inside the interval i -> i + 1.
+        if i + 1 < n and d[i] < min(sampled[i, k], sampled[i + 1, k]) and have_states:
+            own = _float(series, "truth_state")[i : i + 2, :3]
+            deb = _float(series, "debris_state")[i : i + 2, k, :3]
+            p0, dp = deb[0] - own[0], (deb[1] - own[1]) - (deb[0] - own[0])
+            if np.all(np.isfinite(p0)) and np.all(np.isfinite(dp)) and dp @ dp > 0:
+                frac = float(np.clip(-(p0 @ dp) / (dp @ dp), 0.0, 1.0))
+                t_star = float(t[i] + frac * (t[i + 1] - t[i]))
+        out.append((t_star, float(d[i])))
+    return out
+
+
 def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = DPI) -> Path:
-    """Distance to each object [km, log] vs time [h], each d_safe dashed, minimum annotated.
+    """Distance to each object [km, log] vs time [h], each d_safe dashed, the true closest
+    approach (``closest_approaches``: between decisions, not the sampled minimum) marked.
 
     NaN (object not visible) leaves a gap. With K = 0 the figure says so instead of failing.
     """
@@ -629,6 +675,7 @@ def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = D
     style = _line_style(n)
     drawn = False
     lows = []
+    approaches = closest_approaches(series)
     for k in range(k_obj):
         colour = _OBJECT_COLOURS[k % len(_OBJECT_COLOURS)]
         dk = dist_km[:, k]
@@ -646,12 +693,15 @@ def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = D
                 lw=0.9,
                 label=f"d_safe {k} = {_fmt_dist(d_safe[k])}" if label else None,
             )
-        i = int(np.argmin(np.where(vis, dk, np.inf)))
-        lows.append(dk[i])
-        ax.plot(t_h[i], dk[i], "v", color=colour, mec="k", mew=0.5, ms=7, zorder=5)
+        approach = approaches[k]
+        if approach is None:
+            continue
+        t_ca_h, d_ca_km = approach[0] / 3600.0, approach[1] / 1e3
+        lows.append(d_ca_km)
+        ax.plot(t_ca_h, d_ca_km, "v", color=colour, mec="k", mew=0.5, ms=7, zorder=5)
         ax.annotate(
-            f"min {_fmt_dist(dk[i] * 1e3)}\nt = {t_h[i]:.2f} h",
-            (t_h[i], dk[i]),
+            f"closest {_fmt_dist(approach[1])}\nt = {t_ca_h:.2f} h",
+            (t_ca_h, d_ca_km),
             xytext=(10, 0),
             textcoords="offset points",
             fontsize=7,
@@ -680,7 +730,10 @@ def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = D
     ax.grid(alpha=0.08, lw=0.4, which="minor")
     _time_limits(ax, t_h, tasks)
     _legend_below(fig, _task_handles(tasks, colours))
-    fig.suptitle(_title(series, "Distance to each object, sampled at decisions"), fontsize=11)
+    fig.suptitle(
+        _title(series, "Distance to each object (at decisions; closest approach marked)"),
+        fontsize=11,
+    )
     return _save(fig, path, dpi)
 
 

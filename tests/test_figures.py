@@ -229,3 +229,78 @@ def test_render_failure_keeps_previous_file(tmp_path: Path, monkeypatch) -> None
         figures.plot_element_errors(synthetic_series(n_steps=20), target, dpi=DPI)
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["elem.png"]
+
+
+def fast_pass_between_samples(dt_s: float = 30.0) -> dict:
+    """The synthetic episode with its 500 m pass half-way between two decisions.
+
+    The object crosses at 10 km/s, so the decision samples either side are 150 km away while the
+    true closest approach (the loop's ``min_distance_step_m``) is 500 m: exact here, because the
+    relative motion is a straight line.
+    """
+    s = synthetic_series(dt_s=dt_s)
+    t = s["t_s"]
+    i_ca = t.size // 4
+    t_ca = t[i_ca] + dt_s / 2.0
+    own = s["truth_state"]
+    r_hat = own[i_ca, :3] / np.linalg.norm(own[i_ca, :3])
+    h = np.cross(own[i_ca, :3], own[i_ca, 3:6])
+    n_hat = h / np.linalg.norm(h)
+    visible = np.abs(t - t_ca) <= 600.0
+
+    def rel(time: np.ndarray) -> np.ndarray:
+        return 500.0 * r_hat + (time - t_ca)[:, None] * 10e3 * n_hat
+
+    deb = np.concatenate([own[:, :3] + rel(t), own[:, 3:6] + 10e3 * n_hat, np.ones((t.size, 1))], 1)
+    deb[~visible] = np.nan
+    s["debris_state"] = deb[:, None, :]
+    s["distance_m"] = np.where(visible, np.linalg.norm(rel(t), axis=1), np.nan)[:, None]
+    # Per interval [t_i, t_i+1]: the straight line's closest point, clipped to the interval.
+    t_next = np.append(t[1:], t[-1])
+    both = visible & np.append(visible[1:], False)
+    closest = np.linalg.norm(rel(np.clip(t_ca, t, t_next)), axis=1)
+    s["min_distance_step_m"] = np.where(both, closest, s["distance_m"][:, 0])[:, None]
+    return s
+
+
+def _distance_figure_texts(series: dict, tmp_path: Path, monkeypatch) -> tuple[list[str], object]:
+    captured = {}
+    real_save = figures._save
+
+    def keep(fig, path, dpi):  # type: ignore[no-untyped-def]
+        captured["fig"] = fig
+        return real_save(fig, path, dpi)
+
+    monkeypatch.setattr(figures, "_save", keep)
+    path = figures.plot_distances(series, tmp_path / "dist.png", dpi=DPI)
+    assert_png(path)
+    ax = captured["fig"].axes[0]
+    return [t.get_text() for t in ax.texts], ax
+
+
+def test_distances_label_the_true_closest_approach_between_samples(
+    tmp_path: Path, monkeypatch
+) -> None:
+    s = fast_pass_between_samples()
+    assert np.nanmin(s["distance_m"]) > 100e3  # what the decision samples alone would say
+    assert np.nanmin(s["min_distance_step_m"]) == pytest.approx(500.0, rel=1e-9)
+    texts, ax = _distance_figure_texts(s, tmp_path, monkeypatch)
+    labels = [t for t in texts if "500 m" in t]
+    assert labels, texts
+    assert not any("150.0 km" in t for t in texts), texts
+    # The marker sits at the true time of the pass (mid-interval) and inside the y range.
+    t_ca_h = (s["t_s"][s["t_s"].size // 4] + 15.0) / 3600.0
+    assert f"t = {t_ca_h:.2f} h" in labels[0]
+    assert ax.get_ylim()[0] < 0.5
+
+
+def test_closest_approach_matches_the_metrics_definition() -> None:
+    s = fast_pass_between_samples()
+    ((t_s, d_m),) = figures.closest_approaches(s)
+    # metrics.json's min_distance_m is the nanmin of min_distance_step_m per object.
+    assert d_m == float(np.nanmin(s["min_distance_step_m"][:, 0]))
+    assert t_s == pytest.approx(s["t_s"][s["t_s"].size // 4] + 15.0, abs=0.5)
+    # Without the loop's between-sample series the sampled minimum is all there is.
+    sampled = {k: v for k, v in s.items() if k != "min_distance_step_m"}
+    ((_, d_sampled),) = figures.closest_approaches(sampled)
+    assert d_sampled == pytest.approx(float(np.nanmin(s["distance_m"])))

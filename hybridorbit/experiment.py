@@ -156,6 +156,32 @@ def apply_knobs(mission: Mission, knobs: Sequence[tuple[str, float]]) -> Mission
     return replace(mission, perturbation=pert.replace(**changes))
 
 
+OBSTACLE_RADIUS_M = 0.0
+"""Hard-body radius handed to the safety filter per object [m], in training and in the closed
+loop alike (``hybridorbit.loop`` passes zeros): each object kind's d_safe already holds the
+keep-out margin."""
+
+
+def safety_config(dt_s: float) -> Any:
+    """The one `safety.SafetyConfig` that training (``hybridorbit.train.make_batch_filter``)
+    and the closed loop (`build_parts`) both use: a policy is trained and judged behind the
+    same filter (issue 14).
+
+    Propagated crossing prediction: the straight-line default misjudges conjunctions more than
+    a few minutes ahead and let 4 of 8 new-threat missions breach d_safe (0 with propagation).
+    """
+    from safety import SafetyConfig
+
+    return SafetyConfig(dt_s=dt_s, crossing_prediction="propagated")
+
+
+def make_safety_filter(dt_s: float) -> Any:
+    """A `safety.CBFSafetyFilter` with `safety_config` at decision period ``dt_s`` [s]."""
+    from safety import CBFSafetyFilter
+
+    return CBFSafetyFilter(safety_config(dt_s))
+
+
 @dataclass(frozen=True)
 class EpisodeSetup:
     """Everything one closed-loop episode needs besides the mission."""
@@ -172,7 +198,7 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
     """Policy, navigator, sensors and safety filter for ``mission`` (all shared by every method)."""
     from estimation.navigator import Navigator, NavigatorConfig
     from estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
-    from safety import CBFSafetyFilter, Obstacles, PassThroughFilter, SafetyConfig
+    from safety import Obstacles, PassThroughFilter
 
     if not setup.noise_scale >= 0:
         raise ValueError(f"noise_scale: must be >= 0, got {setup.noise_scale}")
@@ -188,13 +214,8 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
         debris_position_sigma_m=k * base.debris_position_sigma_m,
         debris_velocity_sigma_mps=k * base.debris_velocity_sigma_mps,
     )
-    # Propagated crossing prediction: the straight-line default misjudges conjunctions more than a
-    # few minutes ahead and let 4 of 8 new-threat missions breach d_safe (0 with propagation).
-    safety_filter = (
-        CBFSafetyFilter(SafetyConfig(dt_s=setup.dt_s, crossing_prediction="propagated"))
-        if setup.filter_on
-        else PassThroughFilter()
-    )
+    # The training configuration too (make_safety_filter): judged behind what it trained with.
+    safety_filter = make_safety_filter(setup.dt_s) if setup.filter_on else PassThroughFilter()
 
     def make_obstacles(rel_pos, rel_vel, radius, cov, kinds):  # type: ignore[no-untyped-def]
         return Obstacles(rel_pos, rel_vel, radius, cov, kind=kinds)

@@ -329,13 +329,18 @@ class PendulumProvider:
 def make_batch_filter(dt_s: float) -> Any:
     """The CBF-QP safety filter as the env's batched hook (``_sim.BatchFilter``).
 
-    ``safety`` certifies one spacecraft per call, so members are looped over, but only those
-    with a visible object (the others' commands need no certificate beyond the thrust box,
-    which the env applies anyway).
+    The filter is ``hybridorbit.experiment.make_safety_filter(dt_s)`` and the obstacles get
+    its ``OBSTACLE_RADIUS_M``: the closed loop's configuration, so that a policy trained with
+    ``--filter on`` meets the same filter when judged (issue 14; it used to train behind the
+    straight-line crossing prediction and a 10 m radius). ``safety`` certifies one spacecraft
+    per call, so members are looped over, but only those with a visible object (the others'
+    commands need no certificate beyond the thrust box, which the env applies anyway). The
+    hook carries ``safety_filter`` and ``obstacle_radius_m`` for inspection.
     """
-    from safety import CBFSafetyFilter, Obstacles, SafetyConfig
+    from hybridorbit.experiment import OBSTACLE_RADIUS_M, make_safety_filter
+    from safety import Obstacles
 
-    flt = CBFSafetyFilter(SafetyConfig(dt_s=dt_s))
+    flt = make_safety_filter(dt_s)
 
     def batch_filter(
         t: np.ndarray,
@@ -352,13 +357,15 @@ def make_batch_filter(dt_s: float) -> Any:
             obstacles = Obstacles(
                 rel_position=rel_pos[i, ids],
                 rel_velocity=rel_vel[i, ids],
-                radius=np.full(ids.size, 10.0),
+                radius=np.full(ids.size, OBSTACLE_RADIUS_M),
             )
             out[i], rec = flt.filter(cmd[i], state[i, :3], state[i, 3:6], float(state[i, 6]),
                                      obstacles)  # fmt: skip
             n_active += int(rec.active)
         return out, {"n_active": n_active}
 
+    batch_filter.safety_filter = flt  # type: ignore[attr-defined]
+    batch_filter.obstacle_radius_m = OBSTACLE_RADIUS_M  # type: ignore[attr-defined]
     return batch_filter
 
 

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -280,3 +281,54 @@ def test_run_cli_refuses_nan_checkpoint_with_exit_2(tmp_path: Path) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "non-finite" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def test_training_and_closed_loop_use_the_same_safety_filter() -> None:
+    """Issue 14: a policy is trained and judged behind the same filter configuration."""
+    from hybridorbit.experiment import EpisodeSetup, build_parts, make_safety_filter
+    from hybridorbit.mission import get_scenario_set
+    from hybridorbit.train import MissionProvider, make_batch_filter
+
+    mission = get_scenario_set("typical")[0]
+    loop_filter = build_parts(EpisodeSetup(method="coast"), mission)["safety_filter"]
+    train_hook = make_batch_filter(30.0)
+    assert train_hook.safety_filter.config == loop_filter.config
+    assert train_hook.safety_filter.config == make_safety_filter(30.0).config
+    assert loop_filter.config.crossing_prediction == "propagated"
+    provider = MissionProvider(filter_on=True, seed=0)
+    assert provider._filter.safety_filter.config == loop_filter.config
+    assert make_batch_filter(60.0).safety_filter.config.dt_s == 60.0
+
+
+def test_training_obstacles_have_the_closed_loop_radius() -> None:
+    """The batch hook builds its obstacles like the loop (hybridorbit.loop._obstacles_from)."""
+    from types import SimpleNamespace
+
+    from hybridorbit.experiment import OBSTACLE_RADIUS_M
+    from hybridorbit.loop import _obstacles_from
+    from hybridorbit.train import make_batch_filter
+
+    seen = {}
+    estimate = SimpleNamespace(
+        debris_ids=np.array([3]),
+        debris_rel_position=np.array([[5e3, 0.0, 0.0]]),
+        debris_rel_velocity=np.array([[-10.0, 0.0, 0.0]]),
+        debris_covariance=np.zeros((1, 6, 6)),
+    )
+    _obstacles_from(estimate, None, lambda p, v, radius, cov, kinds: seen.update(radius=radius))
+    assert np.all(seen["radius"] == OBSTACLE_RADIUS_M)
+    hook = make_batch_filter(30.0)
+    assert hook.obstacle_radius_m == OBSTACLE_RADIUS_M
+    # And the hook still filters a batch: one member with an object ahead, one without.
+    state = np.zeros((2, 7))
+    state[:, 0], state[:, 4], state[:, 6] = 6.878e6, 7.6127e3, 500.0
+    rel_pos = np.zeros((2, 1, 3))
+    rel_pos[0, 0] = [0.0, 400.0, 0.0]
+    rel_vel = np.zeros((2, 1, 3))
+    rel_vel[0, 0] = [0.0, -1.0, 0.0]
+    mask = np.array([[True], [False]])
+    cmd = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    out, info = hook(np.zeros(2), state, rel_pos, rel_vel, mask, cmd)
+    assert out.shape == (2, 3) and np.all(np.isfinite(out)) and np.all(np.abs(out) <= 1.0)
+    np.testing.assert_array_equal(out[1], cmd[1])  # no object: the command passes
+    assert info["n_active"] in (0, 1)

@@ -44,7 +44,7 @@ Series = Mapping[str, Any]
 """A loaded time series: array name -> array (an ``NpzFile`` or a plain dict)."""
 
 R_EARTH_KM: float = 6378.137
-"""Earth's equatorial radius [km] for the wireframe sphere (DESIGN.md R_E)."""
+"""Earth's equatorial radius [km] for the wireframe sphere (docs/ARCHITECTURE.md R_E)."""
 
 F_MAX_N: float = 20.0
 """Default thrust per axis [N] that scales the normalised command (paper eq. 3)."""
@@ -535,7 +535,7 @@ def plot_element_errors(
 ) -> Path:
     """Mean a error [km] and inclination error [deg] to the active target vs time [h].
 
-    Errors are ``truth_mean - target`` (mean elements, DESIGN.md); the tolerance band
+    Errors are ``truth_mean - target`` (mean elements, docs/ARCHITECTURE.md); the tolerance band
     (+-``a_tol_km``, +-``inc_tol_deg``) is shaded. When the error reaches far beyond the band
     (a transfer) the y axis is symmetric-log with the band as its linear part, so both the
     transfer and the corridor stay readable.

@@ -192,3 +192,16 @@ def test_sweep_rejects_bad_values_before_writing(tmp_path, args, needle):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
     assert not out.exists()
+
+
+def test_run_write_failure_after_the_checks_is_one_line(tmp_path, monkeypatch, capsys):
+    # What no pre-check sees (a read-only mount, a full disk): still one line and exit 2.
+    from hybridorbit import run
+
+    def refuse(path, data):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(run, "atomic_write_json", refuse)
+    assert run.main(["--policy", "coast", "--no-figures", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--out" in err and "Permission denied" in err, err

@@ -1,6 +1,6 @@
 """Conjunction assessment of real CDMs: Pc, 2D-method validity, and the smallest avoidance burn.
 
-    python -m hybridorbit.assess /work/shared/data/cara_cdm               # table
+    python -m hybridorbit.assess tests/data/cdm                           # table
     python -m hybridorbit.assess FILE.cdm --json --pc-max 1e-4 --lead-orbits 0.5
 
 For each CDM (CCSDS 508.0-B-1, read by :mod:`hybridorbit.cdm`):

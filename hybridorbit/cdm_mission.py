@@ -17,6 +17,7 @@ proximity; proximity when |v_rel| < 100 m/s, the lower bound of the crossing cla
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +47,7 @@ from hybridorbit.mission.tasks import (
 
 Array = NDArray[np.float64]
 
-__all__ = ["mission_from_cdm"]
+__all__ = ["flown_encounter", "mission_from_cdm"]
 
 DT_S: float = 30.0
 """Decision period the mission's times are rounded to [s] (the env's, a multiple of 10 s)."""
@@ -132,3 +133,38 @@ def mission_from_cdm(
         initial_state=x0,
         debris=(debris,),
     )
+
+
+def flown_encounter(record: Conjunction, series: dict[str, Any]) -> dict[str, float]:
+    """Closest approach and Pc of a flown `mission_from_cdm` episode against the CDM's secondary.
+
+    The closest approach is found between decision samples from the truth's relative state at
+    the sample before it (straight-line relative motion over one period, the 2D Pc's own
+    short-encounter assumption); the Pc is Foster's on that miss with the CDM's covariances at
+    TCA and hard-body radius (what an operator would report for the manoeuvred orbit).
+
+    :param series: `hybridorbit.loop.run_episode`'s series (truth and debris states).
+    :returns: ``miss_m``, ``pc``, ``t_ca_s`` (mission time of the closest approach) and
+        ``relative_speed_m_s``.
+    """
+    from hybridorbit.astro.conjunction import collision_probability
+
+    t = np.asarray(series["t_s"], dtype=np.float64)
+    rel = np.asarray(series["debris_state"])[:, 0, :6] - np.asarray(series["truth_state"])[:, :6]
+    seen = np.all(np.isfinite(rel), axis=1)
+    if not np.any(seen):
+        raise ValueError("series: the CDM's secondary was never visible in this episode")
+    r, v = rel[:, :3], rel[:, 3:]
+    dt = np.append(np.diff(t), 0.0)
+    vv = np.maximum(np.einsum("ij,ij->i", v, v), 1e-12)
+    tau = np.clip(-np.einsum("ij,ij->i", r, v) / vv, 0.0, dt)
+    miss = r + v * tau[:, None]
+    dist = np.where(seen, np.linalg.norm(miss, axis=1), np.inf)
+    k = int(np.argmin(dist))
+    pc = collision_probability(miss[k], v[k], record.cov_pos_combined_eci, record.hbr_m)
+    return {
+        "miss_m": float(dist[k]),
+        "pc": float(pc),
+        "t_ca_s": float(t[k] + tau[k]),
+        "relative_speed_m_s": float(np.linalg.norm(v[k])),
+    }

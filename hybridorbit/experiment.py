@@ -249,6 +249,17 @@ def run_named_episode(
     if not 0 <= index < len(missions):
         raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
     mission = apply_knobs(missions[index], knobs)
+    return run_mission(setup, mission, episode_seed(setup, scenario, index), parts)
+
+
+def run_mission(
+    setup: EpisodeSetup,
+    mission: Mission,
+    rng: np.random.Generator,
+    parts: dict[str, Any] | None = None,
+) -> EpisodeResult:
+    """Any ``mission`` closed loop with the parts of ``setup`` (or ``parts``, e.g. another
+    policy behind the same navigator and filter); ``rng`` drives the sensor noise."""
     p = parts or build_parts(setup, mission)
     return run_episode(
         mission,
@@ -257,7 +268,7 @@ def run_named_episode(
         p["safety_filter"],
         p["own_sensor"],
         p["debris_sensor"],
-        episode_seed(setup, scenario, index),
+        rng,
         LoopConfig(env=EnvConfig(dt_s=setup.dt_s)),
         p["make_obstacles"],
     )

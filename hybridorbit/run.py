@@ -17,6 +17,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -53,6 +54,19 @@ def build_parser() -> OneLineParser:
     p.add_argument("--filter", choices=["on", "off"], default="on", help="CBF safety filter")
     p.add_argument("--policy", choices=METHODS, default="sac")
     p.add_argument("--scenario", choices=SCENARIOS, default="typical")
+    p.add_argument(
+        "--cdm",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="fly one real conjunction from a CCSDS CDM instead of --scenario",
+    )
+    p.add_argument(
+        "--lead-orbits",
+        type=float,
+        default=1.0,
+        help="with --cdm: start this many orbits before TCA, (0, 10]",
+    )
     p.add_argument("--episodes", type=int, default=None, help="first N missions of the set")
     p.add_argument(
         "--seed", type=int, default=0, help="scenario-set and sensor-noise seed, [0, 2**32 - 1]"
@@ -102,12 +116,34 @@ def _print_summary(method: str, scenario: str, episodes: list[dict], flt: str) -
     print(f"  end reasons        {reasons}")
 
 
+def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
+    """Miss and Pc before (the CDM as written) and after (the flown trajectory)."""
+    from hybridorbit.astro.conjunction import collision_probability
+    from hybridorbit.cdm_mission import flown_encounter
+
+    flown = flown_encounter(record, series)
+    metrics["cdm"] = {
+        "message_id": record.message_id,
+        "miss_cdm_m": float(np.linalg.norm(record.r_rel_m)),
+        "pc_cdm_geometry": float(
+            collision_probability(
+                record.r_rel_m, record.v_rel_m_s, record.cov_pos_combined_eci, record.hbr_m
+            )
+        ),
+        "pc_cdm_file": record.pc_cdm,
+        "miss_flown_m": flown["miss_m"],
+        "pc_flown": flown["pc"],
+        "t_ca_flown_s": flown["t_ca_s"],
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from hybridorbit import experiment
 
     compare = None if args.compare in ("none", args.policy) else args.compare
-    out = args.out or experiment.default_out_dir(args.policy, args.scenario, args.seed)
+    scenario = args.scenario if args.cdm is None else f"cdm-{args.cdm.stem}"
+    out = args.out or experiment.default_out_dir(args.policy, scenario, args.seed)
     # Every flag is checked before the first write: a bad value must not leave a config.json
     # (or a half-made run folder) behind.
     try:
@@ -121,6 +157,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         experiment.check_methods_available([args.policy], args.checkpoint)
         if compare is not None:
             experiment.check_methods_available([compare])
+        record = cdm_mission = None
+        if args.cdm is not None:
+            from hybridorbit.cdm import read_cdm
+            from hybridorbit.cdm_mission import mission_from_cdm
+
+            if not 0.0 < args.lead_orbits <= 10.0:
+                raise ValueError(f"--lead-orbits: got {args.lead_orbits}, allowed (0, 10]")
+            record = read_cdm(args.cdm)
+            cdm_mission = mission_from_cdm(record, lead_orbits=args.lead_orbits)
     except (ValueError, FileNotFoundError, ImportError) as exc:
         return fail(str(exc))
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -132,14 +177,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         checkpoint=args.checkpoint,
     )
-    n_total = experiment.scenario_size(args.scenario, args.seed)
+    n_total = 1 if cdm_mission is not None else experiment.scenario_size(args.scenario, args.seed)
     n = min(args.episodes or n_total, n_total)
     try:
         atomic_write_json(
             out / "config.json",
             {
                 "setup": asdict(setup),
-                "scenario": args.scenario,
+                "scenario": scenario,
+                "cdm": None if args.cdm is None else str(args.cdm),
                 "episodes": n,
                 "compare": compare,
                 "command": " ".join(["python -m hybridorbit.run", *(argv or sys.argv[1:])]),
@@ -149,8 +195,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(f"--out {out}: cannot write: {exc}")
     episodes = []
     t_start = time.perf_counter()
-    for index in tqdm(range(n), desc=f"{args.policy} {args.scenario}", unit="ep"):
-        result = experiment.run_named_episode(setup, args.scenario, index)
+
+    def fly(episode_setup: experiment.EpisodeSetup, index: int) -> experiment.EpisodeResult:
+        if cdm_mission is None:
+            return experiment.run_named_episode(episode_setup, args.scenario, index)
+        rng = experiment.episode_seed(episode_setup, scenario, index)
+        return experiment.run_mission(episode_setup, cdm_mission, rng)
+
+    for index in tqdm(range(n), desc=f"{args.policy} {scenario}", unit="ep"):
+        result = fly(setup, index)
+        if record is not None:
+            _add_cdm_metrics(result.metrics, record, result.series)
         ep_dir = out / f"ep{index:03d}"
         atomic_write_npz(ep_dir / "timeseries.npz", **result.series)
         atomic_write_json(ep_dir / "metrics.json", result.metrics)
@@ -161,14 +216,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         comparison = None
         if compare is not None:
-            other = experiment.run_named_episode(
+            other = fly(
                 experiment.EpisodeSetup(
                     method=compare,
                     filter_on=setup.filter_on,
                     noise_scale=args.noise,
                     seed=args.seed,
                 ),
-                args.scenario,
                 index,
             )
             atomic_write_npz(ep_dir / f"timeseries_{compare}.npz", **other.series)
@@ -176,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_episode_figures(result.series, ep_dir, comparison=comparison)
     summary = {
         "method": args.policy,
-        "scenario": args.scenario,
+        "scenario": scenario,
         "filter": args.filter,
         "episodes": n,
         "success_rate": float(np.mean([e["success"] for e in episodes])),
@@ -185,7 +239,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "per_episode": episodes,
     }
     atomic_write_json(out / "metrics.json", summary)
-    _print_summary(args.policy, args.scenario, episodes, args.filter)
+    _print_summary(args.policy, scenario, episodes, args.filter)
+    if record is not None:
+        c = episodes[0]["cdm"]
+        print(
+            f"  conjunction {record.message_id}: miss {c['miss_cdm_m']:.1f} m -> "
+            f"{c['miss_flown_m']:.1f} m, Pc {c['pc_cdm_geometry']:.3g} -> {c['pc_flown']:.3g} "
+            f"(the CDM's covariances at TCA)"
+        )
     print(f"\nresults in {out}/ (config.json, metrics.json, ep*/timeseries.npz, ep*/*.png)")
     return 0
 

@@ -7,6 +7,7 @@ Examples::
     python -m hybridorbit.train --out runs/paper --resume            # continue a run
     python -m hybridorbit.train --preset paper --algo ddpg --set total_steps=200000
     python -m hybridorbit.train --preset smoke --filter on --set intervention_penalty=0.1
+    python -m hybridorbit.train --preset hybrid --seed 0 --out runs/hybrid-s0   # the planner
 
 Configuration = ``TrainConfig`` defaults <- preset <- ``--config FILE.toml`` <- explicit flags
 <- ``--set key=value`` (repeatable). The resolved config is written to ``RUN/config.json``.
@@ -152,7 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m hybridorbit.train",
         description="Train the SAC/DDPG orbit controller through the 3-stage curriculum.",
     )
-    p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="base settings")
+    p.add_argument(
+        "--preset",
+        choices=[*sorted(PRESETS), HYBRID_PRESET],
+        default=None,
+        help="base settings (hybrid: the hybrid's planner, see python -m hybridorbit.train_hybrid)",
+    )
     p.add_argument("--config", type=Path, default=None, help="TOML file of TrainConfig fields")
     p.add_argument(
         "--set",
@@ -464,8 +470,28 @@ def make_provider(env: str, cfg: Any) -> Any:
     )
 
 
+HYBRID_PRESET = "hybrid"
+"""``--preset hybrid`` trains the hybrid's planner (`hybridorbit.train_hybrid`, its own flags)."""
+
+
+def _hybrid_argv(argv: Sequence[str]) -> list[str] | None:
+    """The remaining arguments when ``argv`` asks for ``--preset hybrid``, else None."""
+    args = list(argv)
+    for i, arg in enumerate(args):
+        if arg == "--preset" and i + 1 < len(args) and args[i + 1] == HYBRID_PRESET:
+            return args[:i] + args[i + 2 :]
+        if arg == f"--preset={HYBRID_PRESET}":
+            return args[:i] + args[i + 1 :]
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ok, 2 bad command line, 1 failure)."""
+    hybrid_args = _hybrid_argv(sys.argv[1:] if argv is None else argv)
+    if hybrid_args is not None:
+        from hybridorbit.train_hybrid import main as train_hybrid
+
+        return train_hybrid(hybrid_args)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -87,6 +87,9 @@ class HybridTrainConfig:
     """Episodes between validations."""
     checkpoint_every: int = 10
     """Episodes between ``last.pt`` writes."""
+    n_validation: int = 12
+    """Validation missions per validation, even, 2-12: half nominal, half hard (the set's
+    first ``n/2`` of each kind; fewer only for quick checks)."""
     tracker: str = "smc"
     """The hybrid's keeping tracker: "smc" or "lqr" (`policies.hybrid.HybridConfig.tracker`)."""
 
@@ -99,6 +102,11 @@ class HybridTrainConfig:
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**31):
             raise ValueError(
                 f"HybridTrainConfig.seed: must be an int in [0, 2^31), got {self.seed}"
+            )
+        if not (isinstance(self.n_validation, int) and self.n_validation in range(2, 13, 2)):
+            raise ValueError(
+                f"HybridTrainConfig.n_validation: must be an even int in [2, 12], "
+                f"got {self.n_validation!r}"
             )
         if self.tracker not in ("smc", "lqr"):
             raise ValueError(f"HybridTrainConfig.tracker: 'smc' or 'lqr', got {self.tracker!r}")
@@ -188,23 +196,12 @@ def validation_missions(seed: int = 0) -> list[tuple[Any, float]]:
 
 def run_closed_loop(policy: Any, mission: Any, noise_scale: float, rng: np.random.Generator) -> Any:
     """One closed-loop episode of ``policy`` behind the shared navigator and safety filter."""
-    from hybridorbit.experiment import EpisodeSetup, build_parts
-    from hybridorbit.loop import LoopConfig, run_episode
-    from hybridorbit.mission import EnvConfig
+    from hybridorbit.experiment import EpisodeSetup, build_parts, run_mission
 
     setup = EpisodeSetup(method="coast", filter_on=True, noise_scale=noise_scale)
     parts = build_parts(setup, mission)
-    return run_episode(
-        mission,
-        policy,
-        parts["navigator"],
-        parts["safety_filter"],
-        parts["own_sensor"],
-        parts["debris_sensor"],
-        rng,
-        LoopConfig(env=EnvConfig(dt_s=setup.dt_s)),
-        parts["make_obstacles"],
-    )
+    parts["policy"] = policy
+    return run_mission(setup, mission, rng, parts)
 
 
 class PlannerTrainer:
@@ -292,16 +289,19 @@ class PlannerTrainer:
         return act
 
     def validate(self) -> dict[str, float]:
+        half = self.cfg.n_validation // 2
+        missions = validation_missions()
+        chosen = [(k, missions[k]) for k in (*range(half), *range(6, 6 + half))]
         rows = []
-        for k, (mission, noise) in enumerate(validation_missions()):
+        for k, (mission, noise) in chosen:
             policy = self.policy_cls(self.planner(True), self.hybrid_config, self.layout)
             res = run_closed_loop(policy, mission, noise, np.random.default_rng([7, k]))
             rows.append((float(res.metrics["success"]), float(res.metrics["dv_total_m_s"])))
         arr = np.asarray(rows)
         return {
             "success": float(arr[:, 0].mean()),
-            "success_nominal": float(arr[:6, 0].mean()),
-            "success_hard": float(arr[6:, 0].mean()),
+            "success_nominal": float(arr[:half, 0].mean()),
+            "success_hard": float(arr[half:, 0].mean()),
             "dv_mean_m_s": float(arr[:, 1].mean()),
         }
 
@@ -413,6 +413,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-wall-s", type=float, default=HybridTrainConfig.max_wall_s)
     p.add_argument("--validate-every", type=int, default=HybridTrainConfig.validate_every)
     p.add_argument("--tracker", default=HybridTrainConfig.tracker, help="smc or lqr")
+    p.add_argument(
+        "--n-validation",
+        type=int,
+        default=HybridTrainConfig.n_validation,
+        help="validation missions, even, [2, 12]",
+    )
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -427,6 +433,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_wall_s=args.max_wall_s,
             validate_every=args.validate_every,
             tracker=args.tracker,
+            n_validation=args.n_validation,
         )
     except ValueError as exc:
         return fail(str(exc).replace("HybridTrainConfig.", "--").replace("_", "-"))

@@ -20,6 +20,7 @@ from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.cdm import Conjunction, read_cdm, read_cdms
+from tests.cdm_data import shared_cdm_dir
 
 REPO = Path(__file__).resolve().parents[1]
 LOCAL = REPO / "tests" / "data" / "cdm"
@@ -41,14 +42,7 @@ KEYS = {
 MAN_KEYS = {"dv_rtn_m_s", "dv_m_s", "burn_time_utc", "pc_after", "miss_after_m"}
 
 
-def shared_dir() -> Path | None:
-    for d in (Path("/work/shared/data/cara_cdm"), REPO.parent / "shared" / "data" / "cara_cdm"):
-        if d.is_dir() and any(d.glob("*.cdm")):
-            return d
-    return None
-
-
-SHARED = shared_dir()
+SHARED = shared_cdm_dir()
 
 
 def _cli(*args: str) -> tuple[subprocess.CompletedProcess[str], float, float]:

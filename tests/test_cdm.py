@@ -14,18 +14,12 @@ import pytest
 from hybridorbit.astro.conjunction import collision_probability
 from hybridorbit.astro.frames import relative_state_rtn, rtn_basis
 from hybridorbit.cdm import CDMError, CDMRecord, Conjunction, parse_cdm, read_cdm, read_cdms
+from tests.cdm_data import shared_cdm_dir
 
 REPO = Path(__file__).resolve().parents[1]
 LOCAL = REPO / "tests" / "data" / "cdm"
 HST = LOCAL / "000020580_conj_000022015_20210315_212955_20210313_065123.cdm"
 TROPICS = LOCAL / "000048901_conj_000048903_20211219_182317_20211217_232706.cdm"
-
-
-def shared_dir() -> Path | None:
-    for d in (Path("/work/shared/data/cara_cdm"), REPO.parent / "shared" / "data" / "cara_cdm"):
-        if d.is_dir() and (d / "expected_pc.csv").is_file():
-            return d
-    return None
 
 
 def _expected(folder: Path) -> dict[str, dict[str, str]]:
@@ -39,7 +33,7 @@ def _pc(rec: Conjunction) -> float:
     )
 
 
-SHARED = shared_dir()
+SHARED = shared_cdm_dir()
 SHARED_IDS = sorted(_expected(SHARED)) if SHARED else []
 
 
@@ -60,7 +54,7 @@ def test_local_pc_matches_cara(cid: str) -> None:
 @pytest.mark.parametrize("cid", SHARED_IDS or ["<no shared data>"])
 def test_shared_pc_within_1_percent_of_cara(cid: str) -> None:
     if SHARED is None:
-        pytest.skip("shared CARA CDM set not present (/work/shared/data/cara_cdm)")
+        pytest.skip("shared CARA CDM set not present (../shared/data/cara_cdm)")
     row = _expected(SHARED)[cid]
     rec = read_cdm(SHARED / f"{cid}.cdm")
     ref = float(row["Pc2D_NoAdj"])
@@ -71,7 +65,7 @@ def test_shared_pc_within_1_percent_of_cara(cid: str) -> None:
 
 def test_shared_median_relative_error_below_1e4() -> None:
     if SHARED is None:
-        pytest.skip("shared CARA CDM set not present (/work/shared/data/cara_cdm)")
+        pytest.skip("shared CARA CDM set not present (../shared/data/cara_cdm)")
     exp = _expected(SHARED)
     recs = read_cdms([SHARED])
     assert len(recs) == len(exp) == 27

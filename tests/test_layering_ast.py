@@ -128,6 +128,10 @@ def violations(root: Path = REPO) -> set[tuple[str, str, str]]:
         top = imp.target.split(".")[0]
         if top == "torch" and any(_within(imp.importer, p) for p in NO_TORCH):
             found.add((imp.importer, "torch", "torch"))
+        # The physics kernels stay free of the RL stack (the package's __init__ registers the
+        # env with gymnasium; no astro module may lean on it).
+        if top == "gymnasium" and _within(imp.importer, "hybridorbit.astro"):
+            found.add((imp.importer, "gymnasium", "gymnasium"))
         if top not in PACKAGES:
             continue
         imported = _resolve(imp.target, modules)

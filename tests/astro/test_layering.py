@@ -1,6 +1,9 @@
-"""Layering (docs/ARCHITECTURE.md): hybridorbit.astro imports no torch, osqp, filterpy or
-gymnasium, and the name ``safety`` is this repository's package, not the PyPI tool of the
-same name."""
+"""Layering (docs/ARCHITECTURE.md): hybridorbit.astro imports no torch, osqp or filterpy, and
+the name ``safety`` is this repository's package, not the PyPI tool of the same name.
+
+Gymnasium is loaded by the parent package's ``__init__`` (it registers the env id on
+``import hybridorbit``); that no astro module imports it itself is checked on the source by
+tests/test_layering_ast.py."""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FORBIDDEN = ("torch", "osqp", "filterpy", "gymnasium")
+FORBIDDEN = ("torch", "osqp", "filterpy")
 
 _PROBE = """
 import importlib, json, pkgutil, sys

@@ -1,0 +1,66 @@
+"""The hybrid planner's trainer: flag checks before any write, a short run, resume."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hybridorbit.train_hybrid import HybridTrainConfig, draw_randomisation, main
+
+
+@pytest.mark.parametrize(
+    "flags, field",
+    [
+        (["--episodes", "0"], "--episodes"),
+        (["--max-wall-s", "nan"], "--max-wall-s"),
+        (["--tracker", "pid"], "--tracker"),
+        (["--n-validation", "3"], "--n-validation"),
+        (["--seed", "-1"], "--seed"),
+    ],
+)
+def test_bad_flags_exit_2_before_writing(tmp_path: Path, flags, field, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "run"
+    assert main([*flags, "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_randomisation_stays_in_its_ranges_and_is_nominal_at_zero_width() -> None:
+    rng = np.random.default_rng(0)
+    nominal = draw_randomisation(rng, 0.0)
+    assert nominal["density_scale"] == 1.0 and nominal["thrust_mag_error"] == 0.0
+    assert nominal["noise_scale"] == pytest.approx(1.0)
+    draws = [draw_randomisation(rng, 1.0) for _ in range(400)]
+    for name, (lo, hi) in {"density_scale": (0.6, 1.7), "noise_scale": (0.5, 8.0)}.items():
+        values = np.array([d[name] for d in draws])
+        assert values.min() >= lo and values.max() <= hi
+        # The ranges are used, not a sliver of them.
+        assert values.max() - values.min() > 0.8 * (hi - lo)
+
+
+def test_short_run_then_resume_continues_the_episode_count(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    common = ["--out", str(out), "--tracker", "lqr", "--n-validation", "2", "--no-progress"]
+    assert main(["--episodes", "2", "--validate-every", "2", *common]) == 0
+    for name in ("config.json", "last.pt", "best.pt", "episodes.csv", "validation.csv"):
+        assert (out / name).is_file(), name
+    # A second start without --resume refuses to overwrite the run.
+    assert main(["--episodes", "3", *common]) == 2
+    assert main(["--episodes", "3", "--validate-every", "2", "--resume", *common]) == 0
+    with (out / "episodes.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2]
+    assert all(int(r["decisions"]) >= 1 for r in rows)
+    with (out / "validation.csv").open() as fh:
+        assert [int(r["episode"]) for r in csv.DictReader(fh)] == [0, 2]
+
+
+def test_config_refuses_bad_values() -> None:
+    with pytest.raises(ValueError, match="gamma"):
+        HybridTrainConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="p_stage3"):
+        HybridTrainConfig(p_stage3=float("nan"))

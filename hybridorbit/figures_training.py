@@ -52,11 +52,6 @@ class DeltaVFit:
     """k n >= 2: the data cover most of the decay, so dV_inf is measured rather than
     extrapolated (with k n < 2 the asymptote, and the drop, are an extrapolation)."""
 
-    @property
-    def dv_start_mps(self) -> float:
-        """Fitted Delta-v of the first episode, dV0 + dV_inf [m/s]."""
-        return self.dv0_mps + self.dv_inf_mps
-
 
 def dv_model(n: Array, dv0: float, k: float, dv_inf: float) -> Array:
     """dV(n) = dV0 exp(-k n) + dV_inf (vectorised over n)."""

@@ -55,6 +55,7 @@ __all__ = [
     "LQRConfig",
     "LQRStationKeeper",
     "MeanElementFilter",
+    "checked_reference",
     "in_no_thrust_window",
     "lqr_gain",
     "reference_of",
@@ -159,6 +160,15 @@ def command_from_accel(
     return np.clip(np.asarray(accel_rtn) * mass_kg / f_max_n, -1.0, 1.0)
 
 
+def checked_reference(a_ref: float, inc_ref: float) -> tuple[float, float]:
+    """(a_ref [m], inc_ref [rad]) as floats, or ValueError naming the one out of range."""
+    if not (math.isfinite(a_ref) and a_ref > 6.5e6):
+        raise ValueError(f"a_ref: must be finite and > 6.5e6 m, got {a_ref}")
+    if not (math.isfinite(inc_ref) and 0.0 <= inc_ref <= math.pi):
+        raise ValueError(f"inc_ref: must lie in [0, pi] rad, got {inc_ref}")
+    return float(a_ref), float(inc_ref)
+
+
 def reference_of(mission: object, t_s: float) -> tuple[float, float] | None:
     """(a_ref, inc_ref) of the orbit task in force at ``t_s`` (Maintain or Transfer), or None.
 
@@ -261,15 +271,7 @@ class LQRStationKeeper:
 
     def set_reference(self, a_ref: float, inc_ref: float) -> None:
         """Keep (a_ref [m], inc_ref [rad]) from now on, whatever the mission says."""
-        if not (math.isfinite(a_ref) and a_ref > 6.5e6):
-            raise ValueError(f"a_ref: must be finite and > 6.5e6 m, got {a_ref}")
-        if not (math.isfinite(inc_ref) and 0.0 <= inc_ref <= math.pi):
-            raise ValueError(f"inc_ref: must lie in [0, pi] rad, got {inc_ref}")
-        self._fixed_ref = (float(a_ref), float(inc_ref))
-
-    def clear_reference(self) -> None:
-        """Follow the mission's orbit task again."""
-        self._fixed_ref = None
+        self._fixed_ref = checked_reference(a_ref, inc_ref)
 
     def clear_history(self) -> None:
         """Drop the averaging window (call after a burn that changed the orbit)."""

@@ -98,7 +98,7 @@ from hybridorbit.astro.dynamics import Spacecraft, accel_drag
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.mission.estimate import NavigationEstimate
-from policies.lqr import DecisionClock, command_from_accel, reference_of
+from policies.lqr import DecisionClock, checked_reference, command_from_accel, reference_of
 
 Array = NDArray[np.float64]
 
@@ -735,15 +735,7 @@ class SlidingModeKeeper:
 
     def set_reference(self, a_ref: float, inc_ref: float) -> None:
         """Keep (a_ref [m], inc_ref [rad]) from now on, whatever the mission says."""
-        if not (math.isfinite(a_ref) and a_ref > 6.5e6):
-            raise ValueError(f"a_ref: must be finite and > 6.5e6 m, got {a_ref}")
-        if not (math.isfinite(inc_ref) and 0.0 <= inc_ref <= math.pi):
-            raise ValueError(f"inc_ref: must lie in [0, pi] rad, got {inc_ref}")
-        self._fixed_ref = (float(a_ref), float(inc_ref))
-
-    def clear_reference(self) -> None:
-        """Follow the mission's orbit task again."""
-        self._fixed_ref = None
+        self._fixed_ref = checked_reference(a_ref, inc_ref)
 
     def clear_history(self) -> None:
         """Drop the averaging window (call after a burn that changed the orbit)."""

@@ -121,10 +121,6 @@ class LearnedPolicy:
         self._prev = command
         return command
 
-    def act_batch(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Deterministic actions for a batch of already-encoded observations (N, dim)."""
-        return self.agent.act(np.asarray(obs, dtype=np.float32), deterministic=True)
-
 
 class SACPolicy(LearnedPolicy):
     """The trained Soft Actor-Critic controller (the paper's agent)."""

@@ -30,7 +30,7 @@ import os
 import signal
 import time
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -468,11 +468,6 @@ def episode_info(info: dict[str, Any], i: int, mode: AutoresetMode) -> dict[str,
 def scale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Map a normalised action in [-1, 1] to the Box [low, high] (affine, per axis)."""
     return (low + 0.5 * (np.asarray(action) + 1.0) * (high - low)).astype(np.float32)
-
-
-def unscale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Inverse of ``scale_action``."""
-    return (2.0 * (np.asarray(action) - low) / (high - low) - 1.0).astype(np.float32)
 
 
 @dataclass
@@ -1109,8 +1104,3 @@ class Trainer:
             self.best_score = score
             self.save_policy(self.run_dir / "best.pt")
         return decision.promoted
-
-
-def iter_config_fields() -> Iterator[dataclasses.Field[Any]]:
-    """The fields of ``TrainConfig`` (for the CLI's --set parser and its help)."""
-    yield from dataclasses.fields(TrainConfig)

@@ -403,6 +403,45 @@ def _truncate_csv(path: Path, episodes: int) -> None:
         writer.writerows(keep)
 
 
+def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
+    """Ship the planner checkpoint ``src`` (a run's ``best.pt``) as ``dst`` with a JSON card.
+
+    The card records where it came from (run folder, its config, the validation history, the
+    file's sha256); closed-loop numbers are added by whoever evaluates it, with their command.
+    """
+    import hashlib
+    import shutil
+
+    from policies.hybrid import HybridPolicy
+
+    HybridPolicy.from_checkpoint(src)  # refuses a foreign, mismatched or non-finite file
+    run = src.parent
+    config = (
+        json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    )
+    validation = []
+    if (run / "validation.csv").is_file():
+        with (run / "validation.csv").open(newline="") as fh:
+            validation = list(csv.DictReader(fh))
+    tmp = dst.with_suffix(dst.suffix + ".tmp")
+    shutil.copyfile(src, tmp)
+    tmp.replace(dst)
+    digest = hashlib.sha256(dst.read_bytes()).hexdigest()
+    card = {
+        "policy": "hybrid",
+        "file": dst.name,
+        "trained_from": str(src),
+        "train_config": config.get("train", {}),
+        "train_command": " ".join(config.get("argv", [])),
+        "export_command": command,
+        "validation_history": validation,
+        "size_bytes": dst.stat().st_size,
+        "sha256": digest,
+    }
+    atomic_write_json(dst.with_suffix(".json"), card)
+    return card
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m hybridorbit.train_hybrid", description=__doc__.split("\n")[0])
     p.add_argument(
@@ -421,11 +460,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--export", type=Path, default=None, help="ship this checkpoint (best.pt)")
+    p.add_argument("--ship-as", type=Path, default=None, help="with --export: destination .pt")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.export is not None:
+        if args.ship_as is None or args.ship_as.suffix != ".pt":
+            return fail("--ship-as: needed with --export, a path ending in .pt")
+        if not args.export.is_file():
+            return fail(f"--export: {args.export} does not exist")
+        try:
+            card = export_planner(args.export, args.ship_as, " ".join(sys.argv))
+        except ValueError as exc:
+            return fail(f"--export {args.export}: {exc}")
+        print(
+            f"shipped {args.ship_as} ({card['size_bytes'] / 1e6:.2f} MB, "
+            f"sha256 {card['sha256'][:12]})"
+        )
+        return 0
     try:
         cfg = HybridTrainConfig(
             seed=args.seed,

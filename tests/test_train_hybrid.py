@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hybridorbit.train_hybrid import HybridTrainConfig, draw_randomisation, main
+from policies.hybrid import HybridPolicy
 
 
 @pytest.mark.parametrize(
@@ -57,6 +60,15 @@ def test_short_run_then_resume_continues_the_episode_count(tmp_path: Path) -> No
     assert all(int(r["decisions"]) >= 1 for r in rows)
     with (out / "validation.csv").open() as fh:
         assert [int(r["episode"]) for r in csv.DictReader(fh)] == [0, 2]
+    # Shipping: the copy loads as the hybrid policy and its card names its source and hash.
+    ship = tmp_path / "hybrid.pt"
+    assert main(["--export", str(out / "best.pt"), "--ship-as", str(ship)]) == 0
+    card = json.loads(ship.with_suffix(".json").read_text())
+    assert card["sha256"] == hashlib.sha256(ship.read_bytes()).hexdigest()
+    assert card["train_config"]["tracker"] == "lqr"
+    policy = HybridPolicy.from_checkpoint(ship)
+    assert policy.config.tracker == "lqr"  # the planner is shipped with the tracker it trained on
+    assert main(["--export", str(out / "missing.pt"), "--ship-as", str(ship)]) == 2
 
 
 def test_config_refuses_bad_values() -> None:

@@ -1,4 +1,10 @@
-"""The paper's tables from sweep episode records: Markdown + CSV, and the success-vs-noise plot."""
+"""The paper's tables from sweep episode records: Markdown + CSV, and the success-vs-noise plot.
+
+    python -m hybridorbit.tables runs/sweep      # every episode file under runs/sweep/episodes
+
+(each ``hybridorbit.sweep`` run writes the tables of its own jobs; this rebuilds them over every
+episode stored in a folder, e.g. after several sweeps into the same ``--out``).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +22,9 @@ from hybridorbit.metrics import paired_one_tailed_t, success_interval, summarize
 # What the paper reports for its SAC agent on the 20-sequence test set (table 1); the other rows
 # of the paper's tables were not given to this project, so they print as "-".
 PAPER_TABLE1 = {"sac": {"success": 0.96, "dv_mean": 154.3, "dv_std": 12.7, "decision_ms": 8.5}}
+
+PAIRED_REFERENCES = ("hybrid", "sac")
+"""Methods whose Delta-v is t-tested (paired, one-tailed) against every other method."""
 
 _COLUMNS = [
     "method",
@@ -232,7 +241,8 @@ def write_tables(records: Sequence[dict], out: Path) -> str:
                 ],
             )
         )
-    tests = paired_tests(records)
+    # Paired against every other method: the learned controllers' Delta-v claims.
+    tests = [t for ref in PAIRED_REFERENCES for t in paired_tests(records, reference=ref)]
     if tests:
         sections.append(
             "## Paired one-tailed t-tests of Delta-v (H1: a uses less than b)\n\n"
@@ -278,3 +288,38 @@ def _by(rows: Sequence[dict], keys: Sequence[str]) -> dict[tuple, list[dict]]:
     for r in rows:
         out[tuple(r[k] for k in keys)].append(r)
     return out
+
+
+def read_records(folder: Path) -> list[dict]:
+    """Every readable episode record under ``folder/episodes`` (a sweep's ``--out``), sorted by
+    path; unreadable files (an interrupted write) are skipped, as the sweep's resume would."""
+    import json
+
+    records = []
+    for path in sorted((folder / "episodes").rglob("*.json")):
+        try:
+            rec = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(rec, dict) and "job" in rec:
+            records.append(rec)
+    return records
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+
+    from hybridorbit.cli_common import fail
+
+    p = argparse.ArgumentParser(prog="python -m hybridorbit.tables", description=__doc__)
+    p.add_argument("folder", type=Path, help="a sweep's --out folder")
+    args = p.parse_args(argv)
+    records = read_records(args.folder)
+    if not records:
+        return fail(f"folder: no episode records under {args.folder / 'episodes'}")
+    print(write_tables(records, args.folder))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

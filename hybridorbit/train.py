@@ -405,6 +405,15 @@ class MissionProvider:
         self.pool_size = pool_size
         self._filter = make_batch_filter(self.env_config.dt_s) if filter_on else None
 
+    def demo_policy(self, name: str) -> Any:
+        """The expert controller ``name`` (one of ``DEMO_POLICIES``) for demonstrations."""
+        from hybridorbit.experiment import build_policy
+        from policies.sac.demonstrations import DEMO_POLICIES
+
+        if name not in DEMO_POLICIES:
+            raise ValueError(f"demo_policy: got {name!r}, allowed {list(DEMO_POLICIES)}")
+        return build_policy(name)
+
     def make_env(self, stage: int | str, n_envs: int, *, train: bool) -> Any:
         from hybridorbit.mission import get_scenario_set
         from hybridorbit.mission.vector_env import OrbitControlVectorEnv

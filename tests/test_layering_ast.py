@@ -26,12 +26,9 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("hybridorbit", "policies", "safety", "estimation")
 
 # Violations present today: (importer module, imported module, rule). Fix one, delete its line:
-# the test fails on a listed entry that no longer occurs, so this set only shrinks.
-KNOWN_VIOLATIONS = {
-    # Demonstrations build the expert controller by name through the experiment wiring
-    # (inside a function); pass the expert Policy in instead.
-    ("policies.sac.demonstrations", "hybridorbit.experiment", "layer"),
-}
+# the test fails on a listed entry that no longer occurs, so this set only shrinks. Empty: a
+# new violation fails the test.
+KNOWN_VIOLATIONS: set[tuple[str, str, str]] = set()
 
 # Of our packages, what each layer may import besides itself (modules outside every layer, the
 # CLIs and experiment wiring, are free).

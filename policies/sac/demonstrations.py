@@ -53,7 +53,7 @@ def perfect_estimate(sim: Any, row: int = 0) -> Any:
 
 
 def collect_demonstrations(
-    policy_name: str,
+    policy: Any,
     n_steps: int,
     stages: Sequence[int],
     seed: int,
@@ -61,9 +61,11 @@ def collect_demonstrations(
     progress: bool = False,
     action_deadband: float = 0.0,
 ) -> tuple[ReplayBuffer, dict[str, float]]:
-    """Fly ``policy_name`` on training missions of ``stages`` (in turn) for ``n_steps`` transitions.
+    """Fly the expert ``policy`` on training missions of ``stages`` (in turn), ``n_steps``
+    transitions in all.
 
-    :param policy_name: one of ``DEMO_POLICIES``.
+    :param policy: the expert, any `policies.base.Policy` (the CLI builds it by name, one of
+        ``DEMO_POLICIES``: this module does not reach up to the composition root).
     :param n_steps: transitions to store (the last episode is cut there; its transitions are
         still real ones, stored with terminated = 0 where it was cut).
     :param stages: curriculum stages whose missions the episodes cycle through.
@@ -75,18 +77,17 @@ def collect_demonstrations(
     """
     from tqdm.auto import tqdm
 
-    from hybridorbit.experiment import build_policy
     from hybridorbit.mission.env import OrbitControlEnv
 
-    if policy_name not in DEMO_POLICIES:
-        raise ValueError(f"demo_policy: got {policy_name!r}, allowed {list(DEMO_POLICIES)}")
+    policy_name = str(getattr(policy, "name", type(policy).__name__))
+    if not (callable(getattr(policy, "act", None)) and callable(getattr(policy, "reset", None))):
+        raise ValueError(f"demo_policy: {policy_name!r} is not a Policy (reset and act)")
     if not isinstance(n_steps, int) or n_steps < 1:
         raise ValueError(f"demo_steps: got {n_steps!r}, allowed an integer >= 1")
     if not stages:
         raise ValueError("stages: give at least one curriculum stage")
     env = OrbitControlEnv(config=env_config)
     buf = ReplayBuffer(n_steps, env.layout.dim, 3)
-    policy = build_policy(policy_name)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     successes: list[float] = []
     dvs: list[float] = []

@@ -800,8 +800,11 @@ class Trainer:
             env_config = getattr(self.provider, "env_config", None)
             if env_config is None:
                 raise ValueError("demo_steps: demonstrations need the mission env provider")
+            expert = getattr(self.provider, "demo_policy", None)
+            if expert is None:
+                raise ValueError("demo_steps: the env provider cannot build an expert policy")
             self.demos, self.demo_summary = collect_demonstrations(
-                cfg.demo_policy,
+                expert(cfg.demo_policy),
                 cfg.demo_steps,
                 stages=list(range(1, cfg.n_stages + 1)),
                 seed=cfg.seed,

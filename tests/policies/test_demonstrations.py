@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from hybridorbit.mission import ObsLayout
+from hybridorbit.train import MissionProvider
 from policies.sac.agent import SAC, deadband, inverse_deadband
 from policies.sac.config import NetworkConfig, SACConfig
 from policies.sac.demonstrations import bc_weight_at, collect_demonstrations
@@ -94,7 +95,8 @@ def test_bc_weight_decays_linearly_to_zero() -> None:
 
 
 def test_demonstrations_are_consistent_env_transitions() -> None:
-    buf, summary = collect_demonstrations("traditional", 400, [1], seed=0, action_deadband=0.25)
+    expert = MissionProvider(filter_on=False, seed=0).demo_policy("traditional")
+    buf, summary = collect_demonstrations(expert, 400, [1], seed=0, action_deadband=0.25)
     assert buf.size == 400 and summary["episodes"] >= 1
     n = buf.size
     # Each transition starts where the previous one ended, except at episode boundaries: one per
@@ -108,7 +110,9 @@ def test_demonstrations_are_consistent_env_transitions() -> None:
     assert np.all(np.abs(cmd) <= 1.0)
     assert np.mean(np.all(np.abs(cmd) < 0.02, axis=1)) > 0.5
     with pytest.raises(ValueError, match="demo_policy"):
-        collect_demonstrations("sac", 10, [1], seed=0)
+        MissionProvider(filter_on=False, seed=0).demo_policy("sac")
+    with pytest.raises(ValueError, match="demo_policy"):
+        collect_demonstrations("traditional", 10, [1], seed=0)  # a name, not a Policy
 
 
 @pytest.mark.parametrize(

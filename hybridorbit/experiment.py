@@ -21,7 +21,7 @@ from hybridorbit.mission.perturbations import Perturbation
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Mission
 
-CHECKPOINT_METHODS = ("sac", "ddpg", "hybrid")
+CHECKPOINT_METHODS = ("sac", "ddpg", "hybrid", "hybrid_zero")
 
 
 def _learned(cls_name: str, checkpoint: str | None) -> Any:
@@ -88,6 +88,15 @@ def _traditional_smc(checkpoint: str | None) -> Any:
     return HybridPolicy(None, name="traditional_smc")
 
 
+def _hybrid_zero(checkpoint: str | None) -> Any:
+    # The shipped hybrid with its planner switched off: its own tracker flying the
+    # traditional plan, so hybrid - hybrid_zero is exactly what the learned planner adds.
+    from policies.hybrid import HybridPolicy
+
+    shipped = HybridPolicy.from_checkpoint(checkpoint)
+    return HybridPolicy(None, shipped.config, name="hybrid_zero")
+
+
 def _coast(checkpoint: str | None) -> Any:
     from policies.coast import CoastPolicy
 
@@ -105,6 +114,7 @@ POLICY_FACTORIES: dict[str, Callable[[str | None], Any]] = {
     "coast": _coast,
     "hybrid": _hybrid,
     "traditional_smc": _traditional_smc,
+    "hybrid_zero": _hybrid_zero,
 }
 
 

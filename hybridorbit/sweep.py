@@ -58,6 +58,7 @@ METHODS = (
     "smc",
     "hybrid",
     "traditional_smc",
+    "hybrid_zero",
 )
 SCENARIOS = ("typical", "test", "high-perturbation", "new-threat")
 MAX_WORKERS = min(64, 4 * (os.cpu_count() or 1))

@@ -170,3 +170,22 @@ def _reference_at_end(policy: HybridPolicy, first_task) -> float:  # type: ignor
     t_end = policy.decisions[-1].t_s
     task = policy.mission.orbit_task(t_end)  # type: ignore[attr-defined]
     return float(getattr(task, "a_ref_m", getattr(task, "a_target_m", math.nan)))
+
+
+def test_shipped_planner_and_its_zero_ablation() -> None:
+    """The shipped checkpoint loads as the hybrid with its card's tracker; ``hybrid_zero`` is
+    the same controller with the planner off; every registered name is sweepable."""
+    import json
+
+    from hybridorbit import experiment, sweep
+    from policies.sac.policy import PACKAGE_CHECKPOINTS
+
+    card = json.loads((PACKAGE_CHECKPOINTS / "hybrid.json").read_text())
+    shipped = experiment.build_policy("hybrid")
+    zero = experiment.build_policy("hybrid_zero")
+    assert shipped.config.tracker == card["train_config"]["tracker"] == zero.config.tracker
+    assert shipped.planner is not None and zero.planner is None
+    obs = np.zeros(ObsLayout().dim, dtype=np.float32)
+    action = shipped.planner(obs)
+    assert action.shape == (len(ACTION_NAMES),) and np.all(np.abs(action) <= 1.0)
+    assert set(sweep.METHODS) == set(experiment.POLICY_FACTORIES)

@@ -333,7 +333,7 @@ class PendulumProvider:
 
 
 def make_batch_filter(dt_s: float) -> Any:
-    """The CBF-QP safety filter as the env's batched hook (``_sim.BatchFilter``).
+    """The CBF-QP safety filter as the env's batched hook (``batch_sim.BatchFilter``).
 
     The filter is ``hybridorbit.experiment.make_safety_filter(dt_s)`` and the obstacles get
     its ``OBSTACLE_RADIUS_M``: the closed loop's configuration, so that a policy trained with

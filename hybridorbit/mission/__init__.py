@@ -8,7 +8,13 @@ from __future__ import annotations
 
 import gymnasium as _gym
 
-from hybridorbit.mission._sim import REASONS, BatchSim, EnvConfig, MissionPool, hermite_min_distance
+from hybridorbit.mission.batch_sim import (
+    REASONS,
+    BatchSim,
+    EnvConfig,
+    MissionPool,
+    hermite_min_distance,
+)
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.observation import (
     DEFAULT_LAYOUT,

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from hybridorbit.mission._sim import BatchFilter, BatchSim, EnvConfig, MissionPool
+from hybridorbit.mission.batch_sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
 from hybridorbit.mission.reward import TERMS

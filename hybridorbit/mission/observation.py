@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import MU_EARTH, R_EARTH
 from hybridorbit.astro.dynamics import Spacecraft
-from hybridorbit.mission._fast import mean_elements_fast, orbit_frame
+from hybridorbit.mission.env_kernels import mean_elements_fast, orbit_frame
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.tasks import (
     DEG,

@@ -20,7 +20,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from hybridorbit.mission._sim import BatchFilter, BatchSim, EnvConfig, MissionPool
+from hybridorbit.mission.batch_sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.env import check_stage
 from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
 from hybridorbit.mission.scenarios import get_scenario_set, sample_training_missions
@@ -41,7 +41,7 @@ class OrbitControlVectorEnv(VectorEnv):
     :param pool_size: missions per training-stage pool (built on first use, seeded by
         ``pool_seed``).
     :param pool_seed: seed of the training pools (the same pools for the same seed).
-    :param action_filter: optional batched safety filter (`_sim.BatchFilter`).
+    :param action_filter: optional batched safety filter (`batch_sim.BatchFilter`).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}  # noqa: RUF012

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hybridorbit.astro.constants import R_EARTH
-from hybridorbit.mission._sim import EnvConfig, MissionPool
+from hybridorbit.mission.batch_sim import EnvConfig, MissionPool
 from hybridorbit.mission.scenarios import get_scenario_set
 
 

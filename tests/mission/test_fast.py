@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from hybridorbit.astro.elements import mean_elements, mean_to_rv
 from hybridorbit.astro.frames import rtn_basis
-from hybridorbit.mission._fast import mean_elements_fast, orbit_frame
+from hybridorbit.mission.env_kernels import mean_elements_fast, orbit_frame
 from hybridorbit.mission.observation import DEFAULT_LAYOUT, split_tokens
 
 

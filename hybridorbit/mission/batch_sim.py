@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import G0, R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
-from hybridorbit.mission._fast import mean_elements_fast
 from hybridorbit.mission.encounters import build_ephemeris
+from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.observation import (
     DEFAULT_LAYOUT,
     MissionTable,

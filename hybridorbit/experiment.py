@@ -83,9 +83,9 @@ def _hybrid(checkpoint: str | None) -> Any:
 def _traditional_smc(checkpoint: str | None) -> Any:
     # The hybrid with a zero planner: the traditional plan, kept by the sliding-mode tracker
     # (the ablation that shows the learned planner's own share).
-    from policies.hybrid import HybridPolicy
+    from policies.hybrid import HybridConfig, HybridPolicy
 
-    return HybridPolicy(None, name="traditional_smc")
+    return HybridPolicy(None, HybridConfig(tracker="smc"), name="traditional_smc")
 
 
 def _hybrid_zero(checkpoint: str | None) -> Any:

@@ -57,7 +57,7 @@ class HybridTrainConfig:
     """Seeds the networks, the missions, the randomisation and the sensor noise."""
     episodes: int = 3000
     """Training episodes (closed-loop missions)."""
-    max_wall_s: float = 6600.0
+    max_wall_s: float = 5400.0
     """Stop after this much wall time [s] (checked between episodes)."""
     gamma: float = 0.998
     """Discount per 30 s loop step (0.94 per 15-minute decision; horizon ~4 h)."""
@@ -90,7 +90,7 @@ class HybridTrainConfig:
     n_validation: int = 12
     """Validation missions per validation, even, 2-12: half nominal, half hard (the set's
     first ``n/2`` of each kind; fewer only for quick checks)."""
-    tracker: str = "smc"
+    tracker: str = "lqr"
     """The hybrid's keeping tracker: "smc" or "lqr" (`policies.hybrid.HybridConfig.tracker`)."""
 
     def __post_init__(self) -> None:

@@ -3,7 +3,7 @@
     estimate --> planner (SAC actor; every ``period_s`` and at every task change)
              --> plan parameters, relative to the traditional plan (zero = that plan)
              --> traditional plan (Lambert transfer, Pc-triggered avoidance impulse)
-                 + tracker (sliding-mode keeping by default, LQR as an option), every 30 s
+                 + tracker (LQR keeping by default, sliding mode as an option), every 30 s
              --> command --> safety filter (outside this module, as for every controller)
 
 The planner decides *what* to fly; the tracker flies it. The action has four axes in [-1, 1]
@@ -24,8 +24,9 @@ Why plan parameters and not waypoints: the classic plan is already close to the 
 (1.05x on the test set) and fails by leaving the corridor under model error and sensor noise;
 a residual over its parameters starts learning from a competent plan (a zero action reproduces
 it exactly), keeps the Lambert plan's fuel economy, and needs a decision every 15 minutes
-instead of every 30 s. The zero-action planner is the ablation "traditional plan tracked by
-SMC" (policy name ``traditional_smc``), so the learned planner's own share is measurable.
+instead of every 30 s. The zero-action planner is the ablation (policy name ``hybrid_zero``:
+the shipped hybrid with its planner off), so the learned planner's own share is measurable;
+``traditional_smc`` is the zero planner over the sliding-mode tracker.
 
 Planner decisions form a semi-MDP (Sutton, Precup & Singh 1999): a decision lasts k base
 periods of the loop (30 s), its reward is the discounted sum of the loop's k step rewards,
@@ -83,8 +84,9 @@ class HybridConfig:
     """The avoidance miss margin is scaled by 2**(+-this) at the action's extremes."""
     transfer_delay_range_s: float = 1200.0
     """Largest change of the first transfer burn's earliest centre [s]."""
-    tracker: str = "smc"
-    """Keeping tracker: "smc" (sliding mode) or "lqr"."""
+    tracker: str = "lqr"
+    """Keeping tracker: "lqr" (the shipped planner's) or "smc" (sliding mode: ties the LQR on
+    the nominal sets but loses under J2 model error, docs/HYBRID.md)."""
 
     def __post_init__(self) -> None:
         for name in ("period_s", "keep_da_max_m", "keep_di_max_rad", "transfer_delay_range_s"):
@@ -132,7 +134,8 @@ class HybridPolicy(TraditionalPulsePolicy):
     :param config: action scales, planner period and tracker choice.
     :param layout: observation layout of ``planner`` (`hybridorbit.mission.observation.ObsLayout`).
     :param spacecraft: nominal spacecraft.
-    :param name: policy name in reports ("hybrid"; "traditional_smc" for the zero planner).
+    :param name: policy name in reports ("hybrid"; "hybrid_zero" / "traditional_smc" for a
+        zero planner).
     """
 
     name = "hybrid"

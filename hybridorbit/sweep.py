@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import ctypes
 import itertools
-import json
 import logging
 import os
 import signal
@@ -43,7 +42,7 @@ from hybridorbit.cli_common import (
     fail,
 )
 from hybridorbit.io import atomic_write_json
-from hybridorbit.tables import write_tables
+from hybridorbit.tables import read_result, write_tables
 
 log = logging.getLogger(__name__)
 
@@ -137,22 +136,6 @@ def result_path(out: Path, job: EpisodeJob) -> Path:
 def effective_workers(requested: int, n_jobs: int) -> int:
     """Worker processes to start: ``requested`` capped at MAX_WORKERS and at ``n_jobs``."""
     return max(1, min(requested, MAX_WORKERS, n_jobs))
-
-
-def read_result(path: Path) -> dict | None:
-    """The episode record at ``path``; None (and a warning naming the file) when it is missing
-    its content: empty, truncated or not a JSON object (a copy cut short, a full disk)."""
-    try:
-        record = json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        log.warning("sweep: unreadable result file %s (%s); the episode is recomputed", path, exc)
-        return None
-    if not isinstance(record, dict):
-        log.warning("sweep: result file %s holds no JSON object; the episode is recomputed", path)
-        return None
-    return record
 
 
 def _parent_alive(pid: int) -> bool:

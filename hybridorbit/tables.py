@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import logging
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,6 +20,8 @@ import numpy as np
 
 from hybridorbit.io import atomic_write, atomic_write_text
 from hybridorbit.metrics import paired_one_tailed_t, success_interval, summarize
+
+log = logging.getLogger(__name__)
 
 # What the paper reports for its SAC agent on the 20-sequence test set (table 1); the other rows
 # of the paper's tables were not given to this project, so they print as "-".
@@ -290,18 +294,30 @@ def _by(rows: Sequence[dict], keys: Sequence[str]) -> dict[tuple, list[dict]]:
     return out
 
 
+def read_result(path: Path) -> dict | None:
+    """The episode record at ``path``; None (and a warning naming the file) when it is missing
+    its content: empty, truncated or not a JSON object (a copy cut short, a full disk)."""
+    try:
+        record = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        log.warning("unreadable result file %s (%s); a sweep recomputes it", path, exc)
+        return None
+    if not isinstance(record, dict):
+        log.warning("result file %s holds no JSON object; a sweep recomputes it", path)
+        return None
+    return record
+
+
 def read_records(folder: Path) -> list[dict]:
     """Every readable episode record under ``folder/episodes`` (a sweep's ``--out``), sorted by
-    path; unreadable files (an interrupted write) are skipped, as the sweep's resume would."""
-    import json
-
+    path; unreadable files (an interrupted write) are skipped with `read_result`'s warning, as
+    the sweep's resume would recompute them."""
     records = []
     for path in sorted((folder / "episodes").rglob("*.json")):
-        try:
-            rec = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(rec, dict) and "job" in rec:
+        rec = read_result(path)
+        if rec is not None and "job" in rec:
             records.append(rec)
     return records
 

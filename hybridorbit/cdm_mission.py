@@ -147,19 +147,20 @@ def flown_encounter(record: Conjunction, series: dict[str, Any]) -> dict[str, fl
     :returns: ``miss_m``, ``pc``, ``t_ca_s`` (mission time of the closest approach) and
         ``relative_speed_m_s``.
     """
-    from hybridorbit.astro.conjunction import collision_probability
+    from hybridorbit.astro.conjunction import closest_approach, collision_probability
 
     t = np.asarray(series["t_s"], dtype=np.float64)
     rel = np.asarray(series["debris_state"])[:, 0, :6] - np.asarray(series["truth_state"])[:, :6]
     seen = np.all(np.isfinite(rel), axis=1)
     if not np.any(seen):
         raise ValueError("series: the CDM's secondary was never visible in this episode")
-    r, v = rel[:, :3], rel[:, 3:]
-    dt = np.append(np.diff(t), 0.0)
-    vv = np.maximum(np.einsum("ij,ij->i", v, v), 1e-12)
-    tau = np.clip(-np.einsum("ij,ij->i", r, v) / vv, 0.0, dt)
+    dt = np.append(np.diff(t), 0.0)[seen]
+    t, r, v = t[seen], rel[seen, :3], rel[seen, 3:]
+    t_ca, _, _ = closest_approach(r, v)
+    # Each sample speaks only for its own decision period.
+    tau = np.clip(t_ca, 0.0, dt)
     miss = r + v * tau[:, None]
-    dist = np.where(seen, np.linalg.norm(miss, axis=1), np.inf)
+    dist = np.linalg.norm(miss, axis=1)
     k = int(np.argmin(dist))
     pc = collision_probability(miss[k], v[k], record.cov_pos_combined_eci, record.hbr_m)
     return {

@@ -280,13 +280,9 @@ class PlannerTrainer:
     # -- training --------------------------------------------------------------------------------
 
     def planner(self, deterministic: bool) -> Any:
-        import torch
+        from policies.hybrid import sac_planner
 
-        def act(obs: np.ndarray) -> np.ndarray:
-            with torch.inference_mode():
-                return np.asarray(self.agent.act(obs, deterministic=deterministic))
-
-        return act
+        return sac_planner(self.agent, deterministic)
 
     def validate(self) -> dict[str, float]:
         half = self.cfg.n_validation // 2

@@ -58,6 +58,7 @@ __all__ = [
     "HybridConfig",
     "HybridPolicy",
     "PlannerDecision",
+    "sac_planner",
     "semi_mdp_transitions",
 ]
 
@@ -258,31 +259,32 @@ class HybridPolicy(TraditionalPulsePolicy):
 
         :param path: checkpoint; None = the shipped ``policies/checkpoints/hybrid.pt``.
         """
-        import torch
+        from policies.sac.policy import PACKAGE_CHECKPOINTS, SACPolicy
 
-        from hybridorbit.mission.observation import ObsLayout
-        from policies.sac.agent import SAC
-        from policies.sac.policy import PACKAGE_CHECKPOINTS
-
+        # The learned policies' loader: layout check, non-finite weights and foreign files
+        # refused naming the file, actor in eval mode.
         path = Path(path) if path is not None else PACKAGE_CHECKPOINTS / "hybrid.pt"
-        if not path.is_file():
-            raise FileNotFoundError(f"hybrid checkpoint {path} does not exist")
-        layout = layout if layout is not None else ObsLayout()
-        agent, extra = SAC.load(path, layout=layout)
+        learned = SACPolicy.from_checkpoint(path, layout)
+        agent = learned.agent
         if agent.act_dim != len(ACTION_NAMES):
             raise ValueError(
                 f"{path}: act_dim={agent.act_dim}, a hybrid planner has {len(ACTION_NAMES)}"
             )
-        agent.actor.eval()
-        config = HybridConfig(**dict(extra.get("hybrid_config", {})))
-
-        def planner(obs: NDArray[np.float32]) -> Array:
-            with torch.inference_mode():
-                return np.asarray(agent.act(obs, deterministic=True), dtype=np.float64)
-
-        policy = cls(planner, config, layout)
+        config = HybridConfig(**dict(learned.extra.get("hybrid_config", {})))
+        policy = cls(sac_planner(agent), config, agent.layout)
         policy.source = str(path)  # type: ignore[attr-defined]
         return policy
+
+
+def sac_planner(agent: Any, deterministic: bool = True) -> Planner:
+    """A planner from a SAC agent: tanh(mean) (``deterministic``) or a sample, no autograd."""
+    import torch
+
+    def planner(obs: NDArray[np.float32]) -> Array:
+        with torch.inference_mode():
+            return np.asarray(agent.act(obs, deterministic=deterministic), dtype=np.float64)
+
+    return planner
 
 
 @dataclass

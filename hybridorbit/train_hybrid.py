@@ -34,10 +34,12 @@ import csv
 import dataclasses
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -179,9 +181,11 @@ def _training_mission(cfg: HybridTrainConfig, episode: int, width: float) -> tup
     return sample_training_mission(rng, stage, pert), knobs["noise_scale"]
 
 
-def validation_missions(seed: int = 0) -> list[tuple[Any, float]]:
+@cache
+def validation_missions(seed: int = 0) -> tuple[tuple[Any, float], ...]:
     """The fixed validation set: 12 stage-3 missions (mission, noise scale); the last six with
-    density x1.5, J2 x1.2 and noise x4. Drawn from their own seed, never from the test sets."""
+    density x1.5, J2 x1.2 and noise x4. Drawn from their own seed, never from the test sets.
+    Built once per seed (missions are frozen): every validation of a run flies the same set."""
     from hybridorbit.mission.perturbations import Perturbation
     from hybridorbit.mission.scenarios import sample_training_mission
 
@@ -191,7 +195,7 @@ def validation_missions(seed: int = 0) -> list[tuple[Any, float]]:
         hard = k >= 6
         pert = Perturbation(density_scale=1.5, j2_scale=1.2) if hard else Perturbation()
         out.append((sample_training_mission(rng, 3, pert), 4.0 if hard else 1.0))
-    return out
+    return tuple(out)
 
 
 def run_closed_loop(policy: Any, mission: Any, noise_scale: float, rng: np.random.Generator) -> Any:
@@ -340,29 +344,34 @@ class PlannerTrainer:
     def run(self, progress: bool = True) -> None:
         from tqdm import tqdm
 
+        from policies.sac.trainer import CsvLog
+
         cfg = self.cfg
-        log_path = self.out / "episodes.csv"
-        val_path = self.out / "validation.csv"
+        episodes_log = CsvLog(self.out / "episodes.csv", EPISODE_COLUMNS)
+        validation_log = CsvLog(self.out / "validation.csv", VALIDATION_COLUMNS)
         start = time.perf_counter() - self.wall_s
         bar = tqdm(total=cfg.episodes, initial=self.episode, disable=not progress, unit="ep")
         if self.episode == 0:
-            self._validate_and_keep(val_path, start)
+            self._validate_and_keep(validation_log, start)
         while self.episode < cfg.episodes and time.perf_counter() - start < cfg.max_wall_s:
             row = self.train_episode()
             self.episode += 1
             self.wall_s = time.perf_counter() - start
             row["wall_s"] = round(self.wall_s, 1)
-            _append_csv(log_path, row)
+            episodes_log.write(row)
+            episodes_log.flush()
             bar.update(1)
             bar.set_postfix(succ=row["success"], dv=f"{row['dv_m_s']:.0f}", upd=self.updates)
             if self.episode % cfg.validate_every == 0:
-                self._validate_and_keep(val_path, start)
+                self._validate_and_keep(validation_log, start)
             if self.episode % cfg.checkpoint_every == 0:
                 self.save("last.pt")
         self.save("last.pt")
         bar.close()
+        episodes_log.close()
+        validation_log.close()
 
-    def _validate_and_keep(self, val_path: Path, start: float) -> None:
+    def _validate_and_keep(self, log: Any, start: float) -> None:
         val = self.validate()
         score = (val["success"], -val["dv_mean_m_s"])
         improved = score > self.best
@@ -371,32 +380,37 @@ class PlannerTrainer:
             self.save("best.pt", with_replay=False)
         row = {"episode": self.episode, "updates": self.updates, **val, "best": improved}
         row["wall_s"] = round(time.perf_counter() - start, 1)
-        _append_csv(val_path, row)
+        log.write(row)
+        log.flush()
 
 
-def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-        fh.flush()
-
-
-def _truncate_csv(path: Path, episodes: int) -> None:
-    """Drop rows past ``episodes`` (written after the checkpoint being resumed)."""
-    if not path.exists():
-        return
-    with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        return
-    keep = [r for r in rows if int(r["episode"]) < episodes]
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(keep)
+EPISODE_COLUMNS = (
+    "episode",
+    "mission",
+    "noise_scale",
+    "dr_width",
+    "decisions",
+    "return",
+    "success",
+    "dv_m_s",
+    "reason",
+    "updates",
+    "critic_loss",
+    "alpha",
+    "wall_s",
+)
+"""episodes.csv: one row per training episode (``episode`` = its 0-based index)."""
+VALIDATION_COLUMNS = (
+    "episode",
+    "updates",
+    "success",
+    "success_nominal",
+    "success_hard",
+    "dv_mean_m_s",
+    "best",
+    "wall_s",
+)
+"""validation.csv: one row per validation (``episode`` = episodes trained before it)."""
 
 
 def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
@@ -487,7 +501,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             n_validation=args.n_validation,
         )
     except ValueError as exc:
-        return fail(str(exc).replace("HybridTrainConfig.", "--").replace("_", "-"))
+        # HybridTrainConfig.max_wall_s -> --max-wall-s: name the flag, not the field.
+        return fail(
+            re.sub(r"HybridTrainConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(exc))
+        )
     out = args.out or Path("runs") / f"hybrid-s{cfg.seed}"
     if out.exists() and not out.is_dir():
         return fail(f"--out: {out} exists and is not a folder")
@@ -500,10 +517,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out: cannot create {out}: {exc.strerror}")
+    from policies.sac.trainer import CsvLog
+
     trainer = PlannerTrainer(cfg, out)
     if args.resume:
         trainer.resume(last)
-        _truncate_csv(out / "episodes.csv", trainer.episode)
+        # Rows logged after the checkpoint go: training rows of episodes >= the checkpoint's,
+        # validations after it (the checkpoint is written after its episode's validation).
+        CsvLog.truncate_after(out / "episodes.csv", trainer.episode - 1, column="episode")
+        CsvLog.truncate_after(out / "validation.csv", trainer.episode, column="episode")
     atomic_write_json(out / "config.json", {"train": dataclasses.asdict(cfg), "argv": sys.argv})
     trainer.run(progress=not args.no_progress)
     print(

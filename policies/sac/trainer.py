@@ -570,8 +570,9 @@ class CsvLog:
         self._f.close()
 
     @staticmethod
-    def truncate_after(path: Path, step: int) -> None:
-        """Keep the header and the rows with ``step <= step`` (rows logged after a checkpoint)."""
+    def truncate_after(path: Path, step: int, column: str = "step") -> None:
+        """Keep the header and the rows whose ``column`` is <= ``step`` (rows logged after a
+        checkpoint go)."""
         if not path.exists():
             return
         with open(path, newline="") as f:
@@ -579,7 +580,7 @@ class CsvLog:
         if not rows:
             return
         header, body = rows[0], rows[1:]
-        col = header.index("step")
+        col = header.index(column)
         keep = [r for r in body if r and int(float(r[col])) <= step]
         tmp = path.with_suffix(path.suffix + ".tmp")
         with open(tmp, "w", newline="") as f:

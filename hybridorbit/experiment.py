@@ -24,13 +24,18 @@ from hybridorbit.mission.tasks import Mission
 CHECKPOINT_METHODS = ("sac", "ddpg", "hybrid", "hybrid_zero")
 
 
-def _learned(cls_name: str, checkpoint: str | None) -> Any:
-    from policies.sac import policy as learned
+def _inference_torch() -> None:
     from policies.torch_utils import configure_torch
 
     # One intra-op thread: batch-1 inference gains nothing from more, and two threads on two
     # shared cores oversubscribe (benchmarks/results/sac.md).
     configure_torch(num_threads=1, flush_denormal=True)
+
+
+def _learned(cls_name: str, checkpoint: str | None) -> Any:
+    from policies.sac import policy as learned
+
+    _inference_torch()
     return getattr(learned, cls_name).from_checkpoint(checkpoint)
 
 
@@ -74,9 +79,8 @@ def _mpc(checkpoint: str | None) -> Any:
 
 def _hybrid(checkpoint: str | None) -> Any:
     from policies.hybrid import HybridPolicy
-    from policies.torch_utils import configure_torch
 
-    configure_torch(num_threads=1, flush_denormal=True)
+    _inference_torch()
     return HybridPolicy.from_checkpoint(checkpoint)
 
 

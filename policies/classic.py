@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,6 +74,7 @@ class TraditionalPulsePolicy:
         transfer: TransferPlannerConfig | None = None,
         spacecraft: Spacecraft | None = None,
         plan_delay_s: float = 600.0,
+        keeper: object = None,
     ) -> None:
         """
         :param lqr: LQR keeping settings.
@@ -80,9 +82,11 @@ class TraditionalPulsePolicy:
         :param transfer: Lambert planner and burn-execution settings.
         :param spacecraft: nominal spacecraft (thrust limit, Cd*A for the drag feed-forward).
         :param plan_delay_s: earliest first-burn centre after the transfer command [s].
+        :param keeper: the keeping tracker, any object with `LQRStationKeeper`'s interface
+            (`policies.smc.SlidingModeKeeper`, ...); None = the LQR with ``lqr``.
         """
         self.spacecraft = spacecraft or Spacecraft()
-        self.keeper = LQRStationKeeper(lqr, self.spacecraft)
+        self.keeper: Any = keeper if keeper is not None else LQRStationKeeper(lqr, self.spacecraft)
         self.avoider = AvoidancePlanner(avoidance, self.spacecraft)
         self.transfer_config = transfer or TransferPlannerConfig()
         self.plan_delay_s = float(plan_delay_s)

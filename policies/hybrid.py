@@ -153,11 +153,12 @@ class HybridPolicy(TraditionalPulsePolicy):
         self.planner = planner
         self.layout = layout
         self.name = name
-        super().__init__(spacecraft=spacecraft)
-        self.keeper = _make_keeper(self.config.tracker, self.spacecraft)
+        spacecraft = spacecraft or Spacecraft()
+        super().__init__(
+            spacecraft=spacecraft, keeper=_make_keeper(self.config.tracker, spacecraft)
+        )
         self._base_margin = self.avoider.config.miss_margin
         self._base_delay_s = self.plan_delay_s
-        self.reset(None)
 
     # -- Policy protocol ---------------------------------------------------------------------
 

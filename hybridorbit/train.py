@@ -60,9 +60,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "test_eval": False,
     },
     # The shipped policy: sized for the 2-hour budget on 2 shared cores (see training.md).
-    # Session 3: the actor shares the critic's encoder (1.4x the steps per wall second) and
-    # stages 1-2 train with the transfer tolerances x3 and x2 (stage 3 and the test: x1).
+    # The actor shares the critic's encoder (1.4x the steps per wall second) and stages 1-2
+    # train with the transfer tolerances x3 and x2 (stage 3 and the test: x1). It trains behind
+    # the closed loop's safety filter and with domain randomisation (v6).
     "paper": {
+        "filter": True,
+        "domain_randomisation": True,
         "total_steps": 1_200_000,
         "max_wall_s": 4_500.0,
         "share_encoder": True,
@@ -394,6 +397,7 @@ class MissionProvider:
         dt_s: float = 0.0,
         pool_size: int = 256,
         reward: dict[str, float] | None = None,
+        randomise: bool = False,
     ) -> None:
         from hybridorbit.mission import EnvConfig, ObsLayout
 
@@ -403,6 +407,7 @@ class MissionProvider:
         self.filter_on = filter_on
         self.seed = seed
         self.pool_size = pool_size
+        self.randomise = randomise
         self._filter = make_batch_filter(self.env_config.dt_s) if filter_on else None
 
     def demo_policy(self, name: str) -> Any:
@@ -425,7 +430,8 @@ class MissionProvider:
                                          action_filter=self._filter)  # fmt: skip
         return OrbitControlVectorEnv(n_envs, stage=stage, config=self.env_config,
                                      pool_size=self.pool_size, pool_seed=self.seed,
-                                     action_filter=self._filter)  # fmt: skip
+                                     action_filter=self._filter,
+                                     randomise=self.randomise and train)  # fmt: skip
 
     def make_validation_env(self, stage: int, seeds: Sequence[int]) -> Any:
         from hybridorbit.mission import sample_training_missions
@@ -473,6 +479,7 @@ def make_provider(env: str, cfg: Any) -> Any:
 
     return MissionProvider(
         filter_on=bool(cfg.filter),
+        randomise=bool(cfg.domain_randomisation),
         seed=int(cfg.seed),
         dt_s=float(cfg.dt_s),
         reward=reward_overrides(str(cfg.reward)),

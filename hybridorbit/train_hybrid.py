@@ -12,11 +12,12 @@ sensors, the shared UKF navigator, the shared CBF safety filter built by
 configuration; the cost is one process stepping one episode at a time.
 
 Per episode: draw a training mission (`sample_training_mission`, stage 3 with probability
-``p_stage3``, else stage 2: the test and generalisation sets are never drawn), draw the domain
-randomisation (`draw_randomisation`: density, J2 and Cd scales, thrust magnitude and pointing
-error, sensor-noise scale, debris count), fly it with the stochastic planner, turn its
-decisions into semi-MDP transitions (`policies.hybrid.semi_mdp_transitions`), then run
-``updates_per_transition`` SAC updates per new transition. The curriculum widens the
+``p_stage3``, else stage 2: the test and generalisation sets are never drawn), draw the
+domain randomisation (`hybridorbit.mission.randomisation`: density, J2 and Cd scales, thrust
+magnitude and pointing error, sensor-noise scale, debris count), fly it with the
+stochastic planner, turn its decisions into semi-MDP transitions
+(`policies.hybrid.semi_mdp_transitions`), then run ``updates_per_transition`` SAC updates per
+new transition. The curriculum widens the
 randomisation linearly from nominal to its full ranges over ``dr_ramp_episodes``.
 
 Every ``validate_every`` episodes the deterministic planner flies a fixed validation set (12
@@ -48,7 +49,7 @@ import numpy as np
 from hybridorbit.cli_common import OneLineParser, fail
 from hybridorbit.io import atomic_write_json
 
-__all__ = ["HybridTrainConfig", "draw_randomisation", "main", "validation_missions"]
+__all__ = ["HybridTrainConfig", "main", "validation_missions"]
 
 
 @dataclass(frozen=True)
@@ -134,50 +135,15 @@ class HybridTrainConfig:
 
 # Full randomisation ranges (uniform unless noted). The high-perturbation set (density x1.5,
 # J2 x1.2) and the noise sweep (x2, x4, x8) lie inside them; their missions never do.
-DR_RANGES: dict[str, tuple[float, float]] = {
-    "density_scale": (0.6, 1.7),
-    "j2_scale": (0.9, 1.3),
-    "cd_scale": (0.9, 1.1),
-    "thrust_mag_error": (-0.05, 0.05),
-    "thrust_misalign_rad": (0.0, 0.02),
-    "noise_scale": (0.5, 8.0),  # log-uniform
-}
-N_DEBRIS_RANGE = (1, 4)
-
-
-def draw_randomisation(rng: np.random.Generator, width: float) -> dict[str, float]:
-    """One episode's perturbation knobs and sensor-noise scale, ``width`` in [0, 1] of the
-    full `DR_RANGES` around nominal (1 for scales, 0 for errors, noise x1)."""
-    out: dict[str, float] = {}
-    for name, (lo, hi) in DR_RANGES.items():
-        nominal = 0.0 if name.startswith("thrust") else 1.0
-        if name == "noise_scale":
-            lo_w = math.exp(width * math.log(lo))
-            hi_w = math.exp(width * math.log(hi))
-            out[name] = float(math.exp(rng.uniform(math.log(lo_w), math.log(hi_w))))
-            continue
-        out[name] = float(
-            rng.uniform(nominal + width * (lo - nominal), nominal + width * (hi - nominal))
-        )
-    out["n_debris"] = float(rng.integers(N_DEBRIS_RANGE[0], N_DEBRIS_RANGE[1] + 1))
-    return out
-
-
 def _training_mission(cfg: HybridTrainConfig, episode: int, width: float) -> tuple[Any, float]:
-    from hybridorbit.mission.perturbations import Perturbation
+    from hybridorbit.mission.randomisation import draw_randomisation, perturbation_of
     from hybridorbit.mission.scenarios import sample_training_mission
 
     rng = np.random.default_rng([cfg.seed, 1, episode])
     knobs = draw_randomisation(rng, width)
     stage = 3 if rng.random() < cfg.p_stage3 else 2
-    pert = Perturbation(
-        density_scale=knobs["density_scale"],
-        j2_scale=knobs["j2_scale"],
-        cd_scale=knobs["cd_scale"],
-        thrust_mag_error=knobs["thrust_mag_error"],
-        thrust_misalign_rad=knobs["thrust_misalign_rad"],
-        n_debris=int(knobs["n_debris"]),
-    )
+    # The closed loop scales its own sensors by the noise scale (build_parts).
+    pert = perturbation_of(knobs, observation_noise=False)
     return sample_training_mission(rng, stage, pert), knobs["noise_scale"]
 
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybridorbit.train_hybrid import HybridTrainConfig, draw_randomisation, main
+from hybridorbit.mission.randomisation import draw_randomisation
+from hybridorbit.train_hybrid import HybridTrainConfig, main
 from policies.hybrid import HybridPolicy
 
 

@@ -23,7 +23,8 @@ from numpy.typing import NDArray
 from hybridorbit.mission.batch_sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.env import check_stage
 from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
-from hybridorbit.mission.scenarios import get_scenario_set, sample_training_missions
+from hybridorbit.mission.randomisation import randomised_training_missions
+from hybridorbit.mission.scenarios import STAGES, get_scenario_set, sample_training_missions
 from hybridorbit.mission.tasks import Mission
 
 Array = NDArray[np.float64]
@@ -42,6 +43,10 @@ class OrbitControlVectorEnv(VectorEnv):
         ``pool_seed``).
     :param pool_seed: seed of the training pools (the same pools for the same seed).
     :param action_filter: optional batched safety filter (`batch_sim.BatchFilter`).
+    :param randomise: domain randomisation of the training pools
+        (`hybridorbit.mission.randomisation`): every pool mission draws its own truth model,
+        actuator errors, observation noise and debris count, over ``stage / 3`` of the full
+        ranges (the curriculum widens them with the stage). Fixed missions are never changed.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}  # noqa: RUF012
@@ -56,6 +61,7 @@ class OrbitControlVectorEnv(VectorEnv):
         pool_size: int = 128,
         pool_seed: int = 0,
         action_filter: BatchFilter | None = None,
+        randomise: bool = False,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs: got {num_envs}, allowed >= 1")
@@ -72,6 +78,7 @@ class OrbitControlVectorEnv(VectorEnv):
         self._cursor = 0
         self._pools: dict[int, MissionPool] = {}
         self.pool_size, self.pool_seed = pool_size, pool_seed
+        self.randomise = randomise
         self._stages = np.full(num_envs, check_stage(stage), np.int64)
         self._filter = action_filter
         self._sim = BatchSim(num_envs, self.config, self.layout)
@@ -94,7 +101,11 @@ class OrbitControlVectorEnv(VectorEnv):
         stage = check_stage(stage)
         if stage not in self._pools:
             rng = np.random.default_rng([self.pool_seed, stage])
-            missions = sample_training_missions(rng, stage, self.pool_size)
+            if self.randomise:
+                width = stage / len(STAGES)
+                missions = randomised_training_missions(rng, stage, self.pool_size, width)
+            else:
+                missions = sample_training_missions(rng, stage, self.pool_size)
             self._pools[stage] = MissionPool.build(missions, self.config)
         return self._pools[stage]
 

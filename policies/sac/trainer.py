@@ -145,6 +145,9 @@ class TrainConfig:
     (0, 1]."""
     filter: bool = False
     """Train behind the safety filter (the filtered action is stored in the replay)."""
+    domain_randomisation: bool = False
+    """Draw every training-pool mission's truth model, actuator errors, observation noise and
+    debris count (``hybridorbit.mission.randomisation``); validation missions stay nominal."""
     intervention_penalty: float = 0.0
     """Reward penalty per unit |a_filtered - a|^2 of the filter's intervention."""
     checkpoint_every_steps: int = 50_000

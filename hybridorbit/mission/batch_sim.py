@@ -396,7 +396,7 @@ class BatchSim:
             state = state.copy()
             state[:, :3] += ps * rng.standard_normal((n, 3))
             state[:, 3:6] += vs * rng.standard_normal((n, 3))
-            mean = self._truth_mean(state, slice(None))
+            mean = self._truth_mean(state, sel)
             m3 = vis[:, :, None]
             rel_pos = rel_pos + ps[:, :, None] * rng.standard_normal(rel_pos.shape) * m3
             rel_vel = rel_vel + vs[:, :, None] * rng.standard_normal(rel_vel.shape) * m3

@@ -75,3 +75,15 @@ def test_the_paper_preset_trains_randomised_behind_the_filter() -> None:
 
     assert PRESETS["paper"]["domain_randomisation"] is True
     assert PRESETS["paper"]["filter"] is True
+
+
+def test_noisy_members_autoreset_through_many_episodes() -> None:
+    # A reset observes a subset of members with observation noise: the noisy mean elements must
+    # be those members' (this raised a shape error once).
+    env = OrbitControlVectorEnv(6, stage=3, pool_size=8, randomise=True)
+    obs, _ = env.reset(seed=0)
+    resets = 0
+    for _ in range(400):
+        obs, _, term, trunc, _ = env.step(np.zeros((6, 3), np.float32))
+        resets += int(np.sum(term | trunc))
+    assert resets > 0 and np.all(np.isfinite(obs))

@@ -1,0 +1,213 @@
+"""``python -m hybridorbit.seeds``: learned controllers across training seeds, with intervals.
+
+    python -m hybridorbit.seeds --root runs/seedeval --train-root runs \\
+        --group "sac=v6-s0,v6-s1,v6-s2" --group "sb3_sac=sb3-s0,sb3-s1,sb3-s2" \\
+        --scenarios test high-perturbation new-threat --out docs/RESULTS_seeds.md
+
+Each ``ROOT/SCENARIO/RUN/metrics.json`` is the output of ``python -m hybridorbit.run --out``
+for one seed's checkpoint on one scenario set (closed loop: UKF and CBF filter). The report
+gives, per seed, strict success with its 95 % Wilson interval and Delta-v mean and standard
+deviation; across seeds, the mean of the per-seed values with a 95 % hierarchical bootstrap
+interval: resample the seeds, then each drawn seed's episodes, 10,000 times (with three seeds the
+seed level alone would give only three distinct means). The median seed is the one in the middle
+by (test success, then lower test Delta-v): the checkpoint to ship, not the best. Where
+``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and env steps are listed too.
+The markdown and a JSON twin (``--out`` with ``.json``) are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hybridorbit.cli_common import OneLineParser, fail
+from hybridorbit.io import atomic_write_json, atomic_write_text
+
+BOOTSTRAP_RESAMPLES = 10_000
+"""Resamples of the hierarchical bootstrap."""
+
+
+@dataclass(frozen=True)
+class SeedResult:
+    """One seed's closed-loop episodes on one scenario set."""
+
+    run: str
+    success: np.ndarray
+    """Strict success per episode (bool)."""
+    dv_m_s: np.ndarray
+    """Delta-v per episode [m/s]."""
+
+
+def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
+    """The episodes of ``ROOT/SCENARIO/RUN/metrics.json``; ValueError naming the file."""
+    path = root / scenario / run / "metrics.json"
+    try:
+        per_episode = json.loads(path.read_text())["per_episode"]
+        success = np.array([bool(e["success"]) for e in per_episode])
+        dv = np.array([float(e["dv_total_m_s"]) for e in per_episode])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a readable run result ({exc})") from None
+    if success.size == 0:
+        raise ValueError(f"{path}: no episodes")
+    return SeedResult(run, success, dv)
+
+
+def hierarchical_bootstrap(
+    samples: Sequence[np.ndarray], rng: np.random.Generator, n_resamples: int = BOOTSTRAP_RESAMPLES
+) -> tuple[float, float]:
+    """95 % interval of the mean over seeds of the per-seed mean: seeds resampled with
+    replacement, then each drawn seed's values resampled with replacement."""
+    n_seeds = len(samples)
+    n_draws = n_resamples * n_seeds
+    # Row s: n_draws independent within-seed resample means of seed s; draw j of resample b
+    # uses column b * n_seeds + j, so a seed drawn twice gets two independent resamples.
+    within = np.stack([x[rng.integers(0, x.size, (n_draws, x.size))].mean(axis=1) for x in samples])
+    drawn = rng.integers(0, n_seeds, n_draws)
+    means = within[drawn, np.arange(n_draws)].reshape(n_resamples, n_seeds).mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def median_seed(test_results: Sequence[SeedResult]) -> str:
+    """The run in the middle by (test success, then lower Delta-v); the lower middle of an even
+    count."""
+    ranked = sorted(test_results, key=lambda r: (r.success.mean(), -r.dv_m_s.mean()))
+    return ranked[(len(ranked) - 1) // 2].run
+
+
+def _training(train_root: Path | None, run: str) -> dict[str, float] | None:
+    if train_root is None:
+        return None
+    path = train_root / run / "summary.json"
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    keys = ("wall_s", "steps", "updates")
+    return {k: float(summary[k]) for k in keys if isinstance(summary.get(k), int | float)}
+
+
+def summarise(
+    root: Path,
+    groups: dict[str, list[str]],
+    scenarios: Sequence[str],
+    train_root: Path | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Per-seed and across-seed statistics of every group on every scenario set."""
+    from hybridorbit.metrics import success_interval
+
+    rng = np.random.default_rng(seed)
+    report: dict[str, Any] = {"scenarios": list(scenarios), "groups": {}}
+    for name, runs in groups.items():
+        group: dict[str, Any] = {"runs": runs, "per_seed": {}, "across_seeds": {}}
+        for scenario in scenarios:
+            results = [read_seed(root, scenario, run) for run in runs]
+            group["per_seed"][scenario] = [
+                {
+                    "run": r.run,
+                    "episodes": int(r.success.size),
+                    "success": float(r.success.mean()),
+                    "success_ci95": success_interval(r.success.tolist()),
+                    "dv_mean_m_s": float(r.dv_m_s.mean()),
+                    "dv_std_m_s": float(np.std(r.dv_m_s, ddof=1)) if r.dv_m_s.size > 1 else 0.0,
+                }
+                for r in results
+            ]
+            group["across_seeds"][scenario] = {
+                "success_mean": float(np.mean([r.success.mean() for r in results])),
+                "success_ci95": hierarchical_bootstrap(
+                    [r.success.astype(float) for r in results], rng
+                ),
+                "dv_mean_m_s": float(np.mean([r.dv_m_s.mean() for r in results])),
+                "dv_ci95_m_s": hierarchical_bootstrap([r.dv_m_s for r in results], rng),
+            }
+            if scenario == "test":
+                group["median_seed"] = median_seed(results)
+        group["training"] = {run: _training(train_root, run) for run in runs}
+        report["groups"][name] = group
+    return report
+
+
+def _fmt_ci(ci: Sequence[float], digits: int) -> str:
+    return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+
+
+def to_markdown(report: dict[str, Any]) -> str:
+    """The report as markdown tables, one row per seed and one across seeds per group."""
+    scenarios = report["scenarios"]
+    head = "| controller | seed | " + " | ".join(
+        f"{s}: strict success [95 % CI] | {s}: Delta-v mean +- std [m/s]" for s in scenarios
+    )
+    lines = [head + " |", "|---|---|" + "---|---|" * len(scenarios)]
+    for name, group in report["groups"].items():
+        for i, run in enumerate(group["runs"]):
+            cells = []
+            for s in scenarios:
+                row = group["per_seed"][s][i]
+                cells.append(f"{row['success']:.2f} {_fmt_ci(row['success_ci95'], 2)}")
+                cells.append(f"{row['dv_mean_m_s']:.1f} +- {row['dv_std_m_s']:.1f}")
+            mark = " (median seed)" if group.get("median_seed") == run else ""
+            lines.append(f"| {name} | {run}{mark} | " + " | ".join(cells) + " |")
+        cells = []
+        for s in scenarios:
+            across = group["across_seeds"][s]
+            cells.append(f"**{across['success_mean']:.2f}** {_fmt_ci(across['success_ci95'], 2)}")
+            cells.append(f"{across['dv_mean_m_s']:.1f} {_fmt_ci(across['dv_ci95_m_s'], 1)}")
+        lines.append(f"| {name} | across {len(group['runs'])} seeds | " + " | ".join(cells) + " |")
+    training = [
+        (name, run, t)
+        for name, group in report["groups"].items()
+        for run, t in group["training"].items()
+        if t
+    ]
+    if training:
+        lines += ["", "| controller | seed | training wall time [s] | env steps | updates |"]
+        lines.append("|---|---|---|---|---|")
+        for name, run, t in training:
+            steps = f"{t['steps']:,.0f}" if "steps" in t else "-"
+            updates = f"{t['updates']:,.0f}" if "updates" in t else "-"
+            lines.append(
+                f"| {name} | {run} | {t.get('wall_s', math.nan):,.0f} | {steps} | {updates} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _parse_group(text: str) -> tuple[str, list[str]]:
+    name, sep, runs = text.partition("=")
+    run_list = [r.strip() for r in runs.split(",") if r.strip()]
+    if not sep or not name.strip() or not run_list:
+        raise ValueError(f"--group: got {text!r}, allowed NAME=RUN[,RUN...]")
+    return name.strip(), run_list
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = OneLineParser(prog="python -m hybridorbit.seeds", description=__doc__.split("\n")[0])
+    parser.add_argument("--root", type=Path, required=True, help="ROOT/SCENARIO/RUN/metrics.json")
+    parser.add_argument("--group", action="append", required=True, help="NAME=RUN[,RUN...]")
+    parser.add_argument("--scenarios", nargs="+", default=["test"])
+    parser.add_argument("--train-root", type=Path, default=None, help="TRAIN_ROOT/RUN/summary.json")
+    parser.add_argument("--out", type=Path, required=True, help="markdown file (+ .json twin)")
+    args = parser.parse_args(argv)
+    try:
+        groups = dict(_parse_group(g) for g in args.group)
+        if "test" not in args.scenarios:
+            raise ValueError("--scenarios: must include test (the median seed is chosen on it)")
+        report = summarise(args.root, groups, args.scenarios, args.train_root)
+    except ValueError as exc:
+        return fail(str(exc))
+    atomic_write_json(args.out.with_suffix(".json"), report)
+    atomic_write_text(args.out, to_markdown(report))
+    print(f"wrote {args.out} and {args.out.with_suffix('.json')}")
+    for name, group in report["groups"].items():
+        print(f"{name}: median seed {group['median_seed']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

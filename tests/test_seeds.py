@@ -1,0 +1,70 @@
+"""The across-seed report: Wilson intervals against scipy, the bootstrap's limits, the median."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from hybridorbit.seeds import hierarchical_bootstrap, main, median_seed, read_seed, summarise
+
+
+def _write(root: Path, scenario: str, run: str, success: list[bool], dv: list[float]) -> None:
+    folder = root / scenario / run
+    folder.mkdir(parents=True)
+    episodes = [{"success": s, "dv_total_m_s": d} for s, d in zip(success, dv, strict=True)]
+    (folder / "metrics.json").write_text(json.dumps({"per_episode": episodes}))
+
+
+def _three_seeds(root: Path) -> None:
+    for k, n_ok in enumerate((18, 14, 16)):
+        success = [i < n_ok for i in range(20)]
+        _write(root, "test", f"s{k}", success, [70.0 + k + i for i in range(20)])
+
+
+def test_per_seed_interval_is_wilsons(tmp_path: Path) -> None:
+    _three_seeds(tmp_path)
+    report = summarise(tmp_path, {"sac": ["s0", "s1", "s2"]}, ["test"])
+    row = report["groups"]["sac"]["per_seed"]["test"][0]
+    ci = stats.binomtest(18, 20).proportion_ci(confidence_level=0.95, method="wilson")
+    assert row["success"] == 0.9
+    assert row["success_ci95"] == pytest.approx((ci.low, ci.high), abs=1e-9)
+
+
+def test_bootstrap_limits() -> None:
+    rng = np.random.default_rng(0)
+    # Every episode of every seed the same value: the interval is that value.
+    assert hierarchical_bootstrap([np.ones(20)] * 3, rng, 500) == (1.0, 1.0)
+    # Seeds at 0 and 1: the interval spans most of [0, 1] and holds the mean 0.5.
+    lo, hi = hierarchical_bootstrap([np.zeros(20), np.ones(20)], rng, 2000)
+    assert lo == 0.0 and hi == 1.0
+
+
+def test_median_seed_is_the_middle_not_the_best(tmp_path: Path) -> None:
+    _three_seeds(tmp_path)
+    results = [read_seed(tmp_path, "test", f"s{k}") for k in range(3)]
+    assert median_seed(results) == "s2"  # 18, 14, 16 successes: the middle is 16
+
+
+def test_cli_writes_markdown_and_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _three_seeds(tmp_path)
+    out = tmp_path / "seeds.md"
+    assert main(["--root", str(tmp_path), "--group", "sac=s0,s1,s2", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "s2 (median seed)" in text and "across 3 seeds" in text
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["groups"]["sac"]["across_seeds"]["test"]["success_mean"] == pytest.approx(0.8)
+
+
+def test_cli_refuses_bad_input_before_writing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "seeds.md"
+    assert main(["--root", str(tmp_path), "--group", "sac", "--out", str(out)]) == 2
+    assert "--group" in capsys.readouterr().err
+    assert main(["--root", str(tmp_path), "--group", "sac=s9", "--out", str(out)]) == 2
+    assert "metrics.json" in capsys.readouterr().err
+    assert not out.exists()

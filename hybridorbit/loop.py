@@ -100,6 +100,13 @@ def _task_windows(mission: Mission, end_s: float) -> tuple[list[str], list[float
     return names, starts, ends
 
 
+def _goal_elements(task: Maintain | Transfer) -> tuple[float, float]:
+    """The mean semi-major axis [m] and inclination [rad] an orbit task holds or reaches."""
+    if isinstance(task, Transfer):
+        return task.a_target_m, task.inc_target_rad
+    return task.a_ref_m, task.inc_ref_rad
+
+
 def dv_lower_bound(mission: Mission, spacecraft_ballistic_m2_kg: float) -> dict[str, float]:
     """Physical Delta-v floor of the mission [m/s] (docs/ARCHITECTURE.md "Fuel reference").
 
@@ -115,9 +122,8 @@ def dv_lower_bound(mission: Mission, spacecraft_ballistic_m2_kg: float) -> dict[
         if isinstance(task, Transfer):
             dv, _ = combined_transfer_dv(a_prev, i_prev, task.a_target_m, task.inc_target_rad)
             transfer += float(dv)
-            a_prev, i_prev = task.a_target_m, task.inc_target_rad
-        elif isinstance(task, Maintain):
-            a_prev, i_prev = task.a_ref_m, task.inc_ref_rad
+        if isinstance(task, (Transfer, Maintain)):
+            a_prev, i_prev = _goal_elements(task)
     ballistic = spacecraft_ballistic_m2_kg * pert.cd_scale
     drag = float(drag_makeup_dv(float(mean0[0]), mission.duration_s, ballistic, pert.density_scale))
     avoid = 0.0
@@ -148,6 +154,198 @@ def _obstacles_from(estimate: NavigationEstimate, mission: Mission, make_obstacl
     )
 
 
+@dataclass(frozen=True)
+class _TruthSample:
+    """The truth at one decision time, read before anything acts on it (K objects)."""
+
+    t_s: float
+    own_state: Array
+    """(7,) position [m], velocity [m/s], mass [kg]."""
+    own_mean: Array
+    """(6,) mean elements of the spacecraft."""
+    debris_state: Array
+    """(K, 6) ECI position [m] and velocity [m/s] of each object."""
+    visible: NDArray[np.bool_]
+    """(K,) which objects the sensors can see."""
+    rel_pos: Array
+    """(K, 3) object minus spacecraft position [m]."""
+    rel_vel: Array
+    """(K, 3) object minus spacecraft velocity [m/s]."""
+
+    @classmethod
+    def read(cls, sim: BatchSim, n_objects: int) -> _TruthSample:
+        rel_pos = sim.rel_pos[0, :n_objects].copy()
+        rel_vel = sim.rel_vel[0, :n_objects].copy()
+        return cls(
+            t_s=float(sim.t[0]),
+            own_state=sim.state[0].copy(),
+            own_mean=sim.mean[0].copy(),
+            debris_state=sim.state[0, None, :6] + np.concatenate([rel_pos, rel_vel], axis=1),
+            visible=sim.vis[0, :n_objects].copy(),
+            rel_pos=rel_pos,
+            rel_vel=rel_vel,
+        )
+
+
+_ROW_KEYS = (
+    "t_s",
+    "truth_state",
+    "est_state",
+    "est_sigma",
+    "truth_mean",
+    "target_a_m",
+    "target_inc_rad",
+    "cmd_nominal",
+    "cmd_filtered",
+    "filter_active",
+    "distance_m",
+    "debris_state",
+    "reward_total",
+    "time_policy_s",
+    "time_filter_s",
+    "time_estimator_s",
+    "filter_relaxed",
+    "filter_fallback",
+    "rel_pos",
+    "rel_vel",
+)
+"""Per-decision rows, in the order the series holds them (rel_pos/rel_vel are consumed)."""
+
+
+class _EpisodeLog:
+    """The per-decision rows of one episode; `series` turns them into TIMESERIES_CONTRACT arrays."""
+
+    def __init__(self, n_objects: int) -> None:
+        self.n_objects = n_objects
+        self.rows: dict[str, list] = {k: [] for k in _ROW_KEYS}
+        self.terms: dict[str, list[float]] = {k: [] for k in TERMS}
+
+    def add_decision(
+        self,
+        now: _TruthSample,
+        target: tuple[float, float],
+        estimate: NavigationEstimate,
+        u_nominal: Array,
+        u_safe: Any,
+        record: Any,
+        times_s: tuple[float, float, float],
+    ) -> None:
+        """One decision: truth, estimate, commands, filter flags, (estimator, policy, filter) s."""
+        rows, k_obj, visible = self.rows, self.n_objects, now.visible
+        rows["t_s"].append(now.t_s)
+        rows["truth_state"].append(now.own_state)
+        rows["est_state"].append(np.asarray(estimate.state, dtype=np.float64))
+        rows["est_sigma"].append(np.sqrt(np.maximum(np.diag(estimate.covariance), 0.0)))
+        rows["truth_mean"].append(now.own_mean)
+        rows["target_a_m"].append(target[0])
+        rows["target_inc_rad"].append(target[1])
+        rows["cmd_nominal"].append(u_nominal)
+        rows["cmd_filtered"].append(np.asarray(u_safe, dtype=np.float64))
+        rows["filter_active"].append(bool(getattr(record, "active", False)))
+        rows["filter_relaxed"].append(bool(getattr(record, "relaxed", False)))
+        rows["filter_fallback"].append(bool(getattr(record, "fallback", False)))
+        rows["rel_pos"].append(np.where(visible[:, None], now.rel_pos, np.nan))
+        rows["rel_vel"].append(np.where(visible[:, None], now.rel_vel, np.nan))
+        rows["distance_m"].append(np.where(visible, np.linalg.norm(now.rel_pos, axis=1), np.nan))
+        debris_with_mass = np.concatenate([now.debris_state, np.ones((k_obj, 1))], 1)
+        rows["debris_state"].append(np.where(visible[:, None], debris_with_mass, np.nan))
+        rows["time_estimator_s"].append(times_s[0])
+        rows["time_policy_s"].append(times_s[1])
+        rows["time_filter_s"].append(times_s[2])
+
+    def add_reward(self, reward: Array, info: dict[str, Any]) -> None:
+        self.rows["reward_total"].append(float(reward[0]))
+        for k in TERMS:
+            self.terms[k].append(float(info["reward_terms"][k][0]))
+
+    def series(self, mission: Mission, method: str, end_s: float, dt_s: float) -> dict[str, Array]:
+        """The episode's arrays; ``end_s`` closes the task windows, ``dt_s`` the decision period."""
+        rows, k_obj = self.rows, self.n_objects
+        n_steps = len(rows["t_s"])
+        rel_pos = np.asarray(rows.pop("rel_pos")).reshape(n_steps, k_obj, 3)
+        rel_vel = np.asarray(rows.pop("rel_vel")).reshape(n_steps, k_obj, 3)
+        series: dict[str, np.ndarray] = {k: np.asarray(v) for k, v in rows.items()}
+        series["distance_m"] = series["distance_m"].reshape(n_steps, k_obj)
+        series["min_distance_step_m"] = _min_distance_between_samples(rel_pos, rel_vel, dt_s)
+        series["debris_state"] = series["debris_state"].reshape(n_steps, k_obj, 7)
+        series["d_safe_m"] = np.array([d.d_safe_m for d in mission.debris], dtype=np.float64)
+        for k, v in self.terms.items():
+            series[f"reward_{k}"] = np.asarray(v)
+        names, starts, ends = _task_windows(mission, end_s)
+        series["task_names"] = np.array(names, dtype=str)
+        series["task_start_s"] = np.array(starts, dtype=np.float64)
+        series["task_end_s"] = np.array(ends, dtype=np.float64)
+        series["method"] = np.array(method)
+        series["scenario"] = np.array(mission.name)
+        return series
+
+
+def _single_mission_sim(mission: Mission, env_cfg: EnvConfig) -> BatchSim:
+    """The environment's batched simulator with ``mission`` loaded as its one member."""
+    sim = BatchSim(1, env_cfg)
+    pool = MissionPool.build([mission], env_cfg)
+    sim.load(np.array([0]), pool, np.array([0]))
+    return sim
+
+
+def _initial_estimate(mission: Mission, cfg: LoopConfig, wet_mass_kg: float, rng) -> tuple:
+    """The navigator's start: the truth plus a Gaussian error of the configured sigmas, and the
+    matching diagonal covariance (floored so that a zero sigma stays invertible)."""
+    sigma0 = np.array([cfg.initial_position_sigma_m] * 3 + [cfg.initial_velocity_sigma_m_s] * 3)
+    est0 = np.concatenate(
+        [mission.initial_state[:6] + sigma0 * rng.standard_normal(6), [wet_mass_kg]]
+    )
+    return est0, np.diag(np.maximum(sigma0, 1e-3) ** 2)
+
+
+def _estimate(
+    navigator: NavigatorLike,
+    own_sensor: Any,
+    debris_sensor: Any,
+    now: _TruthSample,
+    applied_n: Array,
+    object_ids: NDArray[np.int_],
+    rng: np.random.Generator,
+) -> NavigationEstimate:
+    """Measure the truth and step the navigator with the thrust it commanded last [N]."""
+    own_meas = own_sensor.measure(now.own_state, rng)
+    deb_meas = (
+        debris_sensor.measure(now.own_state, now.debris_state, now.visible, rng, object_ids)
+        if object_ids.size
+        else []
+    )
+    return navigator.step(now.t_s, applied_n, own_meas, deb_meas)
+
+
+def _certify(
+    safety_filter: SafetyFilterLike,
+    u_nominal: Array,
+    estimate: NavigationEstimate,
+    mission: Mission,
+    make_obstacles: Callable | None,
+    t_s: float,
+    dt_s: float,
+) -> tuple[Any, Any]:
+    """The safety filter's (command, record) for ``u_nominal``, judged on the estimate."""
+    obstacles = _obstacles_from(estimate, mission, make_obstacles) if make_obstacles else None
+    no_thrust = any(w0 <= t_s < w1 for w0, w1 in mission.no_thrust_windows)
+    return safety_filter.filter(
+        u_nominal,
+        estimate.state[:3],
+        estimate.state[3:6],
+        float(estimate.state[6]),
+        obstacles,
+        dt=dt_s,
+        no_thrust=no_thrust,
+    )
+
+
+def _target_now(mission: Mission, t_s: float) -> tuple[float, float]:
+    """(mean a [m], i [rad]) of the orbit task active at ``t_s``; NaN before the first one."""
+    orbit = mission.orbit_task(t_s)
+    return (np.nan, np.nan) if orbit is None else _goal_elements(orbit)
+
+
 def run_episode(
     mission: Mission,
     policy: Any,
@@ -169,136 +367,42 @@ def run_episode(
     """
     cfg = config or LoopConfig()
     env_cfg = cfg.env
-    sim = BatchSim(1, env_cfg)
-    pool = MissionPool.build([mission], env_cfg)
-    sim.load(np.array([0]), pool, np.array([0]))
-    sc = env_cfg.spacecraft
+    sim = _single_mission_sim(mission, env_cfg)
     k_obj = len(mission.debris)
-
-    sigma0 = np.array([cfg.initial_position_sigma_m] * 3 + [cfg.initial_velocity_sigma_m_s] * 3)
-    est0 = np.concatenate(
-        [mission.initial_state[:6] + sigma0 * rng.standard_normal(6), [sc.wet_mass_kg]]
-    )
-    navigator.reset(est0, np.diag(np.maximum(sigma0, 1e-3) ** 2), 0.0)
+    navigator.reset(*_initial_estimate(mission, cfg, env_cfg.spacecraft.wet_mass_kg, rng), 0.0)
     policy.reset(mission)
     # Learned policies feed the applied (filtered) command back as an observation feature.
     observe_applied = getattr(policy, "observe_applied", lambda command: None)
 
-    rows: dict[str, list] = {
-        k: []
-        for k in (
-            "t_s",
-            "truth_state",
-            "est_state",
-            "est_sigma",
-            "truth_mean",
-            "target_a_m",
-            "target_inc_rad",
-            "cmd_nominal",
-            "cmd_filtered",
-            "filter_active",
-            "distance_m",
-            "debris_state",
-            "reward_total",
-            "time_policy_s",
-            "time_filter_s",
-            "time_estimator_s",
-            "filter_relaxed",
-            "filter_fallback",
-            "rel_pos",
-            "rel_vel",
-        )
-    }
-    terms_log: dict[str, list[float]] = {k: [] for k in TERMS}
+    log = _EpisodeLog(k_obj)
     applied_n = np.zeros(3)
-    reason = ""
-    info: dict[str, Any] = {}
     ids_all = np.arange(k_obj)
     while True:
-        t = float(sim.t[0])
-        truth = sim.state[0].copy()
-        deb_truth = sim.state[0, None, :6] + np.concatenate(
-            [sim.rel_pos[0, :k_obj], sim.rel_vel[0, :k_obj]], axis=1
-        )
-        visible = sim.vis[0, :k_obj].copy()
-
+        now = _TruthSample.read(sim, k_obj)
         t0 = time.perf_counter()
-        own_meas = own_sensor.measure(truth, rng)
-        deb_meas = debris_sensor.measure(truth, deb_truth, visible, rng, ids_all) if k_obj else []
-        estimate = navigator.step(t, applied_n, own_meas, deb_meas)
+        estimate = _estimate(navigator, own_sensor, debris_sensor, now, applied_n, ids_all, rng)
         t1 = time.perf_counter()
         u_nom = np.asarray(policy.act(estimate), dtype=np.float64).reshape(3)
         t2 = time.perf_counter()
-        obstacles = _obstacles_from(estimate, mission, make_obstacles) if make_obstacles else None
-        no_thrust = any(w0 <= t < w1 for w0, w1 in mission.no_thrust_windows)
-        u_safe, record = safety_filter.filter(
-            u_nom,
-            estimate.state[:3],
-            estimate.state[3:6],
-            float(estimate.state[6]),
-            obstacles,
-            dt=env_cfg.dt_s,
-            no_thrust=no_thrust,
+        u_safe, record = _certify(
+            safety_filter, u_nom, estimate, mission, make_obstacles, now.t_s, env_cfg.dt_s
         )
         t3 = time.perf_counter()
         observe_applied(np.asarray(u_safe, dtype=np.float64))
-
-        orbit = mission.orbit_task(t)
-        if isinstance(orbit, Transfer):
-            target_a, target_i = orbit.a_target_m, orbit.inc_target_rad
-        elif isinstance(orbit, Maintain):
-            target_a, target_i = orbit.a_ref_m, orbit.inc_ref_rad
-        else:
-            target_a, target_i = np.nan, np.nan
-        cov_diag = np.sqrt(np.maximum(np.diag(estimate.covariance), 0.0))
-        rows["t_s"].append(t)
-        rows["truth_state"].append(truth)
-        rows["est_state"].append(np.asarray(estimate.state, dtype=np.float64))
-        rows["est_sigma"].append(cov_diag)
-        rows["truth_mean"].append(sim.mean[0].copy())
-        rows["target_a_m"].append(target_a)
-        rows["target_inc_rad"].append(target_i)
-        rows["cmd_nominal"].append(u_nom)
-        rows["cmd_filtered"].append(np.asarray(u_safe, dtype=np.float64))
-        rows["filter_active"].append(bool(getattr(record, "active", False)))
-        rows["filter_relaxed"].append(bool(getattr(record, "relaxed", False)))
-        rows["filter_fallback"].append(bool(getattr(record, "fallback", False)))
-        rows["rel_pos"].append(np.where(visible[:, None], sim.rel_pos[0, :k_obj], np.nan))
-        rows["rel_vel"].append(np.where(visible[:, None], sim.rel_vel[0, :k_obj], np.nan))
-        dist = np.where(visible, np.linalg.norm(sim.rel_pos[0, :k_obj], axis=1), np.nan)
-        rows["distance_m"].append(dist)
-        rows["debris_state"].append(
-            np.where(visible[:, None], np.concatenate([deb_truth, np.ones((k_obj, 1))], 1), np.nan)
-        )
-        rows["time_estimator_s"].append(t1 - t0)
-        rows["time_policy_s"].append(t2 - t1)
-        rows["time_filter_s"].append(t3 - t2)
+        target = _target_now(mission, now.t_s)
+        log.add_decision(now, target, estimate, u_nom, u_safe, record, (t1 - t0, t2 - t1, t3 - t2))
 
         reward, terminated, truncated, info = sim.step(np.asarray(u_safe)[None, :])
-        rows["reward_total"].append(float(reward[0]))
-        for k in TERMS:
-            terms_log[k].append(float(info["reward_terms"][k][0]))
-        applied_n = np.clip(np.asarray(u_safe, dtype=np.float64), -1, 1) * sc.f_max_n
+        log.add_reward(reward, info)
+        applied_n = (
+            np.clip(np.asarray(u_safe, dtype=np.float64), -1, 1) * env_cfg.spacecraft.f_max_n
+        )
         if terminated[0] or truncated[0]:
             reason = str(info["reason"][0])
             break
 
-    n_steps = len(rows["t_s"])
-    rel_pos = np.asarray(rows.pop("rel_pos")).reshape(n_steps, k_obj, 3)
-    rel_vel = np.asarray(rows.pop("rel_vel")).reshape(n_steps, k_obj, 3)
-    series: dict[str, np.ndarray] = {k: np.asarray(v) for k, v in rows.items()}
-    series["distance_m"] = series["distance_m"].reshape(n_steps, k_obj)
-    series["min_distance_step_m"] = _min_distance_between_samples(rel_pos, rel_vel, env_cfg.dt_s)
-    series["debris_state"] = series["debris_state"].reshape(len(rows["t_s"]), k_obj, 7)
-    series["d_safe_m"] = np.array([d.d_safe_m for d in mission.debris], dtype=np.float64)
-    for k, v in terms_log.items():
-        series[f"reward_{k}"] = np.asarray(v)
-    names, starts, ends = _task_windows(mission, float(sim.t[0]))
-    series["task_names"] = np.array(names, dtype=str)
-    series["task_start_s"] = np.array(starts, dtype=np.float64)
-    series["task_end_s"] = np.array(ends, dtype=np.float64)
-    series["method"] = np.array(getattr(policy, "name", type(policy).__name__))
-    series["scenario"] = np.array(mission.name)
+    method = getattr(policy, "name", type(policy).__name__)
+    series = log.series(mission, method, float(sim.t[0]), env_cfg.dt_s)
     final_state = sim.state[0].copy()
     metrics = episode_metrics(mission, series, sim, final_state, reason, env_cfg)
     metrics["navigator_counters"] = dict(navigator.counters)
@@ -337,12 +441,7 @@ def _target_point(mission: Mission, state: Array) -> tuple[Array, Array] | None:
     orbit_tasks = [t for t in mission.tasks if not isinstance(t, Avoid)]
     if not orbit_tasks:
         return None
-    last = orbit_tasks[-1]
-    a_t, i_t = (
-        (last.a_target_m, last.inc_target_rad)
-        if isinstance(last, Transfer)
-        else (last.a_ref_m, last.inc_ref_rad)
-    )
+    a_t, i_t = _goal_elements(orbit_tasks[-1])
     mean = mean_elements(state[:3], state[3:6])
     target = np.array([a_t, 0.0, 0.0, i_t, mean[4], mean[5]])
     r_t, v_t = mean_to_rv(target)

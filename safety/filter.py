@@ -50,7 +50,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import osqp
@@ -137,6 +137,72 @@ def _kepler_rk4(r: FloatArray, v: FloatArray, dt: float, mu: float, a_extra: Flo
     return r1, v1
 
 
+class _BarrierRows(NamedTuple):
+    """One call's barrier rows before scaling: g (nb, 3) ECI with g . F >= b (nb,), whether
+    each row is in force (nb,), and its group (nb,) (``_GROUP_*``; -1 for an unused row)."""
+
+    g_eci: FloatArray
+    b: FloatArray
+    act: NDArray[np.bool_]
+    group: NDArray[np.int64]
+
+    @classmethod
+    def empty(cls, nb: int) -> _BarrierRows:
+        """nb inert rows: g = 0, b = -inf, not in force."""
+        return cls(
+            np.zeros((nb, 3)),
+            np.full(nb, -_INF),
+            np.zeros(nb, dtype=bool),
+            np.full(nb, -1, dtype=np.int64),
+        )
+
+
+def _row_names_by_group(cap: int) -> dict[int, list[str]]:
+    """Constraint names of the pattern's rows, by the group of the first block's rows."""
+    corr = ["corridor_low", "corridor_high"]
+    keep = [f"keep_out[{i}]" for i in range(cap)]
+    return {
+        grp: [f"{name}[{i}]" for i in range(cap)] + keep + corr
+        for grp, name in (
+            (_GROUP_PROX, "proximity"),
+            (_GROUP_CROSS, "crossing"),
+            (_GROUP_CORR, "corridor"),
+            (_GROUP_KEEP, "keep_out"),
+        )
+    }
+
+
+def _spacecraft_drift(accel_drift: Any) -> FloatArray | None:
+    """The caller's spacecraft drift acceleration [m/s^2] (3,), checked; None stays None."""
+    if accel_drift is None:
+        return None
+    a_sc = _vec3("accel_drift", accel_drift)
+    if not np.isfinite(a_sc).all():
+        raise ValueError("accel_drift must be finite")
+    return a_sc
+
+
+def _may_enter_keep_out(
+    ri: list[float],
+    speed2: float,
+    ai: list[float] | None,
+    ci: list[list[float]] | None,
+    d_keep: float,
+    a_any: float,
+    dt: float,
+    k_sigma: float,
+) -> bool:
+    """Keep-out certificate in floats: |rho(t)| >= |rho| - |w| t - (|acc| + a_max) t^2 / 2 for
+    any admissible command, so above d_keep (+ k sigma) at t = dt the sphere cannot be reached
+    (the scalar twin of ``CBFSafetyFilter._keep_out_risk``)."""
+    reach = math.sqrt(speed2) * dt + 0.5 * a_any * dt * dt
+    if ai is not None:
+        reach += 0.5 * dt * dt * math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2)
+    if ci is not None:
+        d_keep += k_sigma * math.sqrt(max(ci[0][0] + ci[1][1] + ci[2][2], 0.0))
+    return math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2) - reach < d_keep
+
+
 class CBFSafetyFilter:
     """Control-barrier-function QP safety filter (OSQP), see the module docstring.
 
@@ -196,30 +262,7 @@ class CBFSafetyFilter:
         n = 3 + nb
         m = 3 + 2 * nb + nf
         self._cap, self._nb, self._nf, self._n, self._m = cap, nb, nf, n, m
-        indptr = [0]
-        indices: list[int] = []
-        data: list[float] = []
-        self._g_slices: list[slice] = []
-        for j in range(3):
-            indices.append(j)
-            data.append(1.0)
-            start = len(data)
-            indices.extend(range(3, 3 + nb))
-            data.extend([1.0] * nb)  # placeholders: real values come with every update
-            self._g_slices.append(slice(start, start + nb))
-            indices.extend(range(3 + 2 * nb, m))
-            data.extend(self._norm_dirs[:, j].tolist())
-            indptr.append(len(data))
-        for i in range(nb):
-            indices.extend((3 + i, 3 + nb + i))
-            data.extend((1.0, 1.0))
-            indptr.append(len(data))
-        self._Ax = np.asarray(data, dtype=np.float64)
-        # positions in A's CSC data of the barrier coefficients, column by column
-        self._g_index = np.concatenate([np.arange(sl.start, sl.stop) for sl in self._g_slices])
-        self._A_indices = np.asarray(indices, dtype=np.int64)
-        self._A_indptr = np.asarray(indptr, dtype=np.int64)
-        a_csc = sp.csc_matrix((self._Ax.copy(), self._A_indices, self._A_indptr), shape=(m, n))
+        a_csc = self._constraint_pattern()
         p_diag = np.concatenate((self._w, np.full(nb, cfg.slack_penalty_quadratic)))
         self._P = sp.diags(p_diag).tocsc()
         self._q = np.concatenate((np.zeros(3), np.full(nb, cfg.slack_penalty_linear)))
@@ -238,43 +281,64 @@ class CBFSafetyFilter:
         self._uncontrollable_any = False
         self._geo: tuple[FloatArray | None, FloatArray | None] = (None, None)
         self._zero_slack = np.zeros(nb)
-        corr = ["corridor_low", "corridor_high"]
-        keep = [f"keep_out[{i}]" for i in range(cap)]
-        self._row_names = {
-            grp: [f"{name}[{i}]" for i in range(cap)] + keep + corr
-            for grp, name in (
-                (_GROUP_PROX, "proximity"),
-                (_GROUP_CROSS, "crossing"),
-                (_GROUP_CORR, "corridor"),
-                (_GROUP_KEEP, "keep_out"),
-            )
-        }
+        self._row_names = _row_names_by_group(cap)
         self._sweep: tuple[Any, ...] | None = None
         self._solver: Any = None
         self._ext: Any = None
         if self._qpsolver is None:
-            self._solver = osqp.OSQP()
-            self._solver.setup(
-                self._P,
-                self._q,
-                a_csc,
-                self._l,
-                self._u,
-                verbose=False,
-                eps_abs=cfg.eps_abs,
-                eps_rel=cfg.eps_rel,
-                max_iter=cfg.max_iter,
-                polishing=cfg.polish,
-                warm_starting=True,
-            )
-            # osqp 1.x's Python wrapper spends ~10 us per call on bookkeeping for derivatives
-            # that we never use; go to the extension object when it has the expected verbs.
-            ext = getattr(self._solver, "_solver", None)
-            self._ext = (
-                ext
-                if all(hasattr(ext, k) for k in ("update_data_vec", "update_data_mat", "solve"))
-                else None
-            )
+            self._setup_osqp(a_csc)
+
+    def _constraint_pattern(self) -> sp.csc_matrix:
+        """A's fixed CSC pattern, rows (box 3, barrier + slack nb, slack >= 0 nb, norm facets):
+        sets self._Ax (barrier coefficients are placeholders, filled on every call), its
+        indices and the positions ``_g_index`` of the barrier coefficients, column by column."""
+        nb, m = self._nb, self._m
+        indptr = [0]
+        indices: list[int] = []
+        data: list[float] = []
+        g_slices: list[slice] = []
+        for j in range(3):
+            indices.append(j)
+            data.append(1.0)
+            start = len(data)
+            indices.extend(range(3, 3 + nb))
+            data.extend([1.0] * nb)
+            g_slices.append(slice(start, start + nb))
+            indices.extend(range(3 + 2 * nb, m))
+            data.extend(self._norm_dirs[:, j].tolist())
+            indptr.append(len(data))
+        for i in range(nb):
+            indices.extend((3 + i, 3 + nb + i))
+            data.extend((1.0, 1.0))
+            indptr.append(len(data))
+        self._Ax = np.asarray(data, dtype=np.float64)
+        self._g_index = np.concatenate([np.arange(sl.start, sl.stop) for sl in g_slices])
+        self._A_indices = np.asarray(indices, dtype=np.int64)
+        self._A_indptr = np.asarray(indptr, dtype=np.int64)
+        return sp.csc_matrix((self._Ax.copy(), self._A_indices, self._A_indptr), shape=(m, self._n))
+
+    def _setup_osqp(self, a_csc: sp.csc_matrix) -> None:
+        """OSQP set up once on the fixed pattern, warm starting on."""
+        cfg = self.config
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            self._P,
+            self._q,
+            a_csc,
+            self._l,
+            self._u,
+            verbose=False,
+            eps_abs=cfg.eps_abs,
+            eps_rel=cfg.eps_rel,
+            max_iter=cfg.max_iter,
+            polishing=cfg.polish,
+            warm_starting=True,
+        )
+        # osqp 1.x's Python wrapper spends ~10 us per call on bookkeeping for derivatives
+        # that we never use; go to the extension object when it has the expected verbs.
+        ext = getattr(self._solver, "_solver", None)
+        verbs = ("update_data_vec", "update_data_mat", "solve")
+        self._ext = ext if all(hasattr(ext, k) for k in verbs) else None
 
     def qp_data(self) -> QPData:
         """The QP assembled by the last call (dense copies), for cross-checks."""
@@ -356,156 +420,209 @@ class CBFSafetyFilter:
         accel_drift: Any,
         dt: float,
     ) -> tuple[int, int]:
-        """Fill the barrier rows self._G (normalised a units), self._b, self._act."""
+        """Fill the barrier rows self._G (normalised a units), self._b, self._act; return the
+        numbers of proximity and crossing rows in force."""
         cfg = self.config
         k = 0 if obstacles is None else obstacles.count
         if k > self._cap:
             _LOG.info("safety: %d obstacles exceed the QP pattern (%d); rebuilding", k, self._cap)
             self._build(max(k, 2 * self._cap))
-        nb, cap = self._nb, self._cap
-        g_eci = np.zeros((nb, 3))
-        b = np.full(nb, -_INF)
-        act = np.zeros(nb, dtype=bool)
-        group = np.full(nb, -1, dtype=np.int64)
-        need_sc_drift = cfg.corridor_alt_min_m is not None or cfg.corridor_alt_max_m is not None
-        a_sc: FloatArray | None = None
-        if accel_drift is not None:
-            a_sc = _vec3("accel_drift", accel_drift)
-            if not np.isfinite(a_sc).all():
-                raise ValueError("accel_drift must be finite")
+        rows = _BarrierRows.empty(self._nb)
+        a_sc = _spacecraft_drift(accel_drift)
         a_guar = self._f_guaranteed / mass
         # mean motion of a circular orbit at |r|, for the CW lever of propagated conjunctions
         self._mean_motion = math.sqrt(cfg.mu_m3ps2 / float(r @ r) ** 1.5)
         n_prox = n_cross = 0
-        dacc: FloatArray | None = None
         self._sweep = None
         self._ctx = (c, mass, dt)
-        risky: list[int] | NDArray[np.int64] = []
         if k > 0:
             assert obstacles is not None
-            rho, nu = obstacles.rel_position, obstacles.rel_velocity
-            if obstacles.accel_drift is not None:
-                if a_sc is None:
-                    a_sc = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
-                dacc = obstacles.accel_drift - a_sc
-            self._geo = (obstacles.time_to_ca, obstacles.miss_vector)
-            if cfg.crossing_prediction == "propagated" and obstacles.time_to_ca is None:
-                self._geo = self._propagate_geometry(obstacles, r, v)
+            dacc, a_sc = self._relative_drift(obstacles, r, a_sc)
+            self._geo = self._crossing_geometry(obstacles, r, v)
+            risky: list[int] | NDArray[np.int64]
             if k <= self._scalar_max:
                 n_prox, n_cross, risky = self._object_rows_scalar(
-                    obstacles, dacc, a_guar, c, mass, dt, g_eci, b, act, group
+                    obstacles, dacc, a_guar, c, mass, dt, rows
                 )
-        if k > self._scalar_max:
-            assert obstacles is not None
-            kind = obstacles.kind
-            nn2 = _rowdot(nu, nu)
-            # Measured speed decides: a label can ask for the crossing barrier, never take it
-            # away from a fast object (no braking barrier can stop 30 m/s within a sphere).
-            crossing = (nn2 > cfg.crossing_speed_threshold_mps**2) | (kind == KIND_CROSSING)
-            risky = np.flatnonzero(self._keep_out_risk(obstacles, dacc, mass, dt, nn2))
-            n_cross_kind = int(np.count_nonzero(crossing))
-            cov = obstacles.covariance
-            # Both kernels run on all K rows and the rows are picked by kind afterwards: the
-            # cost of numpy calls on K <= 8 rows is per call, not per row, and this avoids
-            # gathering and scattering index sets.
-            if n_cross_kind < k:
-                # Inter-sample margin a dt^2 / 8: the largest gap between a constant-acceleration
-                # arc and its chord, so the keep-out also holds between control instants.
-                d_req = (
-                    cfg.d_safe_proximity_m
-                    + cfg.proximity_buffer_m
-                    + a_guar * dt * dt / 8.0
-                    + obstacles.radius
-                )
-                if cov is not None:
-                    e = rho / np.maximum(np.sqrt(_rowdot(rho, rho)), 1e-12)[:, None]
-                    var = np.einsum("ki,kij,kj->k", e, cov, e)
-                    d_req = d_req + cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
-                frac_a = cfg.braking_fraction * a_guar
-                if dacc is None:
-                    a_brake: FloatArray | float = frac_a
-                else:
-                    a_brake = np.maximum(frac_a - np.sqrt(_rowdot(dacc, dacc)), 0.1 * frac_a)
-                g_p, b_p, _ = braking_rows(
-                    rho,
-                    nu,
-                    dacc,
-                    d_req,
-                    1.0,
-                    a_brake,
-                    # v0 >= a dt keeps phi nearly linear over one period's displacement, so
-                    # the first-order step of the discrete condition stays accurate.
-                    np.maximum(cfg.braking_v0_mps, a_brake * dt),
-                    dt,
-                    cfg.gamma_proximity,
-                    -1.0,
-                    mass,
-                )
-                n_prox = k - n_cross_kind
-            if n_cross_kind > 0:
-                d_req = cfg.d_safe_crossing_m + cfg.crossing_buffer_m + obstacles.radius
-                g_c, b_c, _, on, _, m_hat = crossing_rows(
-                    rho,
-                    nu,
-                    dacc,
-                    d_req,
-                    np.broadcast_to(c[0], (k, 3)),
-                    dt,
-                    cfg.gamma_crossing,
-                    mass,
-                    cfg.crossing_horizon_s,
-                    self._geo[0],
-                    self._geo[1],
-                    None if self._geo[0] is None else (self._mean_motion, c),
-                )
-                if cov is not None:
-                    var = np.einsum("ki,kij,kj->k", m_hat, cov, m_hat)
-                    b_c = b_c + cfg.gamma_crossing * cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
-                on &= crossing
-                n_cross = int(np.count_nonzero(on))
-            if n_cross_kind == 0:
-                g_eci[:k], b[:k], act[:k], group[:k] = g_p, b_p, True, _GROUP_PROX
-            elif n_cross_kind == k:
-                g_eci[:k], b[:k], act[:k], group[:k] = g_c, b_c, on, _GROUP_CROSS
             else:
-                g_eci[:k] = np.where(crossing[:, None], g_c, g_p)
-                b[:k] = np.where(crossing, b_c, b_p)
-                act[:k] = on | ~crossing
-                group[:k] = np.where(crossing, _GROUP_CROSS, _GROUP_PROX)
-        if len(risky):
-            assert obstacles is not None
-            idx = np.asarray(risky, dtype=np.int64)
-            self._keep_out_block(obstacles, idx, dacc, c, mass, dt, g_eci, b, act, group)
-        if need_sc_drift:
-            extra = np.zeros(3)
-            grav = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
-            if a_sc is not None:
-                extra = a_sc - grav
-            r1, v1 = _kepler_rk4(r, v, dt, cfg.mu_m3ps2, extra)
-            for row, alt, sigma in (
-                (2 * cap, cfg.corridor_alt_min_m, 1.0),
-                (2 * cap + 1, cfg.corridor_alt_max_m, -1.0),
-            ):
-                if alt is None:
-                    continue
-                g, bb, _ = braking_rows(
-                    r[None, :],
-                    v[None, :],
-                    (grav + extra)[None, :],
-                    np.array([cfg.r_earth_m + alt + sigma * a_guar * dt * dt / 8.0]),
-                    np.array([sigma]),
-                    np.array([cfg.braking_fraction * a_guar]),
-                    max(cfg.braking_v0_mps, cfg.braking_fraction * a_guar * dt),
-                    dt,
-                    cfg.gamma_corridor,
-                    1.0,
-                    mass,
-                    p_pred=r1[None, :],
-                    w_pred=v1[None, :],
+                n_prox, n_cross, risky = self._object_rows_batched(
+                    obstacles, dacc, a_guar, c, mass, dt, rows
                 )
-                g_eci[row], b[row], act[row], group[row] = g[0], bb[0], True, _GROUP_CORR
-        # Map to the normalised RTN command: g . F = f_max (C g) . a; unit-norm rows.
-        g_a = g_eci @ (cfg.f_max_n * c.T)
+            if len(risky):
+                idx = np.asarray(risky, dtype=np.int64)
+                self._keep_out_block(obstacles, idx, dacc, c, mass, dt, rows)
+        if cfg.corridor_alt_min_m is not None or cfg.corridor_alt_max_m is not None:
+            self._corridor_rows(r, v, a_sc, a_guar, mass, dt, rows)
+        self._set_normalised_rows(c, rows)
+        return n_prox, n_cross
+
+    def _relative_drift(
+        self, obstacles: Obstacles, r: FloatArray, a_sc: FloatArray | None
+    ) -> tuple[FloatArray | None, FloatArray | None]:
+        """(objects' drift minus the spacecraft's (K, 3) m/s^2, or None when the objects carry
+        none; the spacecraft's drift, point-mass gravity when it came without one)."""
+        if obstacles.accel_drift is None:
+            return None, a_sc
+        if a_sc is None:
+            a_sc = -self.config.mu_m3ps2 * r / float(r @ r) ** 1.5
+        return obstacles.accel_drift - a_sc, a_sc
+
+    def _crossing_geometry(
+        self, obstacles: Obstacles, r: FloatArray, v: FloatArray
+    ) -> tuple[FloatArray | None, FloatArray | None]:
+        """(t_go (K,) s, miss (K, 3) m) the crossing rows use: the objects' own, propagated
+        ones when so configured, or (None, None) for the straight-line values."""
+        if self.config.crossing_prediction == "propagated" and obstacles.time_to_ca is None:
+            return self._propagate_geometry(obstacles, r, v)
+        return obstacles.time_to_ca, obstacles.miss_vector
+
+    def _object_rows_batched(
+        self,
+        obstacles: Obstacles,
+        dacc: FloatArray | None,
+        a_guar: float,
+        c: FloatArray,
+        mass: float,
+        dt: float,
+        rows: _BarrierRows,
+    ) -> tuple[int, int, NDArray[np.int64]]:
+        """Object rows (first block) by the numpy kernels; returns (proximity rows, crossing
+        rows in force, indices of the objects that need a keep-out row)."""
+        cfg = self.config
+        k = obstacles.count
+        nn2 = _rowdot(obstacles.rel_velocity, obstacles.rel_velocity)
+        # Measured speed decides: a label can ask for the crossing barrier, never take it
+        # away from a fast object (no braking barrier can stop 30 m/s within a sphere).
+        crossing = (nn2 > cfg.crossing_speed_threshold_mps**2) | (obstacles.kind == KIND_CROSSING)
+        risky = np.flatnonzero(self._keep_out_risk(obstacles, dacc, mass, dt, nn2))
+        n_cross_kind = int(np.count_nonzero(crossing))
+        n_prox = n_cross = 0
+        # Both kernels run on all K rows and the rows are picked by kind afterwards: the
+        # cost of numpy calls on K <= 8 rows is per call, not per row, and this avoids
+        # gathering and scattering index sets.
+        if n_cross_kind < k:
+            g_p, b_p = self._proximity_rows_batched(obstacles, dacc, a_guar, mass, dt)
+            n_prox = k - n_cross_kind
+        if n_cross_kind > 0:
+            g_c, b_c, on = self._crossing_rows_batched(obstacles, dacc, c, mass, dt)
+            on &= crossing
+            n_cross = int(np.count_nonzero(on))
+        g_eci, b, act, group = rows
+        if n_cross_kind == 0:
+            g_eci[:k], b[:k], act[:k], group[:k] = g_p, b_p, True, _GROUP_PROX
+        elif n_cross_kind == k:
+            g_eci[:k], b[:k], act[:k], group[:k] = g_c, b_c, on, _GROUP_CROSS
+        else:
+            g_eci[:k] = np.where(crossing[:, None], g_c, g_p)
+            b[:k] = np.where(crossing, b_c, b_p)
+            act[:k] = on | ~crossing
+            group[:k] = np.where(crossing, _GROUP_CROSS, _GROUP_PROX)
+        return n_prox, n_cross, risky
+
+    def _proximity_rows_batched(
+        self, obstacles: Obstacles, dacc: FloatArray | None, a_guar: float, mass: float, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Braking-barrier rows (g (K, 3) ECI N^-1-scaled, b (K,)) for every object."""
+        cfg = self.config
+        rho, nu = obstacles.rel_position, obstacles.rel_velocity
+        # Inter-sample margin a dt^2 / 8: the largest gap between a constant-acceleration
+        # arc and its chord, so the keep-out also holds between control instants.
+        d_req = (
+            cfg.d_safe_proximity_m
+            + cfg.proximity_buffer_m
+            + a_guar * dt * dt / 8.0
+            + obstacles.radius
+        )
+        if obstacles.covariance is not None:
+            e = rho / np.maximum(np.sqrt(_rowdot(rho, rho)), 1e-12)[:, None]
+            var = np.einsum("ki,kij,kj->k", e, obstacles.covariance, e)
+            d_req = d_req + cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
+        frac_a = cfg.braking_fraction * a_guar
+        if dacc is None:
+            a_brake: FloatArray | float = frac_a
+        else:
+            a_brake = np.maximum(frac_a - np.sqrt(_rowdot(dacc, dacc)), 0.1 * frac_a)
+        # v0 >= a dt keeps phi nearly linear over one period's displacement, so the
+        # first-order step of the discrete condition stays accurate.
+        v0 = np.maximum(cfg.braking_v0_mps, a_brake * dt)
+        g_p, b_p, _ = braking_rows(
+            rho, nu, dacc, d_req, 1.0, a_brake, v0, dt, cfg.gamma_proximity, -1.0, mass
+        )
+        return g_p, b_p
+
+    def _crossing_rows_batched(
+        self, obstacles: Obstacles, dacc: FloatArray | None, c: FloatArray, mass: float, dt: float
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Miss-distance rows (g (K, 3), b (K,), in force (K,)) for every object."""
+        cfg = self.config
+        k = obstacles.count
+        t_go, miss = self._geo
+        d_req = cfg.d_safe_crossing_m + cfg.crossing_buffer_m + obstacles.radius
+        g_c, b_c, _, on, _, m_hat = crossing_rows(
+            obstacles.rel_position,
+            obstacles.rel_velocity,
+            dacc,
+            d_req,
+            np.broadcast_to(c[0], (k, 3)),
+            dt,
+            cfg.gamma_crossing,
+            mass,
+            cfg.crossing_horizon_s,
+            t_go,
+            miss,
+            None if t_go is None else (self._mean_motion, c),
+        )
+        if obstacles.covariance is not None:
+            var = np.einsum("ki,kij,kj->k", m_hat, obstacles.covariance, m_hat)
+            b_c = b_c + cfg.gamma_crossing * cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
+        return g_c, b_c, on
+
+    def _corridor_rows(
+        self,
+        r: FloatArray,
+        v: FloatArray,
+        a_sc: FloatArray | None,
+        a_guar: float,
+        mass: float,
+        dt: float,
+        rows: _BarrierRows,
+    ) -> None:
+        """The two altitude-corridor braking rows (last two of the pattern) on |r|."""
+        cfg = self.config
+        extra = np.zeros(3)
+        grav = -cfg.mu_m3ps2 * r / float(r @ r) ** 1.5
+        if a_sc is not None:
+            extra = a_sc - grav
+        r1, v1 = _kepler_rk4(r, v, dt, cfg.mu_m3ps2, extra)
+        for row, alt, sigma in (
+            (2 * self._cap, cfg.corridor_alt_min_m, 1.0),
+            (2 * self._cap + 1, cfg.corridor_alt_max_m, -1.0),
+        ):
+            if alt is None:
+                continue
+            g, bb, _ = braking_rows(
+                r[None, :],
+                v[None, :],
+                (grav + extra)[None, :],
+                np.array([cfg.r_earth_m + alt + sigma * a_guar * dt * dt / 8.0]),
+                np.array([sigma]),
+                np.array([cfg.braking_fraction * a_guar]),
+                max(cfg.braking_v0_mps, cfg.braking_fraction * a_guar * dt),
+                dt,
+                cfg.gamma_corridor,
+                1.0,
+                mass,
+                p_pred=r1[None, :],
+                w_pred=v1[None, :],
+            )
+            rows.g_eci[row], rows.b[row] = g[0], bb[0]
+            rows.act[row], rows.group[row] = True, _GROUP_CORR
+
+    def _set_normalised_rows(self, c: FloatArray, rows: _BarrierRows) -> None:
+        """Map the rows to the normalised RTN command, g . F = f_max (C g) . a, scaled to unit
+        norm, into self._G, self._b, self._act, self._scale, self._group."""
+        g_eci, b, act, group = rows
+        g_a = g_eci @ (self.config.f_max_n * c.T)
         scale = np.sqrt(_rowdot(g_a, g_a))
         weak = act & (scale < _ROW_SCALE_MIN)
         if weak.any():
@@ -515,7 +632,7 @@ class CBFSafetyFilter:
             act &= ~weak
             g_a[weak] = 0.0
         elif self._uncontrollable_any:
-            self._uncontrollable = np.zeros(nb)
+            self._uncontrollable = np.zeros(self._nb)
         # Only a violated row without authority is a relaxation; one that holds anyway is not.
         self._uncontrollable_any = bool(weak.any()) and bool(self._uncontrollable.any())
         scale[~act] = 1.0
@@ -525,7 +642,6 @@ class CBFSafetyFilter:
         b[~act] = -_INF
         self._b = b
         self._act, self._scale, self._group = act, scale, group
-        return n_prox, n_cross
 
     def _keep_out_risk(
         self,
@@ -536,7 +652,7 @@ class CBFSafetyFilter:
         nn2: FloatArray,
     ) -> NDArray[np.bool_]:
         """Objects some admissible command could bring inside the keep-out sphere within this
-        period (the batched twin of the certificate in ``_object_rows_scalar``)."""
+        period (the batched twin of ``_may_enter_keep_out``)."""
         cfg = self.config
         rho = obstacles.rel_position
         reach = np.sqrt(nn2) * dt + 0.5 * (self._f_any_max / mass) * dt * dt
@@ -557,10 +673,7 @@ class CBFSafetyFilter:
         c: FloatArray,
         mass: float,
         dt: float,
-        g_eci: FloatArray,
-        b: FloatArray,
-        act: NDArray[np.bool_],
-        group: NDArray[np.int64],
+        rows: _BarrierRows,
     ) -> None:
         """Keep-out rows (``safety.barriers.keep_out_rows``) for the objects in ``idx``, in the
         second block of the pattern, and what the exact post-solve check needs."""
@@ -587,8 +700,8 @@ class CBFSafetyFilter:
             margin = cfg.k_sigma * np.sqrt(np.maximum(var, 0.0))
             d_row = d_row + margin
             bb = bb + margin
-        rows = self._cap + idx
-        g_eci[rows], b[rows], act[rows], group[rows] = g, bb, True, _GROUP_KEEP
+        at = self._cap + idx
+        rows.g_eci[at], rows.b[at], rows.act[at], rows.group[at] = g, bb, True, _GROUP_KEEP
         self._sweep = (idx, p, w, np.zeros_like(p) if acc is None else acc, d_keep, d_row)
 
     def _keep_out_deficit(self, a: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -702,10 +815,7 @@ class CBFSafetyFilter:
         c: FloatArray,
         mass: float,
         dt: float,
-        g_eci: FloatArray,
-        b: FloatArray,
-        act: NDArray[np.bool_],
-        group: NDArray[np.int64],
+        rows: _BarrierRows,
     ) -> tuple[int, int, list[int]]:
         """Object rows one by one in floats (``safety._scalar``): the fast path for few
         objects. Same rows as the batched kernels (tests/safety/test_barriers.py)."""
@@ -717,78 +827,106 @@ class CBFSafetyFilter:
         kinds = obstacles.kind.tolist()
         cov = None if obstacles.covariance is None else obstacles.covariance.tolist()
         drift = None if dacc is None else dacc.tolist()
-        thr2 = cfg.crossing_speed_threshold_mps**2
-        d_prox = cfg.d_safe_proximity_m + cfg.proximity_buffer_m + a_guar * dt * dt / 8.0
-        d_cross = cfg.d_safe_crossing_m + cfg.crossing_buffer_m
-        frac_a = cfg.braking_fraction * a_guar
-        v0 = cfg.braking_v0_mps
-        fb = c[0].tolist()
-        ks = cfg.k_sigma
         tca_a, miss_a = self._geo
         tca = None if tca_a is None else tca_a.tolist()
         miss = None if miss_a is None else miss_a.tolist()
         cw = None if tca is None else (self._mean_motion, c.tolist())
-        rows: list[tuple[float, float, float]] = []
+        fb = c[0].tolist()
+        thr2 = cfg.crossing_speed_threshold_mps**2
+        d_prox = cfg.d_safe_proximity_m + cfg.proximity_buffer_m + a_guar * dt * dt / 8.0
+        d_cross = cfg.d_safe_crossing_m + cfg.crossing_buffer_m
+        d_keep0 = cfg.d_safe_proximity_m + cfg.proximity_buffer_m
+        frac_a = cfg.braking_fraction * a_guar
+        a_any = self._f_any_max / mass
+        g_rows: list[tuple[float, float, float]] = []
         bs: list[float] = []
         acts: list[bool] = []
         groups: list[int] = []
         risky: list[int] = []
-        a_any = self._f_any_max / mass
-        d_keep0 = cfg.d_safe_proximity_m + cfg.proximity_buffer_m
         n_prox = n_cross = 0
         for i in range(k):
             ri, vi = rho[i], nu[i]
             ai = None if drift is None else drift[i]
+            ci = None if cov is None else cov[i]
             vv = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2]
-            # measured speed decides; a 'crossing' label may only add the crossing barrier
-            is_cross = vv > thr2 or kinds[i] == KIND_CROSSING
-            # Keep-out certificate: |rho(t)| >= |rho| - |w| t - (|acc| + a_max) t^2 / 2 for any
-            # admissible command, so above d_keep at t = dt the sphere cannot be reached.
-            reach = math.sqrt(vv) * dt + 0.5 * a_any * dt * dt
-            if ai is not None:
-                reach += 0.5 * dt * dt * math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2)
-            d_keep = d_keep0 + rad[i]
-            if cov is not None:
-                ci = cov[i]
-                d_keep += ks * math.sqrt(max(ci[0][0] + ci[1][1] + ci[2][2], 0.0))
-            if math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2) - reach < d_keep:
+            if _may_enter_keep_out(ri, vv, ai, ci, d_keep0 + rad[i], a_any, dt, cfg.k_sigma):
                 risky.append(i)
-            if is_cross:
-                gx, gy, gz, bb, on, m_hat = _sc.crossing_row(
-                    ri, vi, ai, d_cross + rad[i], fb, dt, cfg.gamma_crossing, mass,
-                    cfg.crossing_horizon_s,
-                    None if tca is None else tca[i], None if miss is None else miss[i], cw,
-                )  # fmt: skip
-                if cov is not None:
-                    bb += cfg.gamma_crossing * ks * math.sqrt(max(_sc.quad(m_hat, cov[i]), 0.0))
-                acts.append(on)
+            # measured speed decides; a 'crossing' label may only add the crossing barrier
+            if vv > thr2 or kinds[i] == KIND_CROSSING:
+                tca_i = None if tca is None else tca[i]
+                miss_i = None if miss is None else miss[i]
+                g, bb, on = self._crossing_row_scalar(
+                    ri, vi, ai, ci, d_cross + rad[i], tca_i, miss_i, cw, fb, mass, dt
+                )
                 groups.append(_GROUP_CROSS)
                 n_cross += on
             else:
-                d_req = d_prox + rad[i]
-                if cov is not None:
-                    pn = max(math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2), 1e-12)
-                    e = (ri[0] / pn, ri[1] / pn, ri[2] / pn)
-                    d_req += ks * math.sqrt(max(_sc.quad(e, cov[i]), 0.0))
-                if ai is None:
-                    a_b = frac_a
-                else:
-                    a_b = max(
-                        frac_a - math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2), 0.1 * frac_a
-                    )
-                gx, gy, gz, bb = _sc.braking_row(
-                    ri, vi, ai, d_req, a_b, max(v0, a_b * dt), dt, cfg.gamma_proximity, -1.0, mass
+                g, bb = self._proximity_row_scalar(
+                    ri, vi, ai, ci, d_prox + rad[i], frac_a, mass, dt
                 )
-                acts.append(True)
+                on = True
                 groups.append(_GROUP_PROX)
                 n_prox += 1
-            rows.append((gx, gy, gz))
+            g_rows.append(g)
             bs.append(bb)
-        g_eci[:k] = rows
-        b[:k] = bs
-        act[:k] = acts
-        group[:k] = groups
+            acts.append(on)
+        rows.g_eci[:k] = g_rows
+        rows.b[:k] = bs
+        rows.act[:k] = acts
+        rows.group[:k] = groups
         return n_prox, n_cross, risky
+
+    def _crossing_row_scalar(
+        self,
+        ri: list[float],
+        vi: list[float],
+        ai: list[float] | None,
+        ci: list[list[float]] | None,
+        d_req: float,
+        tca_i: float | None,
+        miss_i: list[float] | None,
+        cw: tuple[float, list[list[float]]] | None,
+        fb: list[float],
+        mass: float,
+        dt: float,
+    ) -> tuple[tuple[float, float, float], float, bool]:
+        """One object's miss-distance row in floats: (g ECI, b, in force)."""
+        cfg = self.config
+        gx, gy, gz, bb, on, m_hat = _sc.crossing_row(
+            ri, vi, ai, d_req, fb, dt, cfg.gamma_crossing, mass, cfg.crossing_horizon_s,
+            tca_i, miss_i, cw,
+        )  # fmt: skip
+        if ci is not None:
+            bb += cfg.gamma_crossing * cfg.k_sigma * math.sqrt(max(_sc.quad(m_hat, ci), 0.0))
+        return (gx, gy, gz), bb, on
+
+    def _proximity_row_scalar(
+        self,
+        ri: list[float],
+        vi: list[float],
+        ai: list[float] | None,
+        ci: list[list[float]] | None,
+        d_req: float,
+        frac_a: float,
+        mass: float,
+        dt: float,
+    ) -> tuple[tuple[float, float, float], float]:
+        """One object's braking row in floats: (g ECI, b); ``d_req`` without the k-sigma
+        margin, ``frac_a`` the braking share of the guaranteed acceleration [m/s^2]."""
+        cfg = self.config
+        if ci is not None:
+            pn = max(math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2), 1e-12)
+            e = (ri[0] / pn, ri[1] / pn, ri[2] / pn)
+            d_req += cfg.k_sigma * math.sqrt(max(_sc.quad(e, ci), 0.0))
+        if ai is None:
+            a_b = frac_a
+        else:
+            a_b = max(frac_a - math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2), 0.1 * frac_a)
+        gx, gy, gz, bb = _sc.braking_row(
+            ri, vi, ai, d_req, a_b, max(cfg.braking_v0_mps, a_b * dt), dt,
+            cfg.gamma_proximity, -1.0, mass,
+        )  # fmt: skip
+        return (gx, gy, gz), bb
 
     def _run(
         self,

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import lru_cache, partial
 from typing import Any
 
 import numpy as np
@@ -22,7 +24,6 @@ from hybridorbit.astro.atmosphere import (
     BASE_ALTITUDE_M,
     NOMINAL_DENSITY_KG_M3,
     SCALE_HEIGHT_M,
-    _density_unchecked,
 )
 from hybridorbit.astro.constants import G0, J2_EARTH, MU_EARTH, OMEGA_EARTH, R_EARTH
 from hybridorbit.astro.validation import check_altitude, check_finite
@@ -96,168 +97,230 @@ class Propagator:
     spacecraft: Spacecraft = field(default_factory=Spacecraft)
 
 
-def accel_two_body(r: Array, mu: float = MU_EARTH) -> Array:
-    """Point-mass gravity -mu r / |r|^3. Shapes: r (..., 3) m -> (..., 3) m/s^2."""
-    r_norm = np.sqrt(np.einsum("...i,...i->...", r, r))
-    return -mu * r / (r_norm**3)[..., None]
+# --- the one force-model kernel --------------------------------------------------------------
+#
+# Written once in components with plain arithmetic, so the same code runs on Python floats (one
+# state: at N = 1 every NumPy call costs about a microsecond whatever its size, and floats are
+# ~5x faster) and on (N,) rows of a batch. Only sqrt, exp and the band search differ: _FLOAT_OPS
+# or _ARRAY_OPS.
 
 
-def accel_j2(
-    r: Array, mu: float = MU_EARTH, j2: Scalar = J2_EARTH, r_body: float = R_EARTH
-) -> Array:
-    """J2 zonal acceleration (Vallado 2013 eq. 8-30, Curtis eq. 12.30).
+@dataclass(frozen=True)
+class _Ops:
+    """The three non-arithmetic operations of the kernel, for floats or for arrays."""
 
-    a = -3/2 J2 mu R^2 / r^5 [x (1 - 5 z^2/r^2), y (1 - 5 z^2/r^2), z (3 - 5 z^2/r^2)].
-    Shapes: r (..., 3) m -> (..., 3) m/s^2; j2 may be (...,) per batch member.
-    """
-    r2 = np.einsum("...i,...i->...", r, r)
-    z2_r2 = r[..., 2] ** 2 / r2
-    factor = -1.5 * np.asarray(j2) * mu * r_body**2 / (r2**2 * np.sqrt(r2))
-    out = np.empty_like(r)
-    out[..., 0] = factor * r[..., 0] * (1.0 - 5.0 * z2_r2)
-    out[..., 1] = factor * r[..., 1] * (1.0 - 5.0 * z2_r2)
-    out[..., 2] = factor * r[..., 2] * (3.0 - 5.0 * z2_r2)
-    return out
+    sqrt: Callable[[Any], Any]
+    exp: Callable[[Any], Any]
+    band_of: Callable[[Any], Any]
+    """Altitude [m] -> index of its density band (Vallado table 8-4, last band above 1000 km)."""
 
 
-def accel_drag(
-    r: Array,
-    v: Array,
-    ballistic_m2_kg: Scalar,
-    density_scale: Scalar = 1.0,
-    r_body: float = R_EARTH,
-    omega_earth: float = OMEGA_EARTH,
-) -> Array:
-    """Drag -1/2 rho (Cd A / m) |v_rel| v_rel in a co-rotating atmosphere (Vallado eq. 8-28).
-
-    Shapes: r, v (..., 3); ballistic_m2_kg = Cd*A/m, float or (...,) -> (..., 3) m/s^2.
-    """
-    r_norm = np.sqrt(np.einsum("...i,...i->...", r, r))
-    rho = _density_unchecked(r_norm - r_body, density_scale)
-    v_rel = v.copy()
-    v_rel[..., 0] += omega_earth * r[..., 1]
-    v_rel[..., 1] -= omega_earth * r[..., 0]
-    speed = np.sqrt(np.einsum("...i,...i->...", v_rel, v_rel))
-    return (-0.5 * rho * np.asarray(ballistic_m2_kg) * speed)[..., None] * v_rel
+_EDGES_ALT_M: list[float] = [float(x) for x in BASE_ALTITUDE_M[1:]]
+_FLOAT_OPS = _Ops(math.sqrt, math.exp, partial(bisect.bisect_right, _EDGES_ALT_M))
+_ARRAY_OPS = _Ops(np.sqrt, np.exp, partial(np.searchsorted, BASE_ALTITUDE_M[1:], side="right"))
 
 
-_LOG_RHO0: Array = np.log(NOMINAL_DENSITY_KG_M3)
 _INV_SCALE_HEIGHT: Array = 1.0 / SCALE_HEIGHT_M
+_INV_SCALE_HEIGHT_LIST: list[float] = _INV_SCALE_HEIGHT.tolist()
 
 
+@lru_cache(maxsize=8)
+def _log_a_table(r_body: float) -> tuple[list[float], Array]:
+    """Per band, log_a = ln rho0 + (h0 + R) / H, so that rho = exp(log_a - |r| / H) [kg/m^3]:
+    rho0 exp(-(|r| - R - h0) / H) written on the radius. As a list (floats) and an array."""
+    table = np.log(NOMINAL_DENSITY_KG_M3) + (BASE_ALTITUDE_M + r_body) * _INV_SCALE_HEIGHT
+    return table.tolist(), table
+
+
+@dataclass(frozen=True)
 class _Kernel:
-    """Per-call constants of the fused derivative, folded once (not once per RK4 stage).
+    """Constants of the derivative for one call; each a float (one state) or an (N,) array."""
 
-    The propagator works on the transposed layout (7, N): each of x, y, z, vx, ... is then a
-    contiguous row, and every NumPy operation below runs on contiguous memory.
-    """
+    ops: _Ops
+    mu: float
+    """Point-mass term [m^3/s^2]."""
+    j2c: Any
+    """-3/2 J2 mu R^2: the J2 factor of Vallado eq. 8-30 without its 1/r^5 [m^5/s^2]."""
+    omega: float
+    """Rotation rate of the co-rotating atmosphere [rad/s]."""
+    r_body: float
+    """Radius that altitude is measured from [m]."""
+    dragc: Any | None
+    """-1/2 density_scale Cd A [m^2] (the 1/m is applied per stage: mass changes); None: no drag."""
+    thrust: tuple[Any, Any, Any] | None
+    """Thrust (fr, ft, fn) in RTN [N], constant over the call; None when all zero."""
+    mdot: Any
+    """Mass flow -|F| / (Isp g0) [kg/s]; constant with the thrust."""
 
-    __slots__ = (
-        "dragc",
-        "edges_r",
-        "fn",
-        "fr",
-        "ft",
-        "has_drag",
-        "has_thrust",
-        "inv_scale_height",
-        "j2c",
-        "log_a",
-        "mdot",
-        "mu",
-        "omega",
+
+def _kernel(
+    thrust: tuple[Any, Any, Any],
+    has_thrust: bool,
+    fm: ForceModel,
+    sc: Spacecraft,
+    scales: tuple[Any, Any, Any],
+    ops: _Ops,
+) -> _Kernel:
+    """The kernel of one call; thrust rows and ``scales`` (j2_scale, density_scale, Cd) are
+    floats or (N,) arrays."""
+    fr, ft, fn = thrust
+    j2_scale, density_scale, cd = scales
+    return _Kernel(
+        ops=ops,
+        mu=fm.mu,
+        j2c=-1.5 * fm.j2 * j2_scale * fm.mu * fm.r_body**2,
+        omega=fm.omega_earth,
+        r_body=fm.r_body,
+        dragc=-0.5 * (density_scale * cd) * sc.area_m2 if fm.drag else None,
+        thrust=thrust if has_thrust else None,
+        mdot=-ops.sqrt(fr * fr + ft * ft + fn * fn) / (sc.isp_s * G0),
     )
 
-    def __init__(self, thrust_t: Array, force_model: ForceModel, spacecraft: Spacecraft) -> None:
-        fm = force_model
-        self.mu = fm.mu
-        # -3/2 J2 mu R^2: the J2 factor of Vallado eq. 8-30 without its 1/r^5.
-        self.j2c = -1.5 * fm.j2 * np.asarray(fm.j2_scale, dtype=np.float64) * fm.mu * fm.r_body**2
-        self.has_drag = bool(fm.drag)
-        self.omega = fm.omega_earth
-        # rho = rho0 exp(-(r - R - h0) / H) = exp(log_a - r / H), log_a = ln rho0 + (h0 + R) / H:
-        # one gather fewer per stage than the table form. Bands are looked up on the radius.
-        self.edges_r = BASE_ALTITUDE_M[1:] + fm.r_body
-        self.log_a = _LOG_RHO0 + (BASE_ALTITUDE_M + fm.r_body) * _INV_SCALE_HEIGHT
-        self.inv_scale_height = _INV_SCALE_HEIGHT
-        # -1/2 Cd A * density scale (the 1/m is applied per stage: mass changes).
-        self.dragc = (
-            -0.5
-            * np.asarray(spacecraft.cd, dtype=np.float64)
-            * spacecraft.area_m2
-            * np.asarray(fm.density_scale, dtype=np.float64)
-        )
-        self.has_thrust = bool(np.any(thrust_t != 0.0))
-        self.fr, self.ft, self.fn = thrust_t[0], thrust_t[1], thrust_t[2]
-        # Thrust is constant in RTN over a step, so |F| and the mass flow are too.
-        self.mdot = -np.sqrt(np.einsum("ij,ij->j", thrust_t, thrust_t)) / (spacecraft.isp_s * G0)
+
+def _density_band(k: _Kernel, x: Any, y: Any, z: Any) -> tuple[Any, Any]:
+    """(log_a, 1/H [1/m]) of the density band at (x, y, z) [m]; (None, None) without drag.
+
+    RK4 looks the band up at the start of each step and keeps it for the step's other stages:
+    the right-hand side is then smooth within a step (RK4's order assumes that), and three of
+    four table look-ups are saved. The band only changes at the table's 28 base altitudes,
+    where Vallado's model is discontinuous anyway.
+    """
+    if k.dragc is None:
+        return None, None
+    band = k.ops.band_of(k.ops.sqrt(x * x + y * y + z * z) - k.r_body)
+    as_list, as_array = _log_a_table(k.r_body)
+    if k.ops is _FLOAT_OPS:
+        return as_list[band], _INV_SCALE_HEIGHT_LIST[band]
+    return as_array[band], _INV_SCALE_HEIGHT[band]
 
 
-def _derivative_t(
-    s: Array, k: _Kernel, out: Array, work: Array, band_cache: Array, new_band: bool = True
-) -> Array:
-    """Fused derivative on the transposed layout: s (7, N) -> out (7, N); work is (6, N) scratch.
-
-    band_cache (2, N) holds the density band's log_a and 1/H; with ``new_band=False`` the band of
-    the last call is reused. RK4 looks the band up at the start of each step and keeps it for
-    the step's other stages: the right-hand side is then smooth within a step (RK4's order
-    assumes that), and three of four table look-ups are saved. The state's band only changes at
-    the table's 28 base altitudes, where Vallado's model is discontinuous anyway.
+def _acceleration(
+    k: _Kernel, band: tuple[Any, Any], x: Any, y: Any, z: Any, vx: Any, vy: Any, vz: Any, m: Any
+) -> tuple[Any, Any, Any]:
+    """Gravity + J2 + thrust + drag [m/s^2] at (r, v, m): floats, or (N,) rows of a batch.
 
     Acceleration = kr r + kv v + kh h + drag, with
       gravity + J2 (Vallado eq. 8-30): kr = -mu/r^3 + j2c/r^5 (1 - 5 z^2/r^2), and 2 j2c z/r^5 on z;
       thrust in RTN: R = r/|r|, T = (h x r)/(|h||r|) = (r^2 v - (r.v) r)/(|h||r|), N = h/|h|, so
-      F.RTN/m = [fr/|r| - ft (r.v)/(|h||r|)] r/m + ft |r|/|h| v/m + fn/|h| h/m;
-      drag (Vallado eq. 8-28): -1/2 rho (Cd A/m) |v_rel| v_rel with v_rel = v - omega x r.
+      F.RTN/m = [fr/|r| - ft (r.v)/(|h||r|)] r/m + ft |r|/|h| v/m + fn/|h| h/m.
     """
-    x, y, z = s[0], s[1], s[2]
-    r = s[0:3]
-    v = s[3:6]
-    r2 = np.einsum("ij,ij->j", r, r)
-    inv_r = 1.0 / np.sqrt(r2)
+    r2 = x * x + y * y + z * z
+    inv_r = 1.0 / k.ops.sqrt(r2)
     inv_r2 = inv_r * inv_r
     inv_r3 = inv_r2 * inv_r
     j2r5 = k.j2c * (inv_r3 * inv_r2)
-    kr = j2r5 * (1.0 - 5.0 * (z * z) * inv_r2)
-    kr -= k.mu * inv_r3
-    acc = out[3:6]
-    out[0:3] = v
-    out[6] = k.mdot
-    if k.has_thrust or k.has_drag:
-        inv_m = 1.0 / s[6]
-    if k.has_thrust:
-        h = work[0:3]
-        vx, vy, vz = s[3], s[4], s[5]
-        np.multiply(y, vz, out=h[0])
-        h[0] -= z * vy
-        np.multiply(z, vx, out=h[1])
-        h[1] -= x * vz
-        np.multiply(x, vy, out=h[2])
-        h[2] -= y * vx
-        inv_h = 1.0 / np.sqrt(np.einsum("ij,ij->j", h, h))
-        rv = np.einsum("ij,ij->j", r, v)
-        g = inv_h * inv_m
-        kr += inv_r * (k.fr * inv_m - (k.ft * rv) * g)
-        np.multiply(r, kr, out=acc)
-        acc += (k.ft * (r2 * inv_r) * g) * v
-        acc += (k.fn * g) * h
+    kr = j2r5 * (1.0 - 5.0 * (z * z) * inv_r2) - k.mu * inv_r3
+    inv_m = 1.0 / m
+    if k.thrust is None:
+        ax, ay, az = kr * x, kr * y, 2.0 * j2r5 * z + kr * z
     else:
-        np.multiply(r, kr, out=acc)
-    acc[2] += (2.0 * j2r5) * z
-    if k.has_drag:
-        v_rel = work[3:6]
-        v_rel[...] = v
-        v_rel[0] += k.omega * y
-        v_rel[1] -= k.omega * x
-        speed = np.sqrt(np.einsum("ij,ij->j", v_rel, v_rel))
-        r_norm = r2 * inv_r
-        if new_band:
-            band = np.searchsorted(k.edges_r, r_norm, side="right")
-            np.take(k.log_a, band, out=band_cache[0])
-            np.take(k.inv_scale_height, band, out=band_cache[1])
-        rho = np.exp(band_cache[0] - r_norm * band_cache[1])
-        acc += (k.dragc * rho * speed * inv_m) * v_rel
-    return out
+        fr, ft, fn = k.thrust
+        hx, hy, hz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+        g = inv_m / k.ops.sqrt(hx * hx + hy * hy + hz * hz)
+        kr += inv_r * (fr * inv_m - (ft * (x * vx + y * vy + z * vz)) * g)
+        kv = ft * (r2 * inv_r) * g
+        kh = fn * g
+        ax = kh * hx + (kr * x + kv * vx)
+        ay = kh * hy + (kr * y + kv * vy)
+        az = (2.0 * j2r5 * z + kh * hz) + (kr * z + kv * vz)
+    if k.dragc is not None:
+        d, vrx, vry = _drag_factor(k, band, x, y, vx, vy, vz, r2 * inv_r, inv_m)
+        ax += d * vrx
+        ay += d * vry
+        az += d * vz
+    return ax, ay, az
+
+
+def _drag_factor(
+    k: _Kernel,
+    band: tuple[Any, Any],
+    x: Any,
+    y: Any,
+    vx: Any,
+    vy: Any,
+    vz: Any,
+    r_norm: Any,
+    inv_m: Any,
+) -> tuple[Any, Any, Any]:
+    """Drag (Vallado eq. 8-28) as d v_rel: d = -1/2 rho (Cd A/m) |v_rel| [1/s], v_rel = v - w x r.
+
+    Returns (d, v_rel x, v_rel y); v_rel z is vz.
+    """
+    log_a, inv_h = band
+    vrx = vx + k.omega * y
+    vry = vy - k.omega * x
+    speed = k.ops.sqrt(vrx * vrx + vry * vry + vz * vz)
+    return k.dragc * k.ops.exp(log_a - r_norm * inv_h) * speed * inv_m, vrx, vry
+
+
+def _rk4_step(k: _Kernel, h: float, s: tuple[Any, ...]) -> tuple[Any, ...]:
+    """One classical RK4 step (Butcher 2016, eq. 235a) of s = (x, y, z, vx, vy, vz, m)."""
+    x, y, z, vx, vy, vz, m = s
+    band = _density_band(k, x, y, z)
+    a1x, a1y, a1z = _acceleration(k, band, x, y, z, vx, vy, vz, m)
+    hh = 0.5 * h
+    m2 = m + hh * k.mdot
+    x2, y2, z2 = x + hh * vx, y + hh * vy, z + hh * vz
+    v2x, v2y, v2z = vx + hh * a1x, vy + hh * a1y, vz + hh * a1z
+    a2x, a2y, a2z = _acceleration(k, band, x2, y2, z2, v2x, v2y, v2z, m2)
+    x3, y3, z3 = x + hh * v2x, y + hh * v2y, z + hh * v2z
+    v3x, v3y, v3z = vx + hh * a2x, vy + hh * a2y, vz + hh * a2z
+    a3x, a3y, a3z = _acceleration(k, band, x3, y3, z3, v3x, v3y, v3z, m2)
+    m4 = m + h * k.mdot
+    x4, y4, z4 = x + h * v3x, y + h * v3y, z + h * v3z
+    v4x, v4y, v4z = vx + h * a3x, vy + h * a3y, vz + h * a3z
+    a4x, a4y, a4z = _acceleration(k, band, x4, y4, z4, v4x, v4y, v4z, m4)
+    w = h / 6.0
+    return (
+        x + w * (vx + 2.0 * (v2x + v3x) + v4x),
+        y + w * (vy + 2.0 * (v2y + v3y) + v4y),
+        z + w * (vz + 2.0 * (v2z + v3z) + v4z),
+        vx + w * (a1x + 2.0 * (a2x + a3x) + a4x),
+        vy + w * (a1y + 2.0 * (a2y + a3y) + a4y),
+        vz + w * (a1z + 2.0 * (a2z + a3z) + a4z),
+        m + w * (6.0 * k.mdot),
+    )
+
+
+def _scalar_or_none(x: Scalar) -> float | None:
+    arr = np.asarray(x, dtype=np.float64)
+    return float(arr.reshape(-1)[0]) if arr.size == 1 else None
+
+
+def _kernel_and_components(
+    s: Array, thrust: Array, fm: ForceModel, sc: Spacecraft
+) -> tuple[_Kernel, tuple[Any, ...]]:
+    """Kernel and the 7 state components: floats for one state with scalar parameters (the
+    fast path), else (N,) rows of the transposed batch."""
+    scales = (fm.j2_scale, fm.density_scale, sc.cd)
+    if s.shape[0] == 1:
+        j2_scale, density_scale, cd = (_scalar_or_none(x) for x in scales)
+        if j2_scale is not None and density_scale is not None and cd is not None:
+            th = (float(thrust[0, 0]), float(thrust[0, 1]), float(thrust[0, 2]))
+            has_thrust = any(f != 0.0 for f in th)
+            k = _kernel(th, has_thrust, fm, sc, (j2_scale, density_scale, cd), _FLOAT_OPS)
+            return k, tuple(float(c) for c in s[0])
+    rows = np.ascontiguousarray(thrust.T)
+    j2_arr, density_arr, cd_arr = (np.asarray(x, dtype=np.float64) for x in scales)
+    has_thrust = bool(np.any(rows != 0.0))
+    arrays = (j2_arr, density_arr, cd_arr)
+    k = _kernel((rows[0], rows[1], rows[2]), has_thrust, fm, sc, arrays, _ARRAY_OPS)
+    return k, tuple(np.ascontiguousarray(s.T))
+
+
+def _rk4_steps(
+    s: Array, thrust: Array, h: float, steps: int, fm: ForceModel, sc: Spacecraft
+) -> Array:
+    """``steps`` RK4 steps of (N, 7) states under RTN thrust [N] held constant."""
+    k, comps = _kernel_and_components(s, thrust, fm, sc)
+    for _ in range(steps):
+        comps = _rk4_step(k, h, comps)
+    return _states(comps, s.shape)
+
+
+def _states(comps: tuple[Any, ...], shape: tuple[int, ...]) -> Array:
+    """The 7 components (floats or (N,) rows) back as contiguous (N, 7) states."""
+    return np.ascontiguousarray(np.array(comps, dtype=np.float64).T).reshape(shape)
 
 
 def _as_batch(state: Array, thrust_rtn_n: Array) -> tuple[Array, Array]:
@@ -271,49 +334,62 @@ def state_derivative(
 ) -> Array:
     """d/dt of (N, 7) states under gravity, J2, drag and RTN thrust [N], with mass flow.
 
-    Fused for speed (one pass over r, v): the separate ``accel_*`` kernels are the reference
-    implementations and the tests check this sum against them. Mass flow is -|F| / (Isp g0):
-    one vectored thruster whose per-axis components are bounded by f_max_n.
+    Mass flow is -|F| / (Isp g0): one vectored thruster whose per-axis components are bounded by
+    f_max_n. The density band is that of the state itself.
     """
     s, th = _as_batch(state, thrust_rtn_n)
-    s_t = np.ascontiguousarray(s.T)
-    k = _Kernel(np.ascontiguousarray(th.T), force_model, spacecraft)
-    out = np.empty_like(s_t)
-    n = s_t.shape[1]
-    _derivative_t(s_t, k, out, np.empty((6, n)), np.empty((2, n)))
-    return np.ascontiguousarray(out.T)
+    k, (x, y, z, vx, vy, vz, m) = _kernel_and_components(s, th, force_model, spacecraft)
+    band = _density_band(k, x, y, z)
+    acc = _acceleration(k, band, x, y, z, vx, vy, vz, m)
+    return _states((vx, vy, vz, *acc, k.mdot), s.shape)
 
 
-def _rk4_t(s: Array, h: float, k: _Kernel, steps: int) -> Array:
-    """``steps`` classical RK4 steps (Butcher 2016, eq. 235a) on the (7, N) layout, in place.
+def accel_two_body(r: Array, mu: float = MU_EARTH) -> Array:
+    """Point-mass gravity -mu r / |r|^3 [m/s^2], the kernel's term. Shapes: (..., 3) -> (..., 3)."""
+    return _gravity(r, mu, 0.0)
 
-    All stage arrays are allocated once per call and reused across steps.
+
+def accel_j2(
+    r: Array, mu: float = MU_EARTH, j2: Scalar = J2_EARTH, r_body: float = R_EARTH
+) -> Array:
+    """J2 zonal acceleration [m/s^2] (Vallado 2013 eq. 8-30), the kernel's term.
+
+    Shapes: r (..., 3) m -> (..., 3) m/s^2; j2 may be (...,) per batch member.
     """
-    k1, k2, k3, k4 = (np.empty_like(s) for _ in range(4))
-    stage = np.empty_like(s)
-    work = np.empty((6, s.shape[1]))
-    band = np.empty((2, s.shape[1]))
-    half = 0.5 * h
-    sixth = h / 6.0
-    for _ in range(steps):
-        _derivative_t(s, k, k1, work, band)
-        np.multiply(k1, half, out=stage)
-        stage += s
-        _derivative_t(stage, k, k2, work, band, False)
-        np.multiply(k2, half, out=stage)
-        stage += s
-        _derivative_t(stage, k, k3, work, band, False)
-        np.multiply(k3, h, out=stage)
-        stage += s
-        _derivative_t(stage, k, k4, work, band, False)
-        # s += h/6 (k1 + 2 (k2 + k3) + k4)
-        k2 += k3
-        k2 *= 2.0
-        k2 += k1
-        k2 += k4
-        k2 *= sixth
-        s += k2
-    return s
+    return _gravity(r, 0.0, -1.5 * np.asarray(j2) * mu * r_body**2)
+
+
+def _gravity(r: Array, mu_point: float, j2c: Scalar) -> Array:
+    """The kernel's gravity with only the chosen terms on (thrust and drag off)."""
+    r = np.asarray(r, dtype=np.float64)
+    k = _Kernel(_ARRAY_OPS, mu_point, j2c, 0.0, R_EARTH, None, None, 0.0)
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    acc = _acceleration(k, (None, None), x, y, z, 0.0, 0.0, 0.0, 1.0)
+    return np.stack(np.broadcast_arrays(*acc), axis=-1)
+
+
+def accel_drag(
+    r: Array,
+    v: Array,
+    ballistic_m2_kg: Scalar,
+    density_scale: Scalar = 1.0,
+    r_body: float = R_EARTH,
+    omega_earth: float = OMEGA_EARTH,
+) -> Array:
+    """Drag -1/2 rho (Cd A / m) |v_rel| v_rel in a co-rotating atmosphere (Vallado eq. 8-28),
+    by the propagator's own drag term.
+
+    Shapes: r, v (..., 3); ballistic_m2_kg = Cd*A/m, float or (...,) -> (..., 3) m/s^2.
+    """
+    r = np.asarray(r, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    dragc = -0.5 * (np.asarray(density_scale) * np.asarray(ballistic_m2_kg))
+    k = _Kernel(_ARRAY_OPS, 0.0, 0.0, omega_earth, r_body, dragc, None, 0.0)
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    band = _density_band(k, x, y, z)
+    d, vrx, vry = _drag_factor(k, band, x, y, vx, vy, vz, np.sqrt(x * x + y * y + z * z), 1.0)
+    return np.stack(np.broadcast_arrays(d * vrx, d * vry, d * vz), axis=-1)
 
 
 def rk4_step(
@@ -322,142 +398,6 @@ def rk4_step(
     """One classical RK4 step of length h [s] (Butcher 2016, eq. 235a). Shapes: (N, 7) -> (N, 7)."""
     s, th = _as_batch(state, thrust_rtn_n)
     return _rk4_steps(s, th, h, 1, force_model, spacecraft)
-
-
-def _scalar_or_none(x: Scalar) -> float | None:
-    arr = np.asarray(x, dtype=np.float64)
-    return float(arr.reshape(-1)[0]) if arr.size == 1 else None
-
-
-def _rk4_steps(
-    s: Array, thrust: Array, h: float, steps: int, fm: ForceModel, sc: Spacecraft
-) -> Array:
-    """``steps`` RK4 steps of (N, 7) states; a single state takes the scalar path."""
-    if s.shape[0] == 1:
-        scalars = [_scalar_or_none(x) for x in (fm.j2_scale, fm.density_scale, sc.cd)]
-        if all(x is not None for x in scalars):
-            j2_scale, density_scale, cd = (float(x) for x in scalars if x is not None)
-            y = _rk4_single(
-                [float(c) for c in s[0]],
-                [float(c) for c in thrust[0]],
-                h,
-                steps,
-                fm,
-                sc,
-                j2_scale,
-                density_scale * cd,
-            )
-            return np.array([y])
-    s_t = np.array(s.T, order="C")
-    kernel = _Kernel(np.ascontiguousarray(thrust.T), fm, sc)
-    return np.ascontiguousarray(_rk4_t(s_t, h, kernel, steps).T)
-
-
-_EDGES_ALT: list[float] = [float(x) for x in BASE_ALTITUDE_M[1:]]
-_LOG_RHO0_LIST: list[float] = [float(x) for x in np.log(NOMINAL_DENSITY_KG_M3)]
-_BASE_LIST: list[float] = [float(x) for x in BASE_ALTITUDE_M]
-_INV_H_LIST: list[float] = [float(x) for x in 1.0 / SCALE_HEIGHT_M]
-
-
-def _rk4_single(
-    y: list[float],
-    thrust: list[float],
-    h: float,
-    steps: int,
-    fm: ForceModel,
-    sc: Spacecraft,
-    j2_scale: float,
-    cd_density_scale: float,
-) -> list[float]:
-    """The same RK4 and the same fused derivative as ``_rk4_t``, for ONE state in plain floats.
-
-    Why: at N = 1 every NumPy call costs about a microsecond whatever its size, so the vector
-    kernel spends ~50 us per derivative on call overhead; plain float arithmetic is ~10x faster.
-    The equations are those of ``_derivative_t`` term by term (tests check the two paths agree);
-    the density band is likewise looked up once per step.
-    """
-    mu = fm.mu
-    j2c = -1.5 * fm.j2 * j2_scale * mu * fm.r_body**2
-    omega = fm.omega_earth
-    has_drag = bool(fm.drag)
-    dragc = -0.5 * cd_density_scale * sc.area_m2
-    r_body = fm.r_body
-    fr, ft, fn = thrust
-    has_thrust = fr != 0.0 or ft != 0.0 or fn != 0.0
-    mdot = -math.sqrt(fr * fr + ft * ft + fn * fn) / (sc.isp_s * G0)
-    sqrt, exp = math.sqrt, math.exp
-    band_la = 0.0
-    band_ih = 0.0
-
-    def deriv(
-        x: float, yy: float, z: float, vx: float, vy: float, vz: float, m: float
-    ) -> tuple[float, float, float]:
-        r2 = x * x + yy * yy + z * z
-        inv_r = 1.0 / sqrt(r2)
-        inv_r2 = inv_r * inv_r
-        inv_r3 = inv_r2 * inv_r
-        j2r5 = j2c * (inv_r3 * inv_r2)
-        kr = j2r5 * (1.0 - 5.0 * (z * z) * inv_r2) - mu * inv_r3
-        kv = 0.0
-        ax = ay = 0.0
-        az = 2.0 * j2r5 * z
-        inv_m = 1.0 / m
-        if has_thrust:
-            hx = yy * vz - z * vy
-            hy = z * vx - x * vz
-            hz = x * vy - yy * vx
-            g = inv_m / sqrt(hx * hx + hy * hy + hz * hz)
-            rv = x * vx + yy * vy + z * vz
-            kr += inv_r * (fr * inv_m - (ft * rv) * g)
-            kv = ft * (r2 * inv_r) * g
-            kh = fn * g
-            ax += kh * hx
-            ay += kh * hy
-            az += kh * hz
-        ax += kr * x + kv * vx
-        ay += kr * yy + kv * vy
-        az += kr * z + kv * vz
-        if has_drag:
-            vrx = vx + omega * yy
-            vry = vy - omega * x
-            speed = sqrt(vrx * vrx + vry * vry + vz * vz)
-            r_norm = r2 * inv_r
-            d = dragc * exp(band_la - r_norm * band_ih) * speed * inv_m
-            ax += d * vrx
-            ay += d * vry
-            az += d * vz
-        return ax, ay, az
-
-    x, yy, z, vx, vy, vz, m = y
-    for _ in range(steps):
-        if has_drag:
-            alt = sqrt(x * x + yy * yy + z * z) - r_body
-            b = bisect.bisect_right(_EDGES_ALT, alt)
-            band_ih = _INV_H_LIST[b]
-            # log rho = ln rho0 - (r - R - h0) / H, written on r as in the vector kernel.
-            band_la = _LOG_RHO0_LIST[b] + (_BASE_LIST[b] + r_body) * band_ih
-        a1x, a1y, a1z = deriv(x, yy, z, vx, vy, vz, m)
-        hh = 0.5 * h
-        m2 = m + hh * mdot
-        x2, y2, z2 = x + hh * vx, yy + hh * vy, z + hh * vz
-        v2x, v2y, v2z = vx + hh * a1x, vy + hh * a1y, vz + hh * a1z
-        a2x, a2y, a2z = deriv(x2, y2, z2, v2x, v2y, v2z, m2)
-        x3, y3, z3 = x + hh * v2x, yy + hh * v2y, z + hh * v2z
-        v3x, v3y, v3z = vx + hh * a2x, vy + hh * a2y, vz + hh * a2z
-        a3x, a3y, a3z = deriv(x3, y3, z3, v3x, v3y, v3z, m2)
-        m4 = m + h * mdot
-        x4, y4, z4 = x + h * v3x, yy + h * v3y, z + h * v3z
-        v4x, v4y, v4z = vx + h * a3x, vy + h * a3y, vz + h * a3z
-        a4x, a4y, a4z = deriv(x4, y4, z4, v4x, v4y, v4z, m4)
-        w = h / 6.0
-        x += w * (vx + 2.0 * (v2x + v3x) + v4x)
-        yy += w * (vy + 2.0 * (v2y + v3y) + v4y)
-        z += w * (vz + 2.0 * (v2z + v3z) + v4z)
-        vx += w * (a1x + 2.0 * (a2x + a3x) + a4x)
-        vy += w * (a1y + 2.0 * (a2y + a3y) + a4y)
-        vz += w * (a1z + 2.0 * (a2z + a3z) + a4z)
-        m += w * (6.0 * mdot)
-    return [x, yy, z, vx, vy, vz, m]
 
 
 def validate_states(state: ArrayLike) -> Array:

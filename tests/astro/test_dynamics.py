@@ -6,7 +6,8 @@
 * drag: decay rate of the mean a within 10% of da/dt = -rho sqrt(mu a) Cd A / m;
 * thrust: mass flow F / (Isp g0), and a one-orbit tangential burn lowers the circular speed by
   the rocket-equation Delta-v Isp g0 ln(m0/m1) (Edelbaum's coplanar spiral);
-* the fused derivative equals the sum of the separate reference kernels.
+* the kernel's derivative equals the textbook terms written out here (two-body, Vallado eq. 8-30
+  J2, eq. 8-28 drag with the table density, thrust rotated by ``rtn_to_eci``).
 """
 
 from __future__ import annotations
@@ -15,13 +16,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from hybridorbit.astro.atmosphere import density
+from hybridorbit.astro.atmosphere import density, relative_wind
 from hybridorbit.astro.constants import G0, J2_EARTH, MU_EARTH, R_EARTH
 from hybridorbit.astro.dynamics import (
     ForceModel,
     Propagator,
     Spacecraft,
-    accel_drag,
     accel_j2,
     accel_two_body,
     propagate,
@@ -44,14 +44,31 @@ def _state(coe: list[float], mass: float = 500.0) -> np.ndarray:
     return np.concatenate([r, v, [mass]])[None, :]
 
 
+def _textbook_gravity(r: np.ndarray, mu: float = MU_EARTH, j2=J2_EARTH) -> np.ndarray:
+    """-mu r / |r|^3 plus J2 (Vallado 2013 eq. 8-30, Curtis eq. 12.30):
+    -3/2 J2 mu R^2 / r^5 [x (1 - 5 z^2/r^2), y (1 - 5 z^2/r^2), z (3 - 5 z^2/r^2)]."""
+    rn = np.linalg.norm(r, axis=-1, keepdims=True)
+    z2_r2 = (r[..., 2:3] / rn) ** 2
+    shape = np.concatenate([1.0 - 5.0 * z2_r2, 1.0 - 5.0 * z2_r2, 3.0 - 5.0 * z2_r2], axis=-1)
+    factor = -1.5 * np.asarray(j2)[..., None] * mu * R_EARTH**2 / rn**5
+    return -mu * r / rn**3 + factor * r * shape
+
+
+def _textbook_drag(r: np.ndarray, v: np.ndarray, ballistic, density_scale=1.0) -> np.ndarray:
+    """-1/2 rho (Cd A / m) |v_rel| v_rel (Vallado eq. 8-28), rho from the table's density()."""
+    rho = density(np.linalg.norm(r, axis=-1) - R_EARTH, density_scale)
+    v_rel = relative_wind(r, v)
+    return (-0.5 * rho * ballistic * np.linalg.norm(v_rel, axis=-1))[..., None] * v_rel
+
+
 def _reference_rhs(fm: ForceModel, sc: Spacecraft, thrust_rtn: np.ndarray):
-    """Right-hand side built from the separate reference kernels, for scipy."""
+    """Right-hand side built from the textbook terms above, for scipy."""
 
     def rhs(_t: float, y: np.ndarray) -> np.ndarray:
         r, v, m = y[None, :3], y[None, 3:6], y[6]
-        acc = accel_two_body(r, fm.mu) + accel_j2(r, fm.mu, fm.j2 * fm.j2_scale, fm.r_body)
+        acc = _textbook_gravity(r, fm.mu, fm.j2 * fm.j2_scale)
         if fm.drag:
-            acc = acc + accel_drag(r, v, sc.cd * sc.area_m2 / m, fm.density_scale)
+            acc = acc + _textbook_drag(r, v, sc.cd * sc.area_m2 / m, fm.density_scale)
         acc = acc + rtn_to_eci(r, v, thrust_rtn[None, :]) / m
         mdot = -np.linalg.norm(thrust_rtn) / (sc.isp_s * G0)
         return np.concatenate([v[0], acc[0], [mdot]])
@@ -120,7 +137,7 @@ def test_rk4_matches_dop853_one_orbit_with_j2_drag_and_thrust() -> None:
 # --- the fused derivative ------------------------------------------------------------------------
 
 
-def test_fused_derivative_equals_sum_of_reference_kernels() -> None:
+def test_derivative_equals_sum_of_textbook_terms() -> None:
     rng = np.random.default_rng(11)
     n = 200
     r = rng.normal(size=(n, 3))
@@ -139,9 +156,8 @@ def test_fused_derivative_equals_sum_of_reference_kernels() -> None:
     state = np.concatenate([r, v, m[:, None]], axis=1)
     got = state_derivative(state, thrust, fm, sc)
     acc = (
-        accel_two_body(r)
-        + accel_j2(r, j2=J2_EARTH * j2_scale)
-        + accel_drag(r, v, cd * sc.area_m2 / m, density_scale)
+        _textbook_gravity(r, j2=J2_EARTH * j2_scale)
+        + _textbook_drag(r, v, cd * sc.area_m2 / m, density_scale)
         + rtn_to_eci(r, v, thrust) / m[:, None]
     )
     np.testing.assert_array_equal(got[:, :3], v)
@@ -154,20 +170,35 @@ def test_fused_derivative_equals_sum_of_reference_kernels() -> None:
     fm0 = ForceModel(mu=0.0, density_scale=density_scale)
     got0 = state_derivative(state, thrust, fm0, sc)[:, 3:6]
     want0 = (
-        accel_drag(r, v, cd * sc.area_m2 / m, density_scale) + rtn_to_eci(r, v, thrust) / m[:, None]
+        _textbook_drag(r, v, cd * sc.area_m2 / m, density_scale)
+        + rtn_to_eci(r, v, thrust) / m[:, None]
     )
     np.testing.assert_allclose(got0, want0, rtol=1e-12, atol=1e-18)
+
+
+def test_gravity_terms_alone_equal_textbook() -> None:
+    """accel_two_body and accel_j2 (the kernel with the other terms off) are the textbook terms."""
+    rng = np.random.default_rng(12)
+    r = rng.normal(size=(50, 3))
+    r *= (R_EARTH + 500e3) / np.linalg.norm(r, axis=1, keepdims=True)
+    two_body = _textbook_gravity(r, j2=0.0)
+    np.testing.assert_allclose(accel_two_body(r), two_body, rtol=1e-15)
+    j2 = _textbook_gravity(r) - two_body
+    scale = np.linalg.norm(j2, axis=1, keepdims=True)
+    np.testing.assert_allclose((accel_j2(r) - j2) / scale, 0.0, atol=1e-11)  # cancellation
 
 
 def test_j2_kernel_textbook_value() -> None:
     # From the potential -mu/r [1 - J2 (R/r)^2 P2(sin lat)]: g_r = -mu/r^2 [1 - 3 J2 (R/r)^2 P2].
     # Over the pole (P2 = 1) gravity is weaker: a_z = -mu/r^2 (1 - 3 J2 (R/r)^2).
-    r = np.array([[0.0, 0.0, 7e6]])
-    az = (accel_two_body(r) + accel_j2(r))[0, 2]
+    def gravity(r: list[float]) -> np.ndarray:
+        state = np.array([[*r, 0.0, 0.0, 0.0, 500.0]])
+        return state_derivative(state, np.zeros(3), ForceModel(drag=False), Spacecraft())[0, 3:6]
+
+    az = gravity([0.0, 0.0, 7e6])[2]
     assert az == pytest.approx(-MU_EARTH / 7e6**2 * (1 - 3 * J2_EARTH * (R_EARTH / 7e6) ** 2))
     # On the equator (P2 = -1/2): a_r = -mu/r^2 (1 + 3/2 J2 (R/r)^2).
-    r = np.array([[7e6, 0.0, 0.0]])
-    ax = (accel_two_body(r) + accel_j2(r))[0, 0]
+    ax = gravity([7e6, 0.0, 0.0])[0]
     assert ax == pytest.approx(-MU_EARTH / 7e6**2 * (1 + 1.5 * J2_EARTH * (R_EARTH / 7e6) ** 2))
 
 
@@ -186,7 +217,7 @@ def test_rk4_step_matches_propagate_and_batch_independence() -> None:
 
 
 def test_single_state_path_agrees_with_batched_path() -> None:
-    """propagate on one state runs a plain-float RK4 (N = 1 speed); it must match the batch."""
+    """propagate on one state runs the kernel on plain floats (N = 1 speed): same as the batch."""
     rng = np.random.default_rng(9)
     s0 = np.concatenate(
         [_state([A0 + d, 0.001, 98 * DEG, 0.1, 0.2, u]) for d, u in rng.uniform(-2e4, 2e4, (4, 2))]

@@ -217,6 +217,65 @@ def assess(
     return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca)
 
 
+def _encounter_miss_after_impulse(
+    conj: Conjunction, n: float, burn_times: Array, dirs: Array, mags: Array
+) -> tuple[Array, Array]:
+    """Encounter-plane miss (B, D, S, K, 2) [m] after an impulse of each magnitude (S,) along
+    each RTN direction (D, 3) at each burn time (B,), and the plane's covariances (K, 2, 2)."""
+    # Displacement at each TCA (K objects) per unit impulse: (B, D, K, 3) ECI.
+    lead = conj.t_ca[None, :] - burn_times[:, None]  # (B, K)
+    phi = cw_stm(n, np.maximum(lead, 0.0))[..., 0:3, 3:6]  # (B, K, 3, 3)
+    rtn_tca = rtn_basis(conj.own_at_tca[:, :3], conj.own_at_tca[:, 3:])  # (K, 3, 3)
+    disp_rtn = np.einsum("bkij,dj->bdki", phi, dirs)
+    disp = np.einsum("kji,bdkj->bdki", rtn_tca, disp_rtn)
+    disp = np.where((lead > 0)[:, None, :, None], disp, 0.0)
+    frame = encounter_frame(conj.miss, conj.v_rel)  # (K, 2, 3)
+    m0 = np.einsum("kij,kj->ki", frame, conj.miss)  # (K, 2)
+    w = np.einsum("kij,bdkj->bdki", frame, disp)  # (B, D, K, 2)
+    # New miss (object minus own) after an impulse of magnitude s: m0 - s w.
+    miss2 = m0[None, None, None] - mags[None, None, :, None, None] * w[:, :, None]
+    cov2 = np.einsum("kij,kjl,kml->kim", frame, remediate_covariance(conj.cov), frame)
+    return miss2, cov2
+
+
+def _screening_pc(miss2: Array, cov2: Array, hard_body_m: float) -> Array:
+    """Small-disc Pc (density at the miss times the disc area, Chan 2008 eq. 4.13's leading
+    term): cheap on the whole grid; the winner is checked with Foster."""
+    cinv = np.linalg.inv(cov2)
+    maha = np.einsum("...i,...ij,...j->...", miss2, cinv, miss2)
+    dens = 1.0 / (2.0 * np.pi * np.sqrt(np.linalg.det(cov2)))
+    return np.minimum(math.pi * hard_body_m**2 * dens * np.exp(-0.5 * maha), 1.0)
+
+
+def _impulse_costs(
+    first: NDArray[np.int64], ok: NDArray[np.bool_], in_corr: NDArray[np.bool_], mags: Array
+) -> Array:
+    """Cheapest restoring magnitude (B, D) [m/s] (inf where none restores safety), among those
+    that stay in the corridor when any does."""
+    cost = np.where(first >= 0, mags[np.maximum(first, 0)], np.inf)
+    corr_ok = np.take_along_axis(
+        np.broadcast_to(in_corr, ok.shape), np.maximum(first, 0)[..., None], axis=2
+    )[..., 0]
+    cost_corr = np.where(corr_ok, cost, np.inf)
+    result: Array = cost_corr if np.isfinite(cost_corr).any() else cost
+    return result
+
+
+def _cheapest(
+    use: Array, names: list[str], prefer: str | None, prefer_ratio: float
+) -> tuple[int, int]:
+    """(burn time, direction) indices of the cheapest impulse, or of the preferred direction's
+    cheapest when it costs at most ``prefer_ratio`` times that."""
+    b_idx, d_idx = np.unravel_index(int(np.argmin(use)), use.shape)
+    b, d = int(b_idx), int(d_idx)
+    if prefer is not None and prefer in names:
+        dp = names.index(prefer)
+        bp = int(np.argmin(use[:, dp]))
+        if use[bp, dp] <= prefer_ratio * use[b, d]:
+            b, d = bp, dp
+    return b, d
+
+
 class AvoidancePlanner:
     """Pc-triggered smallest-impulse avoidance (module docstring).
 
@@ -285,47 +344,67 @@ class AvoidancePlanner:
             if estimate.n_debris == 0:
                 return None
             d_safe = float(d_safe_m if d_safe_m is not None else self.config.d_safe_m)
-            end = horizon_end_s if horizon_end_s is not None else t + self.config.max_horizon_s
-            end = min(end, t + self.config.max_horizon_s)
-            if end <= t + self._dt:
-                return None
-            ids = tuple(int(i) for i in estimate.debris_ids)
-            stale = (
-                self.last_conjunction is None
-                or ids != self._ids
-                or self._since_assess >= self.config.reassess_every - 1
-            )
-            if not stale:
-                self._since_assess += 1
-                return None
-            conj = assess(
-                estimate,
-                end,
-                self.config.predict_step_s,
-                self.config.hard_body_m,
-                self.config.sigma_floor_m,
-            )
-            self.last_conjunction = conj
-            self._ids = ids
-            self._since_assess = 0
-            future = conj.t_ca > t + self.config.min_lead_s
-            risky = future & ((conj.pc > self.config.pc_threshold) | (conj.distance < d_safe))
-            if not np.any(risky) or t < self._rejected_until:
+            conj = self._risky_conjunction(estimate, t, d_safe, horizon_end_s)
+            if conj is None:
                 return None
             plan = self.plan(estimate, conj, d_safe, a_ref, prefer, prefer_ratio, a_now)
             if plan is None:
                 # Nothing restores safety: retry later rather than every step.
                 self._rejected_until = t + 10 * self._dt
                 return None
-            self.plans.append(plan)
-            self.last_trigger_pc = plan.trigger_pc
-            self._active = plan
-            self._delivered = 0.0
-            _log.info(
-                "avoidance: Pc %.2e miss %.0f m -> dv %s m/s at t=%.0f s",
-                plan.trigger_pc, plan.trigger_miss_m, plan.dv_rtn, plan.t_burn_s,
-            )  # fmt: skip
+            self._start(plan)
+        return self._burn_accel(estimate, t)
+
+    def _risky_conjunction(
+        self,
+        estimate: NavigationEstimate,
+        t: float,
+        d_safe: float,
+        horizon_end_s: float | None,
+    ) -> Conjunction | None:
+        """A fresh prediction of the tracked objects when one is due and some future encounter
+        breaks the Pc or the miss threshold (and no rejected plan waits out its retry); else
+        None."""
+        cfg = self.config
+        end = horizon_end_s if horizon_end_s is not None else t + cfg.max_horizon_s
+        end = min(end, t + cfg.max_horizon_s)
+        if end <= t + self._dt:
+            return None
+        ids = tuple(int(i) for i in estimate.debris_ids)
+        stale = (
+            self.last_conjunction is None
+            or ids != self._ids
+            or self._since_assess >= cfg.reassess_every - 1
+        )
+        if not stale:
+            self._since_assess += 1
+            return None
+        conj = assess(estimate, end, cfg.predict_step_s, cfg.hard_body_m, cfg.sigma_floor_m)
+        self.last_conjunction = conj
+        self._ids = ids
+        self._since_assess = 0
+        future = conj.t_ca > t + cfg.min_lead_s
+        risky = future & ((conj.pc > cfg.pc_threshold) | (conj.distance < d_safe))
+        if not np.any(risky) or t < self._rejected_until:
+            return None
+        return conj
+
+    def _start(self, plan: AvoidancePlan) -> None:
+        """Record a new plan and make it the one being executed."""
+        self.plans.append(plan)
+        self.last_trigger_pc = plan.trigger_pc
+        self._active = plan
+        self._delivered = 0.0
+        _log.info(
+            "avoidance: Pc %.2e miss %.0f m -> dv %s m/s at t=%.0f s",
+            plan.trigger_pc, plan.trigger_miss_m, plan.dv_rtn, plan.t_burn_s,
+        )  # fmt: skip
+
+    def _burn_accel(self, estimate: NavigationEstimate, t: float) -> Array:
+        """RTN acceleration [m/s^2] of the active plan's finite burn at time t: zero before it
+        starts, full thrust along the impulse, the remainder in the last period."""
         plan = self._active
+        assert plan is not None
         if t + 1e-9 < plan.t_burn_s:
             return np.zeros(3)
         total = float(np.linalg.norm(plan.dv_rtn))
@@ -357,71 +436,24 @@ class AvoidancePlanner:
         own = np.asarray(estimate.state, dtype=np.float64)
         mean = mean_elements(own[:3], own[3:6])
         n = mean_motion(float(mean[0]))
-        a_ref = float(mean[0]) if a_ref is None else float(a_ref)
-        if math.isinf(a_ref):
-            da_ref = float(mean[0])
-        else:
-            da_ref = a_ref
         future = conj.t_ca > t + cfg.min_lead_s
-        t_first = float(np.min(conj.t_ca[future]))
-        n_steps = max(1, int((t_first - cfg.min_lead_s - t) // self._dt))
-        pick = np.unique(np.linspace(0, n_steps - 1, min(n_steps, cfg.n_burn_times)).astype(int))
-        burn_times = t + self._dt * pick
+        burn_times = self._burn_times(t, conj, future)
         names = list(cfg.directions)
         dirs = np.stack([_DIR[d] for d in names])  # (D, 3)
         mags = np.geomspace(1e-3, cfg.dv_max_m_s, cfg.n_magnitudes)  # (S,)
-        # Displacement at each TCA (K objects) per unit impulse: (B, D, K, 3) ECI.
-        lead = conj.t_ca[None, :] - burn_times[:, None]  # (B, K)
-        phi = cw_stm(n, np.maximum(lead, 0.0))[..., 0:3, 3:6]  # (B, K, 3, 3)
-        rtn_tca = rtn_basis(conj.own_at_tca[:, :3], conj.own_at_tca[:, 3:])  # (K, 3, 3)
-        disp_rtn = np.einsum("bkij,dj->bdki", phi, dirs)
-        disp = np.einsum("kji,bdkj->bdki", rtn_tca, disp_rtn)
-        disp = np.where((lead > 0)[:, None, :, None], disp, 0.0)
-        frame = encounter_frame(conj.miss, conj.v_rel)  # (K, 2, 3)
-        m0 = np.einsum("kij,kj->ki", frame, conj.miss)  # (K, 2)
-        w = np.einsum("kij,bdkj->bdki", frame, disp)  # (B, D, K, 2)
-        # New miss (object minus own) after an impulse of magnitude s: m0 - s w.
-        miss2 = m0[None, None, None] - mags[None, None, :, None, None] * w[:, :, None]
-        cov2 = np.einsum("kij,kjl,kml->kim", frame, remediate_covariance(conj.cov), frame)
-        # Screening with the small-disc Pc (density at the miss times the disc area, Chan 2008
-        # eq. 4.13's leading term): cheap on the whole grid; the winner is checked with Foster.
-        cinv = np.linalg.inv(cov2)
-        maha = np.einsum("...i,...ij,...j->...", miss2, cinv, miss2)
-        dens = 1.0 / (2.0 * np.pi * np.sqrt(np.linalg.det(cov2)))
-        pc = np.minimum(math.pi * cfg.hard_body_m**2 * dens * np.exp(-0.5 * maha), 1.0)
+        miss2, cov2 = _encounter_miss_after_impulse(conj, n, burn_times, dirs, mags)
+        pc = _screening_pc(miss2, cov2, cfg.hard_body_m)
         dist = np.linalg.norm(miss2, axis=-1)
         relevant = future[None, None, None, :]
         ok_k = (dist >= cfg.miss_margin * d_safe) & (pc <= cfg.pc_margin * cfg.pc_threshold)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
-        # Corridor: an along-track impulse moves the mean a by 2 s d_T / n.
-        da_now = (float(mean[0]) if a_now is None else float(a_now)) - da_ref
-        da_new = da_now + 2.0 * mags[None, :] * dirs[:, 1:2] / n  # (D, S)
-        in_corr = np.abs(da_new) <= max(cfg.corridor_m, abs(da_now))
-        if math.isinf(a_ref):
-            in_corr = np.ones_like(in_corr)
+        in_corr = self._in_corridor(float(mean[0]), a_ref, a_now, n, dirs, mags)
         first = np.where(ok.any(axis=2), np.argmax(ok, axis=2), -1)  # (B, D)
-        cost = np.where(first >= 0, mags[np.maximum(first, 0)], np.inf)
-        corr_ok = np.take_along_axis(
-            np.broadcast_to(in_corr, ok.shape), np.maximum(first, 0)[..., None], axis=2
-        )[..., 0]
-        cost_corr = np.where(corr_ok, cost, np.inf)
-        use = cost_corr if np.isfinite(cost_corr).any() else cost
+        use = _impulse_costs(first, ok, in_corr, mags)
         if not np.isfinite(use).any():
             return None
-        b_idx, d_idx = np.unravel_index(int(np.argmin(use)), use.shape)
-        b, d = int(b_idx), int(d_idx)
-        if prefer is not None and prefer in names:
-            dp = names.index(prefer)
-            bp = int(np.argmin(use[:, dp]))
-            if use[bp, dp] <= prefer_ratio * use[b, d]:
-                b, d = bp, dp
-        s = int(first[b, d])
-        # Foster check of the chosen magnitude; step up the grid while it fails.
-        while s < len(mags):
-            exact = collision_probability_2d(miss2[b, d, s], cov2, cfg.hard_body_m)
-            if np.all((exact <= cfg.pc_margin * cfg.pc_threshold) | ~future):
-                break
-            s += 1
+        b, d = _cheapest(use, names, prefer, prefer_ratio)
+        s, exact = self._foster_checked(int(first[b, d]), miss2[b, d], cov2, future)
         if s == len(mags):
             return None
         pc[b, d, s] = exact
@@ -437,3 +469,45 @@ class AvoidancePlanner:
             t_ca_s=float(conj.t_ca[crit]),
             candidates=per_dir,
         )
+
+    def _burn_times(self, t: float, conj: Conjunction, future: NDArray[np.bool_]) -> Array:
+        """Candidate burn times (B,) [s] on the decision grid, from now to ``min_lead_s``
+        before the first future TCA."""
+        cfg = self.config
+        t_first = float(np.min(conj.t_ca[future]))
+        n_steps = max(1, int((t_first - cfg.min_lead_s - t) // self._dt))
+        pick = np.unique(np.linspace(0, n_steps - 1, min(n_steps, cfg.n_burn_times)).astype(int))
+        return t + self._dt * pick
+
+    def _in_corridor(
+        self,
+        a_mean: float,
+        a_ref: float | None,
+        a_now: float | None,
+        n: float,
+        dirs: Array,
+        mags: Array,
+    ) -> NDArray[np.bool_]:
+        """(D, S): the impulse keeps |mean a - a_ref| within the corridor (or no worse than
+        now); all True when ``a_ref`` is inf. An along-track impulse moves a by 2 s d_T / n."""
+        a_ref = a_mean if a_ref is None else float(a_ref)
+        da_ref = a_mean if math.isinf(a_ref) else a_ref
+        da_now = (a_mean if a_now is None else float(a_now)) - da_ref
+        da_new = da_now + 2.0 * mags[None, :] * dirs[:, 1:2] / n  # (D, S)
+        in_corr = np.abs(da_new) <= max(self.config.corridor_m, abs(da_now))
+        if math.isinf(a_ref):
+            in_corr = np.ones_like(in_corr)
+        return in_corr
+
+    def _foster_checked(
+        self, s: int, miss_bd: Array, cov2: Array, future: NDArray[np.bool_]
+    ) -> tuple[int, Array]:
+        """Foster check of the chosen magnitude index s, stepping up the grid while it fails:
+        (first passing index, or the grid size when none passes; its exact Pc (K,))."""
+        cfg = self.config
+        while s < miss_bd.shape[0]:
+            exact = collision_probability_2d(miss_bd[s], cov2, cfg.hard_body_m)
+            if np.all((exact <= cfg.pc_margin * cfg.pc_threshold) | ~future):
+                break
+            s += 1
+        return s, exact

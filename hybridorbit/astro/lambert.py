@@ -40,6 +40,7 @@ have no conic through them in this formulation and always raise.
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -92,10 +93,12 @@ def _tof(x: float, lam: float, revs: int) -> float:
     return (psi / math.sqrt(-one_x2) - x + lam * y) / one_x2
 
 
-def _tof_derivs(x: float, t: float, lam: float) -> tuple[float, float, float]:
-    """dT/dx, d2T/dx2, d3T/dx3 at (x, T) (Izzo eq. 22)."""
+def _tof_derivs(x: Any, t: Any, lam: Any, y: Any) -> tuple[Any, Any, Any]:
+    """dT/dx, d2T/dx2, d3T/dx3 at (x, T) (Izzo eq. 22), y = sqrt(1 - lam^2 (1 - x^2)).
+
+    Plain arithmetic: floats (scalar path) or arrays (batched path).
+    """
     one_x2 = 1.0 - x * x
-    y = math.sqrt(1.0 - lam * lam * one_x2)
     lam2 = lam * lam
     lam3 = lam2 * lam
     d1 = (3.0 * t * x - 2.0 + 2.0 * lam3 * x / y) / one_x2
@@ -104,12 +107,17 @@ def _tof_derivs(x: float, t: float, lam: float) -> tuple[float, float, float]:
     return d1, d2, d3
 
 
+def _y(x: float, lam: float) -> float:
+    """y = sqrt(1 - lam^2 (1 - x^2)) (Izzo eq. 12)."""
+    return math.sqrt(1.0 - lam * lam * (1.0 - x * x))
+
+
 def _householder(x: float, t_target: float, lam: float, revs: int) -> tuple[float, bool]:
     """Solve T(x) = t_target by Householder's quartic iteration (Izzo sec. 3.3)."""
     for _ in range(MAX_ITER):
         t = _tof(x, lam, revs)
         f = t - t_target
-        d1, d2, d3 = _tof_derivs(x, t, lam)
+        d1, d2, d3 = _tof_derivs(x, t, lam, _y(x, lam))
         den = d1 * (d1 * d1 - f * d2) + d3 * f * f / 6.0
         if den == 0.0 or not math.isfinite(den):
             return x, False
@@ -128,7 +136,7 @@ def _x_tmin(lam: float, revs: int) -> tuple[float, float]:
     x = 0.1  # Izzo: start right of 0 to stay clear of lam = -1 trouble
     for _ in range(MAX_ITER):
         t = _tof(x, lam, revs)
-        d1, d2, d3 = _tof_derivs(x, t, lam)
+        d1, d2, d3 = _tof_derivs(x, t, lam, _y(x, lam))
         den = 2.0 * d2 * d2 - d1 * d3
         if den == 0.0:
             break
@@ -279,6 +287,29 @@ def solve_lambert(
     :raises ValueError: on bad input (naming the field and the allowed range), degenerate
         geometry, or a ``revs`` that ``tof`` cannot reach.
     """
+    r1a, r2a, r1n, r2n, tof, mu, revs, h_arr = _checked_inputs(r1, r2, tof, mu, revs, h_ref)
+    c, s, lam, u1, it1, it2 = _geometry(r1a, r2a, r1n, r2n, prograde, h_arr)
+    u2 = r2a / r2n
+    if abs(lam) >= 1.0:
+        raise ValueError("degenerate geometry: |lambda| = 1 (r1 or r2 negligible against chord)")
+    t = math.sqrt(2.0 * mu / s**3) * tof  # Izzo eq. 9 non-dimensional time
+    x = _solve_x(t, lam, revs, low_path, tof, 1.0 / math.sqrt(2.0 * mu / s**3))
+    # sigma = sqrt(1 - rho^2) = 2 sqrt(r1 r2) sin(theta/2) / c, accurate for any angle
+    sigma = math.sqrt(r1n * r2n) * float(np.linalg.norm(u1 - u2)) / c
+    gamma = math.sqrt(0.5 * mu * s)
+    vr1, vr2, vt = _speeds(gamma, (r1n - r2n) / c, sigma, r1n, r2n, lam, x, _y(x, lam))
+    v1 = vr1 * u1 + (vt / r1n) * it1
+    v2 = vr2 * u2 + (vt / r2n) * it2
+    return v1, v2
+
+
+def _checked_inputs(
+    r1: ArrayLike, r2: ArrayLike, tof: float, mu: float, revs: int, h_ref: ArrayLike | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float, float, float, int, Any]:
+    """r1, r2 (3,) [m] with their norms, tof [s], mu [m^3/s^2], revs and h_ref (3,) or None.
+
+    ValueError naming the field and the allowed range.
+    """
     r1a = np.asarray(r1, dtype=np.float64)
     r2a = np.asarray(r2, dtype=np.float64)
     r1n = _check_vec("r1", r1a)
@@ -291,63 +322,60 @@ def solve_lambert(
         raise ValueError(f"mu={mu} m^3/s^2 must be finite and > 0")
     if int(revs) != revs or revs < 0:
         raise ValueError(f"revs={revs} must be an integer >= 0")
-    revs = int(revs)
     if np.array_equal(r1a, r2a):
         raise ValueError("r1 == r2: the positions must differ (transfer angle in (0, 360) deg)")
     h_arr = None
     if h_ref is not None:
         h_arr = np.asarray(h_ref, dtype=np.float64)
         _check_vec("h_ref", h_arr)
+    return r1a, r2a, r1n, r2n, tof, mu, int(revs), h_arr
 
-    c, s, lam, u1, it1, it2 = _geometry(r1a, r2a, r1n, r2n, prograde, h_arr)
-    u2 = r2a / r2n
-    if abs(lam) >= 1.0:
-        raise ValueError("degenerate geometry: |lambda| = 1 (r1 or r2 negligible against chord)")
-    t = math.sqrt(2.0 * mu / s**3) * tof  # Izzo eq. 9 non-dimensional time
 
+def _solve_x(
+    t: float, lam: float, revs: int, low_path: bool, tof: float, time_unit_s: float
+) -> float:
+    """The root x of T(x) = t on the requested branch; ValueError if ``revs`` is infeasible.
+
+    ``tof`` [s] and ``time_unit_s`` (non-dimensional time to seconds) are for the message.
+    """
     x_min = -1.0
     if revs > 0:
-        x_tm, t_min = _x_tmin(lam, revs)
+        x_min, t_min = _x_tmin(lam, revs)
         if t < t_min:
-            t_to_s = 1.0 / math.sqrt(2.0 * mu / s**3)
             raise ValueError(
                 f"revs={revs} has no solution for tof={tof} s: the minimum time of flight for "
-                f"{revs} revolutions here is {t_min * t_to_s:.6g} s; allowed revs for this tof: "
-                f"0..{_max_revs(t, lam)}"
+                f"{revs} revolutions here is {t_min * time_unit_s:.6g} s; allowed revs for this "
+                f"tof: 0..{_max_revs(t, lam)}"
             )
-        x_min = x_tm
-    x0 = _initial_guess(t, lam, revs, low_path)
-    x, ok = _householder(x0, t, lam, revs)
+    x, ok = _householder(_initial_guess(t, lam, revs, low_path), t, lam, revs)
     if revs > 0:
         # Izzo's guesses can both fall into one basin when T is close to T_min: enforce the
         # requested branch with a bracket on the monotone side of x(T_min).
-        right = low_path
-        on_branch = (x > x_min) if right else (x < x_min)
+        on_branch = (x > x_min) if low_path else (x < x_min)
         if not ok or not on_branch:
-            lo, hi = (x_min, 1.0 - 1e-15) if right else (-1.0 + 1e-15, x_min)
-            x = _bisect(t, lam, revs, lo, hi)
-            x, _ = _householder(x, t, lam, revs)
-            ok = True
+            lo, hi = (x_min, 1.0 - 1e-15) if low_path else (-1.0 + 1e-15, x_min)
+            x, _ = _householder(_bisect(t, lam, revs, lo, hi), t, lam, revs)
     elif not ok:
         # M = 0: T(x) decreases monotonically on (-1, inf); bracket and polish.
-        lo, hi = -1.0 + 1e-15, 1.0
+        hi = 1.0
         while _tof(hi, lam, 0) > t:
             hi = 2.0 * hi + 1.0
-        x = _bisect(t, lam, 0, lo, hi)
-        ok = True
+        x = _bisect(t, lam, 0, -1.0 + 1e-15, hi)
+    return x
 
-    y = math.sqrt(1.0 - lam * lam * (1.0 - x * x))
-    gamma = math.sqrt(0.5 * mu * s)
-    rho = (r1n - r2n) / c
-    # sigma = sqrt(1 - rho^2) = 2 sqrt(r1 r2) sin(theta/2) / c, accurate for any angle
-    sigma = math.sqrt(r1n * r2n) * float(np.linalg.norm(u1 - u2)) / c
-    # Izzo Algorithm 1, velocity reconstruction
+
+def _speeds(
+    gamma: Any, rho: Any, sigma: Any, r1n: Any, r2n: Any, lam: Any, x: Any, y: Any
+) -> tuple[Any, Any, Any]:
+    """Radial speeds at r1 and r2 [m/s] and the transverse speed times radius [m^2/s] (Izzo
+    Algorithm 1): gamma = sqrt(mu s / 2), rho = (r1 - r2) / c, sigma = sqrt(1 - rho^2).
+
+    Plain arithmetic: floats (scalar path) or arrays (batched path).
+    """
     vr1 = gamma * ((lam * y - x) - rho * (lam * y + x)) / r1n
     vr2 = -gamma * ((lam * y - x) + rho * (lam * y + x)) / r2n
     vt = gamma * sigma * (y + lam * x)
-    v1 = vr1 * u1 + (vt / r1n) * it1
-    v2 = vr2 * u2 + (vt / r2n) * it2
-    return v1, v2
+    return vr1, vr2, vt
 
 
 # ---------------------------------------------------------------------------------------------
@@ -381,15 +409,9 @@ def _tof_v(x: NDArray, lam: NDArray, revs: NDArray) -> NDArray:
     return out
 
 
-def _tof_derivs_v(x: NDArray, t: NDArray, lam: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    one_x2 = 1.0 - x * x
-    y = np.sqrt(np.maximum(1.0 - lam * lam * one_x2, 0.0))
-    lam2 = lam * lam
-    lam3 = lam2 * lam
-    d1 = (3.0 * t * x - 2.0 + 2.0 * lam3 * x / y) / one_x2
-    d2 = (3.0 * t + 5.0 * x * d1 + 2.0 * (1.0 - lam2) * lam3 / y**3) / one_x2
-    d3 = (7.0 * x * d2 + 8.0 * d1 - 6.0 * (1.0 - lam2) * lam2 * lam3 * x / y**5) / one_x2
-    return d1, d2, d3
+def _y_v(x: NDArray, lam: NDArray) -> NDArray:
+    """y = sqrt(1 - lam^2 (1 - x^2)) (Izzo eq. 12), clipped at 0 against rounding."""
+    return np.sqrt(np.maximum(1.0 - lam * lam * (1.0 - x * x), 0.0))
 
 
 def _householder_v(
@@ -406,7 +428,7 @@ def _householder_v(
         xi, li, ti, mi = x[idx], lam[idx], t_target[idx], revs[idx]
         t = _tof_v(xi, li, mi)
         f = t - ti
-        d1, d2, d3 = _tof_derivs_v(xi, t, li)
+        d1, d2, d3 = _tof_derivs(xi, t, li, _y_v(xi, li))
         den = d1 * (d1 * d1 - f * d2) + d3 * f * f / 6.0
         step = f * (d1 * d1 - 0.5 * f * d2) / den
         x_new = xi - step
@@ -428,7 +450,7 @@ def _x_tmin_v(lam: NDArray, revs: NDArray) -> tuple[NDArray, NDArray]:
             break
         xi, li = x[idx], lam[idx]
         t = _tof_v(xi, li, revs[idx])
-        d1, d2, d3 = _tof_derivs_v(xi, t, li)
+        d1, d2, d3 = _tof_derivs(xi, t, li, _y_v(xi, li))
         x_new = np.clip(xi - 2.0 * d1 * d2 / (2.0 * d2 * d2 - d1 * d3), -1.0 + 1e-12, 1.0 - 1e-12)
         x_new = np.where(np.isfinite(x_new), x_new, xi)
         done[idx] = np.abs(x_new - xi) < _XTOL
@@ -491,6 +513,45 @@ def solve_lambert_batch(
         Malformed input (shapes, non-finite values, tof <= 0, zero vectors, mu <= 0) always
         raises.
     """
+    r1a, r2a, tofa, mu, revsa = _checked_inputs_v(r1, r2, tof, mu, revs)
+    n = r1a.shape[0]
+    prog = np.broadcast_to(np.asarray(prograde, dtype=bool), (n,))
+    lowp = np.broadcast_to(np.asarray(low_path, dtype=bool), (n,))
+    r1n, r2n, href = _norms_and_h_ref_v(r1a, r2a, h_ref)
+    geo = _geometry_v(r1a, r2a, r1n, r2n, prog, href)
+    t = np.sqrt(2.0 * mu / geo.s**3) * tofa
+    x_tm, bad = _feasible_revs_v(geo, t, revsa, tofa, mu, strict)
+    good = ~bad
+    lam_g = np.where(good, geo.lam, 0.0)
+    t_g = np.where(good, t, 1.0)
+    x = _solve_x_v(t_g, lam_g, revsa, lowp, x_tm, good)
+    v1, v2 = _velocities_v(geo, r1n, r2n, mu, lam_g, x)
+    v1[bad] = np.nan
+    v2[bad] = np.nan
+    return v1, v2
+
+
+def _velocities_v(
+    geo: _GeometryV, r1n: NDArray, r2n: NDArray, mu: float, lam: NDArray, x: NDArray
+) -> tuple[NDArray, NDArray]:
+    """Departure and arrival velocities (N, 3) [m/s] from the roots x (Izzo Algorithm 1)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (r1n - r2n) / geo.c
+        # sigma = sqrt(1 - rho^2) = 2 sqrt(r1 r2) sin(theta/2) / c, accurate for any angle
+        sigma = np.sqrt(r1n * r2n) * np.linalg.norm(geo.u1 - geo.u2, axis=1) / geo.c
+    gamma = np.sqrt(0.5 * mu * geo.s)
+    vr1, vr2, vt = _speeds(gamma, rho, sigma, r1n, r2n, lam, x, _y_v(x, lam))
+    it1 = np.cross(geo.ih, geo.u1)
+    it2 = np.cross(geo.ih, geo.u2)
+    v1 = vr1[:, None] * geo.u1 + (vt / r1n)[:, None] * it1
+    v2 = vr2[:, None] * geo.u2 + (vt / r2n)[:, None] * it2
+    return v1, v2
+
+
+def _checked_inputs_v(
+    r1: ArrayLike, r2: ArrayLike, tof: ArrayLike, mu: float, revs: ArrayLike
+) -> tuple[NDArray, NDArray, NDArray, float, NDArray]:
+    """r1, r2 (N, 3) [m], tof (N,) [s], mu [m^3/s^2] and revs (N,); ValueError if malformed."""
     r1a = np.asarray(r1, dtype=np.float64)
     r2a = np.asarray(r2, dtype=np.float64)
     if r1a.ndim != 2 or r1a.shape[1] != 3:
@@ -515,20 +576,51 @@ def solve_lambert_batch(
     revsa = np.broadcast_to(revs_raw.astype(np.int64), (n,))
     if np.any(revsa < 0):
         raise ValueError(f"revs must be >= 0, got min {int(revsa.min())}")
-    prog = np.broadcast_to(np.asarray(prograde, dtype=bool), (n,))
-    lowp = np.broadcast_to(np.asarray(low_path, dtype=bool), (n,))
+    return r1a, r2a, tofa, mu, revsa
+
+
+def _norms_and_h_ref_v(
+    r1a: NDArray, r2a: NDArray, h_ref: ArrayLike | None
+) -> tuple[NDArray, NDArray, NDArray | None]:
+    """|r1|, |r2| (N,) [m], non-zero, and h_ref as (N, 3) (finite, non-zero) or None."""
     r1n = np.linalg.norm(r1a, axis=1)
     r2n = np.linalg.norm(r2a, axis=1)
     for name, nrm in (("r1", r1n), ("r2", r2n)):
         if np.any(nrm == 0.0):
             raise ValueError(f"{name}[{int(np.flatnonzero(nrm == 0.0)[0])}] must be non-zero")
-    href = None
-    if h_ref is not None:
-        href = np.broadcast_to(np.asarray(h_ref, dtype=np.float64), (n, 3))
-        if not np.all(np.isfinite(href)) or np.any(np.linalg.norm(href, axis=1) == 0.0):
-            raise ValueError("h_ref must be finite and non-zero")
+    if h_ref is None:
+        return r1n, r2n, None
+    href = np.broadcast_to(np.asarray(h_ref, dtype=np.float64), r1a.shape)
+    if not np.all(np.isfinite(href)) or np.any(np.linalg.norm(href, axis=1) == 0.0):
+        raise ValueError("h_ref must be finite and non-zero")
+    return r1n, r2n, href
 
-    # --- geometry (same forms as the scalar path, accurate near 180 deg) ---
+
+class _GeometryV(NamedTuple):
+    """Per-problem transfer geometry of the batched path (same forms as ``_geometry``)."""
+
+    u1: NDArray
+    """Unit vector of r1 (N, 3)."""
+    u2: NDArray
+    """Unit vector of r2 (N, 3)."""
+    c: NDArray
+    """Chord |r2 - r1| (N,) [m]."""
+    s: NDArray
+    """Semi-perimeter (r1 + r2 + c) / 2 (N,) [m]."""
+    hn: NDArray
+    """|u1 x u2| (N,): the sine of the transfer angle."""
+    ih: NDArray
+    """Unit normal of the transfer plane in the direction of motion (N, 3)."""
+    lam: NDArray
+    """Izzo's signed lambda (N,)."""
+    bad: NDArray
+    """Degenerate geometry (collinear without a usable h_ref, or |lambda| = 1) (N,) bool."""
+
+
+def _geometry_v(
+    r1a: NDArray, r2a: NDArray, r1n: NDArray, r2n: NDArray, prog: NDArray, href: NDArray | None
+) -> _GeometryV:
+    """Chord, semi-perimeter, plane normal and lambda per problem, accurate near 180 deg."""
     u1 = r1a / r1n[:, None]
     u2 = r2a / r2n[:, None]
     c = np.linalg.norm(r2a - r1a, axis=1)
@@ -553,24 +645,32 @@ def solve_lambert_batch(
         bad |= opposite
         long_way = np.where(prog, ih[:, 2] < 0.0, ih[:, 2] >= 0.0) & ~collinear
     sign = np.where(long_way, -1.0, 1.0)
-    ih = ih * sign[:, None]
     lam = np.clip(sign * np.sqrt(r1n * r2n) * cos_half / s, -1.0, 1.0)
     bad |= np.abs(lam) >= 1.0
-    t = np.sqrt(2.0 * mu / s**3) * tofa
+    return _GeometryV(u1, u2, c, s, hn, ih * sign[:, None], lam, bad)
 
-    # --- feasibility of the requested revolution count ---
-    x_tm = np.full(n, -1.0)
+
+def _feasible_revs_v(
+    geo: _GeometryV, t: NDArray, revsa: NDArray, tofa: NDArray, mu: float, strict: bool
+) -> tuple[NDArray, NDArray]:
+    """x(T_min) per problem (-1 for M = 0) and the bad mask with infeasible ``revs`` added.
+
+    With ``strict`` an infeasible ``revs`` or a degenerate geometry raises ValueError naming
+    the element.
+    """
+    x_tm = np.full(t.shape, -1.0)
+    bad = geo.bad.copy()
     multi = (revsa > 0) & ~bad
     if np.any(multi):
         idx = np.flatnonzero(multi)
-        xt, tt = _x_tmin_v(lam[idx], revsa[idx])
+        xt, tt = _x_tmin_v(geo.lam[idx], revsa[idx])
         x_tm[idx] = xt
         infeasible = t[idx] < tt
         bad[idx[infeasible]] = True
         if strict and np.any(infeasible):
             j = int(np.argmax(infeasible))
             i = int(idx[j])
-            t_min_s = tt[j] / math.sqrt(2.0 * mu / s[i] ** 3)
+            t_min_s = tt[j] / math.sqrt(2.0 * mu / geo.s[i] ** 3)
             raise ValueError(
                 f"revs[{i}]={int(revsa[i])} has no solution for tof[{i}]={tofa[i]} s: the "
                 f"minimum time of flight for that many revolutions is {t_min_s:.6g} s"
@@ -579,48 +679,35 @@ def solve_lambert_batch(
         i = int(np.flatnonzero(bad)[0])
         raise ValueError(
             f"element {i}: degenerate geometry (r1 and r2 collinear or equal, transfer angle "
-            f"0/180/360 deg, |u1 x u2|={hn[i]:.3g} < COLLINEAR_TOL={COLLINEAR_TOL}); pass h_ref "
-            "for exact 180 deg transfers or use strict=False to get NaN rows"
+            f"0/180/360 deg, |u1 x u2|={geo.hn[i]:.3g} < COLLINEAR_TOL={COLLINEAR_TOL}); pass "
+            "h_ref for exact 180 deg transfers or use strict=False to get NaN rows"
         )
+    return x_tm, bad
 
-    # --- solve ---
-    good = ~bad
-    lam_g = np.where(good, lam, 0.0)
-    t_g = np.where(good, t, 1.0)
+
+def _solve_x_v(
+    t_g: NDArray, lam_g: NDArray, revsa: NDArray, lowp: NDArray, x_tm: NDArray, good: NDArray
+) -> NDArray:
+    """Roots x of T(x) = t per problem on the requested branch (Householder, then bisection
+    on the monotone side for the elements that stalled or left their branch)."""
     x0 = _initial_guess_v(t_g, lam_g, revsa, lowp)
     x, conv = _householder_v(x0, t_g, lam_g, revsa, good)
     on_branch = np.where(revsa == 0, True, np.where(lowp, x > x_tm, x < x_tm))
     retry = good & (~conv | ~on_branch)
     if np.any(retry):
         idx = np.flatnonzero(retry)
-        m0 = revsa[idx] == 0
+        t_i, lam_i, revs_i = t_g[idx], lam_g[idx], revsa[idx]
+        m0 = revs_i == 0
         hi0 = np.ones(idx.size)
         # M = 0: T decreases on (-1, inf); widen hi until it brackets the root.
         for _ in range(60):
-            need = m0 & (_tof_v(hi0, lam_g[idx], revsa[idx]) > t_g[idx])
+            need = m0 & (_tof_v(hi0, lam_i, revs_i) > t_i)
             if not np.any(need):
                 break
             hi0 = np.where(need, 2.0 * hi0 + 1.0, hi0)
         right = lowp[idx]
         lo = np.where(m0, -1.0 + 1e-15, np.where(right, x_tm[idx], -1.0 + 1e-15))
         hi = np.where(m0, hi0, np.where(right, 1.0 - 1e-15, x_tm[idx]))
-        xb = _bisect_v(t_g[idx], lam_g[idx], revsa[idx], lo, hi)
-        xp, _ = _householder_v(xb, t_g[idx], lam_g[idx], revsa[idx], np.ones(idx.size, bool))
-        x[idx] = xp
-
-    # --- velocity reconstruction (Izzo Algorithm 1) ---
-    y = np.sqrt(np.maximum(1.0 - lam_g**2 * (1.0 - x * x), 0.0))
-    gamma = np.sqrt(0.5 * mu * s)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rho = (r1n - r2n) / c
-        sigma = np.sqrt(r1n * r2n) * np.linalg.norm(u1 - u2, axis=1) / c
-    vr1 = gamma * ((lam_g * y - x) - rho * (lam_g * y + x)) / r1n
-    vr2 = -gamma * ((lam_g * y - x) + rho * (lam_g * y + x)) / r2n
-    vt = gamma * sigma * (y + lam_g * x)
-    it1 = np.cross(ih, u1)
-    it2 = np.cross(ih, u2)
-    v1 = vr1[:, None] * u1 + (vt / r1n)[:, None] * it1
-    v2 = vr2[:, None] * u2 + (vt / r2n)[:, None] * it2
-    v1[bad] = np.nan
-    v2[bad] = np.nan
-    return v1, v2
+        xb = _bisect_v(t_i, lam_i, revs_i, lo, hi)
+        x[idx], _ = _householder_v(xb, t_i, lam_i, revs_i, np.ones(idx.size, bool))
+    return x

@@ -176,29 +176,41 @@ def test_hyperbolic_and_near_parabolic() -> None:
 # ----------------------------------------------------------------------------------------------
 
 
+def _random_options_and_batch(
+    rng: np.random.Generator,
+    r1: np.ndarray,
+    r2: np.ndarray,
+    tof: np.ndarray,
+    max_revs: int,
+    p_prograde: float,
+) -> tuple[list[dict], np.ndarray, np.ndarray]:
+    """Random revs (0..max_revs), low_path and prograde per case, as solve_lambert keywords,
+    and the batched solution of all cases (NaN rows where infeasible)."""
+    n = len(tof)
+    revs = rng.integers(0, max_revs + 1, n)
+    low = rng.random(n) < 0.5
+    prog = rng.random(n) < p_prograde
+    v1b, v2b = solve_lambert_batch(
+        r1, r2, tof, revs=revs, prograde=prog, low_path=low, strict=False
+    )
+    cases = [
+        {"revs": int(m), "prograde": bool(p), "low_path": bool(lo)}
+        for m, p, lo in zip(revs, prog, low, strict=True)
+    ]
+    return cases, v1b, v2b
+
+
 def test_batch_matches_scalar() -> None:
     rng = np.random.default_rng(42)
     n = 400
     r1 = np.stack([_random_case(rng)[0] for _ in range(n)])
     r2 = np.stack([_random_case(rng)[1] for _ in range(n)])
     tof = rng.uniform(300.0, 40000.0, n)
-    revs = rng.integers(0, 3, n)
-    low = rng.random(n) < 0.5
-    prog = rng.random(n) < 0.7
-    v1b, v2b = solve_lambert_batch(
-        r1, r2, tof, revs=revs, prograde=prog, low_path=low, strict=False
-    )
+    cases, v1b, v2b = _random_options_and_batch(rng, r1, r2, tof, max_revs=2, p_prograde=0.7)
     n_feasible = 0
-    for i in range(n):
+    for i, opts in enumerate(cases):
         try:
-            v1, v2 = solve_lambert(
-                r1[i],
-                r2[i],
-                tof[i],
-                revs=int(revs[i]),
-                prograde=bool(prog[i]),
-                low_path=bool(low[i]),
-            )
+            v1, v2 = solve_lambert(r1[i], r2[i], tof[i], **opts)
         except ValueError:
             assert np.all(np.isnan(v1b[i])) and np.all(np.isnan(v2b[i]))
             continue
@@ -293,23 +305,18 @@ def test_against_lamberthub_izzo2015() -> None:
     r1 = rng.normal(size=(n, 3)) * 7e6
     r2 = rng.normal(size=(n, 3)) * 8e6
     tof = rng.uniform(300.0, 80000.0, n)
-    revs = rng.integers(0, 4, n)
-    low = rng.random(n) < 0.5
-    prog = rng.random(n) < 0.5
-    v1b, v2b = solve_lambert_batch(
-        r1, r2, tof, revs=revs, prograde=prog, low_path=low, strict=False
-    )
+    cases, v1b, v2b = _random_options_and_batch(rng, r1, r2, tof, max_revs=3, p_prograde=0.5)
     checked = 0
-    for i in range(n):
+    for i, opts in enumerate(cases):
         try:
             a1, a2 = lamberthub.izzo2015(
                 MU_EARTH,
                 r1[i],
                 r2[i],
                 tof[i],
-                M=int(revs[i]),
-                prograde=bool(prog[i]),
-                low_path=bool(low[i]),
+                M=opts["revs"],
+                prograde=opts["prograde"],
+                low_path=opts["low_path"],
                 rtol=1e-12,
                 atol=1e-13,
             )
@@ -318,9 +325,7 @@ def test_against_lamberthub_izzo2015() -> None:
             assert np.all(np.isnan(v1b[i]))
             continue
         checked += 1
-        s1, s2 = solve_lambert(
-            r1[i], r2[i], tof[i], revs=int(revs[i]), prograde=bool(prog[i]), low_path=bool(low[i])
-        )
+        s1, s2 = solve_lambert(r1[i], r2[i], tof[i], **opts)
         np.testing.assert_allclose(s1, a1, rtol=0, atol=1e-10 * np.linalg.norm(a1))
         np.testing.assert_allclose(s2, a2, rtol=0, atol=1e-10 * np.linalg.norm(a2))
         np.testing.assert_allclose(v1b[i], a1, rtol=0, atol=1e-10 * np.linalg.norm(a1))

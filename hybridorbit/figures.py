@@ -253,8 +253,12 @@ def _time_limits(ax: Axes, t_h: NDArray[np.float64], tasks: list[tuple[str, floa
     ax.set_xlim(lo, hi)
 
 
-def _no_data(ax: Axes, message: str) -> None:
+def _centre_note(ax: Axes, message: str) -> None:
     ax.text(0.5, 0.5, message, ha="center", va="center", transform=ax.transAxes, color="0.4")
+
+
+def _no_data(ax: Axes, message: str) -> None:
+    _centre_note(ax, message)
     ax.set_xticks([])
     ax.set_yticks([])
 
@@ -280,35 +284,17 @@ def _title(series: Series, what: str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def plot_trajectory_3d(series: Series, path: str | os.PathLike[str], *, dpi: int = DPI) -> Path:
-    """3D ECI trajectory [km] coloured by time, Earth wireframe, debris tracks, closest approaches.
+def _debris_positions_km(series: Series, n: int, k_obj: int) -> NDArray[np.float64]:
+    """(T, K, 3) ECI positions [km] of the objects from ``debris_state``, shape-checked."""
+    deb = _float(series, "debris_state")
+    if deb.shape != (n, k_obj, 7):
+        raise ValueError(
+            f"series['debris_state'] has shape {deb.shape}; expected ({n}, {k_obj}, 7)"
+        )
+    return deb[..., :3] / 1e3
 
-    Reads ``t_s``, ``truth_state``; ``debris_state`` and ``distance_m`` when K > 0. Axes are
-    equally scaled (a circle looks like a circle). Closest approach = the decision step with the
-    smallest sampled distance to each object (the true TCA may fall between samples).
-    """
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-    t_h = _time_h(series)
-    n = t_h.size
-    r_km = _float(series, "truth_state", (7,))[:, :3] / 1e3
-    _check_len("truth_state", r_km, n)
-    k_obj = _n_objects(series, n)
-    deb_km = None
-    dist = None
-    if k_obj:
-        deb_km = _float(series, "debris_state")
-        if deb_km.shape != (n, k_obj, 7):
-            raise ValueError(
-                f"series['debris_state'] has shape {deb_km.shape}; expected ({n}, {k_obj}, 7)"
-            )
-        deb_km = deb_km[..., :3] / 1e3
-        dist = _float(series, "distance_m")
-
-    fig = _new_figure((8.0, 7.0), layout=None)
-    ax = fig.add_subplot(projection="3d")
-    fig.subplots_adjust(left=0.0, right=0.88, bottom=0.02, top=0.93)
-
+def _draw_earth(ax: Axes) -> None:
     # Earth: translucent wireframe, coarse enough not to hide the orbit behind it.
     u = np.linspace(0.0, 2.0 * np.pi, 37)
     v = np.linspace(0.0, np.pi, 19)
@@ -317,7 +303,13 @@ def plot_trajectory_3d(series: Series, path: str | os.PathLike[str], *, dpi: int
     ez = R_EARTH_KM * np.outer(np.ones_like(u), np.cos(v))
     ax.plot_wireframe(ex, ey, ez, rstride=2, cstride=2, color="0.6", alpha=0.25, lw=0.4)
 
-    ok = np.all(np.isfinite(r_km), axis=1) & np.isfinite(t_h)
+
+def _draw_own_track(
+    fig: Figure, ax: Axes, r_km: NDArray[np.float64], t_h: NDArray[np.float64], ok: NDArray[Any]
+) -> None:
+    """The spacecraft's path coloured by time [h] (with its colour bar), start and end marked."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
     seg_ok = ok[:-1] & ok[1:]
     if np.any(seg_ok):
         segs = np.stack([r_km[:-1], r_km[1:]], axis=1)[seg_ok]
@@ -333,41 +325,56 @@ def plot_trajectory_3d(series: Series, path: str | os.PathLike[str], *, dpi: int
         if last != first:
             ax.scatter(*r_km[last], marker="s", s=30, color="k", label="end", depthshade=False)
 
-    if deb_km is not None and dist is not None:
-        marked = False
-        for k in range(k_obj):
-            colour = _OBJECT_COLOURS[k % len(_OBJECT_COLOURS)]
-            track = deb_km[:, k]
-            vis = np.all(np.isfinite(track), axis=1)
-            if not np.any(vis):
-                continue
-            label = f"object {k}" if k_obj <= 8 else ("objects" if k == 0 else None)
-            ax.plot(*np.where(vis[:, None], track, np.nan).T, color=colour, lw=1.0, label=label)
-            dk = np.where(np.isfinite(dist[:, k]), dist[:, k], np.inf)
-            i = int(np.argmin(dk))
-            if np.isfinite(dk[i]) and ok[i]:
-                ax.scatter(
-                    *r_km[i],
-                    marker="*",
-                    s=110,
-                    color=colour,
-                    edgecolor="k",
-                    lw=0.5,
-                    depthshade=False,
-                    zorder=5,
-                    label="closest approach" if not marked else None,
-                )
-                marked = True
-                ax.text(
-                    *r_km[i],
-                    f"   {_fmt_dist(dk[i])} at {t_h[i]:.2f} h",
-                    fontsize=7,
-                    color="k",
-                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7},
-                )
 
-    # Equal scaling: one cube around the data and the Earth.
-    pts = [r_km[ok]] if np.any(ok) else []
+def _draw_debris_tracks(
+    ax: Axes,
+    deb_km: NDArray[np.float64],
+    dist_m: NDArray[np.float64],
+    r_km: NDArray[np.float64],
+    t_h: NDArray[np.float64],
+    ok: NDArray[Any],
+) -> None:
+    """Each visible object's track and a star on the spacecraft at its smallest sampled distance."""
+    k_obj = deb_km.shape[1]
+    marked = False
+    for k in range(k_obj):
+        colour = _OBJECT_COLOURS[k % len(_OBJECT_COLOURS)]
+        track = deb_km[:, k]
+        vis = np.all(np.isfinite(track), axis=1)
+        if not np.any(vis):
+            continue
+        label = f"object {k}" if k_obj <= 8 else ("objects" if k == 0 else None)
+        ax.plot(*np.where(vis[:, None], track, np.nan).T, color=colour, lw=1.0, label=label)
+        dk = np.where(np.isfinite(dist_m[:, k]), dist_m[:, k], np.inf)
+        i = int(np.argmin(dk))
+        if not (np.isfinite(dk[i]) and ok[i]):
+            continue
+        ax.scatter(
+            *r_km[i],
+            marker="*",
+            s=110,
+            color=colour,
+            edgecolor="k",
+            lw=0.5,
+            depthshade=False,
+            zorder=5,
+            label="closest approach" if not marked else None,
+        )
+        marked = True
+        ax.text(
+            *r_km[i],
+            f"   {_fmt_dist(dk[i])} at {t_h[i]:.2f} h",
+            fontsize=7,
+            color="k",
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7},
+        )
+
+
+def _equal_axes_km(
+    ax: Axes, own_km: NDArray[np.float64], deb_km: NDArray[np.float64] | None
+) -> None:
+    """Equal scaling: one cube [km] around the finite data and the Earth, axes labelled."""
+    pts = [own_km] if own_km.size else []
     if deb_km is not None:
         d = deb_km.reshape(-1, 3)
         pts.append(d[np.all(np.isfinite(d), axis=1)])
@@ -382,6 +389,31 @@ def plot_trajectory_3d(series: Series, path: str | os.PathLike[str], *, dpi: int
     ax.set_ylabel("y ECI [km]")
     ax.set_zlabel("z ECI [km]")
     ax.tick_params(labelsize=7)
+
+
+def plot_trajectory_3d(series: Series, path: str | os.PathLike[str], *, dpi: int = DPI) -> Path:
+    """3D ECI trajectory [km] coloured by time, Earth wireframe, debris tracks, closest approaches.
+
+    Reads ``t_s``, ``truth_state``; ``debris_state`` and ``distance_m`` when K > 0. Axes are
+    equally scaled (a circle looks like a circle). Closest approach = the decision step with the
+    smallest sampled distance to each object (the true TCA may fall between samples).
+    """
+    t_h = _time_h(series)
+    n = t_h.size
+    r_km = _float(series, "truth_state", (7,))[:, :3] / 1e3
+    _check_len("truth_state", r_km, n)
+    k_obj = _n_objects(series, n)
+    deb_km = _debris_positions_km(series, n, k_obj) if k_obj else None
+
+    fig = _new_figure((8.0, 7.0), layout=None)
+    ax = fig.add_subplot(projection="3d")
+    fig.subplots_adjust(left=0.0, right=0.88, bottom=0.02, top=0.93)
+    _draw_earth(ax)
+    ok = np.all(np.isfinite(r_km), axis=1) & np.isfinite(t_h)
+    _draw_own_track(fig, ax, r_km, t_h, ok)
+    if deb_km is not None:
+        _draw_debris_tracks(ax, deb_km, _float(series, "distance_m"), r_km, t_h, ok)
+    _equal_axes_km(ax, r_km[ok], deb_km)
     handles, _ = ax.get_legend_handles_labels()
     if handles:
         ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
@@ -391,6 +423,101 @@ def plot_trajectory_3d(series: Series, path: str | os.PathLike[str], *, dpi: int
 
 def _fmt_dist(d_m: float) -> str:
     return f"{d_m:.0f} m" if d_m < 10e3 else f"{d_m / 1e3:.1f} km"
+
+
+def _thrust_column_labels(series_list: list[Series], labels: Sequence[str] | None) -> list[str]:
+    """A column title per series: ``labels`` as given (checked), else each series' method."""
+    if labels is None:
+        labels = [_text(s, "method", f"method {i}") for i, s in enumerate(series_list)]
+    labels = list(labels)
+    if len(labels) != len(series_list):
+        raise ValueError(f"labels has {len(labels)} entries; series_list has {len(series_list)}")
+    return labels
+
+
+def _thrust_column(s: Series, f_max_n: float) -> tuple[Any, ...]:
+    """(t [h], filtered and nominal (or None) thrust (T, 3) [N], filter active (T,), tasks)."""
+    t_h = _time_h(s)
+    cmd = _float(s, "cmd_filtered", (3,)) * f_max_n
+    _check_len("cmd_filtered", cmd, t_h.size)
+    nominal = None
+    if "cmd_nominal" in s:
+        nominal = _float(s, "cmd_nominal", (3,)) * f_max_n
+        _check_len("cmd_nominal", nominal, t_h.size)
+    active = np.zeros(t_h.size, dtype=bool)
+    if "filter_active" in s:
+        fa = _array(s, "filter_active", ())
+        _check_len("filter_active", fa, t_h.size)
+        active = np.asarray(fa, dtype=bool)
+    return t_h, cmd, nominal, active, _tasks(s)
+
+
+def _mark_filter_changes(ax: Axes, t_h: NDArray[np.float64], changed: NDArray[np.bool_]) -> None:
+    """Ticks along the panel's bottom at the steps where the filter changed this component."""
+    from matplotlib.transforms import blended_transform_factory
+
+    trans = blended_transform_factory(ax.transData, ax.transAxes)
+    ax.plot(
+        t_h[changed],
+        np.full(int(changed.sum()), 0.03),
+        "|",
+        ms=5,
+        mew=0.9,
+        color="k",
+        transform=trans,
+        clip_on=False,
+    )
+
+
+def _draw_thrust_axis(
+    ax: Axes,
+    j: int,
+    column: tuple[Any, ...],
+    colours: dict[str, str],
+    f_max_n: float,
+) -> bool:
+    """Component ``j`` of one column's thrust [N]; True when filter-change ticks were drawn."""
+    t_h, cmd, nominal, active, tasks = column
+    style = _line_style(t_h.size)
+    _shade_tasks(ax, tasks, colours)
+    ax.axhline(0.0, color="0.3", lw=0.5)
+    if nominal is not None:
+        ax.plot(
+            t_h, nominal[:, j], drawstyle="steps-post", color="0.55", lw=0.7, alpha=0.8, **style
+        )
+    ax.plot(t_h, cmd[:, j], drawstyle="steps-post", color=_AXIS_COLOURS[j], lw=1.1, **style)
+    changed = active.copy()
+    if nominal is not None:
+        diff = np.abs(cmd[:, j] - nominal[:, j])
+        changed &= ~(diff <= 1e-9 * f_max_n)  # NaN counts as changed
+    drew_ticks = bool(np.any(changed))
+    if drew_ticks:
+        _mark_filter_changes(ax, t_h, changed)
+    ax.set_ylim(-1.08 * f_max_n, 1.08 * f_max_n)
+    ax.grid(alpha=0.25, lw=0.5)
+    return drew_ticks
+
+
+def _thrust_legend(
+    fig: Figure, any_nominal: bool, any_active: bool, tasks: list[Any], colours: dict[str, str]
+) -> None:
+    from matplotlib.legend_handler import HandlerTuple
+    from matplotlib.lines import Line2D
+
+    handles: list[Any] = [
+        tuple(Line2D([], [], color=col, lw=1.1) for col in _AXIS_COLOURS),
+    ]
+    names = ["filtered command (R, T, N)"]
+    if any_nominal:
+        handles.append(Line2D([], [], color="0.55", lw=0.7))
+        names.append("nominal (policy, before filter)")
+    if any_active:
+        handles.append(Line2D([], [], color="k", ls="none", marker="|"))
+        names.append("filter changed this axis")
+    for patch in _task_handles(tasks, colours):
+        handles.append(patch)
+        names.append(patch.get_label())
+    _legend_below(fig, handles, names, handler_map={tuple: HandlerTuple(ndivide=None)})
 
 
 def plot_thrust_rtn(
@@ -419,108 +546,33 @@ def plot_thrust_rtn(
         raise ValueError("series_list is empty; give at least one series")
     if not (np.isfinite(f_max_n) and f_max_n > 0):
         raise ValueError(f"f_max_n = {f_max_n}; must be a finite force > 0 N")
-    if labels is None:
-        labels = [_text(s, "method", f"method {i}") for i, s in enumerate(series_list)]
-    labels = list(labels)
-    if len(labels) != len(series_list):
-        raise ValueError(f"labels has {len(labels)} entries; series_list has {len(series_list)}")
+    labels = _thrust_column_labels(series_list, labels)
+    columns = [_thrust_column(s, f_max_n) for s in series_list]
 
-    data = []
-    for s in series_list:
-        t_h = _time_h(s)
-        cmd = _float(s, "cmd_filtered", (3,)) * f_max_n
-        _check_len("cmd_filtered", cmd, t_h.size)
-        nominal = None
-        if "cmd_nominal" in s:
-            nominal = _float(s, "cmd_nominal", (3,)) * f_max_n
-            _check_len("cmd_nominal", nominal, t_h.size)
-        active = np.zeros(t_h.size, dtype=bool)
-        if "filter_active" in s:
-            fa = _array(s, "filter_active", ())
-            _check_len("filter_active", fa, t_h.size)
-            active = np.asarray(fa, dtype=bool)
-        data.append((t_h, cmd, nominal, active, _tasks(s)))
-
-    n_col = len(series_list)
+    n_col = len(columns)
     fig = _new_figure((min(5.2 * n_col, 16.0) + 0.8, 7.2))
     axes = fig.subplots(3, n_col, sharex=True, sharey="row", squeeze=False)
     colours: dict[str, str] = {}
-    from matplotlib.lines import Line2D
-    from matplotlib.transforms import blended_transform_factory
-
-    any_nominal = any_active = False
+    any_active = False
     all_tasks: list[tuple[str, float, float]] = []
-    for c, (t_h, cmd, nominal, active, tasks) in enumerate(data):
+    for c, column in enumerate(columns):
+        t_h, tasks = column[0], column[4]
         all_tasks.extend(tasks)
-        style = _line_style(t_h.size)
         for j in range(3):
             ax = axes[j, c]
-            _shade_tasks(ax, tasks, colours)
-            ax.axhline(0.0, color="0.3", lw=0.5)
-            if nominal is not None:
-                any_nominal = True
-                ax.plot(
-                    t_h,
-                    nominal[:, j],
-                    drawstyle="steps-post",
-                    color="0.55",
-                    lw=0.7,
-                    alpha=0.8,
-                    **style,
-                )
-            ax.plot(t_h, cmd[:, j], drawstyle="steps-post", color=_AXIS_COLOURS[j], lw=1.1, **style)
-            changed = active.copy()
-            if nominal is not None:
-                diff = np.abs(cmd[:, j] - nominal[:, j])
-                changed &= ~(diff <= 1e-9 * f_max_n)  # NaN counts as changed
-            if np.any(changed):
-                any_active = True
-                trans = blended_transform_factory(ax.transData, ax.transAxes)
-                ax.plot(
-                    t_h[changed],
-                    np.full(int(changed.sum()), 0.03),
-                    "|",
-                    ms=5,
-                    mew=0.9,
-                    color="k",
-                    transform=trans,
-                    clip_on=False,
-                )
-            ax.set_ylim(-1.08 * f_max_n, 1.08 * f_max_n)
-            ax.grid(alpha=0.25, lw=0.5)
+            any_active |= _draw_thrust_axis(ax, j, column, colours, f_max_n)
             if c == 0:
                 ax.set_ylabel(f"{_AXIS_NAMES[j]} F [N]")
             _time_limits(ax, t_h, tasks)
         axes[0, c].set_title(labels[c], fontsize=10)
         axes[2, c].set_xlabel("time [h]")
-        subfig = "abc"
-        for j in range(3):
-            axes[j, c].text(
-                0.01,
-                0.97,
-                f"({subfig[j]})",
-                transform=axes[j, c].transAxes,
-                fontsize=8,
-                va="top",
-                ha="left",
+        for j, letter in enumerate("abc"):
+            ax = axes[j, c]
+            ax.text(
+                0.01, 0.97, f"({letter})", transform=ax.transAxes, fontsize=8, va="top", ha="left"
             )
-
-    from matplotlib.legend_handler import HandlerTuple
-
-    handles: list[Any] = [
-        tuple(Line2D([], [], color=col, lw=1.1) for col in _AXIS_COLOURS),
-    ]
-    names = ["filtered command (R, T, N)"]
-    if any_nominal:
-        handles.append(Line2D([], [], color="0.55", lw=0.7))
-        names.append("nominal (policy, before filter)")
-    if any_active:
-        handles.append(Line2D([], [], color="k", ls="none", marker="|"))
-        names.append("filter changed this axis")
-    for patch in _task_handles(all_tasks, colours):
-        handles.append(patch)
-        names.append(patch.get_label())
-    _legend_below(fig, handles, names, handler_map={tuple: HandlerTuple(ndivide=None)})
+    any_nominal = any(column[2] is not None for column in columns)
+    _thrust_legend(fig, any_nominal, any_active, all_tasks, colours)
     fig.suptitle(f"RTN thrust, |F| ≤ {f_max_n:g} N per axis", fontsize=11)
     return _save(fig, path, dpi)
 
@@ -585,15 +637,7 @@ def plot_element_errors(
         ax.grid(alpha=0.25, lw=0.5)
         _time_limits(ax, t_h, tasks)
         if not finite.size:
-            ax.text(
-                0.5,
-                0.5,
-                "no target active",
-                ha="center",
-                va="center",
-                transform=ax.transAxes,
-                color="0.4",
-            )
+            _centre_note(ax, "no target active")
         ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
     ax_i.set_xlabel("time [h]")
     _legend_below(fig, _task_handles(tasks, colours))
@@ -645,6 +689,65 @@ def closest_approaches(series: Series) -> list[tuple[float, float] | None]:
     return out
 
 
+def _d_safe_m(series: Series, k_obj: int) -> NDArray[np.float64]:
+    """(K,) keep-out radius [m] of each object, checked against distance_m's K."""
+    d_safe = _float(series, "d_safe_m").reshape(-1)
+    if d_safe.size != k_obj:
+        raise ValueError(
+            f"series['d_safe_m'] has {d_safe.size} entries; distance_m has K = {k_obj}"
+        )
+    return d_safe
+
+
+def _mark_closest_approach(ax: Axes, approach: tuple[float, float], colour: str) -> float:
+    """A triangle and a note at (t [s], d [m]); returns the distance [km]."""
+    t_ca_h, d_ca_km = approach[0] / 3600.0, approach[1] / 1e3
+    ax.plot(t_ca_h, d_ca_km, "v", color=colour, mec="k", mew=0.5, ms=7, zorder=5)
+    ax.annotate(
+        f"closest {_fmt_dist(approach[1])}\nt = {t_ca_h:.2f} h",
+        (t_ca_h, d_ca_km),
+        xytext=(10, 0),
+        textcoords="offset points",
+        fontsize=7,
+        va="center",
+        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8},
+    )
+    return d_ca_km
+
+
+def _draw_object_distances(
+    ax: Axes,
+    t_h: NDArray[np.float64],
+    dist_km: NDArray[np.float64],
+    d_safe_m: NDArray[np.float64],
+    approaches: list[tuple[float, float] | None],
+) -> list[float]:
+    """Each visible object's distance [km] and d_safe; the closest approaches drawn [km]."""
+    k_obj = dist_km.shape[1]
+    d_safe_km = d_safe_m / 1e3
+    style = _line_style(t_h.size)
+    lows = []
+    for k in range(k_obj):
+        colour = _OBJECT_COLOURS[k % len(_OBJECT_COLOURS)]
+        dk = dist_km[:, k]
+        vis = np.isfinite(dk) & (dk > 0)
+        label = f"object {k}" if k_obj <= 8 else None
+        if not np.any(vis):
+            continue
+        ax.plot(t_h, np.where(vis, dk, np.nan), color=colour, lw=1.1, label=label, **style)
+        if np.isfinite(d_safe_km[k]) and d_safe_km[k] > 0:
+            ax.axhline(
+                d_safe_km[k],
+                color=colour,
+                ls="--",
+                lw=0.9,
+                label=f"d_safe {k} = {_fmt_dist(d_safe_m[k])}" if label else None,
+            )
+        if approaches[k] is not None:
+            lows.append(_mark_closest_approach(ax, approaches[k], colour))
+    return lows
+
+
 def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = DPI) -> Path:
     """Distance to each object [km, log] vs time [h], each d_safe dashed, the true closest
     approach (``closest_approaches``: between decisions, not the sampled minimum) marked.
@@ -652,8 +755,7 @@ def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = D
     NaN (object not visible) leaves a gap. With K = 0 the figure says so instead of failing.
     """
     t_h = _time_h(series)
-    n = t_h.size
-    k_obj = _n_objects(series, n)
+    k_obj = _n_objects(series, t_h.size)
     tasks = _tasks(series)
     fig = _new_figure((8.0, 4.8))
     ax = fig.add_subplot()
@@ -664,66 +766,19 @@ def plot_distances(series: Series, path: str | os.PathLike[str], *, dpi: int = D
         return _save(fig, path, dpi)
 
     dist_km = _float(series, "distance_m") / 1e3
-    d_safe = _float(series, "d_safe_m").reshape(-1)
-    if d_safe.size != k_obj:
-        raise ValueError(
-            f"series['d_safe_m'] has {d_safe.size} entries; distance_m has K = {k_obj}"
-        )
-    d_safe_km = d_safe / 1e3
-
+    d_safe = _d_safe_m(series, k_obj)
     _shade_tasks(ax, tasks, colours)
-    style = _line_style(n)
-    drawn = False
-    lows = []
-    approaches = closest_approaches(series)
-    for k in range(k_obj):
-        colour = _OBJECT_COLOURS[k % len(_OBJECT_COLOURS)]
-        dk = dist_km[:, k]
-        vis = np.isfinite(dk) & (dk > 0)
-        label = f"object {k}" if k_obj <= 8 else None
-        if not np.any(vis):
-            continue
-        drawn = True
-        ax.plot(t_h, np.where(vis, dk, np.nan), color=colour, lw=1.1, label=label, **style)
-        if np.isfinite(d_safe_km[k]) and d_safe_km[k] > 0:
-            ax.axhline(
-                d_safe_km[k],
-                color=colour,
-                ls="--",
-                lw=0.9,
-                label=f"d_safe {k} = {_fmt_dist(d_safe[k])}" if label else None,
-            )
-        approach = approaches[k]
-        if approach is None:
-            continue
-        t_ca_h, d_ca_km = approach[0] / 3600.0, approach[1] / 1e3
-        lows.append(d_ca_km)
-        ax.plot(t_ca_h, d_ca_km, "v", color=colour, mec="k", mew=0.5, ms=7, zorder=5)
-        ax.annotate(
-            f"closest {_fmt_dist(approach[1])}\nt = {t_ca_h:.2f} h",
-            (t_ca_h, d_ca_km),
-            xytext=(10, 0),
-            textcoords="offset points",
-            fontsize=7,
-            va="center",
-            bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8},
-        )
-    if drawn:
+    visible = np.isfinite(dist_km) & (dist_km > 0)
+    lows = _draw_object_distances(ax, t_h, dist_km, d_safe, closest_approaches(series))
+    if np.any(visible):
         ax.set_yscale("log")
+        d_safe_km = d_safe / 1e3
         lo = min([*lows, *(d_safe_km[np.isfinite(d_safe_km) & (d_safe_km > 0)])])
-        hi = float(np.nanmax(np.where(np.isfinite(dist_km) & (dist_km > 0), dist_km, np.nan)))
+        hi = float(np.nanmax(np.where(visible, dist_km, np.nan)))
         ax.set_ylim(lo / 3.0, hi * 2.0)
         ax.legend(loc="upper right", fontsize=8, framealpha=0.85, ncol=2)
     else:
-        ax.text(
-            0.5,
-            0.5,
-            "no object visible",
-            ha="center",
-            va="center",
-            transform=ax.transAxes,
-            color="0.4",
-        )
+        _centre_note(ax, "no object visible")
     ax.set_xlabel("time [h]")
     ax.set_ylabel("distance [km]")
     ax.grid(alpha=0.25, lw=0.5)

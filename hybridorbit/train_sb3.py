@@ -3,6 +3,7 @@
 Examples::
 
     python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0                 # 450k env steps
+    python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0 --max-steps-per-stage 100000
     python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0 --resume        # continue
     python -m hybridorbit.train_sb3 --export runs/sb3-s0/best.pt \\
         --ship-as policies/checkpoints/sb3_sac.pt --reference runs/v6-s0      # ship + card
@@ -70,6 +71,8 @@ SEED_RANGE = (0, 2**31 - 1)
 """SB3 seeds numpy's legacy generator (< 2**32) with seed + sub-env index."""
 TOTAL_STEPS_RANGE = (1, 100_000_000)
 CHECKPOINT_RANGE = (1_000, 10_000_000)
+MAX_PER_STAGE_RANGE = (30_000, 100_000_000)
+"""Forced promotion: at least the paper preset's min_steps_per_stage."""
 SB3_DEFAULT_NET_ARCH = (256, 256)
 """SB3's SAC ``MlpPolicy`` default (kept; ``--test-tiny`` shrinks it for the unit tests)."""
 STATE_FORMAT = "hybridorbit-sb3-trainer-v1"
@@ -101,14 +104,19 @@ class _Parser(argparse.ArgumentParser):
 # ---------------------------------------------------------------------------------------------
 # the run's settings
 # ---------------------------------------------------------------------------------------------
-def paper_config(seed: int, total_steps: int, tiny: bool = False) -> Any:
-    """Our paper preset's ``TrainConfig`` (what the SB3 run must match), for this seed/budget."""
+def paper_config(
+    seed: int, total_steps: int, tiny: bool = False, max_steps_per_stage: int | None = None
+) -> Any:
+    """Our paper preset's ``TrainConfig`` (what the SB3 run must match), for this seed/budget
+    (and a forced-promotion length other than the preset's, as our runs may set)."""
     from hybridorbit.train import PRESETS
     from policies.sac.run_config import TrainConfig
 
     values = {**PRESETS["paper"], "seed": seed, "total_steps": total_steps, "max_wall_s": 0.0}
     if tiny:
         values.update(TINY)
+    if max_steps_per_stage is not None:
+        values["max_steps_per_stage"] = max_steps_per_stage
     values.update(progress=False, test_eval=False, figure=False)
     return TrainConfig(**values)
 
@@ -634,13 +642,14 @@ def train(args: argparse.Namespace, command: str) -> dict[str, Any]:
     if args.resume:
         meta = json.loads((out / "config.json").read_text())
         state = json.loads((out / "state.json").read_text())
-        cfg = paper_config(
-            meta["seed"], args.total_steps or meta["total_steps"], bool(meta["tiny"])
-        )
+        max_per_stage = args.max_steps_per_stage or meta["train_config"]["max_steps_per_stage"]
+        total = args.total_steps or meta["total_steps"]
+        cfg = paper_config(meta["seed"], total, bool(meta["tiny"]), max_per_stage)
         net_arch = tuple(meta["net_arch"])
         tiny = bool(meta["tiny"])
     else:
-        cfg = paper_config(args.seed, args.total_steps or 450_000, args.test_tiny)
+        total = args.total_steps or 450_000
+        cfg = paper_config(args.seed, total, args.test_tiny, args.max_steps_per_stage)
         tiny = bool(args.test_tiny)
     cfg = dataclasses.replace(
         cfg, progress=not args.no_progress, checkpoint_every_steps=args.checkpoint_every
@@ -837,6 +846,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=50_000,
         help=f"transitions between checkpoints, {list(CHECKPOINT_RANGE)}",
     )
+    p.add_argument(
+        "--max-steps-per-stage",
+        type=int,
+        default=None,
+        help="force promotion after this many transitions in a stage (default: the paper "
+        "preset's; pass our run's value, e.g. 100000 for the v6 runs)",
+    )
     p.add_argument("--resume", action="store_true", help="continue OUT from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.add_argument(
@@ -883,6 +899,7 @@ def check_args(args: argparse.Namespace) -> None:
     _check_range("--seed", args.seed, SEED_RANGE)
     _check_range("--total-steps", args.total_steps, TOTAL_STEPS_RANGE)
     _check_range("--checkpoint-every", args.checkpoint_every, CHECKPOINT_RANGE)
+    _check_range("--max-steps-per-stage", args.max_steps_per_stage, MAX_PER_STAGE_RANGE)
     if args.out is None:
         raise CliError("--out: a run folder is required")
     try:

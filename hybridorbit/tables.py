@@ -168,94 +168,75 @@ def paired_tests(records: Sequence[dict], reference: str = "sac") -> list[dict]:
     return out
 
 
-def write_tables(records: Sequence[dict], out: Path) -> str:
-    """Write summary.csv, tables.md and success_vs_noise.png under ``out``; return the Markdown."""
-    rows = summary_rows(records)
+_TABLE1_COLUMNS = [
+    c for c in _COLUMNS if c not in ("scenario", "noise", "knobs", "dv_ci95", "filter_relaxations")
+]
+_TABLE2_COLUMNS = (
+    "method scenario filter n success_rate success_ci95 complete_safe_rate corridor_exits "
+    "dv_mean_m_s dv_std_m_s dv_over_bound keepout_violations"
+).split()
+_OTHER_COLUMNS = (
+    "method scenario filter noise knobs n success_rate complete_safe_rate corridor_exits "
+    "dv_mean_m_s keepout_violations filter_relaxations"
+).split()
+_TEST_COLUMNS = ["scenario", "filter", "noise", "knobs", "a", "b", "n_pairs", "t", "p_one_tailed"]
+
+
+def _write_summary_csv(rows: Sequence[dict], path: Path) -> None:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=_COLUMNS)
     writer.writeheader()
     writer.writerows(rows)
-    atomic_write_text(out / "summary.csv", buf.getvalue())
+    atomic_write_text(path, buf.getvalue())
 
-    table1_cols = [
-        c
-        for c in _COLUMNS
-        if c not in ("scenario", "noise", "knobs", "dv_ci95", "filter_relaxations")
+
+def _paper_rows() -> list[dict]:
+    """The paper's own table-1 figures as rows beside ours."""
+    return [
+        {
+            "method": f"paper: {m}",
+            "success_rate": v["success"],
+            "dv_mean_m_s": v["dv_mean"],
+            "dv_std_m_s": v["dv_std"],
+            "decision_p50_ms": v["decision_ms"],
+        }
+        for m, v in PAPER_TABLE1.items()
     ]
-    sections = []
+
+
+def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[str]:
+    """Table 1 (nominal test set, with the paper's row), table 2 (generalisation sets), every
+    other group, and the paired t-tests; a section without rows is left out."""
     test_rows = [
         r for r in rows if r["scenario"] == "test" and r["knobs"] == "nominal" and r["noise"] == 1.0
     ]
-    if test_rows:
-        paper = [
-            {
-                "method": f"paper: {m}",
-                "success_rate": v["success"],
-                "dv_mean_m_s": v["dv_mean"],
-                "dv_std_m_s": v["dv_std"],
-                "decision_p50_ms": v["decision_ms"],
-            }
-            for m, v in PAPER_TABLE1.items()
-        ]
-        sections.append(
-            "## Table 1: test set (20 sequences)\n\n"
-            + markdown_table(test_rows + paper, table1_cols)
-        )
     gen_rows = [r for r in rows if r["scenario"] in ("high-perturbation", "new-threat")]
-    if gen_rows:
-        sections.append(
-            "## Table 2: generalisation sets\n\n"
-            + markdown_table(
-                gen_rows,
-                [
-                    "method",
-                    "scenario",
-                    "filter",
-                    "n",
-                    "success_rate",
-                    "success_ci95",
-                    "complete_safe_rate",
-                    "corridor_exits",
-                    "dv_mean_m_s",
-                    "dv_std_m_s",
-                    "dv_over_bound",
-                    "keepout_violations",
-                ],
-            )
-        )
     other = [r for r in rows if r not in test_rows and r not in gen_rows]
-    if other:
-        sections.append(
-            "## Other groups (noise and knob sweeps, filter ablations)\n\n"
-            + markdown_table(
-                other,
-                [
-                    "method",
-                    "scenario",
-                    "filter",
-                    "noise",
-                    "knobs",
-                    "n",
-                    "success_rate",
-                    "complete_safe_rate",
-                    "corridor_exits",
-                    "dv_mean_m_s",
-                    "keepout_violations",
-                    "filter_relaxations",
-                ],
-            )
-        )
     # Paired against every other method: the learned controllers' Delta-v claims.
     tests = [t for ref in PAIRED_REFERENCES for t in paired_tests(records, reference=ref)]
-    if tests:
-        sections.append(
-            "## Paired one-tailed t-tests of Delta-v (H1: a uses less than b)\n\n"
-            + markdown_table(
-                tests,
-                ["scenario", "filter", "noise", "knobs", "a", "b", "n_pairs", "t", "p_one_tailed"],
-            )
-        )
-    text = "\n\n".join(sections) + "\n"
+    sections = [
+        ("Table 1: test set (20 sequences)", test_rows, test_rows + _paper_rows(), _TABLE1_COLUMNS),
+        ("Table 2: generalisation sets", gen_rows, gen_rows, _TABLE2_COLUMNS),
+        ("Other groups (noise and knob sweeps, filter ablations)", other, other, _OTHER_COLUMNS),
+        (
+            "Paired one-tailed t-tests of Delta-v (H1: a uses less than b)",
+            tests,
+            tests,
+            _TEST_COLUMNS,
+        ),
+    ]
+    return [
+        f"## {title}\n\n" + markdown_table(shown, columns)
+        for title, present, shown, columns in sections
+        if present
+    ]
+
+
+def write_tables(records: Sequence[dict], out: Path) -> str:
+    """Write summary.csv, tables.md and success_vs_noise.png under ``out``; return the Markdown."""
+    rows = summary_rows(records)
+    _write_summary_csv(rows, out / "summary.csv")
+    text = "\n\n".join(_markdown_sections(rows, records)) + "\n"
     atomic_write_text(out / "tables.md", text)
     _plot_success_vs_noise(rows, out / "success_vs_noise.png")
     return text

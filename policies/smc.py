@@ -370,9 +370,58 @@ def sliding_mode_accel(
     # a channel (T): sat of the deadbanded surface.
     sat_a = np.clip(_soft_scalar(s[:, 0], db[:, 0]) / phi[:, 0], -1.0, 1.0)
     ft_a = -k[:, 0] * sat_a
-    # e channel on the guiding centre: constant T thrust f makes e circle it with radius
-    # 2 f / (n v) at the orbit rate (integrate the GVE); that circle is not an error (it stops
-    # where the thrust does), so it is taken out before the law.
+    ecc = _ecc_channel(s, k, phi, db, ft_a, n, v, c, sn, radial_weight)
+    # i channel (N) at the nodes.
+    w = node_weight(u, node_cos_min)
+    sat_i = np.clip(_soft_scalar(s[:, 3], db[:, 2]) / phi[:, 2], -1.0, 1.0)
+    fn_i = -k[:, 2] * sat_i * w
+    fr_e, ft_e = ecc.f_r, ecc.f_t
+    rr = None
+    if ref_rate is not None:
+        rr = np.asarray(ref_rate, dtype=np.float64)
+        ft_a, fr_e, ft_e, fn_i = _with_reference_rates(
+            rr, ft_a, fr_e, ft_e, fn_i, n, v, c, sn, w, node_cos_min, radial_weight
+        )
+    secular = _secular_rates(ft_a, ecc, k, sat_i, n, v, rr, node_cos_min, radial_weight)
+    zero = np.zeros_like(ft_a)
+    channels = np.stack(
+        [
+            np.stack([zero, ft_a, zero], axis=-1),
+            np.stack([fr_e, ft_e, zero], axis=-1),
+            np.stack([zero, zero, fn_i], axis=-1),
+        ],
+        axis=1,
+    )
+    return _clipped_output(channels, feedforward, accel_max, s, secular)
+
+
+class _EccChannel(NamedTuple):
+    """The e channel's RTN thrust (f_R, f_T (N,) [m/s^2]), its T gain with the a channel's
+    modulated thrust (N,) [m/s^2], and the saturated guiding-centre surface (g_x, g_y (N,))."""
+
+    f_r: Array
+    f_t: Array
+    k_t: Array
+    g_x: Array
+    g_y: Array
+
+
+def _ecc_channel(
+    s: Array,
+    k: Array,
+    phi: Array,
+    db: Array,
+    ft_a: Array,
+    n: Array,
+    v: Array,
+    c: Array,
+    sn: Array,
+    radial_weight: float,
+) -> _EccChannel:
+    """The e-vector channel on the guiding centre (module docstring)."""
+    # Constant T thrust f makes e circle the guiding centre with radius 2 f / (n v) at the
+    # orbit rate (integrate the GVE); that circle is not an error (it stops where the thrust
+    # does), so it is taken out before the law.
     forced = 2.0 * ft_a / (n * v)
     se = np.stack([s[:, 1] - forced * sn, s[:, 2] + forced * c], axis=-1)
     se_norm = np.sqrt(se[:, 0] ** 2 + se[:, 1] ** 2)
@@ -387,43 +436,72 @@ def sliding_mode_accel(
     # raise is re-timed over the orbit to move e, at no Delta-v cost (<p_t> = 0).
     k_t = k[:, 1] + np.abs(ft_a)
     ft_e = -k_t * p_t
-    # i channel (N) at the nodes.
-    w = node_weight(u, node_cos_min)
-    sat_i = np.clip(_soft_scalar(s[:, 3], db[:, 2]) / phi[:, 2], -1.0, 1.0)
-    fn_i = -k[:, 2] * sat_i * w
-    if ref_rate is not None:
-        rr = np.asarray(ref_rate, dtype=np.float64)
-        # Orbit-average inverse of the GVE: <M D M^T> = (2 + w_R / 2) I for the e channel,
-        # <cos u w(u)> = wbar for i.
-        ft_a = ft_a + 0.5 * n * rr[:, 0]
-        ge = v / (2.0 + 0.5 * radial_weight)
-        fr_e = fr_e + ge * radial_weight * (sn * rr[:, 1] - c * rr[:, 2])
-        ft_e = ft_e + ge * 2.0 * (c * rr[:, 1] + sn * rr[:, 2])
-        fn_i = fn_i + v * rr[:, 3] * w / node_weight_mean(node_cos_min)
-    else:
-        rr = None
+    return _EccChannel(fr_e, ft_e, k_t, gx, gy)
 
+
+def _secular_rates(
+    ft_a: Array,
+    ecc: _EccChannel,
+    k: Array,
+    sat_i: Array,
+    n: Array,
+    v: Array,
+    rr: Array | None,
+    node_cos_min: float,
+    radial_weight: float,
+) -> Array:
+    """Orbit-averaged rates (N, 4) (m/s, 1/s, 1/s, rad/s) of the mean elements under the
+    unclipped command, the reference's own rates ``rr`` included."""
     wbar = node_weight_mean(node_cos_min)
-    secular = np.empty((err.shape[0], 4))
+    secular = np.empty((ft_a.shape[0], 4))
     secular[:, 0] = 2.0 / n * ft_a
-    secular[:, 1] = -(k_t + 0.5 * radial_weight * k[:, 1]) / v * gx
-    secular[:, 2] = -(k_t + 0.5 * radial_weight * k[:, 1]) / v * gy
+    secular[:, 1] = -(ecc.k_t + 0.5 * radial_weight * k[:, 1]) / v * ecc.g_x
+    secular[:, 2] = -(ecc.k_t + 0.5 * radial_weight * k[:, 1]) / v * ecc.g_y
     secular[:, 3] = -k[:, 2] * sat_i * wbar / v
-    if ref_rate is not None:
+    if rr is not None:
         secular += rr
+    return secular
 
-    zero = np.zeros_like(ft_a)
-    channels = np.stack(
-        [
-            np.stack([zero, ft_a, zero], axis=-1),
-            np.stack([fr_e, ft_e, zero], axis=-1),
-            np.stack([zero, zero, fn_i], axis=-1),
-        ],
-        axis=1,
-    )
-    ff = np.zeros((err.shape[0], 3)) if feedforward is None else np.asarray(feedforward)
+
+def _with_reference_rates(
+    rr: Array,
+    ft_a: Array,
+    fr_e: Array,
+    ft_e: Array,
+    fn_i: Array,
+    n: Array,
+    v: Array,
+    c: Array,
+    sn: Array,
+    w: Array,
+    node_cos_min: float,
+    radial_weight: float,
+) -> tuple[Array, Array, Array, Array]:
+    """The channels' thrust (f_T of a, f_R and f_T of e, f_N of i) plus the equivalent control
+    that tracks a moving reference's rates ``rr`` (N, 4)."""
+    # Orbit-average inverse of the GVE: <M D M^T> = (2 + w_R / 2) I for the e channel,
+    # <cos u w(u)> = wbar for i.
+    ft_a = ft_a + 0.5 * n * rr[:, 0]
+    ge = v / (2.0 + 0.5 * radial_weight)
+    fr_e = fr_e + ge * radial_weight * (sn * rr[:, 1] - c * rr[:, 2])
+    ft_e = ft_e + ge * 2.0 * (c * rr[:, 1] + sn * rr[:, 2])
+    fn_i = fn_i + v * rr[:, 3] * w / node_weight_mean(node_cos_min)
+    return ft_a, fr_e, ft_e, fn_i
+
+
+def _clipped_output(
+    channels: Array,
+    feedforward: ArrayLike | None,
+    accel_max: ArrayLike,
+    s: Array,
+    secular: Array,
+) -> SlidingModeOutput:
+    """Sum of the channels (N, 3, 3) and the feed-forward, clipped per axis to +-accel_max;
+    the channels and secular rates shrink by the clip's factor on their axis."""
+    n_members = channels.shape[0]
+    ff = np.zeros((n_members, 3)) if feedforward is None else np.asarray(feedforward)
     total = channels.sum(axis=1) + ff
-    amax = np.broadcast_to(np.asarray(accel_max, dtype=np.float64), (err.shape[0],))[:, None]
+    amax = np.broadcast_to(np.asarray(accel_max, dtype=np.float64), (n_members,))[:, None]
     accel = np.clip(total, -amax, amax)
     # Per-axis shrink factor of the clip, shared by every contribution to that axis.
     shrink = np.where(total != 0.0, accel / np.where(total != 0.0, total, 1.0), 1.0)

@@ -39,7 +39,13 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.tasks import Maintain, Transfer
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
-from policies.lqr import DecisionClock, LQRConfig, LQRStationKeeper, command_from_accel
+from policies.lqr import (
+    DecisionClock,
+    LQRConfig,
+    LQRStationKeeper,
+    checked_state,
+    command_from_accel,
+)
 from policies.transfer_planner import (
     TransferExecutor,
     TransferPlan,
@@ -129,9 +135,7 @@ class TraditionalPulsePolicy:
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:
         """RTN acceleration (3,) [m/s^2] for this decision."""
-        state = np.asarray(estimate.state, dtype=np.float64)
-        if state.shape != (7,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
+        state = checked_state(estimate)
         t = float(estimate.t_s)
         # Orbit-averaged mean elements for every corridor decision (LQRStationKeeper.observe).
         self._mean = self.keeper.observe(estimate)
@@ -169,8 +173,15 @@ class TraditionalPulsePolicy:
     ) -> Array | None:
         d_safe = getattr(active, "d_safe_m", None)
         end = getattr(active, "end_s", None)
+        prefer, prefer_ratio = self._avoid_preference(float(estimate.t_s))
         a_ref = self._a_ref(orbit_task)
-        return self.avoider.step(estimate, d_safe, a_ref, end, a_now=float(self._mean[0]))
+        a_now = float(self._mean[0])
+        return self.avoider.step(estimate, d_safe, a_ref, end, prefer, prefer_ratio, a_now)
+
+    def _avoid_preference(self, t: float) -> tuple[str | None, float]:
+        """(direction the avoidance impulse should take if it costs at most ratio times the
+        cheapest, ratio): the traditional method has none."""
+        return None, 1.0
 
     def _a_ref(self, orbit_task: object) -> float | None:
         if orbit_task is None:
@@ -287,23 +298,12 @@ class OptimisedClassicPolicy(TraditionalPulsePolicy):
                 return task
         return None
 
-    def _avoid(
-        self, estimate: NavigationEstimate, active: object, orbit_task: object
-    ) -> Array | None:
-        d_safe = getattr(active, "d_safe_m", None)
-        end = getattr(active, "end_s", None)
-        nxt = self._next_transfer(float(estimate.t_s))
-        prefer = None
-        if nxt is not None:
-            if float(nxt.a_target_m) > float(self._mean[0]):  # type: ignore[attr-defined]
-                prefer = "+T"
-        a_now = float(self._mean[0])
-        if prefer is None:
-            return self.avoider.step(estimate, d_safe, self._a_ref(orbit_task), end, a_now=a_now)
-        # +T towards the coming raise, within the corridor that is still in force.
-        return self.avoider.step(
-            estimate, d_safe, self._a_ref(orbit_task), end, "+T", self.plus_t_ratio, a_now
-        )
+    def _avoid_preference(self, t: float) -> tuple[str | None, float]:
+        # +T towards a coming raise, within the corridor that is still in force.
+        nxt = self._next_transfer(t)
+        if nxt is not None and float(nxt.a_target_m) > float(self._mean[0]):  # type: ignore[attr-defined]
+            return "+T", self.plus_t_ratio
+        return None, 1.0
 
     def _max_passes(self) -> int:
         return self.max_passes

@@ -56,6 +56,7 @@ __all__ = [
     "LQRStationKeeper",
     "MeanElementFilter",
     "checked_reference",
+    "checked_state",
     "in_no_thrust_window",
     "lqr_gain",
     "reference_of",
@@ -158,6 +159,14 @@ def command_from_accel(
     if in_no_thrust_window(mission, t_s, dt_s):
         return np.zeros(3)
     return np.clip(np.asarray(accel_rtn) * mass_kg / f_max_n, -1.0, 1.0)
+
+
+def checked_state(estimate: NavigationEstimate) -> Array:
+    """The estimate's state (7,) = r m, v m/s, mass kg as floats; ValueError unless finite."""
+    state = np.asarray(estimate.state, dtype=np.float64)
+    if state.shape != (7,) or not np.all(np.isfinite(state)):
+        raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
+    return state
 
 
 def checked_reference(a_ref: float, inc_ref: float) -> tuple[float, float]:
@@ -308,9 +317,7 @@ class LQRStationKeeper:
         J2 differs from the nominal one (the high-perturbation set: J2 x 1.2) the first-order
         theory leaves a ~2 km swing of mean a at 2u, which the one-orbit average removes.
         """
-        state = np.asarray(estimate.state, dtype=np.float64)
-        if state.shape != (7,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
+        state = checked_state(estimate)
         t = float(estimate.t_s)
         if self._obs is not None and self._obs[0] == t:
             return self._obs[1]

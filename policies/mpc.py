@@ -47,6 +47,7 @@ from policies.lqr import (
     LQRStationKeeper,
     MeanElementFilter,
     _soft,
+    checked_state,
     command_from_accel,
     reference_of,
 )
@@ -233,9 +234,7 @@ class MPCPolicy:
     def accel_command(self, estimate: NavigationEstimate) -> Array:
         """RTN acceleration (3,) [m/s^2]: the first MPC input plus the drag feed-forward."""
         cfg = self.config
-        state = np.asarray(estimate.state, dtype=np.float64)
-        if state.shape != (7,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
+        state = checked_state(estimate)
         t = float(estimate.t_s)
         active = self._mission.active_task(t) if self._mission is not None else None  # type: ignore[attr-defined]
         if (active is not None and hasattr(active, "debris")) or self.avoider.busy:

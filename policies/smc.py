@@ -98,7 +98,13 @@ from hybridorbit.astro.dynamics import Spacecraft, accel_drag
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.mission.estimate import NavigationEstimate
-from policies.lqr import DecisionClock, checked_reference, command_from_accel, reference_of
+from policies.lqr import (
+    DecisionClock,
+    checked_reference,
+    checked_state,
+    command_from_accel,
+    reference_of,
+)
 
 Array = NDArray[np.float64]
 
@@ -841,9 +847,7 @@ class SlidingModeKeeper:
         Use this, not the instantaneous mean elements, for corridor decisions (the one-orbit
         average removes the u harmonics first-order J2 theory leaves).
         """
-        state = np.asarray(estimate.state, dtype=np.float64)
-        if state.shape != (7,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"estimate.state: expected finite (7,) r, v, mass, got {state!r}")
+        state = checked_state(estimate)
         t = float(estimate.t_s)
         if self._obs_t == t:
             return self._batch.mean[0].copy()

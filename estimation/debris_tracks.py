@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
 from estimation.sensors import DebrisMeasurement
-from estimation.ukf import validate_measurement
+from estimation.ukf import EventCounts, validate_measurement
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 
 Array = NDArray[np.float64]
@@ -82,7 +82,7 @@ class DebrisTrackConfig:
 
 
 @dataclass
-class DebrisTrackCounters:
+class DebrisTrackCounters(EventCounts):
     """Event counts of the debris tracks."""
 
     updates: int = 0
@@ -97,10 +97,6 @@ class DebrisTrackCounters:
     """Measurements outside the gate, not folded in."""
     reinitialisations: int = 0
     """Tracks restarted from a measurement after repeated gating."""
-
-    def as_dict(self) -> dict[str, int]:
-        """Counts as a plain dict."""
-        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
 class DebrisTracks:

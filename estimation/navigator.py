@@ -107,6 +107,14 @@ def _own_zr(meas: OwnInput) -> tuple[object, object] | None:
     return (meas, None)
 
 
+def _interval_s(t_s: float, t_prev_s: float) -> float:
+    """Seconds from the previous step to ``t_s``; refuses a non-finite or backward time."""
+    dt = float(t_s) - t_prev_s
+    if not (math.isfinite(dt) and dt >= 0.0):
+        raise ValueError(f"t_s: must be finite and >= the previous time {t_prev_s}, got {t_s}")
+    return dt
+
+
 def _thrust(applied_thrust_rtn_n: ArrayLike | None) -> Array:
     if applied_thrust_rtn_n is None:
         return np.zeros(3)
@@ -171,9 +179,7 @@ class Navigator:
         if not self._started:
             raise RuntimeError("Navigator.step: call reset() first")
         t0 = time.perf_counter()
-        dt = float(t_s) - self.t_s
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise ValueError(f"t_s: must be finite and >= the previous time {self.t_s}, got {t_s}")
+        dt = _interval_s(t_s, self.t_s)
         thrust = _thrust(applied_thrust_rtn_n)
         fm0 = self.ukf.timing.force_model_s
         own_before = self.ukf.state
@@ -284,9 +290,7 @@ class PerfectNavigator:
     ) -> NavigationEstimate:
         """Same contract as ``Navigator.step``."""
         t0 = time.perf_counter()
-        dt = float(t_s) - self.t_s
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise ValueError(f"t_s: must be finite and >= the previous time {self.t_s}, got {t_s}")
+        dt = _interval_s(t_s, self.t_s)
         thrust = _thrust(applied_thrust_rtn_n)
         c = self.config
         if dt > 0.0:

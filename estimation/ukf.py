@@ -214,7 +214,16 @@ class UKFConfig:
 
 
 @dataclass
-class UKFCounters:
+class EventCounts:
+    """Base of the filters' event-count records (dataclasses of int fields)."""
+
+    def as_dict(self) -> dict[str, int]:
+        """Counts as a plain dict (for logs and result records)."""
+        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass
+class UKFCounters(EventCounts):
     """Event counts of one filter run (mutable; reset with the filter)."""
 
     predicts: int = 0
@@ -235,10 +244,6 @@ class UKFCounters:
     """Divergence declared and the filter reinitialised from a measurement."""
     propagation_failures: int = 0
     """Predicts whose sigma points went non-finite (mean-only fallback)."""
-
-    def as_dict(self) -> dict[str, int]:
-        """Counts as a plain dict (for logs and result records)."""
-        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
 class BatchedUnscentedKalmanFilter(UnscentedKalmanFilter):
@@ -430,17 +435,18 @@ class OrbitUKF:
     @property
     def drag_scale(self) -> tuple[float, float]:
         """(estimate, 1-sigma) of the density scale; the nominal value and 0 if not estimated."""
-        if self._i_drag < 0:
-            return float(np.mean(self.force_model.density_scale)), 0.0
-        i = self._i_drag
-        return self.kf.x[i] / PARAM_UNIT, math.sqrt(max(self.kf.P[i, i], 0.0)) / PARAM_UNIT
+        return self._scale_factor(self._i_drag, self.force_model.density_scale)
 
     @property
     def j2_scale(self) -> tuple[float, float]:
         """(estimate, 1-sigma) of the J2 scale; the nominal value and 0 if not estimated."""
-        if self._i_j2 < 0:
-            return float(np.mean(self.force_model.j2_scale)), 0.0
-        i = self._i_j2
+        return self._scale_factor(self._i_j2, self.force_model.j2_scale)
+
+    def _scale_factor(self, i: int, nominal: ArrayLike) -> tuple[float, float]:
+        """(estimate, 1-sigma) of the scale factor at state index i (< 0: not estimated, the
+        mean of ``nominal`` and 0)."""
+        if i < 0:
+            return float(np.mean(nominal)), 0.0
         return self.kf.x[i] / PARAM_UNIT, math.sqrt(max(self.kf.P[i, i], 0.0)) / PARAM_UNIT
 
     # ----------------------------------------------------------------- numerical guards

@@ -53,6 +53,23 @@ def _fly(mission, planner, keeper, cov=COV):
     return dv, best
 
 
+def _estimate_at_appearance(mission, cov):
+    """Perfect-knowledge estimate when the mission's first object appears (truth propagation),
+    its track with covariance ``cov`` (6, 6)."""
+    d = mission.debris[0]
+    fm, sc = mission.truth_force_model(), mission.truth_spacecraft()
+    own = propagate(mission.initial_state[None], None, d.appear_s, round(d.appear_s / 10), fm, sc)
+    return NavigationEstimate(
+        t_s=d.appear_s,
+        state=own[0],
+        covariance=np.eye(6),
+        debris_ids=np.array([0]),
+        debris_rel_position=d.state0[None, :3] - own[:, :3],
+        debris_rel_velocity=d.state0[None, 3:6] - own[:, 3:6],
+        debris_covariance=cov[None],
+    )
+
+
 def test_typical_encounter_is_avoided_with_a_small_impulse():
     mission = get_scenario_set("typical")[0]
     d = mission.debris[0]
@@ -80,18 +97,7 @@ def test_pc_trigger_with_a_wide_covariance():
     # Covariance wide enough that a 500 m miss carries Pc > 1e-4: the trigger records it.
     mission = get_scenario_set("typical")[0]
     d = mission.debris[0]
-    fm, sc = mission.truth_force_model(), mission.truth_spacecraft()
-    own = propagate(mission.initial_state[None], None, d.appear_s, round(d.appear_s / 10), fm, sc)
-    cov = np.diag([350.0**2] * 3 + [0.001**2] * 3)
-    est = NavigationEstimate(
-        t_s=d.appear_s,
-        state=own[0],
-        covariance=np.eye(6),
-        debris_ids=np.array([0]),
-        debris_rel_position=d.state0[None, :3] - own[:, :3],
-        debris_rel_velocity=d.state0[None, 3:6] - own[:, 3:6],
-        debris_covariance=cov[None],
-    )
+    est = _estimate_at_appearance(mission, np.diag([350.0**2] * 3 + [0.001**2] * 3))
     conj = assess(est, d.depart_s, 60.0)
     assert abs(conj.t_ca[0] - d.tca_s) < 5.0
     assert abs(conj.distance[0] - d.miss_m) < 0.05 * d.miss_m
@@ -104,19 +110,8 @@ def test_pc_trigger_with_a_wide_covariance():
 
 def test_no_threat_no_thrust():
     mission = get_scenario_set("typical")[0]
-    d = mission.debris[0]
     planner = AvoidancePlanner()
-    fm, sc = mission.truth_force_model(), mission.truth_spacecraft()
-    own = propagate(mission.initial_state[None], None, d.appear_s, round(d.appear_s / 10), fm, sc)
-    est = NavigationEstimate(
-        t_s=d.appear_s,
-        state=own[0],
-        covariance=np.eye(6),
-        debris_ids=np.array([0]),
-        debris_rel_position=d.state0[None, :3] - own[:, :3],
-        debris_rel_velocity=d.state0[None, 3:6] - own[:, 3:6],
-        debris_covariance=COV[None] * 1e-2,
-    )
+    est = _estimate_at_appearance(mission, COV * 1e-2)
     # Safe distance below the planned 500 m miss: nothing to do.
     assert planner.step(est, d_safe_m=200.0) is None
     assert planner.plans == [] and math.isnan(planner.last_trigger_pc)

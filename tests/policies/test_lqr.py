@@ -12,6 +12,7 @@ from hybridorbit.mission.estimate import NavigationEstimate
 from policies.base import Policy
 from policies.lqr import LQRConfig, LQRStationKeeper, lqr_gain
 from policies.relative_motion import discretise, mean_motion, roe_model
+from policies.smc import SlidingModeKeeper
 from tests.policies._closed_loop import DEG, mean_state, run
 
 A0 = 6878e3
@@ -58,12 +59,17 @@ def test_corrects_a_handover_error_in_a_and_i():
     assert abs(out["mean"][-1, 3] - (I0 + 0.008) * DEG) < 0.002 * DEG
 
 
-def test_bad_input_errors():
+def test_bad_config_errors():
     with pytest.raises(ValueError, match="u_scale_m_s2"):
         LQRConfig(u_scale_m_s2=0.0)
     with pytest.raises(ValueError, match="deadband_a_m"):
         LQRConfig(deadband_a_m=-1.0)
-    pol = LQRStationKeeper()
+
+
+@pytest.mark.parametrize("keeper", [LQRStationKeeper, SlidingModeKeeper])
+def test_keepers_refuse_a_bad_reference_and_state(keeper):
+    # The keeping interface the classic planners use (the SMC is a drop-in for the LQR).
+    pol = keeper()
     with pytest.raises(ValueError, match="a_ref"):
         pol.set_reference(1e6, 1.0)
     pol.reset(None)

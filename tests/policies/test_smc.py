@@ -306,14 +306,8 @@ def test_bad_config_values_raise_naming_the_field(field, value):
         SMCConfig(**{field: value})
 
 
-def test_bad_inputs_raise():
-    pol = SlidingModeKeeper()
-    with pytest.raises(ValueError, match="a_ref"):
-        pol.set_reference(1e6, 1.0)
-    pol.reset(None)
-    bad = NavigationEstimate(t_s=0.0, state=np.full(7, np.nan), covariance=np.eye(6))
-    with pytest.raises(ValueError, match=r"estimate\.state"):
-        pol.act(bad)
+def test_bad_error_shape_raises():
+    # the keeper's bad reference and state: tests/policies/test_lqr.py (both keepers)
     with pytest.raises(ValueError, match="error"):
         sliding_mode_accel(np.zeros((2, 3)), np.zeros(2), np.full(2, A0), 0.04, 1, 1, 0)
 

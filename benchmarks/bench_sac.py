@@ -21,9 +21,9 @@ import torch
 
 from policies.sac.agent import SAC
 from policies.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
+from policies.sac.loop import train_off_policy
 from policies.sac.networks import TokenLayout
 from policies.sac.replay import ReplayBuffer
-from policies.sac.training import train_off_policy
 
 
 @dataclass(frozen=True)

@@ -310,7 +310,7 @@ class PlannerTrainer:
     def run(self, progress: bool = True) -> None:
         from tqdm import tqdm
 
-        from policies.sac.trainer import CsvLog
+        from policies.sac.csv_log import CsvLog
 
         cfg = self.cfg
         episodes_log = CsvLog(self.out / "episodes.csv", EPISODE_COLUMNS)
@@ -441,53 +441,62 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_FLAG_FIELDS = ("seed", "episodes", "max_wall_s", "validate_every", "tracker", "n_validation")
+"""HybridTrainConfig fields set by the flag of the same name (``--max-wall-s`` -> max_wall_s)."""
+
+
+def _export(args: argparse.Namespace) -> int:
+    """--export: ship a checkpoint as the hybrid policy file with its card."""
+    if args.ship_as is None or args.ship_as.suffix != ".pt":
+        return fail("--ship-as: needed with --export, a path ending in .pt")
+    if not args.export.is_file():
+        return fail(f"--export: {args.export} does not exist")
+    try:
+        card = export_planner(args.export, args.ship_as, " ".join(sys.argv))
+    except ValueError as exc:
+        return fail(f"--export {args.export}: {exc}")
+    print(
+        f"shipped {args.ship_as} ({card['size_bytes'] / 1e6:.2f} MB, sha256 {card['sha256'][:12]})"
+    )
+    return 0
+
+
+def _run_folder_problem(out: Path, resume: bool) -> str | None:
+    """Why ``out`` cannot take this run (the one-line error), or None once it exists for it."""
+    if out.exists() and not out.is_dir():
+        return f"--out: {out} exists and is not a folder"
+    last = out / "last.pt"
+    if resume and not last.is_file():
+        return f"--resume: {last} does not exist"
+    if not resume and last.exists():
+        return f"--out: {out} already holds a run (last.pt); pass --resume or another --out"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"--out: cannot create {out}: {exc.strerror}"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.export is not None:
-        if args.ship_as is None or args.ship_as.suffix != ".pt":
-            return fail("--ship-as: needed with --export, a path ending in .pt")
-        if not args.export.is_file():
-            return fail(f"--export: {args.export} does not exist")
-        try:
-            card = export_planner(args.export, args.ship_as, " ".join(sys.argv))
-        except ValueError as exc:
-            return fail(f"--export {args.export}: {exc}")
-        print(
-            f"shipped {args.ship_as} ({card['size_bytes'] / 1e6:.2f} MB, "
-            f"sha256 {card['sha256'][:12]})"
-        )
-        return 0
+        return _export(args)
     try:
-        cfg = HybridTrainConfig(
-            seed=args.seed,
-            episodes=args.episodes,
-            max_wall_s=args.max_wall_s,
-            validate_every=args.validate_every,
-            tracker=args.tracker,
-            n_validation=args.n_validation,
-        )
+        cfg = HybridTrainConfig(**{name: getattr(args, name) for name in _FLAG_FIELDS})
     except ValueError as exc:
         # HybridTrainConfig.max_wall_s -> --max-wall-s: name the flag, not the field.
         return fail(
             re.sub(r"HybridTrainConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(exc))
         )
     out = args.out or Path("runs") / f"hybrid-s{cfg.seed}"
-    if out.exists() and not out.is_dir():
-        return fail(f"--out: {out} exists and is not a folder")
-    last = out / "last.pt"
-    if args.resume and not last.is_file():
-        return fail(f"--resume: {last} does not exist")
-    if not args.resume and last.exists():
-        return fail(f"--out: {out} already holds a run (last.pt); pass --resume or another --out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return fail(f"--out: cannot create {out}: {exc.strerror}")
-    from policies.sac.trainer import CsvLog
+    problem = _run_folder_problem(out, args.resume)
+    if problem is not None:
+        return fail(problem)
+    from policies.sac.csv_log import CsvLog
 
     trainer = PlannerTrainer(cfg, out)
     if args.resume:
-        trainer.resume(last)
+        trainer.resume(out / "last.pt")
         # Rows logged after the checkpoint go: training rows of episodes >= the checkpoint's,
         # validations after it (the checkpoint is written after its episode's validation).
         CsvLog.truncate_after(out / "episodes.csv", trainer.episode - 1, column="episode")

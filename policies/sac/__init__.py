@@ -7,9 +7,9 @@ Public API (see docs/SAC_API.md): ``SAC`` (agent), ``SACConfig``/``NetworkConfig
 
 from policies.sac.agent import SAC, OffPolicyAgent
 from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig, TrainLoopConfig
+from policies.sac.loop import EpisodeEnd, TrainResult, evaluate, train_off_policy
 from policies.sac.networks import Actor, Critic, TokenEncoder, TokenLayout
 from policies.sac.replay import ReplayBatch, ReplayBuffer
-from policies.sac.training import EpisodeEnd, TrainResult, evaluate, train_off_policy
 
 __all__ = [
     "SAC",

@@ -170,7 +170,7 @@ class DDPGConfig:
 
 @dataclass(frozen=True)
 class TrainLoopConfig:
-    """Settings of the generic off-policy training loop (``policies.sac.training``)."""
+    """Settings of the generic off-policy training loop (``policies.sac.loop.train_off_policy``)."""
 
     total_steps: int = 100_000
     """Environment transitions to collect, summed over the vector env's sub-envs."""

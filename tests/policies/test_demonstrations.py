@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from hybridorbit.mission import ObsLayout
-from hybridorbit.train import MissionProvider
+from hybridorbit.train_envs import MissionProvider
 from policies.sac.agent import SAC, deadband, inverse_deadband
 from policies.sac.config import NetworkConfig, SACConfig
 from policies.sac.demonstrations import bc_weight_at, collect_demonstrations
-from policies.sac.trainer import TrainConfig
+from policies.sac.run_config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = NetworkConfig(d_model=16, n_heads=2, hidden=64, n_res_blocks=1)
@@ -168,7 +168,7 @@ def test_bad_tolerance_scales_name_the_field(text: str) -> None:
 
 def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> None:
     from hybridorbit.mission.vector_env import OrbitControlVectorEnv
-    from hybridorbit.train import MissionProvider
+    from hybridorbit.train_envs import MissionProvider
     from policies.sac.trainer import Trainer
     from tests.mission.helpers import transfer_mission
 
@@ -192,7 +192,7 @@ def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> No
 
 
 def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> None:
-    from hybridorbit.train import PendulumProvider
+    from hybridorbit.train_envs import PendulumProvider
     from policies.sac.trainer import Trainer
 
     cfg = TrainConfig(tolerance_scales="3", network="mlp")

@@ -12,9 +12,9 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from policies.sac.agent import SAC, batch_to_tensors
 from policies.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
+from policies.sac.loop import train_off_policy
 from policies.sac.networks import TokenLayout
 from policies.sac.replay import ReplayBatch, ReplayBuffer
-from policies.sac.training import train_off_policy
 from policies.torch_utils import polyak_update, safe_load
 
 LAYOUT = TokenLayout(own_dim=12, task_dim=10, n_tasks=2, debris_dim=8, n_debris_max=5)
@@ -247,11 +247,16 @@ class CounterEnv(gym.Env):
 
 
 class RandomAgent:
+    action_deadband = 0.0
+
     def __init__(self) -> None:
         self.updates = 0
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+    def act(self, obs: np.ndarray, deterministic: bool = False, raw: bool = False) -> np.ndarray:
         return np.zeros((obs.shape[0], 1), np.float32)
+
+    def to_command(self, action: np.ndarray) -> np.ndarray:
+        return action
 
     def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
         self.updates += 1

@@ -13,9 +13,9 @@ import pytest
 
 from policies.sac.agent import SAC
 from policies.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
+from policies.sac.loop import evaluate, train_off_policy
 from policies.sac.networks import TokenLayout
 from policies.sac.replay import ReplayBuffer
-from policies.sac.training import evaluate, train_off_policy
 
 PENDULUM_SAC = SACConfig(
     net=NetworkConfig(network="mlp", hidden=256, n_res_blocks=1),

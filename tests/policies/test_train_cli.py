@@ -114,10 +114,10 @@ def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
     """A coasting policy (actor output 0) never meets a stage-2 transfer target with the true
     tolerances; with every tolerance x100 the targets lie inside them from the start."""
     from hybridorbit.mission import ObsLayout
-    from hybridorbit.train import validate_checkpoint
+    from hybridorbit.train_export import validate_checkpoint
     from policies.sac.agent import SAC
     from policies.sac.config import NetworkConfig, SACConfig
-    from policies.sac.trainer import TrainConfig
+    from policies.sac.run_config import TrainConfig
 
     agent = SAC(ObsLayout(), 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)))
     with torch.no_grad():
@@ -170,7 +170,7 @@ def test_bad_set_values_exit_2_before_writing(
 
 @pytest.mark.parametrize(("name", "raw"), BAD_SETTINGS)
 def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
-    from policies.sac.trainer import TrainConfig
+    from policies.sac.run_config import TrainConfig
 
     value = raw if name == "init_from" else (int(raw) if "seed" in name else float(raw))
     with pytest.raises(ValueError, match=name):
@@ -287,7 +287,7 @@ def test_training_and_closed_loop_use_the_same_safety_filter() -> None:
     """Issue 14: a policy is trained and judged behind the same filter configuration."""
     from hybridorbit.experiment import EpisodeSetup, build_parts, make_safety_filter
     from hybridorbit.mission import get_scenario_set
-    from hybridorbit.train import MissionProvider, make_batch_filter
+    from hybridorbit.train_envs import MissionProvider, make_batch_filter
 
     mission = get_scenario_set("typical")[0]
     loop_filter = build_parts(EpisodeSetup(method="coast"), mission)["safety_filter"]
@@ -306,7 +306,7 @@ def test_training_obstacles_have_the_closed_loop_radius() -> None:
 
     from hybridorbit.experiment import OBSTACLE_RADIUS_M
     from hybridorbit.loop import _obstacles_from
-    from hybridorbit.train import make_batch_filter
+    from hybridorbit.train_envs import make_batch_filter
 
     seen = {}
     estimate = SimpleNamespace(

@@ -1,0 +1,228 @@
+"""What a trained checkpoint is judged and shipped by: the scenario-set evaluation (test set,
+decision time), the fixed-validation check of ``--validate`` and ``--export``'s shipped policy and
+its JSON card (with the code's git commit)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hybridorbit.train_envs import MissionProvider
+
+
+def git_commit() -> str:
+    """The repository's HEAD commit (plus '-dirty' with uncommitted tracked changes), or ''."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                "hybridorbit",
+                "policies",
+                "safety",
+            ],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+    if Path(top).resolve() != root:
+        # Running from a copy of the tree inside the repository (a frozen snapshot of the
+        # working tree): HEAD alone does not identify the code.
+        return f"{head}+snapshot:{root.relative_to(Path(top).resolve())}"
+    return head + ("-dirty" if dirty else "")
+
+
+def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> dict[str, Any]:
+    """The agent's deterministic policy on a scenario set, through the env (no estimator, no
+    filter unless the provider has one), plus the actor's decision time per step.
+
+    :return: success rate, mean/std total Delta-v (all and successful missions), per-mission
+        records, and the decision time (encode + actor, batch 1) p50/p95 in ms.
+    """
+    import torch
+
+    from hybridorbit.mission import (
+        NavigationEstimate,
+        compile_missions,
+        encode_observation,
+        get_scenario_set,
+    )
+    from policies.sac.evaluation import run_episodes, summarise
+
+    # The env's members take the set's missions in order, so record k is mission k.
+    missions = get_scenario_set(scenario)
+    env = provider.make_env(scenario, 0, train=False)
+    try:
+        records = run_episodes(env, provider, lambda o: agent.act(o, deterministic=True), None)
+    finally:
+        env.close()
+    result: dict[str, Any] = {"scenario": scenario, **summarise(records)}
+    result["missions"] = [
+        {
+            "mission": missions[k].name if k < len(missions) else str(k),
+            "success": r.success,
+            "reason": r.reason,
+            "dv_mps": round(r.dv_mps, 3),
+            "return": round(r.episode_return, 3),
+            "steps": r.length,
+        }
+        for k, r in enumerate(records)
+    ]
+    # Decision time: what the closed loop pays per decision (encode the estimate + actor).
+    if missions:
+        mission = missions[0]
+        table = compile_missions([mission], int(provider.layout.n_debris_max))
+        est = NavigationEstimate(t_s=0.0, state=np.asarray(mission.initial_state, float),
+                                 covariance=np.eye(6))  # fmt: skip
+        prev = np.zeros(3)
+        times = np.zeros((300, 2))
+        with torch.inference_mode():
+            for k in range(times.shape[0]):
+                t0 = time.perf_counter()
+                obs = encode_observation(est, mission, prev, layout=provider.layout, table=table)
+                t1 = time.perf_counter()
+                prev = agent.act(obs, deterministic=True)
+                times[k] = (t1 - t0, time.perf_counter() - t1)
+        ms = 1e3 * times[50:]
+        total = ms.sum(axis=1)
+        result["decision_ms_p50"] = float(np.percentile(total, 50))
+        result["decision_ms_p95"] = float(np.percentile(total, 95))
+        result["encode_ms_p50"] = float(np.percentile(ms[:, 0], 50))
+        result["actor_ms_p50"] = float(np.percentile(ms[:, 1], 50))
+        result["torch_threads"] = torch.get_num_threads()
+    return result
+
+
+def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
+    """Deterministic policy of ``path`` on stage ``cfg.start_stage``'s fixed validation missions
+    (``cfg.eval_episodes`` of them from ``cfg.eval_seed``): the model-selection measure, kept
+    apart from the test set. The transfer tolerances are those of ``cfg.tolerance_scales`` for
+    that stage (true ones by default), as in training."""
+    from policies.sac.curriculum import CurriculumConfig
+    from policies.sac.evaluation import apply_tolerance_scale, run_episodes, summarise
+    from policies.sac.trainer import agent_class
+    from policies.torch_utils import configure_torch, safe_load
+
+    configure_torch(1)
+    algo = str(safe_load(path).get("algo", ""))
+    provider = MissionProvider(filter_on=False, seed=0, dt_s=float(cfg.dt_s))
+    agent, _ = agent_class(algo).load(path, layout=provider.layout)
+    seeds = CurriculumConfig(
+        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed
+    ).validation_seeds(cfg.start_stage)
+    env = provider.make_validation_env(cfg.start_stage, seeds)
+    scale = cfg.tolerance_scale(cfg.start_stage)
+    apply_tolerance_scale(env, scale)
+    try:
+        records = run_episodes(env, provider, lambda o: agent.act(o, deterministic=True), seeds)
+    finally:
+        env.close()
+    return {
+        "checkpoint": str(path),
+        "stage": cfg.start_stage,
+        "tolerance_scale": scale,
+        **summarise(records),
+    }
+
+
+def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Ship a trained checkpoint: evaluate it on the "test" set through the env, drop the
+    optimiser moments and replay (a small file), write ``dst`` atomically and its JSON card.
+
+    The card holds the training command and commit (from the run's config.json), the step and
+    update counters, wall time, the curriculum stage reached, the observation layout, the env
+    decision period and the evaluation.
+    """
+    import hashlib
+
+    from policies.sac.networks import layout_record
+    from policies.sac.trainer import agent_class
+    from policies.torch_utils import configure_torch, safe_load
+
+    configure_torch(1)  # as in training and in the loop: 1 thread is fastest at batch 1
+    raw = safe_load(src)
+    algo = str(raw.get("algo", ""))
+    trainer_state = raw.get("extra", {}).get("trainer", {})
+    tcfg = trainer_state.get("train_config", {})
+    provider = MissionProvider(filter_on=False, seed=0, dt_s=float(tcfg.get("dt_s", 0.0)))
+    agent, _ = agent_class(algo).load(src, layout=provider.layout)
+    del raw
+    evaluation = evaluate_scenario_set(agent, provider, "test")
+    for name in ("actor_opt", "critic_opt", "alpha_opt"):
+        opt = getattr(agent, name, None)
+        if opt is not None:
+            opt.state.clear()  # Adam moments: not needed to act, half the file size
+    run_dir = src.parent
+    meta = (
+        json.loads((run_dir / "config.json").read_text())
+        if (run_dir / "config.json").exists()
+        else {}
+    )
+    cur = trainer_state.get("curriculum", {})
+    card: dict[str, Any] = {
+        "policy": algo,
+        "file": dst.name,
+        "trained_from": str(src),
+        "train_command": meta.get("first_command", meta.get("command", "")),
+        "resume_commands": [h.get("command") for h in meta.get("resume_history", [])],
+        "last_command": meta.get("command", ""),
+        "git_commit": meta.get("git_commit", ""),
+        "export_command": " ".join(["python -m hybridorbit.train", *(argv or [])]),
+        "export_git_commit": git_commit(),
+        "exported_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "steps": int(trainer_state.get("steps", 0)),
+        "updates": int(trainer_state.get("updates", 0)),
+        "episodes": int(trainer_state.get("episodes", 0)),
+        "wall_s": float(trainer_state.get("wall_s", 0.0)),
+        "stage_reached": int(cur.get("stage", 0)),
+        "curriculum_history": cur.get("history", []),
+        "last_validation": trainer_state.get("last_validation", {}),
+        "obs_layout": layout_record(provider.layout),
+        "env": {"dt_s": provider.env_config.dt_s, "n_substeps": provider.env_config.n_substeps},
+        "train_config": tcfg,
+        "evaluation": {
+            "test_env": {k: v for k, v in evaluation.items()},
+            "note": "through the env (truth observations, no UKF, no safety filter); the "
+            "closed-loop evaluation (UKF + CBF filter) is added by hybridorbit.run",
+        },
+    }
+    agent.save(dst, extra={"card": {k: card[k] for k in ("steps", "updates", "stage_reached")}})
+    data = dst.read_bytes()
+    card["size_bytes"] = len(data)
+    card["sha256"] = hashlib.sha256(data).hexdigest()
+    dst.chmod(0o644)  # the atomic temp file is created 0600
+    tmp = dst.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(card, indent=2))
+    os.replace(tmp, dst.with_suffix(".json"))
+    return card
+
+
+def evaluate_test_set(trainer: Any, path: Path, scenario: str = "test") -> dict[str, Any]:
+    """``evaluate_scenario_set`` of the trainer's agent, written as JSON to ``path``."""
+    result = evaluate_scenario_set(trainer.agent, trainer.provider, scenario)
+    path.write_text(json.dumps(result, indent=2))
+    return result

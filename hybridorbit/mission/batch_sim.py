@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +33,7 @@ from hybridorbit.mission.reward import (
     TERMS,
     RewardConfig,
     adaptive_weights,
+    collision_risk,
     dv_distance,
     reward_terms,
     total_reward,
@@ -213,6 +214,352 @@ def _time_inside(d_min: Array, t_star: Array, speed: Array, d_safe: Array, h: fl
     return np.maximum(np.minimum(t_star + half, h) - np.maximum(t_star - half, 0.0), 0.0)
 
 
+# ---------------------------------------------------------------------- one decision, staged
+# `BatchSim.step` composes these: arrays in, arrays out, no state of their own. Shapes: N
+# members, K debris slots, T task slots, W no-thrust windows.
+
+REASON_CODE: dict[str, int] = {name: code for code, name in enumerate(REASONS)}
+"""Reason code of each info["reason"] value."""
+
+
+def validated_action(action: Array, n: int) -> Array:
+    """The policy's action as float64 (n, 3); ValueError naming the rows that are not finite."""
+    a = np.asarray(action, dtype=np.float64).reshape(n, 3)
+    if not np.all(np.isfinite(a)):
+        bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+        raise ValueError(f"action: must be finite, got non-finite rows {bad.tolist()}")
+    return a
+
+
+def clip_to_box(command: Array) -> tuple[Array, Array]:
+    """The action contract: a normalised RTN command (N, 3) held to the box [-1, 1]^3, and its
+    squared excess beyond the box (N,) [-], which the pen_limit term charges."""
+    excess2 = np.sum(np.maximum(np.abs(command) - 1.0, 0.0) ** 2, axis=1)
+    return np.clip(command, -1.0, 1.0), excess2
+
+
+def command_thrust_n(
+    command: Array, mass_kg: Array, spacecraft: Spacecraft, gain: Array, rot: Array
+) -> tuple[Array, NDArray[np.bool_]]:
+    """True thrust (N, 3) [N] of in-box commands (N, 3): F = a F_max while the mass (N,) [kg]
+    is above dry, through the actuator's magnitude error ``gain`` (N,) and misalignment ``rot``
+    (N, 3, 3). Also whether propellant is left (N,)."""
+    has_prop = mass_kg > spacecraft.dry_mass_kg
+    f_cmd = command * (spacecraft.f_max_n * has_prop)[:, None]
+    return apply_actuator(f_cmd, gain, rot), has_prop
+
+
+def no_thrust_exposure(
+    windows: Array, t0: Array, t1: Array, command: Array, has_prop: NDArray[np.bool_]
+) -> Array:
+    """Seconds (N,) of the step [t0, t1] (N,) [s] inside the no-thrust windows (N, W, 2) [s],
+    times |command| (N, 3), where thrust is possible (``has_prop`` (N,))."""
+    start = np.maximum(windows[:, :, 0], t0[:, None])
+    end = np.minimum(windows[:, :, 1], t1[:, None])
+    overlap = np.sum(np.maximum(end - start, 0.0), axis=1)
+    return overlap * np.linalg.norm(command, axis=1) * has_prop
+
+
+def spent_delta_v(mass0_kg: Array, mass1_kg: Array, isp_s: float) -> Array:
+    """Delta-v (N,) [m/s] of the mass actually spent over a step: the exact rocket equation,
+    so the sum over an episode does not depend on the step length."""
+    return isp_s * G0 * np.log(mass0_kg / mass1_kg)
+
+
+def relative_states(debris: Array, visible: NDArray[np.bool_], state: Array) -> tuple[Array, Array]:
+    """Object minus spacecraft position (N, K, 3) [m] and velocity (N, K, 3) [m/s], ECI, from
+    object states (N, K, 6) and spacecraft states (N, >= 6); 0 where not ``visible`` (N, K)."""
+    m3 = visible[:, :, None]
+    rel_pos = np.where(m3, debris[:, :, :3] - state[:, None, :3], 0.0)
+    rel_vel = np.where(m3, debris[:, :, 3:] - state[:, None, 3:6], 0.0)
+    return rel_pos, rel_vel
+
+
+class Screening(NamedTuple):
+    """Closest approaches within one step, per member and object (N, K)."""
+
+    d_min_m: Array
+    """Min distance within the step [m]; inf where the object is not visible at its end."""
+    inside_s: Array
+    """Seconds of the step inside the object's d_safe [s]."""
+    inside_end: NDArray[np.bool_]
+    """Inside d_safe at the end of the step."""
+
+
+def screen_debris(
+    rel_pos0: Array,
+    rel_vel0: Array,
+    visible0: NDArray[np.bool_],
+    rel_pos1: Array,
+    rel_vel1: Array,
+    visible1: NDArray[np.bool_],
+    d_safe_m: Array,
+    h_s: float,
+) -> Screening:
+    """Screen every object over a step of h_s [s] from its relative states (N, K, 3) [m, m/s]
+    and visibility (N, K) at the step's start (0) and end (1); d_safe (N, K) [m]."""
+    d_min = np.where(visible1, np.sqrt(np.sum(rel_pos1 * rel_pos1, axis=2)), np.inf)
+    inside_end = visible1 & (d_min < d_safe_m)
+    both = visible0 & visible1
+    # Objects that just appeared: the end sample stands for the step.
+    inside_s = np.where(inside_end & ~both, h_s, 0.0)
+    if np.any(both):
+        # Only the visible pairs (few per member): the Hermite search on compressed rows.
+        ii, kk = np.nonzero(both)
+        d_pair, t_star, speed = _hermite_closest(
+            rel_pos0[ii, kk], rel_vel0[ii, kk], rel_pos1[ii, kk], rel_vel1[ii, kk], h_s
+        )
+        d_min[ii, kk] = d_pair
+        inside_s[ii, kk] = _time_inside(d_pair, t_star, speed, d_safe_m[ii, kk], h_s)
+    return Screening(d_min, inside_s, inside_end)
+
+
+class EncounterEvents(NamedTuple):
+    """What a step's screening means for the encounters: counts (N,), episode flags (N, K)."""
+
+    n_enter: Array
+    """Objects whose d_safe was entered this step from outside."""
+    inside_s: Array
+    """Seconds inside any object's d_safe, summed over objects [s]."""
+    n_passed: Array
+    """Encounter windows closed this step without a d_safe violation."""
+    collision: NDArray[np.bool_]
+    """An object came within the hard-body radius within the step."""
+    violated: NDArray[np.bool_]
+    """Objects whose d_safe was entered in this episode (N, K)."""
+    closed: NDArray[np.bool_]
+    """Objects whose tracking window has closed (N, K)."""
+
+
+def encounter_events(
+    screen: Screening,
+    visible1: NDArray[np.bool_],
+    inside0: NDArray[np.bool_],
+    violated: NDArray[np.bool_],
+    closed: NDArray[np.bool_],
+    table: MissionTable,
+    t1: Array,
+    hard_body_m: float,
+) -> EncounterEvents:
+    """Entries, passes and collisions of a step ending at t1 (N,) [s], from its screening,
+    the visibility at its end and the flags (N, K) before it: inside d_safe at its start,
+    violated and closed so far."""
+    breach = visible1 & (screen.d_min_m < table.deb_dsafe)
+    violated = violated | breach
+    closes = table.deb_exists & ~closed & (t1[:, None] >= table.deb_depart - 1e-9)
+    return EncounterEvents(
+        n_enter=np.sum(breach & ~inside0, axis=1),
+        inside_s=np.sum(screen.inside_s, axis=1),
+        n_passed=np.sum(closes & ~violated, axis=1),
+        collision=np.any(visible1 & (screen.d_min_m < hard_body_m), axis=1),
+        violated=violated,
+        closed=closed | closes,
+    )
+
+
+class TaskProgress(NamedTuple):
+    """Where each member stands on its tasks after a step (N,) unless shaped otherwise."""
+
+    indices: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]
+    """Orbit-task, current-task and next-task indices (`task_indices`)."""
+    current_mode: NDArray[np.int64]
+    """Mode of the current task (0 none, 1 maintain, 2 avoid, 3 transfer)."""
+    keep_err2: Array
+    """Normalised squared keeping error of a maintain orbit task (0 otherwise) [-]."""
+    outside: NDArray[np.bool_]
+    """Outside the maintain corridor."""
+    corridor_exits: NDArray[np.bool_]
+    """Left the corridor this step (also a maintain begun outside it)."""
+    d_new: Array
+    """Delta-v-equivalent distance to the transfer target [m/s] (0 without an open transfer)."""
+    shaping_active: NDArray[np.bool_]
+    """The same transfer was open last step, so the shaping potential difference counts."""
+    reached: NDArray[np.bool_]
+    """The transfer target was reached this step."""
+    done_task: NDArray[np.bool_]
+    """Transfers reached so far (N, T)."""
+    shaping_task: NDArray[np.int64]
+    """Index of the transfer still open after this step, -1 where none."""
+
+
+def corridor_keeping(
+    is_maintain: NDArray[np.bool_],
+    da_m: Array,
+    di_rad: Array,
+    de: Array,
+    tol_a_m: Array,
+    tol_i_rad: Array,
+) -> tuple[Array, NDArray[np.bool_]]:
+    """Normalised squared keeping error (N,) [-] and outside-the-corridor flag (N,) of members
+    whose orbit task is a maintain (0 / False elsewhere), from the mean-minus-reference
+    errors and the corridor half-widths; e is judged against 1e-3 and not part of the
+    corridor. Each normalised error is capped at 3."""
+    err2 = (
+        np.clip(da_m / tol_a_m, -3, 3) ** 2
+        + np.clip(di_rad / tol_i_rad, -3, 3) ** 2
+        + 0.5 * np.clip(de / 1e-3, -3, 3) ** 2
+    )
+    outside = is_maintain & ((np.abs(da_m) > tol_a_m) | (np.abs(di_rad) > tol_i_rad))
+    return np.where(is_maintain, err2, 0.0), outside
+
+
+def task_progress(
+    table: MissionTable,
+    mean: Array,
+    t: Array,
+    done_task: NDArray[np.bool_],
+    shaping_task: NDArray[np.int64],
+    was_outside: NDArray[np.bool_],
+    tol_scale: Array,
+) -> TaskProgress:
+    """Keeping and transfer progress of mean elements (N, 6) at t (N,) [s], given the
+    transfers reached (N, T), the transfer shaped last step (N,), whether the member was
+    outside its corridor (N,) and the curriculum's tolerance scale (N,) before the step."""
+    orbit, current, nxt = task_indices(table, t)
+    rows = np.arange(t.shape[0])
+    oi = np.maximum(orbit, 0)
+    orbit_mode = np.where(orbit >= 0, table.mode[rows, oi], 0)
+    a, inc, ecc = mean[:, 0], mean[:, 3], np.hypot(mean[:, 1], mean[:, 2])
+    a_t, i_t, e_t = table.a[rows, oi], table.inc[rows, oi], table.ecc[rows, oi]
+    tol_a, tol_i, tol_e = table.tol_a[rows, oi], table.tol_inc[rows, oi], table.tol_ecc[rows, oi]
+    da, di, de = a - a_t, inc - i_t, ecc - e_t
+    keep_err2, outside = corridor_keeping(orbit_mode == 1, da, di, de, tol_a, tol_i)
+    open_transfer = (orbit_mode == 3) & ~done_task[rows, oi]
+    reached = (
+        open_transfer
+        & (np.abs(da) < tol_a * tol_scale)
+        & (np.abs(de) < tol_e * tol_scale)
+        & (np.abs(di) < tol_i * tol_scale)
+    )
+    done = done_task.copy()
+    done[rows[reached], oi[reached]] = True
+    return TaskProgress(
+        indices=(orbit, current, nxt),
+        current_mode=np.where(current >= 0, table.mode[rows, np.maximum(current, 0)], 0),
+        keep_err2=keep_err2,
+        outside=outside,
+        corridor_exits=outside & ~was_outside,
+        d_new=np.where(open_transfer, dv_distance(a, ecc, inc, a_t, e_t, i_t), 0.0),
+        shaping_active=open_transfer & (shaping_task == orbit),
+        reached=reached,
+        done_task=done,
+        shaping_task=np.where(open_transfer & ~reached, orbit, -1),
+    )
+
+
+def termination_reason(
+    table: MissionTable,
+    state: Array,
+    t: Array,
+    done_task: NDArray[np.bool_],
+    collision: NDArray[np.bool_],
+    altitude_floor_m: float,
+    dry_mass_kg: float,
+) -> NDArray[np.int64]:
+    """Reason code (N,) into REASONS after a step ending at t (N,) [s] in ``state`` (N, 7),
+    0 while running. Priority: collision > altitude > propellant > complete > deadline >
+    time limit."""
+    is_tr = table.mode == 3
+    r = np.sqrt(state[:, 0] ** 2 + state[:, 1] ** 2 + state[:, 2] ** 2)
+    lowest_priority_first = (
+        ("time_limit", t >= table.duration - 1e-9),
+        ("deadline_missed", np.any(is_tr & ~done_task & (table.end <= t[:, None] + 1e-9), axis=1)),
+        ("complete", np.any(is_tr, axis=1) & np.all(~is_tr | done_task, axis=1)),
+        ("propellant_exhausted", state[:, 6] <= dry_mass_kg + 1e-9),
+        ("altitude_floor", r - R_EARTH < altitude_floor_m),
+        ("collision", collision),
+    )
+    reason = np.zeros(t.shape[0], np.int64)
+    for name, holds in lowest_priority_first:
+        reason = np.where(holds, REASON_CODE[name], reason)
+    return reason
+
+
+def terminal_penalty(cfg: RewardConfig, reason: NDArray[np.int64]) -> Array:
+    """Penalty (N,) of each member's terminal failure; 0 while running, on completion and at
+    the time limit."""
+    by_code = np.zeros(len(REASONS))
+    by_code[REASON_CODE["collision"]] = cfg.collision_terminal
+    by_code[REASON_CODE["altitude_floor"]] = cfg.altitude_terminal
+    by_code[REASON_CODE["propellant_exhausted"]] = cfg.propellant_terminal
+    by_code[REASON_CODE["deadline_missed"]] = cfg.deadline_terminal
+    return by_code[reason]
+
+
+class Burn(NamedTuple):
+    """The executed command of a step and what it cost, (N,) unless shaped otherwise."""
+
+    command: Array
+    """Executed normalised RTN command (N, 3), in the box."""
+    excess2: Array
+    """Squared excess of the action and of the filter's output beyond the box [-]."""
+    dcmd2: Array
+    """Squared change from the previous command [-]."""
+    no_thrust_s: Array
+    """Seconds inside no-thrust windows times |command| [s]."""
+    dv_m_s: Array
+    """Delta-v spent [m/s]."""
+
+
+def step_reward(
+    cfg: RewardConfig,
+    dt_s: float,
+    weights: dict[str, Array],
+    burn: Burn,
+    events: EncounterEvents,
+    progress: TaskProgress,
+    d_prev: Array,
+    reason: NDArray[np.int64],
+) -> dict[str, Array]:
+    """Every named reward term (N,) of a step of dt_s [s] (`reward.reward_terms`); ``d_prev``
+    (N,) [m/s] is the transfer distance before the step (the shaping potential)."""
+    return reward_terms(
+        cfg,
+        dt_s,
+        weights,
+        progress.keep_err2,
+        progress.outside,
+        progress.corridor_exits.astype(np.float64),
+        events.n_enter.astype(np.float64),
+        events.inside_s,
+        events.n_passed.astype(np.float64),
+        d_prev,
+        progress.d_new,
+        progress.shaping_active,
+        progress.reached.astype(np.float64),
+        burn.dv_m_s,
+        burn.dcmd2,
+        burn.excess2,
+        burn.no_thrust_s,
+        terminal_penalty(cfg, reason),
+    )
+
+
+def step_info(
+    reason: NDArray[np.int64],
+    t1: Array,
+    terms: dict[str, Array],
+    weights: dict[str, Array],
+    burn: Burn,
+    screen: Screening,
+    progress: TaskProgress,
+    record: Mapping[str, Any],
+) -> dict[str, Any]:
+    """The step's info arrays (N,) (ENV_API.md "step info"); t1 [s] is the step's end."""
+    return {
+        "reason_code": reason,
+        "reason": _REASON_ARR[reason],
+        "t_s": t1.copy(),
+        "reward_terms": terms,
+        "weights": weights,
+        "dv_m_s": burn.dv_m_s,
+        "min_distance_m": np.min(screen.d_min_m, axis=1, initial=np.inf),
+        "command": burn.command,
+        "active_mode": progress.current_mode,
+        "filter": record,
+    }
+
+
 class BatchSim:
     """N missions stepped together. Not a gymnasium object: the envs wrap it."""
 
@@ -331,7 +678,9 @@ class BatchSim:
         for i in idx.tolist():
             self.pool_of[i] = pool
         self._indices = None
-        self._debris_now(idx)
+        self.rel_pos[idx], self.rel_vel[idx], self.vis[idx] = self._relative_debris(
+            idx, self.k[idx], self.state[idx]
+        )
         self.mean[idx] = self._truth_mean(self.state[idx], idx)
 
     def _truth_mean(self, state: Array, idx: NDArray[np.int64] | slice) -> Array:
@@ -359,15 +708,14 @@ class BatchSim:
         deb = eph[np.arange(n_i)[:, None], np.arange(eph.shape[1])[None, :], w]
         return deb, vis
 
-    def _debris_now(self, idx: NDArray[np.int64]) -> None:
-        deb, vis = self._debris_at(idx, self.k[idx])
-        self.rel_pos[idx] = np.where(
-            vis[:, :, None], deb[:, :, :3] - self.state[idx, None, :3], 0.0
-        )
-        self.rel_vel[idx] = np.where(
-            vis[:, :, None], deb[:, :, 3:] - self.state[idx, None, 3:6], 0.0
-        )
-        self.vis[idx] = vis
+    def _relative_debris(
+        self, idx: NDArray[np.int64] | slice, k: NDArray[np.int64], state: Array
+    ) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """Relative positions, velocities (M, K, 3) and visibility (M, K) of the objects of
+        members ``idx`` at grid indices ``k`` (M,) for spacecraft states (M, >= 6)."""
+        deb, vis = self._debris_at(idx, k)
+        rel_pos, rel_vel = relative_states(deb, vis, state)
+        return rel_pos, rel_vel, vis
 
     # ------------------------------------------------------------------ observation
     def observe(
@@ -421,199 +769,80 @@ class BatchSim:
         """Advance every member one decision. Returns reward, terminated, truncated, info arrays."""
         tbl = self.table
         assert tbl is not None
-        cfg, rc = self.cfg, self.cfg.reward
-        dt = cfg.dt_s
-        a_raw = np.asarray(action, dtype=np.float64).reshape(self.n, 3)
-        if not np.all(np.isfinite(a_raw)):
-            bad = np.flatnonzero(~np.isfinite(a_raw).all(axis=1))
-            raise ValueError(f"action: must be finite, got non-finite rows {bad.tolist()}")
-        excess2 = np.sum(np.maximum(np.abs(a_raw) - 1.0, 0.0) ** 2, axis=1)
-        cmd = np.clip(a_raw, -1.0, 1.0)
-        record: Mapping[str, Any] = {}
-        if action_filter is not None:
-            cmd, record = action_filter(
-                self.t, self.state, self.rel_pos, self.rel_vel, self.vis, cmd
-            )
-            cmd = np.asarray(cmd, dtype=np.float64).reshape(self.n, 3)
-            excess2 = excess2 + np.sum(np.maximum(np.abs(cmd) - 1.0, 0.0) ** 2, axis=1)
-            cmd = np.clip(cmd, -1.0, 1.0)
-        dcmd2 = np.sum((cmd - self.prev_cmd) ** 2, axis=1)
-        sc = self.sc
-        has_prop = self.state[:, 6] > sc.dry_mass_kg
-        f_cmd = cmd * (sc.f_max_n * has_prop)[:, None]
-        f_true = apply_actuator(f_cmd, self.gain, self.rot)
-        t0 = self.t
-        t1 = t0 + dt
-        win = tbl.windows
-        overlap = np.sum(
-            np.maximum(
-                np.minimum(win[:, :, 1], t1[:, None]) - np.maximum(win[:, :, 0], t0[:, None]), 0.0
-            ),
-            axis=1,
+        cfg, sc, dt = self.cfg, self.sc, self.cfg.dt_s
+        cmd, excess2, record = self._executed_command(action, action_filter)
+        thrust_n, has_prop = command_thrust_n(cmd, self.state[:, 6], sc, self.gain, self.rot)
+        t1, k1 = self.t + dt, self.k + 1
+        state1 = propagate(self.state, thrust_n, dt, cfg.n_substeps, self.fm, sc, check=False)
+        rel_pos1, rel_vel1, vis1 = self._relative_debris(slice(None), k1, state1)
+        screen = screen_debris(
+            self.rel_pos, self.rel_vel, self.vis, rel_pos1, rel_vel1, vis1, tbl.deb_dsafe, dt
         )
-        no_thrust = overlap * np.linalg.norm(cmd, axis=1) * has_prop
-
-        s0 = self.state
-        s1 = propagate(s0, f_true, dt, cfg.n_substeps, self.fm, sc, check=False)
-        # Exact rocket equation on the mass actually spent (time-step invariant).
-        dv = sc.isp_s * G0 * np.log(s0[:, 6] / s1[:, 6])
-
-        k1 = self.k + 1
-        deb, vis1 = self._debris_at(slice(None), k1)
-        rel_p1 = deb[:, :, :3] - s1[:, None, :3]
-        rel_v1 = deb[:, :, 3:] - s1[:, None, 3:6]
-        rel_p1 = np.where(vis1[:, :, None], rel_p1, 0.0)
-        rel_v1 = np.where(vis1[:, :, None], rel_v1, 0.0)
-        d_end = np.where(vis1, np.sqrt(np.sum(rel_p1 * rel_p1, axis=2)), np.inf)
-        both = self.vis & vis1
-        d_min = d_end.copy()
-        dsafe = tbl.deb_dsafe
-        inside1 = vis1 & (d_end < dsafe)
-        # Objects that just appeared: the end sample stands for the step.
-        t_in = np.where(inside1 & ~both, dt, 0.0)
-        if np.any(both):
-            # Only the visible pairs (few per member): the Hermite search on compressed rows.
-            ii, kk = np.nonzero(both)
-            d_pair, t_star, speed = _hermite_closest(
-                self.rel_pos[ii, kk], self.rel_vel[ii, kk], rel_p1[ii, kk], rel_v1[ii, kk], dt
-            )
-            d_min[ii, kk] = d_pair
-            t_in[ii, kk] = _time_inside(d_pair, t_star, speed, dsafe[ii, kk], dt)
-        seen = both | vis1
-        breach = seen & (d_min < dsafe)
-        n_enter = np.sum(breach & ~self.inside, axis=1)
-        inside_time = np.sum(t_in, axis=1)
-        self.violated |= breach
-        closes = tbl.deb_exists & ~self.closed & (t1[:, None] >= tbl.deb_depart - 1e-9)
-        n_passed = np.sum(closes & ~self.violated, axis=1)
-        self.closed |= closes
-        self.inside = inside1
-        collision = np.any(seen & (d_min < cfg.hard_body_m), axis=1)
-
-        mean1 = self._truth_mean(s1, slice(None))
-        a, ex, ey, inc = mean1[:, 0], mean1[:, 1], mean1[:, 2], mean1[:, 3]
-        ecc = np.hypot(ex, ey)
-        orbit, current, nxt = task_indices(tbl, t1)
-        rows = np.arange(self.n)
-        oi = np.maximum(orbit, 0)
-        o_mode = np.where(orbit >= 0, tbl.mode[rows, oi], 0)
-        c_mode = np.where(current >= 0, tbl.mode[rows, np.maximum(current, 0)], 0)
-        a_t, i_t, e_t = tbl.a[rows, oi], tbl.inc[rows, oi], tbl.ecc[rows, oi]
-        tol_a, tol_i, tol_e = tbl.tol_a[rows, oi], tbl.tol_inc[rows, oi], tbl.tol_ecc[rows, oi]
-        da, di, de = a - a_t, inc - i_t, ecc - e_t
-        is_maint = o_mode == 1
-        keep_err2 = np.where(
-            is_maint,
-            np.clip(da / tol_a, -3, 3) ** 2
-            + np.clip(di / tol_i, -3, 3) ** 2
-            + 0.5 * np.clip(de / 1e-3, -3, 3) ** 2,
-            0.0,
+        events = encounter_events(
+            screen, vis1, self.inside, self.violated, self.closed, tbl, t1, cfg.hard_body_m
         )
-        outside = is_maint & ((np.abs(da) > tol_a) | (np.abs(di) > tol_i))
-        corridor_exits = outside & ~self.was_outside  # also a maintain begun outside
-        self.was_outside = outside
-        self.left_corridor |= outside
-        done_now = self.done_task[rows, oi]
-        active_tr = (o_mode == 3) & ~done_now
-        d_new = np.where(active_tr, dv_distance(a, ecc, inc, a_t, e_t, i_t), 0.0)
-        shaping_active = active_tr & (self.shaping_task == orbit)
-        ts = self.tol_scale
-        reached = (
-            active_tr
-            & (np.abs(da) < tol_a * ts)
-            & (np.abs(de) < tol_e * ts)
-            & (np.abs(di) < tol_i * ts)
+        mean1 = self._truth_mean(state1, slice(None))
+        progress = task_progress(
+            tbl, mean1, t1, self.done_task, self.shaping_task, self.was_outside, self.tol_scale
         )
-        self.done_task[rows[reached], oi[reached]] = True
-        self.shaping_task = np.where(active_tr & ~reached, orbit, -1)
-        d_prev = self.d_prev
-        self.d_prev = d_new
-
-        is_tr = tbl.mode == 3
-        has_tr = np.any(is_tr, axis=1)
-        complete = has_tr & np.all(~is_tr | self.done_task, axis=1)
-        missed = np.any(is_tr & ~self.done_task & (tbl.end <= t1[:, None] + 1e-9), axis=1)
-        time_limit = t1 >= tbl.duration - 1e-9
-        r1 = np.sqrt(s1[:, 0] ** 2 + s1[:, 1] ** 2 + s1[:, 2] ** 2)
-        low = r1 - R_EARTH < cfg.altitude_floor_m
-        empty = s1[:, 6] <= sc.dry_mass_kg + 1e-9
-        reason = np.zeros(self.n, np.int64)
-        for code, cond in (
-            (6, time_limit),
-            (5, missed),
-            (4, complete),
-            (3, empty),
-            (2, low),
-            (1, collision),
-        ):
-            reason = np.where(cond, code, reason)
-        terminal_pen = np.select(
-            [reason == 1, reason == 2, reason == 3, reason == 5],
-            [
-                rc.collision_terminal,
-                rc.altitude_terminal,
-                rc.propellant_terminal,
-                rc.deadline_terminal,
-            ],
-            0.0,
+        floor_m, dry_kg = cfg.altitude_floor_m, sc.dry_mass_kg
+        reason = termination_reason(
+            tbl, state1, t1, progress.done_task, events.collision, floor_m, dry_kg
         )
-
-        tca = tbl.deb_tca
-        risk = np.max(
-            np.where(vis1, np.exp(-np.abs(t1[:, None] - tca) / rc.risk_tau_s), 0.0),
-            axis=1,
-            initial=0.0,
+        burn = Burn(
+            command=cmd,
+            excess2=excess2,
+            dcmd2=np.sum((cmd - self.prev_cmd) ** 2, axis=1),
+            no_thrust_s=no_thrust_exposure(tbl.windows, self.t, t1, cmd, has_prop),
+            dv_m_s=spent_delta_v(self.state[:, 6], state1[:, 6], sc.isp_s),
         )
-        weights = adaptive_weights(rc, c_mode, risk, t1, tbl.duration)
-        terms = reward_terms(
-            rc,
-            dt,
-            weights,
-            keep_err2,
-            outside,
-            corridor_exits.astype(np.float64),
-            n_enter.astype(np.float64),
-            inside_time,
-            n_passed.astype(np.float64),
-            d_prev,
-            d_new,
-            shaping_active,
-            reached.astype(np.float64),
-            dv,
-            dcmd2,
-            excess2,
-            no_thrust,
-            terminal_pen,
-        )
+        risk = collision_risk(vis1, tbl.deb_tca, t1, cfg.reward.risk_tau_s)
+        weights = adaptive_weights(cfg.reward, progress.current_mode, risk, t1, tbl.duration)
+        terms = step_reward(cfg.reward, dt, weights, burn, events, progress, self.d_prev, reason)
         reward = total_reward(terms)
 
-        self.state = s1
-        self.t = t1
-        self.k = k1
-        self.prev_cmd = cmd
-        self.rel_pos, self.rel_vel, self.vis = rel_p1, rel_v1, vis1
-        self.mean = mean1
-        self._indices = (orbit, current, nxt)
+        self.state, self.t, self.k, self.prev_cmd, self.mean = state1, t1, k1, cmd, mean1
+        self.rel_pos, self.rel_vel, self.vis = rel_pos1, rel_vel1, vis1
+        self._record_encounters(events, screen)
+        self._record_tasks(progress)
+        self._record_episode(terms, reward, burn.dv_m_s, reason)
+        info = step_info(reason, t1, terms, weights, burn, screen, progress, record)
+        terminated = (reason >= 1) & (reason <= 5)
+        return reward, terminated, reason == REASON_CODE["time_limit"], info
+
+    def _executed_command(
+        self, action: Array, action_filter: BatchFilter | None
+    ) -> tuple[Array, Array, Mapping[str, Any]]:
+        """The command (N, 3) the step executes, its squared box excess (N,) and the filter's
+        record. The filter is handed the in-box action and may return anything: its output is
+        held to the box too and its excess is charged on top of the action's."""
+        cmd, excess2 = clip_to_box(validated_action(action, self.n))
+        if action_filter is None:
+            return cmd, excess2, {}
+        filtered, record = action_filter(
+            self.t, self.state, self.rel_pos, self.rel_vel, self.vis, cmd
+        )
+        cmd, filter_excess2 = clip_to_box(np.asarray(filtered, dtype=np.float64).reshape(self.n, 3))
+        return cmd, excess2 + filter_excess2, record
+
+    def _record_encounters(self, events: EncounterEvents, screen: Screening) -> None:
+        self.violated, self.closed, self.inside = events.violated, events.closed, screen.inside_end
+
+    def _record_tasks(self, progress: TaskProgress) -> None:
+        self.done_task, self.shaping_task = progress.done_task, progress.shaping_task
+        self.d_prev = progress.d_new
+        self.was_outside = progress.outside
+        self.left_corridor |= progress.outside
+        self._indices = progress.indices
+
+    def _record_episode(
+        self, terms: dict[str, Array], reward: Array, dv_m_s: Array, reason: NDArray[np.int64]
+    ) -> None:
         self.ep_terms += np.stack([terms[k] for k in TERMS], axis=1)
         self.ep_return += reward
-        self.ep_dv += dv
+        self.ep_dv += dv_m_s
         self.ep_steps += 1
         self.last_reason = reason
-        terminated = (reason >= 1) & (reason <= 5)
-        truncated = reason == 6
-        info: dict[str, Any] = {
-            "reason_code": reason,
-            "reason": _REASON_ARR[reason],
-            "t_s": t1.copy(),
-            "reward_terms": terms,
-            "weights": weights,
-            "dv_m_s": dv,
-            "min_distance_m": np.min(d_min, axis=1, initial=np.inf),
-            "command": cmd,
-            "active_mode": c_mode,
-            "filter": record,
-        }
-        return reward, terminated, truncated, info
 
     def episode_info(self, idx: NDArray[np.int64] | slice) -> dict[str, Any]:
         """Episode sums of the members ``idx`` (call before they are reset).

@@ -127,6 +127,13 @@ def dv_distance(a: Array, ecc: Array, inc: Array, a_t: Array, e_t: Array, i_t: A
     )
 
 
+def collision_risk(visible: NDArray[np.bool_], tca_s: Array, t_s: Array, tau_s: float) -> Array:
+    """risk (N,) in [0, 1]: max over visible objects (N, K) of exp(-|t - TCA| / tau), t (N,) and
+    TCA (N, K) [s]; 0 without objects."""
+    closeness = np.exp(-np.abs(t_s[:, None] - tca_s) / tau_s)
+    return np.max(np.where(visible, closeness, 0.0), axis=1, initial=0.0)
+
+
 def adaptive_weights(
     cfg: RewardConfig, mode: NDArray[np.int64], risk: Array, t: Array, duration: Array
 ) -> dict[str, Array]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -137,38 +137,94 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:
+    """Every flag checked before the first write (a bad value must not leave a config.json or a
+    half-made run folder behind); returns the CDM record and its mission with --cdm, else Nones.
+
+    :raises ValueError, FileNotFoundError, ImportError: the one-line reason.
+    """
     from hybridorbit import experiment
 
-    compare = None if args.compare in ("none", args.policy) else args.compare
-    scenario = args.scenario if args.cdm is None else f"cdm-{args.cdm.stem}"
-    out = args.out or experiment.default_out_dir(args.policy, scenario, args.seed)
-    # Every flag is checked before the first write: a bad value must not leave a config.json
-    # (or a half-made run folder) behind.
-    try:
-        check_noise_scale("--noise", args.noise)
-        check_seed("--seed", args.seed)
-        if args.episodes is not None and args.episodes < 1:
-            raise ValueError(f"--episodes: got {args.episodes}, allowed integers >= 1")
-        if compare is not None and compare not in experiment.POLICY_FACTORIES:
-            raise ValueError(f"--compare: unknown policy {compare!r}")
-        check_out_dir("--out", out)
-        experiment.check_methods_available([args.policy], args.checkpoint)
-        if compare is not None:
-            experiment.check_methods_available([compare])
-        record = cdm_mission = None
-        if args.cdm is not None:
-            from hybridorbit.cdm import read_cdm
-            from hybridorbit.cdm_mission import mission_from_cdm
+    check_noise_scale("--noise", args.noise)
+    check_seed("--seed", args.seed)
+    if args.episodes is not None and args.episodes < 1:
+        raise ValueError(f"--episodes: got {args.episodes}, allowed integers >= 1")
+    if compare is not None and compare not in experiment.POLICY_FACTORIES:
+        raise ValueError(f"--compare: unknown policy {compare!r}")
+    check_out_dir("--out", out)
+    experiment.check_methods_available([args.policy], args.checkpoint)
+    if compare is not None:
+        experiment.check_methods_available([compare])
+    if args.cdm is None:
+        return None, None
+    from hybridorbit.cdm import read_cdm
+    from hybridorbit.cdm_mission import mission_from_cdm
 
-            if not 0.0 < args.lead_orbits <= 10.0:
-                raise ValueError(f"--lead-orbits: got {args.lead_orbits}, allowed (0, 10]")
-            record = read_cdm(args.cdm)
-            cdm_mission = mission_from_cdm(record, lead_orbits=args.lead_orbits)
-    except (ValueError, FileNotFoundError, ImportError) as exc:
-        return fail(str(exc))
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if not 0.0 < args.lead_orbits <= 10.0:
+        raise ValueError(f"--lead-orbits: got {args.lead_orbits}, allowed (0, 10]")
+    record = read_cdm(args.cdm)
+    return record, mission_from_cdm(record, lead_orbits=args.lead_orbits)
+
+
+def _episode_flier(scenario_set: str, scenario: str, cdm_mission: Any) -> Callable[..., Any]:
+    """``fly(setup, index) -> EpisodeResult``: the set's mission ``index``, or the CDM mission."""
+    from hybridorbit import experiment
+
+    def fly(episode_setup: experiment.EpisodeSetup, index: int) -> experiment.EpisodeResult:
+        if cdm_mission is None:
+            return experiment.run_named_episode(episode_setup, scenario_set, index)
+        rng = experiment.episode_seed(episode_setup, scenario, index)
+        return experiment.run_mission(episode_setup, cdm_mission, rng)
+
+    return fly
+
+
+def _write_episode_figures(
+    result: Any, ep_dir: Path, fly: Callable, index: int, compare_setup: Any | None
+) -> None:
+    """The episode's figures; with a comparison method, that method's series flown and kept too."""
+    from hybridorbit.figures import write_episode_figures
+
+    comparison = None
+    if compare_setup is not None:
+        other = fly(compare_setup, index)
+        atomic_write_npz(ep_dir / f"timeseries_{compare_setup.method}.npz", **other.series)
+        comparison = other.series
+    write_episode_figures(result.series, ep_dir, comparison=comparison)
+
+
+def _fly_and_write_episodes(
+    fly: Callable,
+    setup: Any,
+    n: int,
+    out: Path,
+    *,
+    record: Any | None,
+    figures: bool,
+    compare_setup: Any | None,
+    desc: str,
+) -> list[dict]:
+    """Fly episodes 0..n-1, writing each one's series, metrics and figures; their metrics.
+
+    :param record: the CDM conjunction (its before/after numbers join the metrics), or None.
+    """
+    episodes = []
+    for index in tqdm(range(n), desc=desc, unit="ep"):
+        result = fly(setup, index)
+        if record is not None:
+            _add_cdm_metrics(result.metrics, record, result.series)
+        ep_dir = out / f"ep{index:03d}"
+        atomic_write_npz(ep_dir / "timeseries.npz", **result.series)
+        atomic_write_json(ep_dir / "metrics.json", result.metrics)
+        episodes.append(result.metrics)
+        if figures:
+            _write_episode_figures(result, ep_dir, fly, index, compare_setup)
+    return episodes
+
+
+def _episode_setups(args: Any, compare: str | None) -> tuple[Any, Any | None]:
+    """This run's episode setup and the comparison method's (same filter, noise and seed)."""
+    from hybridorbit import experiment
 
     setup = experiment.EpisodeSetup(
         method=args.policy,
@@ -177,76 +233,82 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         checkpoint=args.checkpoint,
     )
-    n_total = 1 if cdm_mission is not None else experiment.scenario_size(args.scenario, args.seed)
-    n = min(args.episodes or n_total, n_total)
-    try:
-        atomic_write_json(
-            out / "config.json",
-            {
-                "setup": asdict(setup),
-                "scenario": scenario,
-                "cdm": None if args.cdm is None else str(args.cdm),
-                "episodes": n,
-                "compare": compare,
-                "command": " ".join(["python -m hybridorbit.run", *(argv or sys.argv[1:])]),
-            },
-        )
-    except OSError as exc:  # what check_out_dir cannot see (read-only mount, quota, ...)
-        return fail(f"--out {out}: cannot write: {exc}")
-    episodes = []
-    t_start = time.perf_counter()
+    if compare is None:
+        return setup, None
+    return setup, experiment.EpisodeSetup(
+        method=compare, filter_on=setup.filter_on, noise_scale=args.noise, seed=args.seed
+    )
 
-    def fly(episode_setup: experiment.EpisodeSetup, index: int) -> experiment.EpisodeResult:
-        if cdm_mission is None:
-            return experiment.run_named_episode(episode_setup, args.scenario, index)
-        rng = experiment.episode_seed(episode_setup, scenario, index)
-        return experiment.run_mission(episode_setup, cdm_mission, rng)
 
-    for index in tqdm(range(n), desc=f"{args.policy} {scenario}", unit="ep"):
-        result = fly(setup, index)
-        if record is not None:
-            _add_cdm_metrics(result.metrics, record, result.series)
-        ep_dir = out / f"ep{index:03d}"
-        atomic_write_npz(ep_dir / "timeseries.npz", **result.series)
-        atomic_write_json(ep_dir / "metrics.json", result.metrics)
-        episodes.append(result.metrics)
-        if args.no_figures:
-            continue
-        from hybridorbit.figures import write_episode_figures
-
-        comparison = None
-        if compare is not None:
-            other = fly(
-                experiment.EpisodeSetup(
-                    method=compare,
-                    filter_on=setup.filter_on,
-                    noise_scale=args.noise,
-                    seed=args.seed,
-                ),
-                index,
-            )
-            atomic_write_npz(ep_dir / f"timeseries_{compare}.npz", **other.series)
-            comparison = other.series
-        write_episode_figures(result.series, ep_dir, comparison=comparison)
+def _write_run_metrics(
+    out: Path, args: Any, scenario: str, episodes: list[dict], wall_time_s: float
+) -> None:
+    """metrics.json: the run's aggregate over its episodes and every episode's metrics."""
     summary = {
         "method": args.policy,
         "scenario": scenario,
         "filter": args.filter,
-        "episodes": n,
+        "episodes": len(episodes),
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "aggregate": aggregate(episodes, SUMMARY_KEYS),
-        "wall_time_s": time.perf_counter() - t_start,
+        "wall_time_s": wall_time_s,
         "per_episode": episodes,
     }
     atomic_write_json(out / "metrics.json", summary)
+
+
+def _print_cdm_outcome(record: Any, episode: dict) -> None:
+    c = episode["cdm"]
+    print(
+        f"  conjunction {record.message_id}: miss {c['miss_cdm_m']:.1f} m -> "
+        f"{c['miss_flown_m']:.1f} m, Pc {c['pc_cdm_geometry']:.3g} -> {c['pc_flown']:.3g} "
+        f"(the CDM's covariances at TCA)"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from hybridorbit import experiment
+
+    compare = None if args.compare in ("none", args.policy) else args.compare
+    scenario = args.scenario if args.cdm is None else f"cdm-{args.cdm.stem}"
+    out = args.out or experiment.default_out_dir(args.policy, scenario, args.seed)
+    try:
+        record, cdm_mission = _check_flags(args, compare, out)
+    except (ValueError, FileNotFoundError, ImportError) as exc:
+        return fail(str(exc))
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+    setup, compare_setup = _episode_setups(args, compare)
+    n_total = 1 if cdm_mission is not None else experiment.scenario_size(args.scenario, args.seed)
+    n = min(args.episodes or n_total, n_total)
+    config = {
+        "setup": asdict(setup),
+        "scenario": scenario,
+        "cdm": None if args.cdm is None else str(args.cdm),
+        "episodes": n,
+        "compare": compare,
+        "command": " ".join(["python -m hybridorbit.run", *(argv or sys.argv[1:])]),
+    }
+    try:
+        atomic_write_json(out / "config.json", config)
+    except OSError as exc:  # what check_out_dir cannot see (read-only mount, quota, ...)
+        return fail(f"--out {out}: cannot write: {exc}")
+    t_start = time.perf_counter()
+    episodes = _fly_and_write_episodes(
+        _episode_flier(args.scenario, scenario, cdm_mission),
+        setup,
+        n,
+        out,
+        record=record,
+        figures=not args.no_figures,
+        compare_setup=compare_setup,
+        desc=f"{args.policy} {scenario}",
+    )
+    _write_run_metrics(out, args, scenario, episodes, time.perf_counter() - t_start)
     _print_summary(args.policy, scenario, episodes, args.filter)
     if record is not None:
-        c = episodes[0]["cdm"]
-        print(
-            f"  conjunction {record.message_id}: miss {c['miss_cdm_m']:.1f} m -> "
-            f"{c['miss_flown_m']:.1f} m, Pc {c['pc_cdm_geometry']:.3g} -> {c['pc_flown']:.3g} "
-            f"(the CDM's covariances at TCA)"
-        )
+        _print_cdm_outcome(record, episodes[0])
     print(f"\nresults in {out}/ (config.json, metrics.json, ep*/timeseries.npz, ep*/*.png)")
     return 0
 

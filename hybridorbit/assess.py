@@ -425,6 +425,102 @@ def _min_norm_dv(a: Array, m0: Array, c2: Array, hbr: float, pc_max: float) -> A
     return vt.T @ (s[i] * dirs2[i])
 
 
+@dataclass(frozen=True)
+class _Events:
+    """K conjunctions stacked for batched planning (SI units)."""
+
+    primary_tca: Array
+    """(K, 6) primary position [m] and velocity [m/s] at TCA."""
+    secondary_tca: Array
+    """(K, 6) the same for the secondary."""
+    ballistic_primary: Array
+    """(K,) Cd*A/m of the primary [m^2/kg] (0 when the CDM gives none)."""
+    ballistic_secondary: Array
+    """(K,) the same for the secondary."""
+    lead_s: Array
+    """(K,) burn time before TCA [s]: lead_orbits primary periods."""
+    cov_pos: Array
+    """(K, 3, 3) combined position covariance at TCA, ECI [m^2]."""
+    hbr_m: Array
+    """(K,) hard-body radius [m]."""
+
+    @classmethod
+    def stack(cls, records: Sequence[Conjunction], lead_orbits: float) -> _Events:
+        return cls(
+            primary_tca=np.stack(
+                [np.concatenate([r.primary.r_m, r.primary.v_m_s]) for r in records]
+            ),
+            secondary_tca=np.stack(
+                [np.concatenate([r.secondary.r_m, r.secondary.v_m_s]) for r in records]
+            ),
+            ballistic_primary=np.array([r.primary.cd_area_over_mass_m2_kg or 0.0 for r in records]),
+            ballistic_secondary=np.array(
+                [r.secondary.cd_area_over_mass_m2_kg or 0.0 for r in records]
+            ),
+            lead_s=np.array(
+                [lead_orbits * _period_s(r.primary.r_m, r.primary.v_m_s) for r in records]
+            ),
+            cov_pos=np.stack([r.cov_pos_combined_eci for r in records]),
+            hbr_m=np.array([r.hbr_m for r in records]),
+        )
+
+
+def _sensitivities_at_tca(ev: _Events, p_burn: Array, s_burn: Array, q: Array) -> tuple:
+    """Forward from the burn time with the primary nominal and nudged by FD_DV_M_S along R, T
+    and N: (primary (K, 6) and secondary (K, 6) at TCA, d r_primary(TCA) / d dv (K, 3, 3) [s])."""
+    k = p_burn.shape[0]
+    b1, b2, lead = ev.ballistic_primary, ev.ballistic_secondary, ev.lead_s
+    # Rows: nominal primary, primary + eps along R, T, N, secondary.
+    rows = [p_burn]
+    for j in range(3):
+        pert = p_burn.copy()
+        pert[:, 3:] += FD_DV_M_S * q[:, j, :]
+        rows.append(pert)
+    rows.append(s_burn)
+    fwd = propagate_coast(np.concatenate(rows), np.concatenate([b1] * 4 + [b2]), np.tile(lead, 5))
+    p_nom, s_nom = fwd[:k], fwd[4 * k :]
+    sens = np.stack([(fwd[(j + 1) * k : (j + 2) * k, :3] - p_nom[:, :3]) for j in range(3)], -1)
+    sens /= FD_DV_M_S  # (k, 3, 3): column j = d r_primary(TCA) / d dv_j [s]
+    return p_nom, s_nom, sens
+
+
+def _linear_burns(ev: _Events, p_nom: Array, s_nom: Array, sens: Array, pc_max: float) -> Array:
+    """(K, 3) min-norm RTN burns [m/s] of the linearised encounter (:func:`_min_norm_dv`)."""
+    r_rel = s_nom[:, :3] - p_nom[:, :3]
+    v_rel = s_nom[:, 3:] - p_nom[:, 3:]
+    bmat = encounter_frame(r_rel, v_rel)  # (k, 2, 3)
+    m0 = np.einsum("kij,kj->ki", bmat, r_rel)
+    amat = -np.einsum("kij,kjl->kil", bmat, sens)  # miss = r_sec - r_pri
+    c2 = bmat @ ev.cov_pos @ np.swapaxes(bmat, -1, -2)
+    return np.stack(
+        [
+            _min_norm_dv(amat[i], m0[i], c2[i], float(ev.hbr_m[i]), pc_max)
+            for i in range(p_nom.shape[0])
+        ]
+    )
+
+
+def _verify_scaled_burns(
+    ev: _Events, p_burn: Array, s_burn: Array, q: Array, dv_lin: Array
+) -> tuple[Array, Array, Array, Array]:
+    """True propagation of each burn times every _VERIFY_SCALES factor, closest approach
+    re-found: (dv (K*S, 3) RTN [m/s], TCA shift [s], miss [m], Pc), rows event-major."""
+    k, n_sc = p_burn.shape[0], _VERIFY_SCALES.size
+    b1, b2, lead = ev.ballistic_primary, ev.ballistic_secondary, ev.lead_s
+    dv_all = (dv_lin[:, None, :] * _VERIFY_SCALES[None, :, None]).reshape(-1, 3)
+    rep = np.repeat(np.arange(k), n_sc)
+    p_try = p_burn[rep].copy()
+    p_try[:, 3:] += np.einsum("mji,mj->mi", q[rep], dv_all)  # RTN -> ECI: Q^T dv
+    out = propagate_coast(
+        np.concatenate([p_try, s_burn]),
+        np.concatenate([b1[rep], b2]),
+        np.concatenate([lead[rep], lead]),
+    )
+    p_tca, s_tca = out[: k * n_sc], out[k * n_sc :][rep]
+    shift, miss, pc = true_encounter(p_tca, s_tca, b1[rep], b2[rep], ev.cov_pos[rep], ev.hbr_m[rep])
+    return dv_all, shift, miss, pc
+
+
 def plan_avoidance(
     records: Sequence[Conjunction],
     pc_max: float = PC_MAX_DEFAULT,
@@ -445,65 +541,29 @@ def plan_avoidance(
     if not 0.0 < lead_orbits <= 10.0:
         raise ValueError(f"lead_orbits: {lead_orbits} (allowed: 0 < lead_orbits <= 10)")
     k = len(records)
-    x1 = np.stack([np.concatenate([r.primary.r_m, r.primary.v_m_s]) for r in records])
-    x2 = np.stack([np.concatenate([r.secondary.r_m, r.secondary.v_m_s]) for r in records])
-    b1 = np.array([r.primary.cd_area_over_mass_m2_kg or 0.0 for r in records])
-    b2 = np.array([r.secondary.cd_area_over_mass_m2_kg or 0.0 for r in records])
-    lead = np.array([lead_orbits * _period_s(r.primary.r_m, r.primary.v_m_s) for r in records])
-    cov = np.stack([r.cov_pos_combined_eci for r in records])
-    hbr = np.array([r.hbr_m for r in records])
-
-    back = propagate_coast(np.concatenate([x1, x2]), np.concatenate([b1, b2]), np.tile(-lead, 2))
+    ev = _Events.stack(records, lead_orbits)
+    back = propagate_coast(
+        np.concatenate([ev.primary_tca, ev.secondary_tca]),
+        np.concatenate([ev.ballistic_primary, ev.ballistic_secondary]),
+        np.tile(-ev.lead_s, 2),
+    )
     p_burn, s_burn = back[:k], back[k:]
     q = rtn_basis(p_burn[:, :3], p_burn[:, 3:])  # (k, 3, 3) rows R, T, N
-    # Rows: nominal primary, primary + eps along R, T, N, secondary.
-    rows = [p_burn]
-    for j in range(3):
-        pert = p_burn.copy()
-        pert[:, 3:] += FD_DV_M_S * q[:, j, :]
-        rows.append(pert)
-    rows.append(s_burn)
-    fwd = propagate_coast(np.concatenate(rows), np.concatenate([b1] * 4 + [b2]), np.tile(lead, 5))
-    p_nom, s_nom = fwd[:k], fwd[4 * k :]
-    sens = np.stack([(fwd[(j + 1) * k : (j + 2) * k, :3] - p_nom[:, :3]) for j in range(3)], -1)
-    sens /= FD_DV_M_S  # (k, 3, 3): column j = d r_primary(TCA) / d dv_j [s]
-
-    r_rel = s_nom[:, :3] - p_nom[:, :3]
-    v_rel = s_nom[:, 3:] - p_nom[:, 3:]
-    bmat = encounter_frame(r_rel, v_rel)  # (k, 2, 3)
-    m0 = np.einsum("kij,kj->ki", bmat, r_rel)
-    amat = -np.einsum("kij,kjl->kil", bmat, sens)  # miss = r_sec - r_pri
-    c2 = bmat @ cov @ np.swapaxes(bmat, -1, -2)
-    dv_lin = np.stack(
-        [_min_norm_dv(amat[i], m0[i], c2[i], float(hbr[i]), pc_max) for i in range(k)]
-    )
-
-    # Verification: true propagation of scaled burns, closest approach re-found.
+    p_nom, s_nom, sens = _sensitivities_at_tca(ev, p_burn, s_burn, q)
+    dv_lin = _linear_burns(ev, p_nom, s_nom, sens, pc_max)
+    dv_all, shift, miss, pc = _verify_scaled_burns(ev, p_burn, s_burn, q, dv_lin)
     n_sc = _VERIFY_SCALES.size
-    dv_all = (dv_lin[:, None, :] * _VERIFY_SCALES[None, :, None]).reshape(-1, 3)
-    rep = np.repeat(np.arange(k), n_sc)
-    p_try = p_burn[rep].copy()
-    p_try[:, 3:] += np.einsum("mji,mj->mi", q[rep], dv_all)  # RTN -> ECI: Q^T dv
-    out = propagate_coast(
-        np.concatenate([p_try, s_burn]),
-        np.concatenate([b1[rep], b2]),
-        np.concatenate([lead[rep], lead]),
-    )
-    p_tca, s_tca = out[: k * n_sc], out[k * n_sc :][rep]
-    shift, miss, pc = true_encounter(p_tca, s_tca, b1[rep], b2[rep], cov[rep], hbr[rep])
     results = []
     for i in range(k):
-        sl = slice(i * n_sc, (i + 1) * n_sc)
-        ok = np.nonzero(pc[sl] < pc_max)[0]
-        j = int(ok[0]) if ok.size else n_sc - 1
-        idx = i * n_sc + j
+        ok = np.nonzero(pc[i * n_sc : (i + 1) * n_sc] < pc_max)[0]
+        idx = i * n_sc + (int(ok[0]) if ok.size else n_sc - 1)
         results.append(
             Maneuver(
                 dv_rtn_m_s=dv_all[idx].copy(),
                 dv_m_s=float(np.linalg.norm(dv_all[idx])),
-                burn_time_utc=records[i].tca_utc - timedelta(seconds=float(lead[i])),
+                burn_time_utc=records[i].tca_utc - timedelta(seconds=float(ev.lead_s[i])),
                 lead_orbits=lead_orbits,
-                lead_s=float(lead[i]),
+                lead_s=float(ev.lead_s[i]),
                 pc_after=float(pc[idx]),
                 miss_after_m=float(miss[idx]),
                 tca_shift_s=float(shift[idx]),

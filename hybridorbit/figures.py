@@ -43,6 +43,8 @@ logger = logging.getLogger(__name__)
 Series = Mapping[str, Any]
 """A loaded time series: array name -> array (an ``NpzFile`` or a plain dict)."""
 
+Floats = NDArray[np.float64]
+
 R_EARTH_KM: float = 6378.137
 """Earth's equatorial radius [km] for the wireframe sphere (docs/ARCHITECTURE.md R_E)."""
 
@@ -104,7 +106,7 @@ def _array(series: Series, key: str, tail: tuple[int, ...] | None = None) -> NDA
     return arr
 
 
-def _float(series: Series, key: str, tail: tuple[int, ...] | None = None) -> NDArray[np.float64]:
+def _float(series: Series, key: str, tail: tuple[int, ...] | None = None) -> Floats:
     try:
         return _array(series, key, tail).astype(float)
     except (TypeError, ValueError) as exc:
@@ -113,7 +115,7 @@ def _float(series: Series, key: str, tail: tuple[int, ...] | None = None) -> NDA
         raise ValueError(f"series[{key!r}] is not numeric: {exc}") from exc
 
 
-def _time_h(series: Series) -> NDArray[np.float64]:
+def _time_h(series: Series) -> Floats:
     t = _float(series, "t_s", ())
     if t.size == 0:
         raise ValueError("series['t_s'] is empty; need T >= 1 decision steps")
@@ -241,7 +243,7 @@ def _task_handles(tasks: list[tuple[str, float, float]], colours: dict[str, str]
     return list(seen.values())
 
 
-def _time_limits(ax: Axes, t_h: NDArray[np.float64], tasks: list[tuple[str, float, float]]) -> None:
+def _time_limits(ax: Axes, t_h: Floats, tasks: list[tuple[str, float, float]]) -> None:
     finite = t_h[np.isfinite(t_h)]
     if finite.size == 0:
         return
@@ -263,7 +265,7 @@ def _no_data(ax: Axes, message: str) -> None:
     ax.set_yticks([])
 
 
-def _positive_log_or_linear(ax: Axes, values: NDArray[np.float64]) -> bool:
+def _positive_log_or_linear(ax: Axes, values: Floats) -> bool:
     """Log y-scale when there is positive finite data; else stay linear (no log warnings)."""
     v = values[np.isfinite(values)]
     if v.size and np.any(v > 0):
@@ -284,7 +286,7 @@ def _title(series: Series, what: str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def _debris_positions_km(series: Series, n: int, k_obj: int) -> NDArray[np.float64]:
+def _debris_positions_km(series: Series, n: int, k_obj: int) -> Floats:
     """(T, K, 3) ECI positions [km] of the objects from ``debris_state``, shape-checked."""
     deb = _float(series, "debris_state")
     if deb.shape != (n, k_obj, 7):
@@ -304,9 +306,7 @@ def _draw_earth(ax: Axes) -> None:
     ax.plot_wireframe(ex, ey, ez, rstride=2, cstride=2, color="0.6", alpha=0.25, lw=0.4)
 
 
-def _draw_own_track(
-    fig: Figure, ax: Axes, r_km: NDArray[np.float64], t_h: NDArray[np.float64], ok: NDArray[Any]
-) -> None:
+def _draw_own_track(fig: Figure, ax: Axes, r_km: Floats, t_h: Floats, ok: NDArray[Any]) -> None:
     """The spacecraft's path coloured by time [h] (with its colour bar), start and end marked."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
@@ -328,10 +328,10 @@ def _draw_own_track(
 
 def _draw_debris_tracks(
     ax: Axes,
-    deb_km: NDArray[np.float64],
-    dist_m: NDArray[np.float64],
-    r_km: NDArray[np.float64],
-    t_h: NDArray[np.float64],
+    deb_km: Floats,
+    dist_m: Floats,
+    r_km: Floats,
+    t_h: Floats,
     ok: NDArray[Any],
 ) -> None:
     """Each visible object's track and a star on the spacecraft at its smallest sampled distance."""
@@ -370,9 +370,7 @@ def _draw_debris_tracks(
         )
 
 
-def _equal_axes_km(
-    ax: Axes, own_km: NDArray[np.float64], deb_km: NDArray[np.float64] | None
-) -> None:
+def _equal_axes_km(ax: Axes, own_km: Floats, deb_km: Floats | None) -> None:
     """Equal scaling: one cube [km] around the finite data and the Earth, axes labelled."""
     pts = [own_km] if own_km.size else []
     if deb_km is not None:
@@ -452,7 +450,7 @@ def _thrust_column(s: Series, f_max_n: float) -> tuple[Any, ...]:
     return t_h, cmd, nominal, active, _tasks(s)
 
 
-def _mark_filter_changes(ax: Axes, t_h: NDArray[np.float64], changed: NDArray[np.bool_]) -> None:
+def _mark_filter_changes(ax: Axes, t_h: Floats, changed: NDArray[np.bool_]) -> None:
     """Ticks along the panel's bottom at the steps where the filter changed this component."""
     from matplotlib.transforms import blended_transform_factory
 
@@ -689,7 +687,7 @@ def closest_approaches(series: Series) -> list[tuple[float, float] | None]:
     return out
 
 
-def _d_safe_m(series: Series, k_obj: int) -> NDArray[np.float64]:
+def _d_safe_m(series: Series, k_obj: int) -> Floats:
     """(K,) keep-out radius [m] of each object, checked against distance_m's K."""
     d_safe = _float(series, "d_safe_m").reshape(-1)
     if d_safe.size != k_obj:
@@ -717,9 +715,9 @@ def _mark_closest_approach(ax: Axes, approach: tuple[float, float], colour: str)
 
 def _draw_object_distances(
     ax: Axes,
-    t_h: NDArray[np.float64],
-    dist_km: NDArray[np.float64],
-    d_safe_m: NDArray[np.float64],
+    t_h: Floats,
+    dist_km: Floats,
+    d_safe_m: Floats,
     approaches: list[tuple[float, float] | None],
 ) -> list[float]:
     """Each visible object's distance [km] and d_safe; the closest approaches drawn [km]."""

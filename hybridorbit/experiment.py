@@ -21,7 +21,7 @@ from hybridorbit.mission.perturbations import Perturbation
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Mission
 
-CHECKPOINT_METHODS = ("sac", "ddpg", "hybrid", "hybrid_zero")
+CHECKPOINT_METHODS = ("sac", "ddpg", "hybrid", "hybrid_zero", "sb3_sac")
 
 
 def _inference_torch() -> None:
@@ -45,6 +45,13 @@ def _sac(checkpoint: str | None) -> Any:
 
 def _ddpg(checkpoint: str | None) -> Any:
     return _learned("DDPGPolicy", checkpoint)
+
+
+def _sb3_sac(checkpoint: str | None) -> Any:
+    from policies.sb3_sac import SB3SACPolicy
+
+    _inference_torch()
+    return SB3SACPolicy.from_checkpoint(checkpoint)
 
 
 def _lqr(checkpoint: str | None) -> Any:
@@ -119,6 +126,7 @@ POLICY_FACTORIES: dict[str, Callable[[str | None], Any]] = {
     "hybrid": _hybrid,
     "traditional_smc": _traditional_smc,
     "hybrid_zero": _hybrid_zero,
+    "sb3_sac": _sb3_sac,
 }
 
 

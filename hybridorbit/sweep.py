@@ -58,6 +58,7 @@ METHODS = (
     "hybrid",
     "traditional_smc",
     "hybrid_zero",
+    "sb3_sac",
 )
 SCENARIOS = ("typical", "test", "high-perturbation", "new-threat")
 MAX_WORKERS = min(64, 4 * (os.cpu_count() or 1))

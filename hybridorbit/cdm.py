@@ -431,6 +431,46 @@ def _hbr_from_comments(ctx: _Ctx, comments: list[tuple[str, int]]) -> tuple[floa
     return None
 
 
+def _covariance_rtn(ctx: _Ctx, d: dict[str, _Entry], label: str) -> tuple[Array, str | None]:
+    """The object's 6x6 RTN covariance [m, m/s] with its position block remediated, and what
+    the repair did (None when nothing was clipped)."""
+    cov = np.zeros((6, 6))
+    for k in _COV6_KEYS:
+        i, j = _COV_INDEX[k]
+        cov[i, j] = cov[j, i] = _number(ctx, k, d[k])
+    # Why only the position block is checked and repaired: Pc (Foster 1992) uses only it, and
+    # CARA remediates that block (Hall et al. 2017), leaving the velocity terms as written.
+    try:
+        pos = remediate_covariance(cov[:3, :3])
+    except ValueError as exc:
+        raise ctx.error(
+            "CR_R..CN_N",
+            d["CR_R"].line,
+            f"{label} position covariance is not positive definite: {exc}",
+        ) from None
+    repair = None
+    if not np.array_equal(pos, cov[:3, :3]):
+        # remediate_covariance returns its (symmetric) input unchanged unless it clipped.
+        w_before = np.linalg.eigvalsh(cov[:3, :3])
+        floor = float(np.linalg.eigvalsh(pos)[0])
+        repair = (
+            f"position covariance eigenvalues clipped: min eigenvalue {float(w_before[0]):.6g} "
+            f"m^2 raised to {floor:.6g} m^2 (Hall et al. 2017 remediation)"
+        )
+        cov[:3, :3] = pos
+    return cov, repair
+
+
+def _rtn_to_eci(cov_rtn: Array, r: Array, v: Array) -> Array:
+    """A 6x6 RTN covariance rotated to ECI at the state (r, v), symmetrised."""
+    q = rtn_basis(r, v)
+    rot = np.zeros((6, 6))
+    rot[:3, :3] = q
+    rot[3:, 3:] = q
+    cov_eci = rot.T @ cov_rtn @ rot
+    return 0.5 * (cov_eci + cov_eci.T)
+
+
 def _object(ctx: _Ctx, d: dict[str, _Entry], label: str) -> CDMObject:
     where = f"{label}"
     _require(ctx, d, _OBJ_REQUIRED_META, where)
@@ -450,37 +490,8 @@ def _object(ctx: _Ctx, d: dict[str, _Entry], label: str) -> CDMObject:
     r, v = state[:3], state[3:]
     if not np.linalg.norm(r) > 6.0e6:
         raise ctx.error("X", d["X"].line, f"|r| = {np.linalg.norm(r):.6g} m (allowed: > 6e6 m)")
-    cov = np.zeros((6, 6))
-    for k in _COV6_KEYS:
-        i, j = _COV_INDEX[k]
-        cov[i, j] = cov[j, i] = _number(ctx, k, d[k])
-    first = d["CR_R"].line
-    # Why only the position block is checked and repaired: Pc (Foster 1992) uses only it, and
-    # CARA remediates that block (Hall et al. 2017), leaving the velocity terms as written.
-    try:
-        pos = remediate_covariance(cov[:3, :3])
-    except ValueError as exc:
-        raise ctx.error(
-            "CR_R..CN_N",
-            first,
-            f"{label} position covariance is not positive definite: {exc}",
-        ) from None
-    repair = None
-    if not np.array_equal(pos, cov[:3, :3]):
-        # remediate_covariance returns its (symmetric) input unchanged unless it clipped.
-        w_before = np.linalg.eigvalsh(cov[:3, :3])
-        floor = float(np.linalg.eigvalsh(pos)[0])
-        repair = (
-            f"position covariance eigenvalues clipped: min eigenvalue {float(w_before[0]):.6g} "
-            f"m^2 raised to {floor:.6g} m^2 (Hall et al. 2017 remediation)"
-        )
-        cov[:3, :3] = pos
-    q = rtn_basis(r, v)
-    rot = np.zeros((6, 6))
-    rot[:3, :3] = q
-    rot[3:, 3:] = q
-    cov_eci = rot.T @ cov @ rot
-    cov_eci = 0.5 * (cov_eci + cov_eci.T)
+    cov, repair = _covariance_rtn(ctx, d, label)
+    cov_eci = _rtn_to_eci(cov, r, v)
     cd_am = d.get("CD_AREA_OVER_MASS")
     cd = None
     if cd_am is not None:
@@ -503,6 +514,44 @@ def _object(ctx: _Ctx, d: dict[str, _Entry], label: str) -> CDMObject:
     )
 
 
+def _check_object_sections(ctx: _Ctx, objects: list[dict[str, _Entry]]) -> None:
+    labels = [o["OBJECT"].value for o in objects]
+    if labels == ["OBJECT1", "OBJECT2"]:
+        return
+    missing = "OBJECT2" if labels == ["OBJECT1"] else "OBJECT1, OBJECT2 (in that order)"
+    line = objects[-1]["OBJECT"].line if objects else ctx.n_lines
+    raise ctx.error(
+        "OBJECT",
+        line if len(objects) > 2 else ctx.n_lines,
+        f"sections found {labels} (allowed: exactly OBJECT1 then OBJECT2; missing "
+        f"{missing}; truncated file?)",
+    )
+
+
+def _probability(ctx: _Ctx, e: _Entry) -> float:
+    pc = _number(ctx, "COLLISION_PROBABILITY", e)
+    if not 0.0 <= pc <= 1.0:
+        raise ctx.error("COLLISION_PROBABILITY", e.line, f"value {pc} (allowed: [0, 1])")
+    return pc
+
+
+def _hard_body_radius(
+    ctx: _Ctx, comments: list[tuple[str, int]], hbr_m: float | None
+) -> tuple[float, str]:
+    """(HBR [m], where it came from): the override when given, else the COMMENT HBR line."""
+    if hbr_m is not None:
+        return float(hbr_m), "override"
+    found = _hbr_from_comments(ctx, comments)
+    if found is None:
+        raise ctx.error(
+            "COMMENT HBR",
+            ctx.n_lines,
+            "no 'COMMENT HBR = <value> [m]' line in the relative data and no override "
+            "(give hbr_m / --hbr, > 0 m)",
+        )
+    return found[0], "COMMENT HBR"
+
+
 def parse_cdm(text: str, path: str = "<string>", hbr_m: float | None = None) -> Conjunction:
     """Parse one KVN CDM (CCSDS 508.0-B-1) from ``text``.
 
@@ -522,42 +571,17 @@ def parse_cdm(text: str, path: str = "<string>", hbr_m: float | None = None) -> 
         raise ctx.error("CCSDS_CDM_VERS", e.line, f"{e.value!r} (allowed: 1.0)")
     _require(ctx, top, _HEADER_REQUIRED, "the header")
     _require(ctx, top, _RELATIVE_REQUIRED, "the relative metadata/data")
-    labels = [o["OBJECT"].value for o in objects]
-    if labels != ["OBJECT1", "OBJECT2"]:
-        missing = "OBJECT2" if labels == ["OBJECT1"] else "OBJECT1, OBJECT2 (in that order)"
-        line = objects[-1]["OBJECT"].line if objects else n_lines
-        raise ctx.error(
-            "OBJECT",
-            line if len(objects) > 2 else n_lines,
-            f"sections found {labels} (allowed: exactly OBJECT1 then OBJECT2; missing "
-            f"{missing}; truncated file?)",
-        )
+    _check_object_sections(ctx, objects)
     tca = _time(ctx, "TCA", top["TCA"])
     _time(ctx, "CREATION_DATE", top["CREATION_DATE"])
     miss = _number(ctx, "MISS_DISTANCE", top["MISS_DISTANCE"])
     speed = (
         _number(ctx, "RELATIVE_SPEED", top["RELATIVE_SPEED"]) if "RELATIVE_SPEED" in top else None
     )
-    pc = None
-    if "COLLISION_PROBABILITY" in top:
-        e = top["COLLISION_PROBABILITY"]
-        pc = _number(ctx, "COLLISION_PROBABILITY", e)
-        if not 0.0 <= pc <= 1.0:
-            raise ctx.error("COLLISION_PROBABILITY", e.line, f"value {pc} (allowed: [0, 1])")
+    pc = _probability(ctx, top["COLLISION_PROBABILITY"]) if "COLLISION_PROBABILITY" in top else None
     pm = top.get("COLLISION_PROBABILITY_METHOD")
     method = pm.value if pm is not None else None
-    if hbr_m is not None:
-        hbr, source = float(hbr_m), "override"
-    else:
-        found = _hbr_from_comments(ctx, comments)
-        if found is None:
-            raise ctx.error(
-                "COMMENT HBR",
-                n_lines,
-                "no 'COMMENT HBR = <value> [m]' line in the relative data and no override "
-                "(give hbr_m / --hbr, > 0 m)",
-            )
-        hbr, source = found[0], "COMMENT HBR"
+    hbr, source = _hard_body_radius(ctx, comments, hbr_m)
     primary = _object(ctx, objects[0], "OBJECT1")
     secondary = _object(ctx, objects[1], "OBJECT2")
     return Conjunction(

@@ -3,11 +3,11 @@
 Prints env-substeps per second (one substep = one RK4 step of one batch member, 10 s) at
 N = 1, 64, 1024, and the ratio against scipy propagating the same states one by one.
 
-The scipy reference integrates the same ODE (our fused ``state_derivative`` on one state, thrust
-held in RTN) with DOP853 at the loosest rtol in {1e-6, ..., 1e-11} whose position error after
-the span is no worse than RK4's (both measured against DOP853 at rtol 1e-13 in this run), so
-both sides deliver the same accuracy. scipy's figure is expressed in the same unit: members x
-(span / 10 s) per second.
+The scipy reference integrates the same ODE (our ``state_derivative`` on one state, which runs
+the propagator's own kernel on plain floats, thrust held in RTN) with DOP853 at the loosest rtol
+in {1e-6, ..., 1e-11} whose position error after the span is no worse than RK4's (both measured
+against DOP853 at rtol 1e-13 in this run), so both sides deliver the same accuracy. scipy's
+figure is expressed in the same unit: members x (span / 10 s) per second.
 
     python benchmarks/bench_dynamics.py            # full run, about 20 s
 
@@ -145,7 +145,7 @@ def main() -> None:
     scipy_cpu_rate = n_scipy * substeps_per_member / scipy_cpu
     print(
         f"scipy solve_ivp DOP853 rtol {matched:.0e}, one state at a time "
-        f"({nfev / n_scipy:.0f} RHS calls per member; RHS = our fused kernel on one state):\n"
+        f"({nfev / n_scipy:.0f} RHS calls per member; RHS = our kernel on one state):\n"
         f"  {scipy_best:,.0f} equivalent substeps/s (best member), {scipy_sustained:,.0f} "
         f"sustained wall, {scipy_cpu_rate:,.0f} per CPU second"
     )

@@ -101,38 +101,37 @@ class Propagator:
 #
 # Written once in components with plain arithmetic, so the same code runs on Python floats (one
 # state: at N = 1 every NumPy call costs about a microsecond whatever its size, and floats are
-# ~5x faster) and on (N,) rows of a batch. Only sqrt, exp and the band search differ: _FLOAT_OPS
-# or _ARRAY_OPS.
+# ~5x faster) and on (N,) rows of a batch. Only sqrt, exp and the density table differ: _ops.
 
 
 @dataclass(frozen=True)
 class _Ops:
-    """The three non-arithmetic operations of the kernel, for floats or for arrays."""
+    """What the kernel does other than arithmetic, for floats or for arrays."""
 
     sqrt: Callable[[Any], Any]
     exp: Callable[[Any], Any]
     band_of: Callable[[Any], Any]
     """Altitude [m] -> index of its density band (Vallado table 8-4, last band above 1000 km)."""
-
-
-_EDGES_ALT_M: list[float] = [float(x) for x in BASE_ALTITUDE_M[1:]]
-_FLOAT_OPS = _Ops(math.sqrt, math.exp, partial(bisect.bisect_right, _EDGES_ALT_M))
-_ARRAY_OPS = _Ops(np.sqrt, np.exp, partial(np.searchsorted, BASE_ALTITUDE_M[1:], side="right"))
-
-
-_INV_SCALE_HEIGHT: Array = 1.0 / SCALE_HEIGHT_M
-_INV_SCALE_HEIGHT_LIST: list[float] = _INV_SCALE_HEIGHT.tolist()
-
-
-@lru_cache(maxsize=8)
-def _log_a_table(r_body: float) -> tuple[list[float], Array]:
+    log_a: Any
     """Per band, log_a = ln rho0 + (h0 + R) / H, so that rho = exp(log_a - |r| / H) [kg/m^3]:
-    rho0 exp(-(|r| - R - h0) / H) written on the radius. As a list (floats) and an array."""
-    table = np.log(NOMINAL_DENSITY_KG_M3) + (BASE_ALTITUDE_M + r_body) * _INV_SCALE_HEIGHT
-    return table.tolist(), table
+    rho0 exp(-(|r| - R - h0) / H) written on the radius. A list (floats) or an array."""
+    inv_h: Any
+    """Per band, 1 / H [1/m]."""
 
 
-@dataclass(frozen=True)
+@lru_cache(maxsize=16)
+def _ops(on_floats: bool, r_body: float) -> _Ops:
+    """The operations for Python floats (one state) or for (N,) arrays; tables on r_body [m]."""
+    inv_h = 1.0 / SCALE_HEIGHT_M
+    log_a = np.log(NOMINAL_DENSITY_KG_M3) + (BASE_ALTITUDE_M + r_body) * inv_h
+    edges = BASE_ALTITUDE_M[1:]
+    if on_floats:
+        band_of = partial(bisect.bisect_right, edges.tolist())
+        return _Ops(math.sqrt, math.exp, band_of, log_a.tolist(), inv_h.tolist())
+    return _Ops(np.sqrt, np.exp, partial(np.searchsorted, edges, side="right"), log_a, inv_h)
+
+
+@dataclass(slots=True)
 class _Kernel:
     """Constants of the derivative for one call; each a float (one state) or an (N,) array."""
 
@@ -187,11 +186,9 @@ def _density_band(k: _Kernel, x: Any, y: Any, z: Any) -> tuple[Any, Any]:
     """
     if k.dragc is None:
         return None, None
-    band = k.ops.band_of(k.ops.sqrt(x * x + y * y + z * z) - k.r_body)
-    as_list, as_array = _log_a_table(k.r_body)
-    if k.ops is _FLOAT_OPS:
-        return as_list[band], _INV_SCALE_HEIGHT_LIST[band]
-    return as_array[band], _INV_SCALE_HEIGHT[band]
+    ops = k.ops
+    band = ops.band_of(ops.sqrt(x * x + y * y + z * z) - k.r_body)
+    return ops.log_a[band], ops.inv_h[band]
 
 
 def _acceleration(
@@ -204,8 +201,9 @@ def _acceleration(
       thrust in RTN: R = r/|r|, T = (h x r)/(|h||r|) = (r^2 v - (r.v) r)/(|h||r|), N = h/|h|, so
       F.RTN/m = [fr/|r| - ft (r.v)/(|h||r|)] r/m + ft |r|/|h| v/m + fn/|h| h/m.
     """
+    sqrt = k.ops.sqrt
     r2 = x * x + y * y + z * z
-    inv_r = 1.0 / k.ops.sqrt(r2)
+    inv_r = 1.0 / sqrt(r2)
     inv_r2 = inv_r * inv_r
     inv_r3 = inv_r2 * inv_r
     j2r5 = k.j2c * (inv_r3 * inv_r2)
@@ -216,41 +214,23 @@ def _acceleration(
     else:
         fr, ft, fn = k.thrust
         hx, hy, hz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
-        g = inv_m / k.ops.sqrt(hx * hx + hy * hy + hz * hz)
+        g = inv_m / sqrt(hx * hx + hy * hy + hz * hz)
         kr += inv_r * (fr * inv_m - (ft * (x * vx + y * vy + z * vz)) * g)
         kv = ft * (r2 * inv_r) * g
         kh = fn * g
         ax = kh * hx + (kr * x + kv * vx)
         ay = kh * hy + (kr * y + kv * vy)
         az = (2.0 * j2r5 * z + kh * hz) + (kr * z + kv * vz)
-    if k.dragc is not None:
-        d, vrx, vry = _drag_factor(k, band, x, y, vx, vy, vz, r2 * inv_r, inv_m)
+    if k.dragc is not None:  # Vallado eq. 8-28: -1/2 rho (Cd A/m) |v_rel| v_rel, v_rel = v - w x r
+        log_a, inv_h = band
+        vrx = vx + k.omega * y
+        vry = vy - k.omega * x
+        speed = sqrt(vrx * vrx + vry * vry + vz * vz)
+        d = k.dragc * k.ops.exp(log_a - (r2 * inv_r) * inv_h) * speed * inv_m
         ax += d * vrx
         ay += d * vry
         az += d * vz
     return ax, ay, az
-
-
-def _drag_factor(
-    k: _Kernel,
-    band: tuple[Any, Any],
-    x: Any,
-    y: Any,
-    vx: Any,
-    vy: Any,
-    vz: Any,
-    r_norm: Any,
-    inv_m: Any,
-) -> tuple[Any, Any, Any]:
-    """Drag (Vallado eq. 8-28) as d v_rel: d = -1/2 rho (Cd A/m) |v_rel| [1/s], v_rel = v - w x r.
-
-    Returns (d, v_rel x, v_rel y); v_rel z is vz.
-    """
-    log_a, inv_h = band
-    vrx = vx + k.omega * y
-    vry = vy - k.omega * x
-    speed = k.ops.sqrt(vrx * vrx + vry * vry + vz * vz)
-    return k.dragc * k.ops.exp(log_a - r_norm * inv_h) * speed * inv_m, vrx, vry
 
 
 def _rk4_step(k: _Kernel, h: float, s: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -283,6 +263,8 @@ def _rk4_step(k: _Kernel, h: float, s: tuple[Any, ...]) -> tuple[Any, ...]:
 
 
 def _scalar_or_none(x: Scalar) -> float | None:
+    if isinstance(x, float):
+        return x
     arr = np.asarray(x, dtype=np.float64)
     return float(arr.reshape(-1)[0]) if arr.size == 1 else None
 
@@ -296,15 +278,18 @@ def _kernel_and_components(
     if s.shape[0] == 1:
         j2_scale, density_scale, cd = (_scalar_or_none(x) for x in scales)
         if j2_scale is not None and density_scale is not None and cd is not None:
-            th = (float(thrust[0, 0]), float(thrust[0, 1]), float(thrust[0, 2]))
-            has_thrust = any(f != 0.0 for f in th)
-            k = _kernel(th, has_thrust, fm, sc, (j2_scale, density_scale, cd), _FLOAT_OPS)
-            return k, tuple(float(c) for c in s[0])
+            fr, ft, fn = thrust[0].tolist()
+            th = (fr, ft, fn)
+            has_thrust = fr != 0.0 or ft != 0.0 or fn != 0.0
+            k = _kernel(
+                th, has_thrust, fm, sc, (j2_scale, density_scale, cd), _ops(True, fm.r_body)
+            )
+            return k, tuple(s[0].tolist())
     rows = np.ascontiguousarray(thrust.T)
     j2_arr, density_arr, cd_arr = (np.asarray(x, dtype=np.float64) for x in scales)
     has_thrust = bool(np.any(rows != 0.0))
     arrays = (j2_arr, density_arr, cd_arr)
-    k = _kernel((rows[0], rows[1], rows[2]), has_thrust, fm, sc, arrays, _ARRAY_OPS)
+    k = _kernel((rows[0], rows[1], rows[2]), has_thrust, fm, sc, arrays, _ops(False, fm.r_body))
     return k, tuple(np.ascontiguousarray(s.T))
 
 
@@ -346,7 +331,7 @@ def state_derivative(
 
 def accel_two_body(r: Array, mu: float = MU_EARTH) -> Array:
     """Point-mass gravity -mu r / |r|^3 [m/s^2], the kernel's term. Shapes: (..., 3) -> (..., 3)."""
-    return _gravity(r, mu, 0.0)
+    return _terms(_Kernel(_ops(False, R_EARTH), mu, 0.0, 0.0, R_EARTH, None, None, 0.0), r, 0.0)
 
 
 def accel_j2(
@@ -356,15 +341,17 @@ def accel_j2(
 
     Shapes: r (..., 3) m -> (..., 3) m/s^2; j2 may be (...,) per batch member.
     """
-    return _gravity(r, 0.0, -1.5 * np.asarray(j2) * mu * r_body**2)
+    j2c = -1.5 * np.asarray(j2) * mu * r_body**2
+    return _terms(_Kernel(_ops(False, r_body), 0.0, j2c, 0.0, r_body, None, None, 0.0), r, 0.0)
 
 
-def _gravity(r: Array, mu_point: float, j2c: Scalar) -> Array:
-    """The kernel's gravity with only the chosen terms on (thrust and drag off)."""
+def _terms(k: _Kernel, r: Array, v: Array | float) -> Array:
+    """The kernel's acceleration [m/s^2] at unit mass with the terms ``k`` keeps. (..., 3)."""
     r = np.asarray(r, dtype=np.float64)
-    k = _Kernel(_ARRAY_OPS, mu_point, j2c, 0.0, R_EARTH, None, None, 0.0)
+    v = np.broadcast_to(np.asarray(v, dtype=np.float64), r.shape)
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
-    acc = _acceleration(k, (None, None), x, y, z, 0.0, 0.0, 0.0, 1.0)
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    acc = _acceleration(k, _density_band(k, x, y, z), x, y, z, vx, vy, vz, 1.0)
     return np.stack(np.broadcast_arrays(*acc), axis=-1)
 
 
@@ -381,15 +368,9 @@ def accel_drag(
 
     Shapes: r, v (..., 3); ballistic_m2_kg = Cd*A/m, float or (...,) -> (..., 3) m/s^2.
     """
-    r = np.asarray(r, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
     dragc = -0.5 * (np.asarray(density_scale) * np.asarray(ballistic_m2_kg))
-    k = _Kernel(_ARRAY_OPS, 0.0, 0.0, omega_earth, r_body, dragc, None, 0.0)
-    x, y, z = r[..., 0], r[..., 1], r[..., 2]
-    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    band = _density_band(k, x, y, z)
-    d, vrx, vry = _drag_factor(k, band, x, y, vx, vy, vz, np.sqrt(x * x + y * y + z * z), 1.0)
-    return np.stack(np.broadcast_arrays(d * vrx, d * vry, d * vz), axis=-1)
+    k = _Kernel(_ops(False, r_body), 0.0, 0.0, omega_earth, r_body, dragc, None, 0.0)
+    return _terms(k, r, v)
 
 
 def rk4_step(

@@ -21,8 +21,8 @@ from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.cdm import Conjunction, read_cdm, read_cdms
 from tests.cdm_data import shared_cdm_dir
+from tests.cli_helpers import REPO, assert_refused, refusals, run_module
 
-REPO = Path(__file__).resolve().parents[1]
 LOCAL = REPO / "tests" / "data" / "cdm"
 HST = LOCAL / "000020580_conj_000022015_20210315_212955_20210313_065123.cdm"
 WV3 = LOCAL / "000040115_conj_000030660_20230721_100115_20230720_061903.cdm"
@@ -49,13 +49,7 @@ def _cli(*args: str) -> tuple[subprocess.CompletedProcess[str], float, float]:
     """Run the CLI in a fresh interpreter; returns (result, wall s, child CPU s)."""
     before = os.times()
     t0 = time.perf_counter()
-    res = subprocess.run(
-        [sys.executable, "-m", "hybridorbit.assess", *args],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        timeout=300,
-    )
+    res = run_module("hybridorbit.assess", *args)
     wall = time.perf_counter() - t0
     after = os.times()
     cpu = (after.children_user - before.children_user) + (
@@ -270,26 +264,24 @@ def test_cli_does_not_import_torch() -> None:
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO, timeout=120).returncode == 0
 
 
-@pytest.mark.parametrize(
-    ("args", "flag"),
-    [
-        (["--pc-max", "2"], "--pc-max"),
-        (["--pc-max", "0"], "--pc-max"),
-        (["--lead-orbits", "0"], "--lead-orbits"),
-        (["--lead-orbits", "11"], "--lead-orbits"),
-        (["--hbr", "-1"], "--hbr"),
-        (["--hbr", "abc"], "--hbr"),
-        (["--bogus"], "--bogus"),
-    ],
-)
+BAD_FLAGS = """
+    --pc-max 2
+    --pc-max 0
+    --lead-orbits 0
+    --lead-orbits 11
+    --hbr -1
+    --hbr abc
+    --bogus
+"""
+
+
+@pytest.mark.parametrize(("args", "flag"), refusals(BAD_FLAGS))
 def test_cli_bad_flag_exit_2_one_line(args: list[str], flag: str) -> None:
     res, _, _ = _cli(str(HST), *args)
-    assert res.returncode == 2
+    line = assert_refused(res.returncode, res.stderr, flag)
     assert res.stdout == ""
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and flag in lines[0], res.stderr
     if flag != "--bogus":
-        assert "(" in lines[0] or "[" in lines[0]  # the allowed range is named
+        assert "(" in line or "[" in line  # the allowed range is named
 
 
 def test_cli_bad_file_exit_2_one_line_nothing_written(tmp_path: Path) -> None:

@@ -10,21 +10,16 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.cli_helpers import REPO, assert_refused, refusals, run_module
+
 # Figures of what every run writes (see TIMESERIES_CONTRACT / hybridorbit.figures).
 FIGURES = ("trajectory_3d.png", "thrust_rtn.png", "element_errors.png", "distances.png")
 TIMING = ("decision_p50_ms", "decision_p99_ms", "estimator_p50_ms", "estimator_p99_ms")
 
 
-def _run(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
-    )
-
-
 def test_run_writes_config_metrics_series_and_figures(tmp_path):
     out = tmp_path / "run"
-    proc = _run("hybridorbit.run", "--policy", "coast", "--compare", "lqr", "--out", str(out))
+    proc = run_module("hybridorbit.run", "--policy", "coast", "--compare", "lqr", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "success" in proc.stdout and "Delta-v" in proc.stdout
     config = json.loads((out / "config.json").read_text())
@@ -38,7 +33,7 @@ def test_run_writes_config_metrics_series_and_figures(tmp_path):
 
 def test_shipped_sac_runs_closed_loop_and_writes_every_output(tmp_path):
     out = tmp_path / "sac"
-    proc = _run("hybridorbit.run", "--filter", "on", "--compare", "none", "--out", str(out))
+    proc = run_module("hybridorbit.run", "--filter", "on", "--compare", "none", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["method"] == "sac" and metrics["scenario"] == "typical"
@@ -58,15 +53,12 @@ def test_shipped_sac_runs_closed_loop_and_writes_every_output(tmp_path):
     ],
 )
 def test_run_bad_flags_give_one_line_and_exit_2(args, needle):
-    proc = _run("hybridorbit.run", *args, "--no-figures", timeout=120)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], proc.stderr
-    assert "Traceback" not in proc.stderr
+    proc = run_module("hybridorbit.run", *args, "--no-figures", timeout=120)
+    assert_refused(proc.returncode, proc.stderr, needle)
 
 
 def test_sweep_bad_flags_exit_2():
-    proc = _run("hybridorbit.sweep", "--noise", "-2", timeout=120)
+    proc = run_module("hybridorbit.sweep", "--noise", "-2", timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 
 
@@ -94,7 +86,7 @@ def test_sweep_killed_halfway_resumes_to_the_same_results(tmp_path):
         "1",
     ]
     full = tmp_path / "full"
-    assert _run(*sweep, "--out", str(full)).returncode == 0
+    assert run_module(*sweep, "--out", str(full)).returncode == 0
 
     cut = tmp_path / "cut"
     proc = subprocess.Popen(
@@ -111,32 +103,36 @@ def test_sweep_killed_halfway_resumes_to_the_same_results(tmp_path):
     proc.wait()
     done_before = len(list((cut / "episodes").rglob("*.json")))
     assert 1 <= done_before < 4
-    resumed = _run(*sweep, "--out", str(cut))
+    resumed = run_module(*sweep, "--out", str(cut))
     assert resumed.returncode == 0, resumed.stderr
     assert _episode_records(cut) == _episode_records(full)
     assert (cut / "tables.md").read_text().count("|") > 10
 
 
-# Every flag is checked before anything is written: a bad value leaves no run folder behind.
-@pytest.mark.parametrize(
-    "args, needle",
-    [
-        (["--noise", "nan"], "--noise"),
-        (["--noise", "inf"], "--noise"),
-        (["--noise", "1e300"], "--noise"),
-        (["--seed", "-1"], "--seed"),
-        (["--seed", str(2**32)], "--seed"),
-        (["--episodes", "0"], "--episodes"),
-    ],
-)
-def test_run_rejects_out_of_range_values_before_writing(tmp_path, args, needle):
-    out = tmp_path / "run"
-    proc = _run("hybridorbit.run", "--policy", "coast", *args, "--out", str(out), timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
-    assert "allowed" in lines[0] or "must" in lines[0], lines[0]
+def _refused_before_writing(out: Path, cli: str, *args: str, flag: str) -> str:
+    """Every flag is checked before anything is written: a bad value leaves no run folder."""
+    proc = run_module(cli, *args, "--out", str(out), timeout=120)
+    line = assert_refused(proc.returncode, proc.stderr, flag)
     assert not out.exists()
+    return line
+
+
+RUN_REFUSALS = f"""
+    --noise nan
+    --noise inf
+    --noise 1e300
+    --seed -1
+    --seed {2**32}
+    --episodes 0
+"""
+
+
+@pytest.mark.parametrize("args, flag", refusals(RUN_REFUSALS))
+def test_run_rejects_out_of_range_values_before_writing(tmp_path, args, flag):
+    line = _refused_before_writing(
+        tmp_path / "run", "hybridorbit.run", "--policy", "coast", *args, flag=flag
+    )
+    assert "allowed" in line or "must" in line, line
 
 
 def _unwritable_dir(tmp_path: Path) -> Path:
@@ -159,39 +155,34 @@ def test_out_that_cannot_be_a_folder_exits_2(tmp_path, cli, where):
         "unwritable": _unwritable_dir(tmp_path) / "sub",
     }[where]
     extra = ["--policy", "coast"] if cli == "hybridorbit.run" else ["--methods", "coast"]
-    proc = _run(cli, *extra, "--out", str(out), timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "--out" in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    proc = run_module(cli, *extra, "--out", str(out), timeout=120)
+    assert_refused(proc.returncode, proc.stderr, "--out")
     assert afile.read_text() == "not a folder\n"
 
 
-@pytest.mark.parametrize(
-    "args, needle",
-    [
-        (["--noise", "nan"], "--noise"),
-        (["--noise", "1", "inf"], "--noise"),
-        (["--noise", "1e300"], "--noise"),
-        (["--seed", "-1"], "--seed"),
-        (["--knobs", "density_scale=nan"], "--knobs"),
-        (["--knobs", "density_scale=abc"], "--knobs"),
-        (["--knobs", "density_scale=100"], "--knobs"),
-        (["--knobs", "no_such_knob=1"], "--knobs"),
-        (["--knobs", "replace=1"], "--knobs"),
-        (["--knobs", "density_scale"], "--knobs"),
-        (["--max-episodes", "0"], "--max-episodes"),
-        (["--max-episodes", "-1"], "--max-episodes"),
-        (["--workers", "0"], "--workers"),
-        (["--workers", "100000"], "--workers"),
-    ],
-)
-def test_sweep_rejects_bad_values_before_writing(tmp_path, args, needle):
-    out = tmp_path / "sweep"
-    proc = _run("hybridorbit.sweep", "--methods", "coast", *args, "--out", str(out), timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
-    assert not out.exists()
+SWEEP_REFUSALS = """
+    --noise nan
+    --noise 1 inf
+    --noise 1e300
+    --seed -1
+    --knobs density_scale=nan
+    --knobs density_scale=abc
+    --knobs density_scale=100
+    --knobs no_such_knob=1
+    --knobs replace=1
+    --knobs density_scale
+    --max-episodes 0
+    --max-episodes -1
+    --workers 0
+    --workers 100000
+"""
+
+
+@pytest.mark.parametrize("args, flag", refusals(SWEEP_REFUSALS))
+def test_sweep_rejects_bad_values_before_writing(tmp_path, args, flag):
+    _refused_before_writing(
+        tmp_path / "sweep", "hybridorbit.sweep", "--methods", "coast", *args, flag=flag
+    )
 
 
 def test_run_write_failure_after_the_checks_is_one_line(tmp_path, monkeypatch, capsys):

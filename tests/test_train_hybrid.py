@@ -13,23 +13,22 @@ import pytest
 from hybridorbit.mission.randomisation import draw_randomisation
 from hybridorbit.train_hybrid import HybridTrainConfig, main
 from policies.hybrid import HybridPolicy
+from tests.cli_helpers import assert_refused, refusals
+
+BAD_FLAGS = """
+    --episodes 0
+    --max-wall-s nan
+    --tracker pid
+    --n-validation 3
+    --seed -1
+"""
 
 
-@pytest.mark.parametrize(
-    "flags, field",
-    [
-        (["--episodes", "0"], "--episodes"),
-        (["--max-wall-s", "nan"], "--max-wall-s"),
-        (["--tracker", "pid"], "--tracker"),
-        (["--n-validation", "3"], "--n-validation"),
-        (["--seed", "-1"], "--seed"),
-    ],
-)
+@pytest.mark.parametrize("flags, field", refusals(BAD_FLAGS))
 def test_bad_flags_exit_2_before_writing(tmp_path: Path, flags, field, capsys) -> None:  # type: ignore[no-untyped-def]
     out = tmp_path / "run"
-    assert main([*flags, "--out", str(out), "--no-progress"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert field in err and "\n" not in err
+    returncode = main([*flags, "--out", str(out), "--no-progress"])
+    assert_refused(returncode, capsys.readouterr().err, field)
     assert not out.exists()
 
 

@@ -288,9 +288,12 @@ def _single_mission_sim(mission: Mission, env_cfg: EnvConfig) -> BatchSim:
     return sim
 
 
-def _initial_estimate(mission: Mission, cfg: LoopConfig, wet_mass_kg: float, rng) -> tuple:
-    """The navigator's start: the truth plus a Gaussian error of the configured sigmas, and the
-    matching diagonal covariance (floored so that a zero sigma stays invertible)."""
+def _initial_estimate(
+    mission: Mission, cfg: LoopConfig, wet_mass_kg: float, rng: np.random.Generator
+) -> tuple[Array, Array]:
+    """The navigator's start (7,): the truth plus a Gaussian error of the configured sigmas [m,
+    m/s] and the wet mass [kg]; and the matching diagonal covariance (6, 6), floored so that a
+    zero sigma stays invertible."""
     sigma0 = np.array([cfg.initial_position_sigma_m] * 3 + [cfg.initial_velocity_sigma_m_s] * 3)
     est0 = np.concatenate(
         [mission.initial_state[:6] + sigma0 * rng.standard_normal(6), [wet_mass_kg]]

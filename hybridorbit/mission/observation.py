@@ -13,19 +13,22 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hybridorbit.astro.constants import MU_EARTH, R_EARTH
+from hybridorbit.astro.constants import R_EARTH
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.env_kernels import mean_elements_fast, orbit_frame
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.tasks import (
     DEG,
     Avoid,
+    Debris,
     Maintain,
     Mission,
+    Task,
     Transfer,
     task_mode,
 )
@@ -195,115 +198,150 @@ class MissionTable:
         return int(self.mode.shape[0])
 
 
-def compile_missions(
-    missions: Sequence[Mission], n_debris_max: int = 5, n_tasks_max: int = N_TASKS_MAX
-) -> MissionTable:
-    """Padded arrays of a list of missions. ValueError if a mission exceeds the slot counts."""
-    from hybridorbit.mission.perturbations import misalignment_matrix
+_TASK_FIELDS: tuple[str, ...] = (
+    "start", "end", "a", "inc", "ecc", "tol_a", "tol_ecc", "tol_inc", "d_safe"
+)  # fmt: skip
+"""Float task columns of `MissionTable`, in the order `_task_row` gives them."""
+_TASK_PAD: tuple[float, ...] = (math.inf, math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+"""Values of an empty task slot (never starts, never ends)."""
+_DEBRIS_FIELDS: tuple[str, ...] = (
+    "deb_appear", "deb_depart", "deb_tca", "deb_miss", "deb_dsafe", "deb_crossing"
+)  # fmt: skip
+"""Float debris columns of `MissionTable`, in the order `_debris_row` gives them."""
+_DEBRIS_PAD: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+"""Values of an empty debris slot (d_safe 1 m keeps the log-ratio features finite)."""
 
-    m = len(missions)
-    t_n, k_n = n_tasks_max, n_debris_max
-    w_n = max([1] + [len(x.no_thrust_windows) for x in missions])
-    f = {
-        k: np.zeros((m, t_n))
-        for k in ("start", "a", "inc", "ecc", "tol_a", "tol_ecc", "tol_inc", "d_safe")
-    }
-    end = np.full((m, t_n), np.inf)
-    f["start"][:] = np.inf
-    mode = np.zeros((m, t_n), np.int64)
-    d = {k: np.zeros((m, k_n)) for k in ("appear", "depart", "tca", "miss", "dsafe", "cross")}
-    d["dsafe"][:] = 1.0
-    exists = np.zeros((m, k_n), bool)
-    windows = np.full((m, w_n, 2), np.inf)
+
+def _task_row(task: Task) -> tuple[float, ...]:
+    """One task's `_TASK_FIELDS`: its window [s], the orbit it refers to (a [m], i [rad], e),
+    its tolerances (a maintain's corridor with e judged against 1e-3, a transfer's target
+    tolerances) and an avoid's d_safe [m]; the rest padded."""
+    end, a, inc, ecc, tol_a, tol_ecc, tol_inc, d_safe = _TASK_PAD[1:]
+    if isinstance(task, Maintain):
+        a, inc, ecc = task.a_ref_m, task.inc_ref_rad, task.ecc_ref
+        tol_a, tol_ecc, tol_inc = task.da_corridor_m, 1e-3, task.di_corridor_rad
+    elif isinstance(task, Transfer):
+        a, inc, ecc = task.a_target_m, task.inc_target_rad, task.ecc_target
+        tol_a, tol_ecc, tol_inc = task.tol_a_m, task.tol_ecc, task.tol_inc_rad
+        end = task.deadline_s
+    elif isinstance(task, Avoid):
+        end, d_safe = task.end_s, task.d_safe_m
+    return (task.start_s, end, a, inc, ecc, tol_a, tol_ecc, tol_inc, d_safe)
+
+
+def _debris_row(debris: Debris) -> tuple[float, ...]:
+    """One object's `_DEBRIS_FIELDS`: window and planned TCA [s], planned miss and d_safe [m],
+    crossing (1) or proximity (0)."""
+    crossing = float(debris.kind == "crossing")
+    return (
+        debris.appear_s,
+        debris.depart_s,
+        debris.tca_s,
+        debris.miss_m,
+        debris.d_safe_m,
+        crossing,
+    )
+
+
+def _check_slots(missions: Sequence[Mission], n_debris_max: int, n_tasks_max: int) -> None:
+    """ValueError naming the first mission with more objects or tasks than the slots."""
+    for ms in missions:
+        if len(ms.debris) > n_debris_max:
+            raise ValueError(
+                f"mission {ms.name!r}: {len(ms.debris)} debris objects exceed "
+                f"n_debris_max = {n_debris_max}"
+            )
+        if len(ms.tasks) > n_tasks_max:
+            raise ValueError(
+                f"mission {ms.name!r}: {len(ms.tasks)} tasks exceed n_tasks_max = {n_tasks_max}"
+            )
+
+
+def _padded_rows(rows: list[list[tuple[float, ...]]], pad: tuple[float, ...], width: int) -> Array:
+    """(M, width, F) from each mission's row tuples, padded with ``pad`` up to ``width``."""
+    out = np.empty((len(rows), width, len(pad)))
+    out[:] = pad
+    for i, mission_rows in enumerate(rows):
+        if mission_rows:
+            out[i, : len(mission_rows)] = mission_rows
+    return out
+
+
+def _task_columns(missions: Sequence[Mission], t_n: int) -> dict[str, Any]:
+    """The task columns of `MissionTable` (M, T) and their stacked `task_cols` (M, T, 7)."""
+    mode = np.zeros((len(missions), t_n), np.int64)
     for i, ms in enumerate(missions):
-        if len(ms.debris) > k_n:
-            raise ValueError(
-                f"mission {ms.name!r}: {len(ms.debris)} debris objects exceed n_debris_max = {k_n}"
-            )
-        if len(ms.tasks) > t_n:
-            raise ValueError(
-                f"mission {ms.name!r}: {len(ms.tasks)} tasks exceed n_tasks_max = {t_n}"
-            )
-        for j, task in enumerate(ms.tasks):
-            mode[i, j] = task_mode(task)
-            f["start"][i, j] = task.start_s
-            if isinstance(task, Maintain):
-                f["a"][i, j], f["inc"][i, j], f["ecc"][i, j] = (
-                    task.a_ref_m,
-                    task.inc_ref_rad,
-                    task.ecc_ref,
-                )
-                f["tol_a"][i, j], f["tol_inc"][i, j] = task.da_corridor_m, task.di_corridor_rad
-                f["tol_ecc"][i, j] = 1e-3
-            elif isinstance(task, Transfer):
-                f["a"][i, j], f["inc"][i, j], f["ecc"][i, j] = (
-                    task.a_target_m,
-                    task.inc_target_rad,
-                    task.ecc_target,
-                )
-                f["tol_a"][i, j], f["tol_ecc"][i, j], f["tol_inc"][i, j] = (
-                    task.tol_a_m,
-                    task.tol_ecc,
-                    task.tol_inc_rad,
-                )
-                end[i, j] = task.deadline_s
-            elif isinstance(task, Avoid):
-                end[i, j] = task.end_s
-                f["d_safe"][i, j] = task.d_safe_m
-        for k, deb in enumerate(ms.debris):
-            exists[i, k] = True
-            d["appear"][i, k], d["depart"][i, k], d["tca"][i, k] = (
-                deb.appear_s,
-                deb.depart_s,
-                deb.tca_s,
-            )
-            d["miss"][i, k], d["dsafe"][i, k] = deb.miss_m, deb.d_safe_m
-            d["cross"][i, k] = float(deb.kind == "crossing")
+        mode[i, : len(ms.tasks)] = [task_mode(task) for task in ms.tasks]
+    rows = _padded_rows([[_task_row(t) for t in ms.tasks] for ms in missions], _TASK_PAD, t_n)
+    cols = {name: np.ascontiguousarray(rows[:, :, j]) for j, name in enumerate(_TASK_FIELDS)}
+    stacked = ("start", "end", "a", "inc", "ecc", "d_safe")
+    task_cols = np.stack([mode.astype(np.float64), *(cols[k] for k in stacked)], axis=-1)
+    return {"mode": mode, **cols, "task_cols": task_cols}
+
+
+def _debris_columns(missions: Sequence[Mission], k_n: int) -> dict[str, Any]:
+    """The debris columns of `MissionTable` (M, K)."""
+    exists = np.zeros((len(missions), k_n), bool)
+    for i, ms in enumerate(missions):
+        exists[i, : len(ms.debris)] = True
+    rows = _padded_rows([[_debris_row(d) for d in ms.debris] for ms in missions], _DEBRIS_PAD, k_n)
+    cols = {name: np.ascontiguousarray(rows[:, :, j]) for j, name in enumerate(_DEBRIS_FIELDS)}
+    return {"deb_exists": exists, **cols}
+
+
+def _no_thrust_windows(missions: Sequence[Mission]) -> Array:
+    """No-thrust windows (M, W, 2) [s], W the most any mission has (>= 1), padded with inf."""
+    w_n = max([1] + [len(x.no_thrust_windows) for x in missions])
+    windows = np.full((len(missions), w_n, 2), np.inf)
+    for i, ms in enumerate(missions):
         for w, (t0, t1) in enumerate(ms.no_thrust_windows):
             windows[i, w] = (t0, t1)
+    return windows
+
+
+def _truth_columns(missions: Sequence[Mission]) -> dict[str, Array]:
+    """Initial states (M, 7) and each mission's truth perturbation: model scales, actuator
+    errors (gain (M,), misalignment rotations (M, 3, 3)) and sensor noise [m, m/s]."""
+    from hybridorbit.mission.perturbations import misalignment_matrix
+
     pert = [x.perturbation for x in missions]
-    task_cols = np.stack(
-        [mode.astype(np.float64), f["start"], end, f["a"], f["inc"], f["ecc"], f["d_safe"]],
-        axis=-1,
-    )
-    return MissionTable(
-        task_cols=task_cols,
-        pos_sigma=np.array([p.pos_sigma_m for p in pert], dtype=np.float64),
-        vel_sigma=np.array([p.vel_sigma_m_s for p in pert], dtype=np.float64),
-        mode=mode,
-        start=f["start"],
-        end=end,
-        a=f["a"],
-        inc=f["inc"],
-        ecc=f["ecc"],
-        tol_a=f["tol_a"],
-        tol_ecc=f["tol_ecc"],
-        tol_inc=f["tol_inc"],
-        d_safe=f["d_safe"],
-        deb_exists=exists,
-        deb_appear=d["appear"],
-        deb_depart=d["depart"],
-        deb_tca=d["tca"],
-        deb_miss=d["miss"],
-        deb_dsafe=d["dsafe"],
-        deb_crossing=d["cross"],
-        duration=np.array([x.duration_s for x in missions], dtype=np.float64),
-        windows=windows,
-        initial_state=np.stack([x.initial_state for x in missions]).astype(np.float64)
-        if m
-        else np.zeros((0, 7)),
-        density_scale=np.array([p.density_scale for p in pert], dtype=np.float64),
-        j2_scale=np.array([p.j2_scale for p in pert], dtype=np.float64),
-        cd_scale=np.array([p.cd_scale for p in pert], dtype=np.float64),
-        thrust_gain=np.array([1.0 + p.thrust_mag_error for p in pert], dtype=np.float64),
-        thrust_rot=np.stack(
+
+    def column(values: list[float]) -> Array:
+        return np.array(values, dtype=np.float64)
+
+    if missions:
+        initial = np.stack([x.initial_state for x in missions]).astype(np.float64)
+        rot = np.stack(
             [
                 misalignment_matrix(p.thrust_misalign_rad, x.seed)
                 for p, x in zip(pert, missions, strict=True)
             ]
         )
-        if m
-        else np.zeros((0, 3, 3)),
+    else:
+        initial, rot = np.zeros((0, 7)), np.zeros((0, 3, 3))
+    return {
+        "duration": column([x.duration_s for x in missions]),
+        "initial_state": initial,
+        "density_scale": column([p.density_scale for p in pert]),
+        "j2_scale": column([p.j2_scale for p in pert]),
+        "cd_scale": column([p.cd_scale for p in pert]),
+        "thrust_gain": column([1.0 + p.thrust_mag_error for p in pert]),
+        "thrust_rot": rot,
+        "pos_sigma": column([p.pos_sigma_m for p in pert]),
+        "vel_sigma": column([p.vel_sigma_m_s for p in pert]),
+    }
+
+
+def compile_missions(
+    missions: Sequence[Mission], n_debris_max: int = 5, n_tasks_max: int = N_TASKS_MAX
+) -> MissionTable:
+    """Padded arrays of a list of missions. ValueError if a mission exceeds the slot counts."""
+    _check_slots(missions, n_debris_max, n_tasks_max)
+    return MissionTable(
+        **_task_columns(missions, n_tasks_max),
+        **_debris_columns(missions, n_debris_max),
+        windows=_no_thrust_windows(missions),
+        **_truth_columns(missions),
     )
 
 
@@ -334,13 +372,106 @@ def task_indices(
     return orbit, current, nxt
 
 
-def _take(arr: Array, idx: NDArray[np.int64], fill: float = 0.0) -> Array:
-    rows = np.arange(arr.shape[0])
-    return np.where(idx >= 0, arr[rows, np.maximum(idx, 0)], fill)
-
-
 def _log_ratio(x: Array, ref: Array) -> Array:
     return np.clip(np.log10(np.maximum(x, 1e-3) / ref) / 3.0, -2.0, 3.0)
+
+
+def _own_features(
+    own: Array,
+    cols: Array,
+    orbit: NDArray[np.int64],
+    state: Array,
+    mean: Array,
+    prev_command: Array,
+    spacecraft: Spacecraft,
+) -> None:
+    """Fill the own block (N, own_dim) in place (OWN_FEATURES): mean elements (N, 6) against
+    the orbit task's reference (the member's own elements where it has none), propellant,
+    altitude, previous command. ``cols`` are the table's stacked task columns."""
+    a, ex, ey, inc, raan, u = mean.T
+    ecc = np.hypot(ex, ey)
+    g = cols[np.arange(own.shape[0]), np.maximum(orbit, 0)]
+    has_orbit = orbit >= 0
+    a_t = np.where(has_orbit, g[:, 3], a)
+    i_t = np.where(has_orbit, g[:, 4], inc)
+    e_t = np.where(has_orbit, g[:, 5], ecc)
+    sc = spacecraft
+    da = a - a_t
+    di = inc - i_t
+    own[:, 0] = da / A_COARSE_M
+    own[:, 1] = np.tanh(da / A_FINE_M)
+    own[:, 2] = ex / E_COARSE
+    own[:, 3] = ey / E_COARSE
+    own[:, 4] = np.tanh((ecc - e_t) / E_FINE)
+    own[:, 5] = di / I_COARSE_RAD
+    own[:, 6] = np.tanh(di / I_FINE_RAD)
+    own[:, 7], own[:, 8] = np.sin(u), np.cos(u)
+    own[:, 9], own[:, 10] = np.sin(raan), np.cos(raan)
+    own[:, 11] = np.clip(
+        (state[:, 6] - sc.dry_mass_kg) / (sc.wet_mass_kg - sc.dry_mass_kg), -0.1, 1.5
+    )
+    own[:, 12] = (a - R_EARTH - ALT_REF_M) / ALT_SCALE_M
+    own[:, 13:16] = prev_command
+
+
+def _task_token(tok: Array, cols: Array, idx: NDArray[np.int64], t: Array, mean: Array) -> None:
+    """Fill one task token (N, task_dim) in place (TASK_FEATURES) for task indices ``idx``
+    (N,) (-1: no task) at t (N,) [s]; targets relative to the mean elements (N, 6)."""
+    rows = np.arange(tok.shape[0])
+    a, inc, ecc = mean[:, 0], mean[:, 3], np.hypot(mean[:, 1], mean[:, 2])
+    valid = idx >= 0
+    g = cols[rows, np.maximum(idx, 0)]
+    md = np.where(valid, g[:, 0], 0.0).astype(np.int64)
+    tok[rows, md] = 1.0
+    orbit_like = (md == 1) | (md == 3)
+    tok[:, 4] = (g[:, 3] - a) / A_COARSE_M
+    tok[:, 5] = (g[:, 4] - inc) / I_COARSE_RAD
+    tok[:, 6] = (g[:, 5] - ecc) / E_COARSE
+    tok[:, 4:7] *= orbit_like[:, None]
+    tok[:, 7] = np.clip((g[:, 1] - t) / T_TASK_S, 0.0, 5.0) * valid
+    has_end = md >= 2
+    tok[:, 8] = np.clip((g[:, 2] - t) / T_TASK_S, 0.0, 5.0) * has_end
+    tok[:, 9] = has_end
+    tok[:, 10] = g[:, 6] / 1e3 * (md == 2)
+
+
+def _debris_tokens(
+    deb: Array,
+    table: MissionTable,
+    t: Array,
+    state: Array,
+    rel_pos: Array,
+    rel_vel: Array,
+    mask: NDArray[np.bool_],
+) -> None:
+    """Fill the debris tokens (N, K, debris_dim) in place (DEBRIS_FEATURES): relative states
+    (N, K, 3) [m, m/s] ECI in the spacecraft's RTN frame, against d_safe; 0 where not ``mask``."""
+    n, k_n = deb.shape[:2]
+    rh, th, nh = orbit_frame(state)
+    rho = np.empty((n, k_n, 3))
+    rho_dot = np.empty((n, k_n, 3))
+    px, py, pz = rel_pos[:, :, 0], rel_pos[:, :, 1], rel_pos[:, :, 2]
+    qx, qy, qz = rel_vel[:, :, 0], rel_vel[:, :, 1], rel_vel[:, :, 2]
+    for j, e in enumerate((rh, th, nh)):
+        ex_, ey_, ez_ = e[0][:, None], e[1][:, None], e[2][:, None]
+        rho[:, :, j] = px * ex_ + py * ey_ + pz * ez_
+        rho_dot[:, :, j] = qx * ex_ + qy * ey_ + qz * ez_
+    dist = np.sqrt(px * px + py * py + pz * pz)
+    dsafe = table.deb_dsafe
+    deb[:, :, 0:3] = rho / np.maximum(dist, 1e-9)[:, :, None]
+    deb[:, :, 3] = _log_ratio(dist, dsafe)
+    deb[:, :, 4:7] = np.arcsinh(rho_dot / V_SQUASH_M_S) / 10.0
+    deb[:, :, 7] = np.clip((table.deb_tca - t[:, None]) / T_TCA_S, -1.0, 5.0)
+    # Straight-line closest approach from now (only meaningful close to TCA).
+    speed2 = qx * qx + qy * qy + qz * qz
+    tau = np.maximum(-(px * qx + py * qy + pz * qz) / np.maximum(speed2, 1e-12), 0.0)
+    mx, my, mz = px + qx * tau, py + qy * tau, pz + qz * tau
+    miss_lin = np.sqrt(mx * mx + my * my + mz * mz)
+    deb[:, :, 8] = _log_ratio(miss_lin, dsafe)
+    deb[:, :, 9] = _log_ratio(table.deb_miss, dsafe)
+    deb[:, :, 10] = table.deb_crossing
+    deb[:, :, 11] = dsafe / 1e3
+    deb *= mask[:, :, None]
 
 
 def encode_batch(
@@ -366,80 +497,17 @@ def encode_batch(
     n = state.shape[0]
     out = np.zeros((n, layout.dim), dtype=np.float64)
     orbit, current, nxt = task_indices(table, t) if indices is None else indices
-    rows = np.arange(n)
     cols = table.task_cols
-    a, ex, ey, inc, raan, u = mean.T
-    ecc = np.hypot(ex, ey)
-    g = cols[rows, np.maximum(orbit, 0)]
-    has_orbit = orbit >= 0
-    a_t = np.where(has_orbit, g[:, 3], a)
-    i_t = np.where(has_orbit, g[:, 4], inc)
-    e_t = np.where(has_orbit, g[:, 5], ecc)
-    sc = spacecraft
-    o = out[:, : layout.own_dim]
-    da = a - a_t
-    di = inc - i_t
-    o[:, 0] = da / A_COARSE_M
-    o[:, 1] = np.tanh(da / A_FINE_M)
-    o[:, 2] = ex / E_COARSE
-    o[:, 3] = ey / E_COARSE
-    o[:, 4] = np.tanh((ecc - e_t) / E_FINE)
-    o[:, 5] = di / I_COARSE_RAD
-    o[:, 6] = np.tanh(di / I_FINE_RAD)
-    o[:, 7], o[:, 8] = np.sin(u), np.cos(u)
-    o[:, 9], o[:, 10] = np.sin(raan), np.cos(raan)
-    o[:, 11] = np.clip(
-        (state[:, 6] - sc.dry_mass_kg) / (sc.wet_mass_kg - sc.dry_mass_kg), -0.1, 1.5
-    )
-    o[:, 12] = (a - R_EARTH - ALT_REF_M) / ALT_SCALE_M
-    o[:, 13:16] = prev_command
-
+    _own_features(out[:, : layout.own_dim], cols, orbit, state, mean, prev_command, spacecraft)
     base = layout.own_dim
     for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):
-        tok = out[:, base + slot * layout.task_dim : base + (slot + 1) * layout.task_dim]
-        valid = idx >= 0
-        g = cols[rows, np.maximum(idx, 0)]
-        md = np.where(valid, g[:, 0], 0.0).astype(np.int64)
-        tok[rows, md] = 1.0
-        orbit_like = (md == 1) | (md == 3)
-        tok[:, 4] = (g[:, 3] - a) / A_COARSE_M
-        tok[:, 5] = (g[:, 4] - inc) / I_COARSE_RAD
-        tok[:, 6] = (g[:, 5] - ecc) / E_COARSE
-        tok[:, 4:7] *= orbit_like[:, None]
-        tok[:, 7] = np.clip((g[:, 1] - t) / T_TASK_S, 0.0, 5.0) * valid
-        has_end = md >= 2
-        tok[:, 8] = np.clip((g[:, 2] - t) / T_TASK_S, 0.0, 5.0) * has_end
-        tok[:, 9] = has_end
-        tok[:, 10] = g[:, 6] / 1e3 * (md == 2)
-
+        start = base + slot * layout.task_dim
+        _task_token(out[:, start : start + layout.task_dim], cols, idx, t, mean)
     k_n = layout.n_debris_max
     if k_n:
         b = base + layout.n_tasks * layout.task_dim
         deb = out[:, b : b + k_n * layout.debris_dim].reshape(n, k_n, layout.debris_dim)
-        rh, th, nh = orbit_frame(state)
-        rho = np.empty((n, k_n, 3))
-        rho_dot = np.empty((n, k_n, 3))
-        px, py, pz = rel_pos[:, :, 0], rel_pos[:, :, 1], rel_pos[:, :, 2]
-        qx, qy, qz = rel_vel[:, :, 0], rel_vel[:, :, 1], rel_vel[:, :, 2]
-        for j, e in enumerate((rh, th, nh)):
-            ex_, ey_, ez_ = e[0][:, None], e[1][:, None], e[2][:, None]
-            rho[:, :, j] = px * ex_ + py * ey_ + pz * ez_
-            rho_dot[:, :, j] = qx * ex_ + qy * ey_ + qz * ez_
-        dist = np.sqrt(px * px + py * py + pz * pz)
-        dsafe = table.deb_dsafe
-        deb[:, :, 0:3] = rho / np.maximum(dist, 1e-9)[:, :, None]
-        deb[:, :, 3] = _log_ratio(dist, dsafe)
-        deb[:, :, 4:7] = np.arcsinh(rho_dot / V_SQUASH_M_S) / 10.0
-        deb[:, :, 7] = np.clip((table.deb_tca - t[:, None]) / T_TCA_S, -1.0, 5.0)
-        speed2 = qx * qx + qy * qy + qz * qz
-        tau = np.maximum(-(px * qx + py * qy + pz * qz) / np.maximum(speed2, 1e-12), 0.0)
-        mx, my, mz = px + qx * tau, py + qy * tau, pz + qz * tau
-        miss_lin = np.sqrt(mx * mx + my * my + mz * mz)
-        deb[:, :, 8] = _log_ratio(miss_lin, dsafe)
-        deb[:, :, 9] = _log_ratio(table.deb_miss, dsafe)
-        deb[:, :, 10] = table.deb_crossing
-        deb[:, :, 11] = dsafe / 1e3
-        deb *= mask[:, :, None]
+        _debris_tokens(deb, table, t, state, rel_pos, rel_vel, mask)
         out[:, b + k_n * layout.debris_dim :] = mask
     np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
     return out.astype(np.float32)
@@ -487,8 +555,3 @@ def encode_observation(
         spacecraft or Spacecraft(),
         layout,
     )[0]
-
-
-def period_s(a_m: Array) -> Array:
-    """Keplerian period [s] (used to normalise times)."""
-    return 2.0 * math.pi * np.sqrt(np.asarray(a_m) ** 3 / MU_EARTH)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -201,6 +201,38 @@ def place_object(r_sat: Array, v_sat: Array, spec: EncounterSpec) -> tuple[Array
     return r_sat + miss, v_sat + v_rel, basis @ miss
 
 
+def on_gen_grid(t_s: float) -> float:
+    """Time [s] rounded to the generation grid (multiples of GEN_STEP_S)."""
+    return GEN_STEP_S * round(t_s / GEN_STEP_S)
+
+
+def batched_force_model(force_models: Sequence[ForceModel]) -> ForceModel:
+    """One force model whose J2 and density scales are (M,) arrays, one per given model; the
+    rest (mu, J2, drag, ...) is the first model's."""
+    return replace(
+        force_models[0],
+        j2_scale=np.array([float(np.asarray(fm.j2_scale)) for fm in force_models]),
+        density_scale=np.array([float(np.asarray(fm.density_scale)) for fm in force_models]),
+    )
+
+
+def _coast_to_tca(
+    initial_states: Array, fm: ForceModel, sc: Spacecraft, rows: list[tuple[int, int]], tca_s: Array
+) -> Array:
+    """The missions' no-thrust truth trajectories (RK4, GEN_STEP_S steps) from their initial
+    states (M, 7), sampled for each encounter row (mission m, object k) at its TCA (R,) [s] on
+    the grid: spacecraft states (R, 6)."""
+    tca_step = np.round(tca_s / GEN_STEP_S).astype(np.int64)
+    snap = np.zeros((len(rows), 6))
+    s = np.array(initial_states, dtype=np.float64)
+    zero = np.zeros((s.shape[0], 3))
+    for step in range(1, int(tca_step.max()) + 1):
+        s = rk4_step(s, zero, GEN_STEP_S, fm, sc)
+        for i in np.flatnonzero(tca_step == step):
+            snap[i] = s[rows[i][0], :6]
+    return snap
+
+
 def generate_debris(
     initial_states: Array,
     specs: Sequence[Sequence[EncounterSpec]],
@@ -213,82 +245,37 @@ def generate_debris(
     of mission m, ``force_models[m]``/``spacecraft[m]`` its truth models (scalar scales).
     Returns per mission a list of keyword dicts for `tasks.Debris`.
     """
-    m_count = len(specs)
-    rows = [(m, k) for m in range(m_count) for k in range(len(specs[m]))]
+    rows = [(m, k) for m in range(len(specs)) for k in range(len(specs[m]))]
+    out: list[list[dict[str, object]]] = [[] for _ in specs]
     if not rows:
-        return [[] for _ in range(m_count)]
-    base = force_models[0]
-    dens = np.array([float(np.asarray(fm.density_scale)) for fm in force_models])
-    j2s = np.array([float(np.asarray(fm.j2_scale)) for fm in force_models])
+        return out
+    row_specs = [specs[m][k] for m, k in rows]
+    fm_sat = batched_force_model(force_models)
     cds = np.array([float(np.asarray(sc.cd)) for sc in spacecraft])
-    fm_sat = ForceModel(
-        mu=base.mu,
-        r_body=base.r_body,
-        j2=base.j2,
-        j2_scale=j2s,
-        density_scale=dens,
-        drag=base.drag,
-        omega_earth=base.omega_earth,
-    )
-    sc0 = spacecraft[0]
-    sc_sat = Spacecraft(
-        wet_mass_kg=sc0.wet_mass_kg,
-        dry_mass_kg=sc0.dry_mass_kg,
-        f_max_n=sc0.f_max_n,
-        isp_s=sc0.isp_s,
-        cd=cds,
-        area_m2=sc0.area_m2,
-    )
+    sc_sat = replace(spacecraft[0], cd=cds)
+    tca = np.array([on_gen_grid(sp.tca_s) for sp in row_specs])
+    snap = _coast_to_tca(initial_states, fm_sat, sc_sat, rows, tca)
 
-    # 1. The spacecraft's no-thrust truth trajectory, snapshots at each TCA (on the 10 s grid).
-    tca_step = {r: round(specs[r[0]][r[1]].tca_s / GEN_STEP_S) for r in rows}
-    by_step: dict[int, list[int]] = {}
-    for i, r in enumerate(rows):
-        by_step.setdefault(tca_step[r], []).append(i)
-    snap = np.zeros((len(rows), 6))
-    s = np.array(initial_states, dtype=np.float64)
-    zero = np.zeros((m_count, 3))
-    for step in range(1, max(by_step) + 1):
-        s = rk4_step(s, zero, GEN_STEP_S, fm_sat, sc_sat)
-        for i in by_step.get(step, ()):
-            snap[i] = s[rows[i][0], :6]
-
-    # 2. Objects at TCA, then backward to their appear times (batched over all objects).
+    # The objects at TCA, then backward to their appear times (batched over all objects).
     obj = np.zeros((len(rows), 7))
     miss_rtn = np.zeros((len(rows), 3))
-    for i, (m, k) in enumerate(rows):
-        r_obj, v_obj, miss_rtn[i] = place_object(snap[i, :3], snap[i, 3:], specs[m][k])
+    for i, sp in enumerate(row_specs):
+        r_obj, v_obj, miss_rtn[i] = place_object(snap[i, :3], snap[i, 3:], sp)
         obj[i, :3], obj[i, 3:6], obj[i, 6] = r_obj, v_obj, DEBRIS_MASS_KG
-    back = np.array(
-        [
-            GEN_STEP_S * round(specs[m][k].appear_s / GEN_STEP_S)
-            - GEN_STEP_S * round(specs[m][k].tca_s / GEN_STEP_S)
-            for m, k in rows
-        ]
-    )
-    fm_obj = ForceModel(
-        mu=base.mu,
-        r_body=base.r_body,
-        j2=base.j2,
-        j2_scale=j2s[[m for m, _ in rows]],
-        density_scale=dens[[m for m, _ in rows]],
-        drag=base.drag,
-        omega_earth=base.omega_earth,
-    )
-    sc_obj = debris_spacecraft(np.array([specs[m][k].ballistic_m2_kg for m, k in rows]))
-    state0 = propagate_rows(obj, back, GEN_STEP_S, fm_obj, sc_obj)
+    back_s = np.array([on_gen_grid(sp.appear_s) for sp in row_specs]) - tca
+    fm_obj = batched_force_model([force_models[m] for m, _ in rows])
+    sc_obj = debris_spacecraft(np.array([sp.ballistic_m2_kg for sp in row_specs]))
+    state0 = propagate_rows(obj, back_s, GEN_STEP_S, fm_obj, sc_obj)
 
-    out: list[list[dict[str, object]]] = [[] for _ in range(m_count)]
-    for i, (m, k) in enumerate(rows):
-        sp = specs[m][k]
+    for i, ((m, _), sp) in enumerate(zip(rows, row_specs, strict=True)):
         out[m].append(
             {
-                "appear_s": GEN_STEP_S * round(sp.appear_s / GEN_STEP_S),
-                "depart_s": GEN_STEP_S * round(sp.tca_s / GEN_STEP_S) + (sp.depart_s - sp.tca_s),
+                "appear_s": on_gen_grid(sp.appear_s),
+                "depart_s": on_gen_grid(sp.tca_s) + (sp.depart_s - sp.tca_s),
                 "state0": state0[i],
                 "ballistic_m2_kg": sp.ballistic_m2_kg,
                 "kind": sp.kind,
-                "tca_s": GEN_STEP_S * round(sp.tca_s / GEN_STEP_S),
+                "tca_s": on_gen_grid(sp.tca_s),
                 "miss_m": sp.miss_m,
                 "rel_speed_m_s": float(np.linalg.norm(obj[i, 3:6] - snap[i, 3:])),
                 "d_safe_m": sp.d_safe_m,
@@ -333,20 +320,8 @@ def build_ephemeris(
     last = (np.ceil(depart / dt_s - 1e-9) - 1).astype(np.int64)
     last = np.maximum(last, first)
     width = int(np.max(last - first)) + 1
-    if isinstance(force_models, ForceModel):
-        fms: Sequence[ForceModel] = [force_models] * j
-    else:
-        fms = force_models
-    base = fms[0]
-    fm = ForceModel(
-        mu=base.mu,
-        r_body=base.r_body,
-        j2=base.j2,
-        j2_scale=np.array([float(np.asarray(f.j2_scale)) for f in fms]),
-        density_scale=np.array([float(np.asarray(f.density_scale)) for f in fms]),
-        drag=base.drag,
-        omega_earth=base.omega_earth,
-    )
+    fms = [force_models] * j if isinstance(force_models, ForceModel) else force_models
+    fm = batched_force_model(fms)
     sc = debris_spacecraft(np.array([d.ballistic_m2_kg for d in debris]))  # type: ignore[attr-defined]
     s = np.stack([d.state0 for d in debris]).astype(np.float64)  # type: ignore[attr-defined]
     s = propagate_rows(s, first * dt_s - appear, dt_s, fm, sc)

@@ -146,10 +146,10 @@ class _BarrierRows(NamedTuple):
     act: NDArray[np.bool_]
     group: NDArray[np.int64]
 
-    @classmethod
-    def empty(cls, nb: int) -> _BarrierRows:
+    @staticmethod
+    def inert(nb: int) -> _BarrierRows:
         """nb inert rows: g = 0, b = -inf, not in force."""
-        return cls(
+        return _BarrierRows(
             np.zeros((nb, 3)),
             np.full(nb, -_INF),
             np.zeros(nb, dtype=bool),
@@ -180,27 +180,6 @@ def _spacecraft_drift(accel_drift: Any) -> FloatArray | None:
     if not np.isfinite(a_sc).all():
         raise ValueError("accel_drift must be finite")
     return a_sc
-
-
-def _may_enter_keep_out(
-    ri: list[float],
-    speed2: float,
-    ai: list[float] | None,
-    ci: list[list[float]] | None,
-    d_keep: float,
-    a_any: float,
-    dt: float,
-    k_sigma: float,
-) -> bool:
-    """Keep-out certificate in floats: |rho(t)| >= |rho| - |w| t - (|acc| + a_max) t^2 / 2 for
-    any admissible command, so above d_keep (+ k sigma) at t = dt the sphere cannot be reached
-    (the scalar twin of ``CBFSafetyFilter._keep_out_risk``)."""
-    reach = math.sqrt(speed2) * dt + 0.5 * a_any * dt * dt
-    if ai is not None:
-        reach += 0.5 * dt * dt * math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2)
-    if ci is not None:
-        d_keep += k_sigma * math.sqrt(max(ci[0][0] + ci[1][1] + ci[2][2], 0.0))
-    return math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2) - reach < d_keep
 
 
 class CBFSafetyFilter:
@@ -427,7 +406,7 @@ class CBFSafetyFilter:
         if k > self._cap:
             _LOG.info("safety: %d obstacles exceed the QP pattern (%d); rebuilding", k, self._cap)
             self._build(max(k, 2 * self._cap))
-        rows = _BarrierRows.empty(self._nb)
+        rows = _BarrierRows.inert(self._nb)
         a_sc = _spacecraft_drift(accel_drift)
         a_guar = self._f_guaranteed / mass
         # mean motion of a circular orbit at |r|, for the CW lever of propagated conjunctions
@@ -625,7 +604,8 @@ class CBFSafetyFilter:
         g_a = g_eci @ (self.config.f_max_n * c.T)
         scale = np.sqrt(_rowdot(g_a, g_a))
         weak = act & (scale < _ROW_SCALE_MIN)
-        if weak.any():
+        any_weak = bool(weak.any())
+        if any_weak:
             # A row without control authority cannot be helped by thrust: leave it out of
             # the QP (it would only add slack) but keep its deficit for the record.
             self._uncontrollable = np.where(weak & (b > 0.0), b, 0.0)
@@ -634,12 +614,13 @@ class CBFSafetyFilter:
         elif self._uncontrollable_any:
             self._uncontrollable = np.zeros(self._nb)
         # Only a violated row without authority is a relaxation; one that holds anyway is not.
-        self._uncontrollable_any = bool(weak.any()) and bool(self._uncontrollable.any())
-        scale[~act] = 1.0
+        self._uncontrollable_any = any_weak and bool(self._uncontrollable.any())
+        off = ~act
+        scale[off] = 1.0
         # Inactive rows have g = 0 and b = -inf: inert bounds in the fixed pattern.
         self._G = g_a / scale[:, None]
         b /= scale
-        b[~act] = -_INF
+        b[off] = -_INF
         self._b = b
         self._act, self._scale, self._group = act, scale, group
 
@@ -652,7 +633,7 @@ class CBFSafetyFilter:
         nn2: FloatArray,
     ) -> NDArray[np.bool_]:
         """Objects some admissible command could bring inside the keep-out sphere within this
-        period (the batched twin of ``_may_enter_keep_out``)."""
+        period (the batched twin of the certificate in ``_object_rows_scalar``)."""
         cfg = self.config
         rho = obstacles.rel_position
         reach = np.sqrt(nn2) * dt + 0.5 * (self._f_any_max / mass) * dt * dt
@@ -827,17 +808,17 @@ class CBFSafetyFilter:
         kinds = obstacles.kind.tolist()
         cov = None if obstacles.covariance is None else obstacles.covariance.tolist()
         drift = None if dacc is None else dacc.tolist()
-        tca_a, miss_a = self._geo
-        tca = None if tca_a is None else tca_a.tolist()
-        miss = None if miss_a is None else miss_a.tolist()
-        cw = None if tca is None else (self._mean_motion, c.tolist())
+        tca, miss, cw = self._geometry_lists(c)
         fb = c[0].tolist()
         thr2 = cfg.crossing_speed_threshold_mps**2
         d_prox = cfg.d_safe_proximity_m + cfg.proximity_buffer_m + a_guar * dt * dt / 8.0
         d_cross = cfg.d_safe_crossing_m + cfg.crossing_buffer_m
         d_keep0 = cfg.d_safe_proximity_m + cfg.proximity_buffer_m
         frac_a = cfg.braking_fraction * a_guar
-        a_any = self._f_any_max / mass
+        reach_thrust = 0.5 * (self._f_any_max / mass) * dt * dt
+        half_dt2 = 0.5 * dt * dt
+        k_sigma = cfg.k_sigma
+        crossing_row, proximity_row = self._crossing_row_scalar, self._proximity_row_scalar
         g_rows: list[tuple[float, float, float]] = []
         bs: list[float] = []
         acts: list[bool] = []
@@ -849,25 +830,32 @@ class CBFSafetyFilter:
             ai = None if drift is None else drift[i]
             ci = None if cov is None else cov[i]
             vv = vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2]
-            if _may_enter_keep_out(ri, vv, ai, ci, d_keep0 + rad[i], a_any, dt, cfg.k_sigma):
+            # Keep-out certificate (inline: this loop is the filter's fast path; the batched
+            # twin is _keep_out_risk): |rho(t)| >= |rho| - |w| t - (|acc| + a_max) t^2 / 2 for
+            # any admissible command, so above d_keep at t = dt the sphere cannot be reached.
+            reach = math.sqrt(vv) * dt + reach_thrust
+            if ai is not None:
+                reach += half_dt2 * math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2)
+            d_keep = d_keep0 + rad[i]
+            if ci is not None:
+                d_keep += k_sigma * math.sqrt(max(ci[0][0] + ci[1][1] + ci[2][2], 0.0))
+            if math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2) - reach < d_keep:
                 risky.append(i)
             # measured speed decides; a 'crossing' label may only add the crossing barrier
             if vv > thr2 or kinds[i] == KIND_CROSSING:
                 tca_i = None if tca is None else tca[i]
                 miss_i = None if miss is None else miss[i]
-                g, bb, on = self._crossing_row_scalar(
+                gx, gy, gz, bb, on = crossing_row(
                     ri, vi, ai, ci, d_cross + rad[i], tca_i, miss_i, cw, fb, mass, dt
                 )
                 groups.append(_GROUP_CROSS)
                 n_cross += on
             else:
-                g, bb = self._proximity_row_scalar(
-                    ri, vi, ai, ci, d_prox + rad[i], frac_a, mass, dt
-                )
+                gx, gy, gz, bb = proximity_row(ri, vi, ai, ci, d_prox + rad[i], frac_a, mass, dt)
                 on = True
                 groups.append(_GROUP_PROX)
                 n_prox += 1
-            g_rows.append(g)
+            g_rows.append((gx, gy, gz))
             bs.append(bb)
             acts.append(on)
         rows.g_eci[:k] = g_rows
@@ -875,6 +863,17 @@ class CBFSafetyFilter:
         rows.act[:k] = acts
         rows.group[:k] = groups
         return n_prox, n_cross, risky
+
+    def _geometry_lists(
+        self, c: FloatArray
+    ) -> tuple[list[float] | None, list[list[float]] | None, tuple[float, Any] | None]:
+        """The crossing geometry as floats: (t_go (K,) s, miss (K, 3) m, the CW lever (mean
+        motion rad/s, RTN basis)), each None for the straight-line values."""
+        tca_a, miss_a = self._geo
+        tca = None if tca_a is None else tca_a.tolist()
+        miss = None if miss_a is None else miss_a.tolist()
+        cw = None if tca is None else (self._mean_motion, c.tolist())
+        return tca, miss, cw
 
     def _crossing_row_scalar(
         self,
@@ -889,8 +888,8 @@ class CBFSafetyFilter:
         fb: list[float],
         mass: float,
         dt: float,
-    ) -> tuple[tuple[float, float, float], float, bool]:
-        """One object's miss-distance row in floats: (g ECI, b, in force)."""
+    ) -> tuple[float, float, float, float, bool]:
+        """One object's miss-distance row in floats: (g_x, g_y, g_z ECI, b, in force)."""
         cfg = self.config
         gx, gy, gz, bb, on, m_hat = _sc.crossing_row(
             ri, vi, ai, d_req, fb, dt, cfg.gamma_crossing, mass, cfg.crossing_horizon_s,
@@ -898,7 +897,7 @@ class CBFSafetyFilter:
         )  # fmt: skip
         if ci is not None:
             bb += cfg.gamma_crossing * cfg.k_sigma * math.sqrt(max(_sc.quad(m_hat, ci), 0.0))
-        return (gx, gy, gz), bb, on
+        return gx, gy, gz, bb, on
 
     def _proximity_row_scalar(
         self,
@@ -910,9 +909,9 @@ class CBFSafetyFilter:
         frac_a: float,
         mass: float,
         dt: float,
-    ) -> tuple[tuple[float, float, float], float]:
-        """One object's braking row in floats: (g ECI, b); ``d_req`` without the k-sigma
-        margin, ``frac_a`` the braking share of the guaranteed acceleration [m/s^2]."""
+    ) -> tuple[float, float, float, float]:
+        """One object's braking row in floats: (g_x, g_y, g_z ECI, b); ``d_req`` without the
+        k-sigma margin, ``frac_a`` the braking share of the guaranteed acceleration [m/s^2]."""
         cfg = self.config
         if ci is not None:
             pn = max(math.sqrt(ri[0] ** 2 + ri[1] ** 2 + ri[2] ** 2), 1e-12)
@@ -922,11 +921,10 @@ class CBFSafetyFilter:
             a_b = frac_a
         else:
             a_b = max(frac_a - math.sqrt(ai[0] ** 2 + ai[1] ** 2 + ai[2] ** 2), 0.1 * frac_a)
-        gx, gy, gz, bb = _sc.braking_row(
+        return _sc.braking_row(
             ri, vi, ai, d_req, a_b, max(cfg.braking_v0_mps, a_b * dt), dt,
             cfg.gamma_proximity, -1.0, mass,
         )  # fmt: skip
-        return (gx, gy, gz), bb
 
     def _run(
         self,

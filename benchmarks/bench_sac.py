@@ -14,7 +14,6 @@ import argparse
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -25,34 +24,15 @@ from policies.sac.loop import train_off_policy
 from policies.sac.networks import TokenLayout
 from policies.sac.replay import ReplayBuffer
 
-
-@dataclass(frozen=True)
-class StandInLayout:
-    """Stand-in for hybridorbit.mission's ObsLayout (the issue's sizes)."""
-
-    own_dim: int = 12
-    task_dim: int = 10
-    n_tasks: int = 2
-    debris_dim: int = 8
-    n_debris_max: int = 5
-    version: str = "bench"
-
-    @property
-    def dim(self) -> int:
-        return (
-            self.own_dim
-            + self.n_tasks * self.task_dim
-            + self.n_debris_max * self.debris_dim
-            + self.n_debris_max
-        )
-
-
-LAYOUT = StandInLayout()
+# Stand-in for hybridorbit.mission's ObsLayout (the issue's sizes).
+LAYOUT = TokenLayout(
+    own_dim=12, task_dim=10, n_tasks=2, debris_dim=8, n_debris_max=5, version="bench"
+)
 HIDDEN = 256
 N_RES = 1  # input layer + 1 residual block: the same matmul count as SB3's net_arch [256, 256]
 
 
-def filled_replay(layout: StandInLayout, n: int, seed: int = 0) -> ReplayBuffer:
+def filled_replay(layout: TokenLayout, n: int, seed: int = 0) -> ReplayBuffer:
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(n, layout.dim)).astype(np.float32)
     obs[:, -layout.n_debris_max :] = rng.integers(0, 2, (n, layout.n_debris_max))

@@ -19,21 +19,16 @@ from typing import Any
 
 import torch
 
-from policies.sac.agent import OffPolicyAgent, batch_to_tensors, make_adam
+from policies.sac.agent import OffPolicyAgent, batch_to_tensors
 from policies.sac.config import DDPGConfig
-from policies.sac.networks import Actor, Critic, LayoutLike
+from policies.sac.networks import LayoutLike
 from policies.sac.replay import ReplayBatch
 from policies.torch_utils import freeze, polyak_update
 
 
 class DDPG(OffPolicyAgent):
-    """Deep Deterministic Policy Gradient agent (same API as ``policies.sac.agent.SAC``).
-
-    :param layout: observation layout (``ObsLayout`` or ``TokenLayout``).
-    :param act_dim: action axes; actions are normalised to [-1, 1].
-    :param config: hyperparameters and network sizes.
-    :param seed: seeds weight initialisation (in a forked RNG) and the exploration noise.
-    """
+    """Deep Deterministic Policy Gradient agent (same API and parameters as
+    ``policies.sac.agent.SAC``; ``seed`` also seeds the exploration noise)."""
 
     algo = "ddpg"
     config_cls = DDPGConfig
@@ -41,17 +36,9 @@ class DDPG(OffPolicyAgent):
     def __init__(
         self, layout: LayoutLike, act_dim: int = 3, config: DDPGConfig | None = None, seed: int = 0
     ) -> None:
-        config = config or DDPGConfig()
-        super().__init__(layout, act_dim, config, seed)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.seed)
-            self.actor = Actor(layout, act_dim, config.net, stochastic=False)
-            self.critic = Critic(layout, act_dim, config.net, n_q=1)
+        super().__init__(layout, act_dim, config or DDPGConfig(), seed)
+        self._build_networks(stochastic=False, n_q=1)
         self.actor_targ = freeze(copy.deepcopy(self.actor))
-        self.critic_targ = freeze(copy.deepcopy(self.critic))
-        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
-        self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
-        self._critic_params = list(self.critic.parameters())
 
     def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         a = self.actor.deterministic(self.actor_input(obs))

@@ -110,6 +110,12 @@ class OffPolicyAgent:
 
     Subclasses set ``algo`` and ``config_cls`` and implement ``_act_tensor``, ``update``,
     ``state_dict``, ``load_state_dict``.
+
+    :param layout: observation layout (``ObsLayout`` or ``TokenLayout``).
+    :param act_dim: action axes; actions are normalised to [-1, 1].
+    :param config: hyperparameters and network sizes (``config_cls``).
+    :param seed: seeds the weight initialisation (inside ``torch.random.fork_rng``, so the global
+        RNG is untouched) and the agent's sampling generator.
     """
 
     algo: ClassVar[str] = ""
@@ -129,6 +135,20 @@ class OffPolicyAgent:
         self.seed = int(seed)
         # All sampling noise (actions, targets) comes from this generator; its state is saved.
         self.generator = torch.Generator().manual_seed(self.seed + 1)
+
+    def _build_networks(self, *, stochastic: bool, n_q: int) -> None:
+        """Actor, critic (``n_q`` heads), frozen target critic and both Adam optimisers; the
+        weights are drawn from ``seed`` inside ``torch.random.fork_rng`` (the global RNG stays
+        untouched)."""
+        net = self.config.net
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.actor = Actor(self.layout, self.act_dim, net, stochastic=stochastic)
+            self.critic = Critic(self.layout, self.act_dim, net, n_q=n_q)
+        self.critic_targ = freeze(copy.deepcopy(self.critic))
+        self.actor_opt = make_adam(self.actor.parameters(), self.config.actor_lr)
+        self.critic_opt = make_adam(self.critic.parameters(), self.config.critic_lr)
+        self._critic_params = list(self.critic.parameters())
 
     # -- acting ---------------------------------------------------------------------------------
     def _act_tensor(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
@@ -262,14 +282,7 @@ class OffPolicyAgent:
 
 
 class SAC(OffPolicyAgent):
-    """Soft Actor-Critic agent.
-
-    :param layout: observation layout (``ObsLayout`` or ``TokenLayout``).
-    :param act_dim: action axes (3 for RTN thrust); actions are normalised to [-1, 1].
-    :param config: hyperparameters and network sizes.
-    :param seed: seeds the weight initialisation (inside ``torch.random.fork_rng``, so the global
-        RNG is untouched) and the agent's sampling generator.
-    """
+    """Soft Actor-Critic agent (parameters as ``OffPolicyAgent``; act_dim 3 for RTN thrust)."""
 
     algo = "sac"
     config_cls = SACConfig
@@ -279,19 +292,12 @@ class SAC(OffPolicyAgent):
     ) -> None:
         config = config or SACConfig()
         super().__init__(layout, act_dim, config, seed)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.seed)
-            self.actor = Actor(layout, act_dim, config.net, stochastic=True)
-            self.critic = Critic(layout, act_dim, config.net, n_q=2)  # q1, q2 fused
-        self.critic_targ = freeze(copy.deepcopy(self.critic))  # q1_targ, q2_targ
+        self._build_networks(stochastic=True, n_q=2)  # q1, q2 fused (and their targets)
         self.log_alpha = torch.tensor(float(np.log(config.init_alpha)), requires_grad=True)
         self.target_entropy = (
             float(-act_dim) if config.target_entropy is None else float(config.target_entropy)
         )
-        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
-        self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
         self.alpha_opt = make_adam([self.log_alpha], config.alpha_lr)
-        self._critic_params = list(self.critic.parameters())
 
     @property
     def alpha(self) -> float:

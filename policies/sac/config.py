@@ -106,8 +106,9 @@ class SACConfig:
 
     net: NetworkConfig = field(default_factory=NetworkConfig)
     """Network kind and sizes, shared by actor and critics."""
-    gamma: float = 0.99
-    """Discount factor, in (0, 1]."""
+    gamma: float = 0.995
+    """Discount factor, in (0, 1] (docs/ARCHITECTURE.md: about 0.995 at 30-60 s decisions lets
+    the agent see a transfer)."""
     tau: float = 0.005
     """Polyak factor of the target critics: theta_targ <- (1 - tau) theta_targ + tau theta."""
     actor_lr: float = 3e-4
@@ -116,8 +117,8 @@ class SACConfig:
     """Adam learning rate of the twin critics (and their shared encoder), in (0, 1]."""
     alpha_lr: float = 3e-4
     """Adam learning rate of log_alpha (the entropy temperature), in (0, 1]."""
-    init_alpha: float = 1.0
-    """Initial entropy temperature alpha (> 0)."""
+    init_alpha: float = 0.2
+    """Initial entropy temperature alpha (> 0; the trainer's value, Haarnoja et al. 2018b use 1)."""
     target_entropy: float | None = None
     """Target policy entropy; None means -|A| (Haarnoja et al. 2018b section 5)."""
     learn_alpha: bool = True

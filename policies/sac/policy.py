@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 import torch
@@ -61,7 +61,7 @@ class LearnedPolicy:
     @classmethod
     def from_checkpoint(
         cls, path: str | os.PathLike[str] | None = None, layout: LayoutLike | None = None
-    ) -> LearnedPolicy:
+    ) -> Self:
         """Load a checkpoint written by the trainer (or a shipped one).
 
         :param path: checkpoint file; None = the shipped ``policies/checkpoints/<algo>_paper.pt``.
@@ -129,14 +129,6 @@ class SACPolicy(LearnedPolicy):
     agent_cls = SAC
     default_checkpoint = "sac_paper.pt"
 
-    @classmethod
-    def from_checkpoint(
-        cls, path: str | os.PathLike[str] | None = None, layout: LayoutLike | None = None
-    ) -> SACPolicy:
-        policy = super().from_checkpoint(path, layout)
-        assert isinstance(policy, SACPolicy)
-        return policy
-
 
 class DDPGPolicy(LearnedPolicy):
     """The trained DDPG controller (the paper's second learned baseline)."""
@@ -144,11 +136,3 @@ class DDPGPolicy(LearnedPolicy):
     name = "ddpg"
     agent_cls = DDPG
     default_checkpoint = "ddpg_paper.pt"
-
-    @classmethod
-    def from_checkpoint(
-        cls, path: str | os.PathLike[str] | None = None, layout: LayoutLike | None = None
-    ) -> DDPGPolicy:
-        policy = super().from_checkpoint(path, layout)
-        assert isinstance(policy, DDPGPolicy)
-        return policy

@@ -1,6 +1,11 @@
 """``TrainConfig``: every setting of one curriculum training run (``policies.sac.trainer``),
 flat so that ``python -m hybridorbit.train --set key=value`` reaches each one, and the nested
-agent / network / curriculum configs built from it."""
+agent / network / curriculum configs built from it.
+
+One default per knob: a field that a nested config also has takes that config's default
+(``gamma: float = SACConfig.gamma``), so the value is written once. Where the run's default
+differs from the nested one it is written here and says why (``n_res_blocks``, and the DDPG
+knobs, which the run shares with SAC's)."""
 
 from __future__ import annotations
 
@@ -8,9 +13,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig
+from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig, TrainLoopConfig
 from policies.sac.curriculum import CurriculumConfig
 
 SEED_RANGE: tuple[int, int] = (0, 2**32 - 1)
@@ -35,60 +40,63 @@ class TrainConfig:
     """Sub-envs of the batched vector env (one numpy call steps all of them)."""
     utd_ratio: float = 0.5
     """Gradient updates per collected transition (update-to-data ratio)."""
-    batch_size: int = 256
+    batch_size: int = TrainLoopConfig.batch_size
     """Transitions per gradient update."""
     learning_starts: int = 5_000
     """Transitions with uniform random actions before the first update."""
     replay_capacity: int = 500_000
     """Replay buffer size in transitions."""
-    gamma: float = 0.995
-    """Discount (docs/ARCHITECTURE.md: about 0.995 at 30-60 s decisions lets the agent see a
-    transfer)."""
-    tau: float = 0.005
+    gamma: float = SACConfig.gamma
+    """Discount (both algorithms; ``SACConfig.gamma``)."""
+    tau: float = SACConfig.tau
     """Polyak factor of the target networks."""
-    actor_lr: float = 3e-4
+    actor_lr: float = SACConfig.actor_lr
     """Adam learning rate of the actor."""
-    critic_lr: float = 3e-4
+    critic_lr: float = SACConfig.critic_lr
     """Adam learning rate of the critic(s)."""
-    alpha_lr: float = 3e-4
+    alpha_lr: float = SACConfig.alpha_lr
     """Adam learning rate of log_alpha (SAC)."""
-    init_alpha: float = 0.2
+    init_alpha: float = SACConfig.init_alpha
     """Initial entropy temperature (SAC)."""
     target_entropy: float = -3.0
-    """Target policy entropy (SAC; -|A| = -3 for RTN thrust)."""
+    """Target policy entropy (SAC; -|A| = -3 for RTN thrust: what ``SACConfig``'s None means
+    for 3 axes, written out so that config.json states it)."""
     exploration_noise: float = 0.2
-    """Gaussian exploration noise std on the normalised action (DDPG), [0, 10]."""
-    network: Literal["attention", "mlp"] = "attention"
+    """Gaussian exploration noise std on the normalised action (DDPG), [0, 10]. The run's DDPG
+    shares gamma, tau and the learning rates with SAC's, so ``DDPGConfig``'s own defaults
+    (Lillicrap et al.'s, for direct use) do not apply here."""
+    network: Literal["attention", "mlp"] = NetworkConfig.network
     """Network kind (attention = the paper's token network)."""
-    d_model: int = 64
+    d_model: int = NetworkConfig.d_model
     """Token width of the attention encoder."""
-    n_heads: int = 4
+    n_heads: int = NetworkConfig.n_heads
     """Attention heads (divides d_model)."""
-    hidden: int = 256
+    hidden: int = NetworkConfig.hidden
     """Width of the residual MLP heads."""
     n_res_blocks: int = 2
-    """Residual blocks per head."""
-    share_encoder: bool = False
+    """Residual blocks per head (``NetworkConfig``'s default is 1, which the hybrid planner's
+    trainer relies on; both presets set 1)."""
+    share_encoder: bool = NetworkConfig.share_encoder
     """The actor reads the critic's attention encoder (detached) instead of owning one
     (``NetworkConfig.share_encoder``: 3 attention passes forward and 1 backward per update
     instead of 5 and 2)."""
     curriculum: bool = True
     """Train through the 3-stage curriculum; False trains on ``start_stage`` only."""
-    start_stage: int = 1
+    start_stage: int = CurriculumConfig.start_stage
     """First curriculum stage (1 maintenance, 2 + transfer, 3 + avoidance)."""
-    n_stages: int = 3
+    n_stages: int = CurriculumConfig.n_stages
     """Number of curriculum stages."""
-    promote_success: float = 0.7
+    promote_success: float = CurriculumConfig.promote_success
     """Validation success rate above which a stage is promoted."""
-    min_steps_per_stage: int = 20_000
+    min_steps_per_stage: int = CurriculumConfig.min_steps_per_stage
     """Transitions a stage must last at least."""
-    max_steps_per_stage: int = 0
+    max_steps_per_stage: int = CurriculumConfig.max_steps_per_stage
     """Force promotion after this many transitions in a stage (0 = never)."""
-    eval_every_steps: int = 10_000
+    eval_every_steps: int = CurriculumConfig.eval_every_steps
     """Transitions between validation batches."""
-    eval_episodes: int = 16
+    eval_episodes: int = CurriculumConfig.eval_episodes
     """Missions per validation batch (deterministic policy, fixed seeds)."""
-    eval_seed: int = 900_000
+    eval_seed: int = CurriculumConfig.eval_seed
     """Base seed of the validation missions, [0, 2**31 - 1]."""
     dt_s: float = 0.0
     """Decision period of the env [s]; 0 = the env's default (EnvConfig.dt_s)."""
@@ -109,9 +117,9 @@ class TrainConfig:
     """Transitions between checkpoints (each one is a sync point: see the module docstring)."""
     save_replay: bool = True
     """Store the replay buffer in the checkpoint (needed for an exact resume)."""
-    log_every_steps: int = 5_000
+    log_every_steps: int = TrainLoopConfig.log_every_steps
     """Transitions between rows of train.csv (losses, alpha, steps/s)."""
-    num_threads: int = 1
+    num_threads: int = TrainLoopConfig.num_threads
     """torch intra-op threads (1 measured fastest for batch-256 steps on 2 cores)."""
     progress: bool = True
     """Show the tqdm bar (episode return, success, Delta-v, stage)."""
@@ -127,7 +135,7 @@ class TrainConfig:
     reward: str = ""
     """Reward weight overrides of the mission env, "name=value,name=value" over
     ``hybridorbit.mission.RewardConfig`` fields (e.g. "fuel_eta=0.25"); "" = the defaults."""
-    action_deadband: float = 0.0
+    action_deadband: float = SACConfig.action_deadband
     """Per-axis deadband of the thrust command in [0, 0.9): raw actions with |a_i| <= d give no
     thrust on axis i (``policies.sac.agent.deadband``); the replay stores raw actions, the env
     gets the command. Stored in the agent's config, so deployment applies the same map."""
@@ -255,27 +263,21 @@ class TrainConfig:
 
     def agent_config(self) -> SACConfig | DDPGConfig:
         """The agent's hyperparameters for ``algo``."""
-        net = self.network_config()
+        shared: dict[str, Any] = {
+            "net": self.network_config(),
+            "gamma": self.gamma,
+            "tau": self.tau,
+            "actor_lr": self.actor_lr,
+            "critic_lr": self.critic_lr,
+            "action_deadband": self.action_deadband,
+        }
         if self.algo == "ddpg":
-            return DDPGConfig(
-                net=net,
-                gamma=self.gamma,
-                tau=self.tau,
-                actor_lr=self.actor_lr,
-                critic_lr=self.critic_lr,
-                exploration_noise=self.exploration_noise,
-                action_deadband=self.action_deadband,
-            )
+            return DDPGConfig(**shared, exploration_noise=self.exploration_noise)
         return SACConfig(
-            net=net,
-            gamma=self.gamma,
-            tau=self.tau,
-            actor_lr=self.actor_lr,
-            critic_lr=self.critic_lr,
+            **shared,
             alpha_lr=self.alpha_lr,
             init_alpha=self.init_alpha,
             target_entropy=self.target_entropy,
-            action_deadband=self.action_deadband,
         )
 
     def curriculum_config(self) -> CurriculumConfig:

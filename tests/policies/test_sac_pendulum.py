@@ -19,6 +19,8 @@ from policies.sac.replay import ReplayBuffer
 
 PENDULUM_SAC = SACConfig(
     net=NetworkConfig(network="mlp", hidden=256, n_res_blocks=1),
+    gamma=0.99,  # Haarnoja et al.'s Pendulum settings, not the orbit trainer's defaults
+    init_alpha=1.0,
     actor_lr=1e-3,
     critic_lr=1e-3,
     alpha_lr=1e-3,

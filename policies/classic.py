@@ -44,7 +44,7 @@ from policies.lqr import (
     LQRConfig,
     LQRStationKeeper,
     checked_state,
-    command_from_accel,
+    clocked_command,
 )
 from policies.transfer_planner import (
     TransferExecutor,
@@ -124,11 +124,8 @@ class TraditionalPulsePolicy:
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]."""
-        t = float(estimate.t_s)
-        dt = self._clock.tick(t)
-        accel = self.accel_command(estimate)
-        return command_from_accel(
-            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self.mission, t, dt
+        return clocked_command(
+            estimate, self._clock, self.accel_command, self.spacecraft.f_max_n, self.mission
         )
 
     # -- decision ----------------------------------------------------------------------------

@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -57,6 +58,7 @@ __all__ = [
     "MeanElementFilter",
     "checked_reference",
     "checked_state",
+    "clocked_command",
     "in_no_thrust_window",
     "lqr_gain",
     "reference_of",
@@ -159,6 +161,21 @@ def command_from_accel(
     if in_no_thrust_window(mission, t_s, dt_s):
         return np.zeros(3)
     return np.clip(np.asarray(accel_rtn) * mass_kg / f_max_n, -1.0, 1.0)
+
+
+def clocked_command(
+    estimate: NavigationEstimate,
+    clock: DecisionClock,
+    accel_command: Callable[[NavigationEstimate], Array],
+    f_max_n: float,
+    mission: object,
+) -> Array:
+    """Normalised RTN command (3,) of a planner's ``accel_command`` at ``estimate``: the clock
+    ticks first (the decision period the no-thrust check spans), then ``command_from_accel``."""
+    t = float(estimate.t_s)
+    dt = clock.tick(t)
+    accel = accel_command(estimate)
+    return command_from_accel(accel, float(estimate.state[6]), f_max_n, mission, t, dt)
 
 
 def checked_state(estimate: NavigationEstimate) -> Array:

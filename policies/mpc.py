@@ -48,7 +48,7 @@ from policies.lqr import (
     MeanElementFilter,
     _soft,
     checked_state,
-    command_from_accel,
+    clocked_command,
     reference_of,
 )
 from policies.relative_motion import discretise, mean_motion, roe_error, roe_model
@@ -224,11 +224,8 @@ class MPCPolicy:
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]; records the solve time."""
-        t = float(estimate.t_s)
-        dt = self._clock.tick(t)
-        accel = self.accel_command(estimate)
-        return command_from_accel(
-            accel, float(estimate.state[6]), self.spacecraft.f_max_n, self._mission, t, dt
+        return clocked_command(
+            estimate, self._clock, self.accel_command, self.spacecraft.f_max_n, self._mission
         )
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:

@@ -32,7 +32,14 @@ entropy coefficient, batch 256, tau 0.005, ent_coef "auto" starting at 1.0, targ
   ``inverse_deadband(applied command)`` (the safety filter's output, as our trainer stores it;
   ``FilteredActionSAC._store_transition`` is the only change to SB3's algorithm code path).
 - Curriculum promotion resets every sub-env into the new stage (our trainer rebuilds its env);
-  in-flight episodes are cut without a stored terminal, as ours.
+  in-flight episodes are cut without a stored terminal, as ours. ``--max-steps-per-stage``
+  takes our run's forced-promotion length when it overrides the preset's (the v6 runs: 100k).
+- ``device`` "cpu" (SB3: "auto", the same on this CPU-only install); torch runs 1 intra-op
+  thread with denormals flushed, as our trainer.
+
+Not carried over from our trainer: its exact-resume sync points (a resume here restarts the
+sub-envs from a fresh seeded reset at the checkpoint; SB3's model, optimisers and replay are
+restored) and its SIGTERM handler (a killed run resumes from its last checkpoint).
 
 The run folder: config.json, checkpoint.zip + replay.pkl + state.json (every
 ``--checkpoint-every`` steps, each written to a temp file then ``os.replace``d; state.json last,

@@ -143,7 +143,6 @@ class VectorRollout:
             )
         self.low, self.high = box_bounds(env)
         self.n_envs = int(env.num_envs)
-        self.act_dim = int(np.prod(self.low.shape))
         self.obs = np.zeros((self.n_envs, 0), dtype=np.float32)
         self.episode_return = np.zeros(self.n_envs)
         self.episode_length = np.zeros(self.n_envs, dtype=np.int64)
@@ -237,7 +236,9 @@ def off_policy_step(
     """
     # 1. act
     if settings.random_warmup and replay.size < settings.learning_starts:
-        action = rng.uniform(-1.0, 1.0, size=(rollout.n_envs, rollout.act_dim))
+        # The replay's action width is the agent's (it may exceed the env's: Pendulum through
+        # the orbit trainer acts in 3 axes, the env reads the first).
+        action = rng.uniform(-1.0, 1.0, size=(rollout.n_envs, replay.act_dim))
         action = action.astype(np.float32)
     else:
         action = agent.act(rollout.obs, deterministic=False, raw=True)

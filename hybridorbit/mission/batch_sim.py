@@ -59,7 +59,8 @@ BatchFilter = Callable[
     [Array, Array, Array, Array, NDArray[np.bool_], Array], tuple[Array, Mapping[str, Any]]
 ]
 """Batched safety-filter hook: (t (N,), state (N,7), debris_rel_pos (N,K,3) ECI,
-debris_rel_vel (N,K,3), mask (N,K), command (N,3)) -> (filtered command (N,3), record)."""
+debris_rel_vel (N,K,3), mask (N,K), command (N,3) in the box) -> (filtered command (N,3),
+record); the filtered command is held to the box again (`clip_to_box`)."""
 
 
 @dataclass(frozen=True)
@@ -585,10 +586,10 @@ class BatchSim:
         self.left_corridor = np.zeros(n, bool)
         self.was_outside = np.zeros(n, bool)
         self.tol_scale = np.ones(n)
+        """Curriculum loosening of the transfer tolerances per member (1 = the mission's own)."""
         self.pos_sigma = np.zeros(n)
         self.vel_sigma = np.zeros(n)
         self._noisy = False
-        """Curriculum loosening of the transfer tolerances per member (1 = the mission's own)."""
         self.last_reason = np.zeros(n, np.int64)
         self.ep_terms = np.zeros((n, len(TERMS)))
         self.ep_return = np.zeros(n)

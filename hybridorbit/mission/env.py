@@ -1,6 +1,8 @@
 """`OrbitControlEnv`: one mission as a Gymnasium env (the batched core with N = 1).
 
-Action: normalised RTN thrust in [-1, 1]^3 (F = a F_max, paper eq. 3). Observation: the flat
+Action: normalised RTN thrust in [-1, 1]^3 (F = a F_max, paper eq. 3); an action outside the box
+is clipped to it and its excess charged (reward term pen_limit), and so is an action filter's
+output (`batch_sim.clip_to_box`, the one place this happens). Observation: the flat
 "obs-v1" vector (`observation.ObsLayout`). Episodes end on mission complete, transfer deadline
 missed, altitude floor, collision or propellant exhausted (terminated) or at the mission's
 duration (truncated: a time limit); info["reason"] says which.

@@ -9,13 +9,12 @@ import gymnasium as _gym
 
 __version__ = "0.1.0"
 
-# Kept equal to hybridorbit.mission.ENV_ID and its registration (that module skips registering
-# when this one already has).
-_ENV_ID = "hybridorbit/OrbitControl-v0"
+ENV_ID = "hybridorbit/OrbitControl-v0"
+"""Gymnasium id of `hybridorbit.mission.env.OrbitControlEnv` (registered here, once)."""
 
-if _ENV_ID not in _gym.registry:
+if ENV_ID not in _gym.registry:
     _gym.register(
-        id=_ENV_ID,
+        id=ENV_ID,
         entry_point="hybridorbit.mission.env:OrbitControlEnv",
         vector_entry_point="hybridorbit.mission.vector_env:OrbitControlVectorEnv",
     )

@@ -50,10 +50,3 @@ def test_importing_the_mission_package_again_does_not_reregister():
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "hybridorbit.mission.env:OrbitControlEnv"
-
-
-def test_package_and_mission_register_the_same_id():
-    import hybridorbit
-    import hybridorbit.mission
-
-    assert hybridorbit._ENV_ID == hybridorbit.mission.ENV_ID

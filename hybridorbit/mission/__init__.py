@@ -1,12 +1,10 @@
 """Missions, debris encounters, scenario sets, composite reward, observation and the envs.
 
-Importing this package registers ``hybridorbit/OrbitControl-v0`` with Gymnasium and never
-imports torch. API summary: docs/ENV_API.md.
+Never imports torch. The Gymnasium id ``hybridorbit.ENV_ID`` is registered by the parent package,
+which Python imports first. API summary: docs/ENV_API.md.
 """
 
 from __future__ import annotations
-
-import gymnasium as _gym
 
 from hybridorbit.mission.batch_sim import (
     REASONS,
@@ -33,19 +31,8 @@ from hybridorbit.mission.scenarios import (
 )
 from hybridorbit.mission.tasks import Avoid, Debris, Maintain, Mission, Task, Transfer
 
-ENV_ID = "hybridorbit/OrbitControl-v0"
-"""Gymnasium id of `OrbitControlEnv`."""
-
-if ENV_ID not in _gym.registry:
-    _gym.register(
-        id=ENV_ID,
-        entry_point="hybridorbit.mission.env:OrbitControlEnv",
-        vector_entry_point="hybridorbit.mission.vector_env:OrbitControlVectorEnv",
-    )
-
 __all__ = [
     "DEFAULT_LAYOUT",
-    "ENV_ID",
     "REASONS",
     "SCENARIO_SETS",
     "TERMS",

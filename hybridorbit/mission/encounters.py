@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step, state_derivative
+from hybridorbit.astro.frames import rtn_basis
 
 Array = NDArray[np.float64]
 
@@ -166,11 +167,8 @@ def place_object(r_sat: Array, v_sat: Array, spec: EncounterSpec) -> tuple[Array
     conjunctions are. Proximity: v_rel = speed * direction given in RTN.
     The miss vector lies in the encounter plane (perpendicular to v_rel).
     """
-    r_hat = r_sat / np.linalg.norm(r_sat)
-    h = np.cross(r_sat, v_sat)
-    n_hat = h / np.linalg.norm(h)
-    t_hat = np.cross(n_hat, r_hat)
-    basis = np.stack([r_hat, t_hat, n_hat])
+    basis = rtn_basis(r_sat, v_sat)
+    r_hat, t_hat = basis[0], basis[1]
     v = float(np.linalg.norm(v_sat))
     if spec.kind == "crossing":
         gamma = spec.flight_path_rad

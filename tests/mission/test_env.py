@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from hybridorbit import ENV_ID
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission import (
-    ENV_ID,
     TERMS,
     EnvConfig,
     NavigationEstimate,

@@ -96,7 +96,7 @@ def test_observation_noise_changes_obs_not_truth():
 def test_make_vec_entry_point():
     import gymnasium as gym
 
-    from hybridorbit.mission import ENV_ID
+    from hybridorbit import ENV_ID
 
     venv = gym.make_vec(
         ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", stage=1, pool_size=3

@@ -397,9 +397,8 @@ def run_episode(
 
         reward, terminated, truncated, info = sim.step(np.asarray(u_safe)[None, :])
         log.add_reward(reward, info)
-        applied_n = (
-            np.clip(np.asarray(u_safe, dtype=np.float64), -1, 1) * env_cfg.spacecraft.f_max_n
-        )
+        # The env's in-box command (batch_sim.clip_to_box), the one clip of the loop's command.
+        applied_n = info["command"][0] * env_cfg.spacecraft.f_max_n
         if terminated[0] or truncated[0]:
             reason = str(info["reason"][0])
             break

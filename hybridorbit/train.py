@@ -72,7 +72,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "total_steps": 1_200_000,
         "max_wall_s": 4_500.0,
         "share_encoder": True,
-        "tolerance_scales": "3,2,1",
+        "tolerance_scales": (3.0, 2.0, 1.0),
         "n_envs": 16,
         "learning_starts": 10_000,
         "utd_ratio": 0.25,
@@ -123,7 +123,8 @@ def _field_types() -> dict[str, Any]:
 
 
 def _coerce(name: str, raw: Any, types: dict[str, Any]) -> Any:
-    """Convert a --set / TOML value to the field's type; CliError naming the field otherwise."""
+    """Convert a --set / TOML / config.json value to the field's type; CliError naming the
+    field otherwise. Tuples come as "a,b,c" or a list, mappings as "k=v,k=v" or a table."""
     if name not in types:
         raise CliError(f"unknown config field {name!r}; known: {', '.join(sorted(types))}")
     tp = types[name]
@@ -149,9 +150,41 @@ def _coerce(name: str, raw: Any, types: dict[str, Any]) -> Any:
             if raw not in allowed:
                 raise CliError(f"{name}={raw!r} must be one of {', '.join(map(str, allowed))}")
             return raw
+        if origin is tuple:  # tuple[float, ...]
+            items = _split(raw) if isinstance(raw, str) else raw
+            if not isinstance(items, (list, tuple)):
+                raise ValueError(raw)
+            return tuple(_number(name, raw, item) for item in items)
+        if origin is dict:  # dict[str, float]
+            if isinstance(raw, dict):
+                return {str(k): _number(name, raw, v) for k, v in raw.items()}
+            if not isinstance(raw, str):
+                raise ValueError(raw)
+            out: dict[str, float] = {}
+            for item in _split(raw):
+                key, sep, value = item.partition("=")
+                if not sep:
+                    raise CliError(f"{name}={raw!r}: {item!r} must look like name=number")
+                out[key.strip()] = _number(name, raw, value)
+            return out
         return str(raw)
     except (TypeError, ValueError):
         raise CliError(f"{name}={raw!r} is not a valid {getattr(tp, '__name__', tp)}") from None
+
+
+def _split(text: str) -> list[str]:
+    """The non-empty comma-separated items of ``text`` ("" = none)."""
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def _number(name: str, raw: Any, item: Any) -> float:
+    """``item`` of field ``name`` as a float; CliError naming the field otherwise."""
+    try:
+        if isinstance(item, bool):  # float(True) would pass a TOML true as 1.0
+            raise TypeError(item)
+        return float(item)
+    except (TypeError, ValueError):
+        raise CliError(f"{name}={raw!r}: {item!r} must be a number") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -260,9 +293,7 @@ def resolve_config(args: argparse.Namespace, base: dict[str, Any] | None = None)
     values.update(explicit)
     try:
         cfg = TrainConfig(**{k: v for k, v in values.items() if k in types})
-        from policies.sac.run_config import reward_overrides
-
-        reward_config(reward_overrides(cfg.reward))  # the env's own checks, before any work
+        reward_config(cfg.reward)  # the env's own checks, before any work
     except ValueError as exc:
         raise CliError(str(exc)) from None
     return cfg, explicit
@@ -377,7 +408,14 @@ def _run_config_and_folder(args: argparse.Namespace) -> tuple[Any, Path]:
         cfg_path = args.out / "config.json"
         if not ckpt.exists() or not cfg_path.exists():
             raise CliError(f"--resume: {ckpt} or {cfg_path} does not exist")
-        stored = json.loads(cfg_path.read_text())["config"]
+        # The stored config goes through the CLI's conversion too: JSON has lists for tuples,
+        # and older runs wrote tolerance_scales and reward as strings.
+        types = _field_types()
+        stored = {
+            k: _coerce(k, v, types)
+            for k, v in json.loads(cfg_path.read_text())["config"].items()
+            if k in types
+        }
         cfg, explicit = resolve_config(args, base=stored)
         changed = sorted(
             k for k in explicit if k not in RESUMABLE_OVERRIDES and stored.get(k) != explicit[k]

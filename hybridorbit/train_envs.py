@@ -182,12 +182,10 @@ def make_provider(env: str, cfg: Any) -> Any:
     """The env provider of the trainer: the mission env or Pendulum (sanity)."""
     if env == "pendulum":
         return PendulumProvider()
-    from policies.sac.run_config import reward_overrides
-
     return MissionProvider(
         filter_on=bool(cfg.filter),
         randomise=bool(cfg.domain_randomisation),
         seed=int(cfg.seed),
         dt_s=float(cfg.dt_s),
-        reward=reward_overrides(str(cfg.reward)),
+        reward=dict(cfg.reward),
     )

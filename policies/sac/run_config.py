@@ -127,14 +127,14 @@ class TrainConfig:
     """Evaluate the final policy on the scenario set ``test`` and write eval_test.json."""
     figure: bool = True
     """Write figure 4.1 (fig_training.png) into the run folder at the end."""
-    tolerance_scales: str = ""
-    """Transfer-tolerance factors per curriculum stage, "s1,s2,s3" in [1, 100] (missing stages
-    1): stage k trains and validates with every transfer tolerance (a, e, i) times s_k, so a
+    tolerance_scales: tuple[float, ...] = ()
+    """Transfer-tolerance factors per curriculum stage, each in [1, 100] (missing stages 1):
+    stage k trains and validates with every transfer tolerance (a, e, i) times s_k, so a
     learner that cannot yet circularise still earns the bonus; the test-set evaluation always
-    uses the true tolerances. "" = 1 everywhere. Needs an env with ``set_tolerance_scale``."""
-    reward: str = ""
-    """Reward weight overrides of the mission env, "name=value,name=value" over
-    ``hybridorbit.mission.RewardConfig`` fields (e.g. "fuel_eta=0.25"); "" = the defaults."""
+    uses the true tolerances. () = 1 everywhere. Needs an env with ``set_tolerance_scale``."""
+    reward: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Reward weight overrides of the mission env, ``hybridorbit.mission.RewardConfig`` field ->
+    value (e.g. {"fuel_eta": 0.25}); {} = the defaults. The env checks names and ranges."""
     action_deadband: float = SACConfig.action_deadband
     """Per-axis deadband of the thrust command in [0, 0.9): raw actions with |a_i| <= d give no
     thrust on axis i (``policies.sac.agent.deadband``); the replay stores raw actions, the env
@@ -203,8 +203,11 @@ class TrainConfig:
             # Checked here, not when the trainer starts: by then the run folder is written.
             raise ValueError(f"init_from={self.init_from!r}: no such checkpoint file")
         self._check_demonstrations()
-        reward_overrides(self.reward)
-        self.tolerance_scale(1)
+        self._check_tolerance_scales()
+        if not isinstance(self.reward, dict) or not all(
+            isinstance(k, str) and isinstance(v, float) for k, v in self.reward.items()
+        ):
+            raise ValueError(f"reward={self.reward!r} must map RewardConfig field names to floats")
         # The nested configs validate the rest (gamma, lrs, sizes, thresholds).
         self.agent_config()
         self.curriculum_config()
@@ -229,26 +232,21 @@ class TrainConfig:
         if not (math.isfinite(self.bc_weight) and self.bc_weight >= 0.0):
             raise ValueError(f"bc_weight={self.bc_weight!r} must be finite and >= 0")
 
-    def tolerance_scale(self, stage: int) -> float:
-        """The transfer-tolerance factor of curriculum ``stage`` (``tolerance_scales``)."""
-        scales: list[float] = []
-        for item in filter(None, (p.strip() for p in self.tolerance_scales.split(","))):
-            try:
-                value = float(item)
-            except ValueError:
-                value = math.nan
-            if not 1.0 <= value <= 100.0:
-                raise ValueError(
-                    f"tolerance_scales={self.tolerance_scales!r}: {item!r} must be a number in "
-                    "[1, 100]"
-                )
-            scales.append(value)
+    def _check_tolerance_scales(self) -> None:
+        scales = self.tolerance_scales
+        if not isinstance(scales, tuple) or not all(isinstance(v, float) for v in scales):
+            raise ValueError(f"tolerance_scales={scales!r} must be a tuple of floats in [1, 100]")
+        for value in scales:
+            if not 1.0 <= value <= 100.0:  # also refuses NaN
+                raise ValueError(f"tolerance_scales={scales!r}: {value!r} must lie in [1, 100]")
         if len(scales) > self.n_stages:
             raise ValueError(
-                f"tolerance_scales={self.tolerance_scales!r}: at most n_stages={self.n_stages} "
-                "values"
+                f"tolerance_scales={scales!r}: at most n_stages={self.n_stages} values"
             )
-        return scales[stage - 1] if stage <= len(scales) else 1.0
+
+    def tolerance_scale(self, stage: int) -> float:
+        """The transfer-tolerance factor of curriculum ``stage`` (``tolerance_scales``)."""
+        return self.tolerance_scales[stage - 1] if stage <= len(self.tolerance_scales) else 1.0
 
     def network_config(self) -> NetworkConfig:
         """The actor/critic network settings."""
@@ -292,17 +290,3 @@ class TrainConfig:
             eval_episodes=self.eval_episodes,
             eval_seed=self.eval_seed,
         )
-
-
-def reward_overrides(text: str) -> dict[str, float]:
-    """Parse ``TrainConfig.reward`` ("name=value,..."); the env checks names and ranges."""
-    out: dict[str, float] = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        name, sep, value = item.partition("=")
-        try:
-            if not sep:
-                raise ValueError
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise ValueError(f"reward={text!r}: {item!r} must look like name=number") from None
-    return out

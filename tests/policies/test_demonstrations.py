@@ -160,10 +160,13 @@ def test_train_cli_with_demonstrations_stores_them_and_logs_bc(tmp_path: Path) -
     assert json.loads((out / "config.json").read_text())["config"]["demo_policy"] == "lqr"
 
 
-@pytest.mark.parametrize("text", ["0.5", "1,200", "a", "1,1,1,1"])
-def test_bad_tolerance_scales_name_the_field(text: str) -> None:
+@pytest.mark.parametrize(
+    "scales", [(0.5,), (1.0, 200.0), (float("nan"),), (1.0, 1.0, 1.0, 1.0), "3,2,1", (3,)]
+)
+def test_bad_tolerance_scales_name_the_field(scales: object) -> None:
+    # A comma string and ints are the CLI's to convert (hybridorbit.train), not the config's.
     with pytest.raises(ValueError, match="tolerance_scales"):
-        TrainConfig(tolerance_scales=text)
+        TrainConfig(tolerance_scales=scales)  # type: ignore[arg-type]
 
 
 def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> None:
@@ -172,7 +175,7 @@ def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> No
     from policies.sac.trainer import Trainer
     from tests.mission.helpers import transfer_mission
 
-    cfg = TrainConfig(tolerance_scales="1,30", n_envs=2, total_steps=10)
+    cfg = TrainConfig(tolerance_scales=(1.0, 30.0), n_envs=2, total_steps=10)
     assert [cfg.tolerance_scale(s) for s in (1, 2, 3)] == [1.0, 30.0, 1.0]
     trainer = Trainer(cfg, MissionProvider(filter_on=False, seed=0), tmp_path)
     # A coasting spacecraft, transfer target 20 km above (tolerance 1 km): met at once with the
@@ -195,7 +198,7 @@ def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> N
     from hybridorbit.train_envs import PendulumProvider
     from policies.sac.trainer import Trainer
 
-    cfg = TrainConfig(tolerance_scales="3", network="mlp")
+    cfg = TrainConfig(tolerance_scales=(3.0,), network="mlp")
     trainer = Trainer(cfg, PendulumProvider(), tmp_path)
     env = trainer.provider.make_validation_env(1, [0])
     with pytest.raises(ValueError, match="set_tolerance_scale"):

@@ -49,6 +49,7 @@ def test_smoke_run_writes_config_log_checkpoint_and_resumes(tmp_path: Path) -> N
     assert meta["config"]["total_steps"] == 200 and meta["config"]["seed"] == 3
     assert meta["config"]["n_envs"] == 2 and meta["preset"] == "smoke"
     assert meta["layout"]["version"]
+    assert meta["config"]["tolerance_scales"] == [] and meta["config"]["reward"] == {}
     ckpt = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)
     trainer = ckpt["extra"]["trainer"]
     assert trainer["steps"] == 200 and trainer["updates"] > 0
@@ -96,6 +97,73 @@ def test_bad_flags_exit_2_with_one_line(
     assert len(err.splitlines()) == 1 and needle in err, err
 
 
+def test_typed_fields_from_set_and_toml(tmp_path: Path) -> None:
+    """--set keeps the comma syntax ("3,2,1", "name=value,..."); TOML gives a list / table."""
+    from hybridorbit.train import build_parser, resolve_config
+
+    args = build_parser().parse_args(
+        ["--set", "tolerance_scales=3,2,1", "--set", "reward=fuel_eta=0.4, transfer_bonus=20"]
+    )
+    cfg, _ = resolve_config(args)
+    assert cfg.tolerance_scales == (3.0, 2.0, 1.0)
+    assert cfg.reward == {"fuel_eta": 0.4, "transfer_bonus": 20.0}
+    toml = tmp_path / "run.toml"
+    toml.write_text("tolerance_scales = [3, 2]\nreward = { fuel_eta = 0.25 }\n")
+    cfg, _ = resolve_config(build_parser().parse_args(["--config", str(toml)]))
+    assert cfg.tolerance_scales == (3.0, 2.0) and cfg.reward == {"fuel_eta": 0.25}
+    cfg, _ = resolve_config(build_parser().parse_args(["--set", "tolerance_scales="]))
+    assert cfg.tolerance_scales == () and cfg.tolerance_scale(2) == 1.0
+
+
+@pytest.mark.parametrize(
+    ("raw", "needle"),
+    [
+        ("tolerance_scales=3,x", "tolerance_scales"),
+        ("tolerance_scales=0.5", "[1, 100]"),
+        ("tolerance_scales=1,1,1,1", "n_stages"),
+        ("reward=fuel_eta", "name=number"),
+        ("reward=fuel_eta=x", "reward"),
+        ("reward=no_such_weight=1", "allowed"),
+    ],
+)
+def test_bad_typed_set_values_exit_2_with_one_line(
+    tmp_path: Path, raw: str, needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert main(["--preset", "smoke", "--set", raw, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not out.exists()
+
+
+def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> None:
+    """Run folders written before the typed fields hold "3,2,1" and "name=value" strings."""
+    import dataclasses
+
+    from hybridorbit.train import _run_config_and_folder, build_parser
+    from policies.sac.run_config import TrainConfig
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(b"")
+    old = {
+        **dataclasses.asdict(TrainConfig()),
+        "tolerance_scales": "3,2,1",
+        "reward": "fuel_eta=0.25",
+    }
+    (out / "config.json").write_text(json.dumps({"config": old}))
+    argv = ["--out", str(out), "--resume", "--total-steps", "300"]
+    # The stored value restated on the command line is no change of a trajectory field.
+    args = build_parser().parse_args([*argv, "--set", "tolerance_scales=3,2,1"])
+    cfg, _ = _run_config_and_folder(args)
+    assert cfg.tolerance_scales == (3.0, 2.0, 1.0) and cfg.reward == {"fuel_eta": 0.25}
+    assert cfg.total_steps == 300
+    from hybridorbit.train import CliError
+
+    with pytest.raises(CliError, match="tolerance_scales"):
+        _run_config_and_folder(build_parser().parse_args([*argv, "--set", "tolerance_scales=2"]))
+
+
 @pytest.mark.slow
 def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
     # Stage 3 has debris, so the CBF filter acts; the replay must hold what reached the thrusters.
@@ -125,7 +193,7 @@ def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
         agent.actor.head.out.bias.zero_()
     path = agent.save(tmp_path / "coast.pt")
     rates = {}
-    for scales in ("", "1,100"):
+    for scales in ((), (1.0, 100.0)):
         cfg = TrainConfig(start_stage=2, eval_episodes=4, tolerance_scales=scales)
         out = validate_checkpoint(path, cfg)
         assert out["dv_mean_mps"] == 0.0  # it really coasts

@@ -12,7 +12,7 @@ import torch
 
 pytest.importorskip("stable_baselines3")
 
-from hybridorbit import train_sb3
+from hybridorbit import sb3_parts, train_sb3
 from hybridorbit.mission import NavigationEstimate, sample_training_missions
 from policies.sac.agent import deadband, inverse_deadband
 from policies.sb3_sac import SB3SACPolicy, load_actor
@@ -32,8 +32,8 @@ def _vector_env(provider, stage: int = 1):
 
 
 def _adapter(provider, stage: int = 1):
-    cls = train_sb3.make_sb3_vec_env_class()
-    return cls(_vector_env(provider, stage), provider, DEADBAND, provider.filter_on)
+    venv = _vector_env(provider, stage)
+    return sb3_parts.OrbitSB3VecEnv(venv, provider, DEADBAND, provider.filter_on)
 
 
 def test_adapter_matches_the_vector_env_step_for_step():
@@ -68,7 +68,7 @@ def test_adapter_matches_the_vector_env_step_for_step():
 def test_rebuilt_actor_equals_sb3_predict(tmp_path: Path):
     provider = _provider(filter_on=False)
     env = _adapter(provider)
-    model = train_sb3.make_filtered_action_sac()("MlpPolicy", env, seed=0, device="cpu")
+    model = sb3_parts.FilteredActionSAC("MlpPolicy", env, seed=0, device="cpu")
     # Move the weights off their init so that a wrong layer would show.
     with torch.no_grad():
         for p in model.actor.parameters():
@@ -76,7 +76,7 @@ def test_rebuilt_actor_equals_sb3_predict(tmp_path: Path):
     env.seed(5)
     obs = np.concatenate([env.reset() for _ in range(4)])
     path = tmp_path / "actor.pt"
-    train_sb3.save_actor_of(model, path, train_sb3.paper_config(0, 1000), provider.layout, {})
+    sb3_parts.save_actor_of(model, path, train_sb3.paper_config(0, 1000), provider.layout, {})
     agent, _ = load_actor(path, provider.layout)
     expected, _ = model.predict(obs, deterministic=True)
     np.testing.assert_allclose(agent.act(obs, raw=True), expected, atol=1e-6)
@@ -111,7 +111,11 @@ def test_sb3_settings_match_our_paper_run():
 
 
 def _run(argv: list[str]) -> int:
-    return train_sb3.main(argv)
+    """The CLI's exit code (argparse's refusals exit from inside ``main``)."""
+    try:
+        return train_sb3.main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
 
 
 @pytest.fixture(scope="module")

@@ -185,7 +185,7 @@ keep-out margin."""
 
 
 def safety_config(dt_s: float) -> Any:
-    """The one `safety.SafetyConfig` that training (``hybridorbit.train.make_batch_filter``)
+    """The one `safety.SafetyConfig` that training (``hybridorbit.train_envs.make_batch_filter``)
     and the closed loop (`build_parts`) both use: a policy is trained and judged behind the
     same filter (issue 14).
 

@@ -162,7 +162,9 @@ def to_markdown(report: dict[str, Any]) -> str:
             across = group["across_seeds"][s]
             cells.append(f"**{across['success_mean']:.2f}** {_fmt_ci(across['success_ci95'], 2)}")
             cells.append(f"{across['dv_mean_m_s']:.1f} {_fmt_ci(across['dv_ci95_m_s'], 1)}")
-        lines.append(f"| {name} | across {len(group['runs'])} seeds | " + " | ".join(cells) + " |")
+        n_runs = len(group["runs"])
+        label = f"across {n_runs} seeds" if n_runs > 1 else "1 seed (episodes only)"
+        lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     training = [
         (name, run, t)
         for name, group in report["groups"].items()

@@ -62,7 +62,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "log_every_steps": 500,
         "test_eval": False,
     },
-    # The shipped policy: sized for the 2-hour budget on 2 shared cores (see training.md).
+    # The shipped policy: sized for the 2-hour budget on 2 shared cores (docs/TRAIN_API.md).
     # The actor shares the critic's encoder (1.4x the steps per wall second) and stages 1-2
     # train with the transfer tolerances x3 and x2 (stage 3 and the test: x1). It trains behind
     # the closed loop's safety filter and with domain randomisation (v6).

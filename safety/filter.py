@@ -50,6 +50,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -182,7 +183,126 @@ def _spacecraft_drift(accel_drift: Any) -> FloatArray | None:
     return a_sc
 
 
-class CBFSafetyFilter:
+_STATUS_BEFORE_FALLBACK = ("no_thrust", "nonfinite_nominal")
+_STATUS_BEFORE_RELAXED = (*_STATUS_BEFORE_FALLBACK, "fallback")
+
+
+def _safety_record(
+    status: str,
+    fallback: bool,
+    relaxed: bool,
+    active: bool,
+    dev: float,
+    f_max_n: float,
+    t0: float,
+    iters: int = 0,
+    slacks: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    names: tuple[str, ...] = (),
+    n_prox: int = 0,
+    n_cross: int = 0,
+    keep_out_deficit: float = 0.0,
+) -> SafetyRecord:
+    """The record of one call of either filter: ``status`` raised to 'relaxed' or 'fallback' by
+    the precedence of the module docstring (the most important fact wins), ``dev`` the
+    deviation in normalised units (also given in newtons), ``slacks`` the largest physical
+    slack of the (proximity, crossing, corridor) rows, the call's time since ``t0`` [s]."""
+    if relaxed and status not in _STATUS_BEFORE_RELAXED:
+        status = "relaxed"
+    elif fallback and status not in _STATUS_BEFORE_FALLBACK:
+        status = "fallback"
+    return SafetyRecord(
+        active=active,
+        deviation=dev,
+        deviation_n=dev * f_max_n,
+        slack_proximity=slacks[0],
+        slack_crossing=slacks[1],
+        slack_corridor=slacks[2],
+        relaxed=relaxed,
+        fallback=fallback,
+        status=status,
+        iterations=iters,
+        solve_time_s=time.perf_counter() - t0,
+        active_constraints=names,
+        n_proximity=n_prox,
+        n_crossing=n_cross,
+        keep_out_deficit_m=keep_out_deficit,
+    )
+
+
+class _FilterVerbs:
+    """The public verbs of both filters (``hybridorbit.loop.SafetyFilterLike``): the input
+    checks and the map between ECI newtons and the normalised RTN command, once. A filter
+    supplies ``_run(a_nom, no_thrust, t0, c, r, v, mass, obstacles, accel_drift, dt)``, the
+    call on a checked nominal a_nom (3,) normalised RTN, with c the RTN basis (3, 3) or None
+    (not computed yet) and t0 the call's start (``time.perf_counter``)."""
+
+    _run: Callable[..., tuple[FloatArray, SafetyRecord]]
+    # The null object has never asked for a valid state (it ignores it): it checks only the
+    # shapes that the RTN frame of ``filter_eci`` needs.
+    _checks_state = True
+
+    def __init__(self, config: SafetyConfig | None = None) -> None:
+        self.config = config if config is not None else SafetyConfig()
+
+    def filter(
+        self,
+        u_nominal_rtn: Any,
+        r: Any,
+        v: Any,
+        mass: float,
+        obstacles: Obstacles | None = None,
+        *,
+        accel_drift: Any = None,
+        dt: float | None = None,
+        no_thrust: bool = False,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """Certify a normalised RTN thrust command.
+
+        :param u_nominal_rtn: controller command a in [-1, 1]^3 (RTN, F = a f_max), (3,).
+        :param r: spacecraft ECI position [m], (3,).
+        :param v: spacecraft ECI velocity [m/s], (3,).
+        :param mass: spacecraft mass [kg].
+        :param obstacles: objects relative to the spacecraft, or None.
+        :param accel_drift: spacecraft drift acceleration (gravity, J2, drag) [m/s^2], (3,);
+            None means point-mass gravity.
+        :param dt: hold time of the command [s]; None uses ``config.dt_s``.
+        :param no_thrust: a no-thrust window: the command is forced to zero.
+        :return: (a_safe (3,) normalised RTN in [-1, 1]^3, record).
+        """
+        t0 = time.perf_counter()
+        if self._checks_state:
+            r, v = _vec3("r", r), _vec3("v", v)
+            mass = _check_state(r, v, mass)
+        a_nom = _vec3("u_nominal_rtn", u_nominal_rtn)
+        return self._run(a_nom, no_thrust, t0, None, r, v, mass, obstacles, accel_drift, dt)
+
+    def filter_eci(
+        self,
+        f_nominal_eci: Any,
+        r: Any,
+        v: Any,
+        mass: float,
+        obstacles: Obstacles | None = None,
+        *,
+        accel_drift: Any = None,
+        dt: float | None = None,
+        no_thrust: bool = False,
+    ) -> tuple[FloatArray, SafetyRecord]:
+        """As :meth:`filter`, with the nominal and the result as ECI forces [N], (3,).
+
+        The per-axis limit stays the RTN box of the thrusters, so r and v are still needed.
+        """
+        t0 = time.perf_counter()
+        r_, v_ = _vec3("r", r), _vec3("v", v)
+        m = _check_state(r_, v_, mass) if self._checks_state else mass
+        f_nom = _vec3("f_nominal_eci", f_nominal_eci)
+        c = rtn_basis(r_, v_)
+        a_nom = (c @ f_nom) / self.config.f_max_n
+        a, rec = self._run(a_nom, no_thrust, t0, c, r_, v_, m, obstacles, accel_drift, dt)
+        return self.config.f_max_n * (c.T @ a), rec
+
+
+class CBFSafetyFilter(_FilterVerbs):
     """Control-barrier-function QP safety filter (OSQP), see the module docstring.
 
     Barriers (all discrete-time, one linear row each, ``safety.barriers``):
@@ -202,7 +322,7 @@ class CBFSafetyFilter:
     """
 
     def __init__(self, config: SafetyConfig | None = None) -> None:
-        self.config = config if config is not None else SafetyConfig()
+        super().__init__(config)
         cfg = self.config
         self._w = np.asarray(cfg.deviation_weights_rtn, dtype=np.float64)
         if cfg.norm_limit_n is not None:
@@ -327,66 +447,6 @@ class CBFSafetyFilter:
         return QPData(
             self._P.toarray(), self._q.copy(), a.toarray(), self._l.copy(), self._u.copy()
         )
-
-    # ------------------------------------------------------------------ public verbs
-    def filter(
-        self,
-        u_nominal_rtn: Any,
-        r: Any,
-        v: Any,
-        mass: float,
-        obstacles: Obstacles | None = None,
-        *,
-        accel_drift: Any = None,
-        dt: float | None = None,
-        no_thrust: bool = False,
-    ) -> tuple[FloatArray, SafetyRecord]:
-        """Certify a normalised RTN thrust command.
-
-        :param u_nominal_rtn: controller command a in [-1, 1]^3 (RTN, F = a f_max), (3,).
-        :param r: spacecraft ECI position [m], (3,).
-        :param v: spacecraft ECI velocity [m/s], (3,).
-        :param mass: spacecraft mass [kg].
-        :param obstacles: objects relative to the spacecraft, or None.
-        :param accel_drift: spacecraft drift acceleration (gravity, J2, drag) [m/s^2], (3,);
-            None means point-mass gravity.
-        :param dt: hold time of the command [s]; None uses ``config.dt_s``.
-        :param no_thrust: a no-thrust window: the command is forced to zero.
-        :return: (a_safe (3,) normalised RTN in [-1, 1]^3, record).
-        """
-        t0 = time.perf_counter()
-        r_ = _vec3("r", r)
-        v_ = _vec3("v", v)
-        m = _check_state(r_, v_, mass)
-        a_nom = _vec3("u_nominal_rtn", u_nominal_rtn)
-        c = rtn_basis(r_, v_)
-        return self._run(a_nom, c, r_, v_, m, obstacles, accel_drift, dt, no_thrust, t0)
-
-    def filter_eci(
-        self,
-        f_nominal_eci: Any,
-        r: Any,
-        v: Any,
-        mass: float,
-        obstacles: Obstacles | None = None,
-        *,
-        accel_drift: Any = None,
-        dt: float | None = None,
-        no_thrust: bool = False,
-    ) -> tuple[FloatArray, SafetyRecord]:
-        """As :meth:`filter`, with the nominal and the result as ECI forces [N], (3,).
-
-        The per-axis limit stays the RTN box of the thrusters, so r and v are still needed.
-        """
-        t0 = time.perf_counter()
-        r_ = _vec3("r", r)
-        v_ = _vec3("v", v)
-        m = _check_state(r_, v_, mass)
-        f_nom = _vec3("f_nominal_eci", f_nominal_eci)
-        c = rtn_basis(r_, v_)
-        a_nom = (c @ f_nom) / self.config.f_max_n
-        a, rec = self._run(a_nom, c, r_, v_, m, obstacles, accel_drift, dt, no_thrust, t0)
-        return self.config.f_max_n * (c.T @ a), rec
 
     # ------------------------------------------------------------------ internals
     def _assemble(
@@ -736,10 +796,7 @@ class CBFSafetyFilter:
         vertices, edge midpoints and face centres (inside the norm polytope), the command with
         the smallest exact worst entry (the QP's answer unless another one is at least
         ``_BEST_PUSH_GAIN_M`` better), then the one nearest the QP's answer."""
-        cand = np.vstack((a_qp[None, :], _BOX_CANDIDATES))
-        if self._nf:
-            worst = np.max(cand @ self._norm_dirs.T, axis=1)
-            cand = cand * np.minimum(1.0, self._norm_bound / np.maximum(worst, 1e-300))[:, None]
+        cand = self._inside_norm_polytope(np.vstack((a_qp[None, :], _BOX_CANDIDATES)))
         assert self._sweep is not None
         _, p, w, acc, d_keep, _ = self._sweep
         c, mass, dt = self._ctx
@@ -929,16 +986,19 @@ class CBFSafetyFilter:
     def _run(
         self,
         a_nom: FloatArray,
-        c: FloatArray,
+        no_thrust: bool,
+        t0: float,
+        c: FloatArray | None,
         r: FloatArray,
         v: FloatArray,
         mass: float,
         obstacles: Obstacles | None,
         accel_drift: Any,
         dt: float | None,
-        no_thrust: bool,
-        t0: float,
     ) -> tuple[FloatArray, SafetyRecord]:
+        """The call on checked inputs (``_FilterVerbs``); c None: the basis of (r, v)."""
+        if c is None:
+            c = rtn_basis(r, v)
         cfg = self.config
         step = cfg.dt_s if dt is None else float(dt)
         if not (np.isfinite(step) and step > 0.0):
@@ -1146,17 +1206,20 @@ class CBFSafetyFilter:
         if np.any(bad):
             cands.extend(np.sign(G[bad]))
             cands.append(np.sign((viol[bad, None] * G[bad]).sum(axis=0)))
-        cand = np.asarray(cands, dtype=np.float64)
-        if self._nf:
-            worst = np.max(cand @ self._norm_dirs.T, axis=1)
-            shrink = np.where(
-                worst > self._norm_bound, self._norm_bound / np.maximum(worst, 1e-300), 1.0
-            )
-            cand = cand * shrink[:, None]
+        cand = self._inside_norm_polytope(np.asarray(cands, dtype=np.float64))
         worst_v = np.max(b[None, :] - cand @ G.T, axis=1, initial=0.0)
         dev = np.linalg.norm(cand - a_clip, axis=1)
         best = np.lexsort((dev, np.round(worst_v, 12)))[0]
         return np.asarray(cand[best], dtype=np.float64)
+
+    def _inside_norm_polytope(self, cand: FloatArray) -> FloatArray:
+        """Candidate commands (M, 3) outside the norm polytope scaled onto its boundary, the
+        others unchanged (no norm limit: all unchanged)."""
+        if not self._nf:
+            return cand
+        worst = np.max(cand @ self._norm_dirs.T, axis=1)
+        # worst <= bound gives a ratio >= 1 (inf for worst <= 0): min(1, .) leaves it alone
+        return cand * np.minimum(1.0, self._norm_bound / np.maximum(worst, 1e-300))[:, None]
 
     def _active_names(self, a: FloatArray, a_nom: FloatArray, slack: FloatArray) -> tuple[str, ...]:
         binding = self._act & ((self._G @ a - self._b <= 1e-7) | (slack > self.config.relax_tol))
@@ -1183,7 +1246,7 @@ class CBFSafetyFilter:
         keep_out_deficit: float = 0.0,
     ) -> SafetyRecord:
         relax_tol = self.config.relax_tol
-        sp_ = sc_ = sr_ = 0.0
+        slacks = (0.0, 0.0, 0.0)
         relaxed = False
         if slack is not None:
             relaxed = bool(
@@ -1194,94 +1257,34 @@ class CBFSafetyFilter:
             if relaxed:
                 phys = slack * self._scale + self._uncontrollable
                 grp = self._group
-                sp_ = float(np.max(phys[grp == _GROUP_PROX], initial=0.0))
-                sc_ = float(np.max(phys[grp == _GROUP_CROSS], initial=0.0))
-                sr_ = float(np.max(phys[grp == _GROUP_CORR], initial=0.0))
-        # One status per call, by precedence: the most important fact wins (module docstring).
-        if status not in ("no_thrust", "nonfinite_nominal", "fallback") and relaxed:
-            status = "relaxed"
-        elif fallback and status not in ("no_thrust", "nonfinite_nominal"):
-            status = "fallback"
-        return SafetyRecord(
-            active=active,
-            deviation=dev,
-            deviation_n=dev * self.config.f_max_n,
-            slack_proximity=sp_,
-            slack_crossing=sc_,
-            slack_corridor=sr_,
-            relaxed=relaxed,
-            fallback=fallback,
-            status=status,
-            iterations=iters,
-            solve_time_s=time.perf_counter() - t0,
-            active_constraints=names,
-            n_proximity=n_prox,
-            n_crossing=n_cross,
-            keep_out_deficit_m=keep_out_deficit,
-        )
+                slacks = (
+                    float(np.max(phys[grp == _GROUP_PROX], initial=0.0)),
+                    float(np.max(phys[grp == _GROUP_CROSS], initial=0.0)),
+                    float(np.max(phys[grp == _GROUP_CORR], initial=0.0)),
+                )
+        return _safety_record(
+            status, fallback, relaxed, active, dev, self.config.f_max_n, t0,
+            iters, slacks, names, n_prox, n_cross, keep_out_deficit,
+        )  # fmt: skip
 
 
-class PassThroughFilter:
-    """Null object with the filter's interface (``--filter off``): clips to the box only."""
+class PassThroughFilter(_FilterVerbs):
+    """Null object with the filter's interface (``--filter off``): clips to the box only.
 
-    def __init__(self, config: SafetyConfig | None = None) -> None:
-        self.config = config if config is not None else SafetyConfig()
+    The command is the nominal clipped to [-1, 1]^3 (zero in a no-thrust window or when the
+    nominal is not finite); the record says inactive, status 'pass_through' (or 'no_thrust',
+    'nonfinite_nominal'). Neither the state nor the objects are checked or used.
+    """
 
-    def filter(
-        self,
-        u_nominal_rtn: Any,
-        r: Any,
-        v: Any,
-        mass: float,
-        obstacles: Obstacles | None = None,
-        *,
-        accel_drift: Any = None,
-        dt: float | None = None,
-        no_thrust: bool = False,
+    _checks_state = False
+
+    def _run(
+        self, a_nom: FloatArray, no_thrust: bool, t0: float, *_unused: Any
     ) -> tuple[FloatArray, SafetyRecord]:
-        """Return the nominal clipped to [-1, 1]^3 (zero in a no-thrust window or when the
-        nominal is not finite); the record says inactive."""
-        t0 = time.perf_counter()
-        a_nom = _vec3("u_nominal_rtn", u_nominal_rtn)
         finite = bool(np.all(np.isfinite(a_nom)))
         a = np.zeros(3) if (no_thrust or not finite) else np.clip(a_nom, -1.0, 1.0)
         status = (
             "no_thrust" if no_thrust else ("nonfinite_nominal" if not finite else "pass_through")
         )
-        return a, SafetyRecord(
-            active=False,
-            deviation=0.0 if not finite else float(np.linalg.norm(a - a_nom)),
-            deviation_n=0.0
-            if not finite
-            else float(np.linalg.norm(a - a_nom)) * self.config.f_max_n,
-            slack_proximity=0.0,
-            slack_crossing=0.0,
-            slack_corridor=0.0,
-            relaxed=False,
-            fallback=not finite,
-            status=status,
-            iterations=0,
-            solve_time_s=time.perf_counter() - t0,
-        )
-
-    def filter_eci(
-        self,
-        f_nominal_eci: Any,
-        r: Any,
-        v: Any,
-        mass: float,
-        obstacles: Obstacles | None = None,
-        *,
-        accel_drift: Any = None,
-        dt: float | None = None,
-        no_thrust: bool = False,
-    ) -> tuple[FloatArray, SafetyRecord]:
-        """ECI-newton twin of :meth:`filter` (box clipping in RTN)."""
-        r_ = _vec3("r", r)
-        v_ = _vec3("v", v)
-        c = rtn_basis(r_, v_)
-        f = self.config.f_max_n
-        a, rec = self.filter(
-            c @ _vec3("f_nominal_eci", f_nominal_eci) / f, r_, v_, mass, no_thrust=no_thrust
-        )
-        return f * (c.T @ a), rec
+        dev = 0.0 if not finite else float(np.linalg.norm(a - a_nom))
+        return a, _safety_record(status, not finite, False, False, dev, self.config.f_max_n, t0)

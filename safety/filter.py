@@ -1273,7 +1273,8 @@ class PassThroughFilter(_FilterVerbs):
 
     The command is the nominal clipped to [-1, 1]^3 (zero in a no-thrust window or when the
     nominal is not finite); the record says inactive, status 'pass_through' (or 'no_thrust',
-    'nonfinite_nominal'). Neither the state nor the objects are checked or used.
+    'nonfinite_nominal'). The state is not checked (only the shapes of r and v in
+    ``filter_eci``, whose RTN frame needs them), the objects not at all.
     """
 
     _checks_state = False

@@ -195,10 +195,11 @@ class FilteredActionSAC(SAC):
 
 
 def make_train_env(cfg: Any, provider: Any) -> OrbitSB3VecEnv:
-    """The SB3 training env of stage ``cfg.start_stage`` (tolerance scale applied)."""
-    venv = provider.make_env(cfg.start_stage, cfg.n_envs, train=True)
-    apply_tolerance_scale(venv, cfg.tolerance_scale(cfg.start_stage))
-    return OrbitSB3VecEnv(venv, provider, cfg.action_deadband, cfg.filter)
+    """The SB3 training env of stage ``cfg.curriculum.start_stage`` (tolerance scale applied)."""
+    stage = cfg.curriculum.start_stage
+    venv = provider.make_env(stage, cfg.n_envs, train=True)
+    apply_tolerance_scale(venv, cfg.tolerance_scale(stage))
+    return OrbitSB3VecEnv(venv, provider, cfg.agent.action_deadband, cfg.filter)
 
 
 def new_model(env: OrbitSB3VecEnv, cfg: Any, net_arch: Sequence[int], run_dir: Path) -> Any:
@@ -234,7 +235,7 @@ def save_actor_of(model: Any, path: Path, cfg: Any, layout: Any, extra: dict[str
     from policies.sb3_sac import save_actor
 
     net_arch = model.policy_kwargs.get("net_arch", list(SB3_DEFAULT_NET_ARCH))
-    save_actor(path, model.actor.state_dict(), net_arch, layout, cfg.action_deadband, extra)
+    save_actor(path, model.actor.state_dict(), net_arch, layout, cfg.agent.action_deadband, extra)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -311,16 +312,16 @@ class CurriculumCallback(BaseCallback):
         self._t_log, self._steps_log = self._t0, self.num_timesteps
         self._updates_log = self.model._n_updates
         self.next_ckpt = self._next_multiple(self.cfg.checkpoint_every_steps)
-        self.next_log = self._next_multiple(self.cfg.log_every_steps)
+        self.next_log = self._next_multiple(self.cfg.loop.log_every_steps)
         self.logs = {
             "episodes": CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS),
             "train": CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS),
             "eval": CsvLog(self.run_dir / "eval.csv", EVAL_COLUMNS),
         }
         self._bar = tqdm(
-            total=self.cfg.total_steps,
+            total=self.cfg.loop.total_steps,
             initial=self.num_timesteps,
-            disable=not self.cfg.progress,
+            disable=not self.cfg.loop.progress,
             unit="step",
             dynamic_ncols=True,
         )
@@ -337,12 +338,12 @@ class CurriculumCallback(BaseCallback):
         if steps == 0:
             return
         if steps >= self.next_log:
-            self.next_log = self._next_multiple(self.cfg.log_every_steps)
+            self.next_log = self._next_multiple(self.cfg.loop.log_every_steps)
             self._log_train()
-        due = self.curriculum.due(steps) and steps >= self.cfg.learning_starts
+        due = self.curriculum.due(steps) and steps >= self.cfg.loop.learning_starts
         if due and self._validate_and_decide():
             self._start_promoted_stage()
-        if steps >= self.next_ckpt and steps < self.cfg.total_steps:
+        if steps >= self.next_ckpt and steps < self.cfg.loop.total_steps:
             self.next_ckpt = self._next_multiple(self.cfg.checkpoint_every_steps)
             self.save_checkpoint()
 
@@ -411,7 +412,7 @@ class CurriculumCallback(BaseCallback):
         """Validation action: SB3's deterministic action through the deadband (what the
         shipped actor returns)."""
         action, _ = self.model.predict(obs, deterministic=True)
-        return deadband(np.asarray(action, np.float32), self.cfg.action_deadband)
+        return deadband(np.asarray(action, np.float32), self.cfg.agent.action_deadband)
 
     def validate(self, stage: int) -> dict[str, float]:
         """Our trainer's validation: the stage's fixed missions, its tolerance scale."""

@@ -10,7 +10,9 @@ Examples::
     python -m hybridorbit.train --preset hybrid --seed 0 --out runs/hybrid-s0   # the planner
 
 Configuration = ``TrainConfig`` defaults <- preset <- ``--config FILE.toml`` <- explicit flags
-<- ``--set key=value`` (repeatable). The resolved config is written to ``RUN/config.json``.
+<- ``--set key=value`` (repeatable). A key is a dotted path (``agent.gamma``,
+``curriculum.max_steps_per_stage``) or a field name that names one field (``gamma``); see
+``policies.sac.run_config``. The resolved config is written, nested, to ``RUN/config.json``.
 The run folder receives: config.json, episodes.csv (one row per episode), train.csv (losses,
 alpha, steps/s every log_every_steps), eval.csv (curriculum validations), checkpoint.pt (full
 state, for --resume), best.pt (best validated policy), summary.json, eval_test.json (the final
@@ -26,7 +28,6 @@ import logging
 import sys
 import time
 import tomllib
-import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -92,7 +93,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-# Fields that may change when a run is resumed (they do not change the trajectory so far).
+# Fields that may change when a run is resumed (they do not change the trajectory so far);
+# keys as --set takes them (``policies.sac.run_config.resolve_key``).
 RESUMABLE_OVERRIDES = {
     "total_steps",
     "max_wall_s",
@@ -115,78 +117,6 @@ class _Parser(argparse.ArgumentParser):
         raise CliError(message)
 
 
-def _field_types() -> dict[str, Any]:
-    from policies.sac.run_config import TrainConfig
-
-    hints = typing.get_type_hints(TrainConfig)
-    return {f.name: hints[f.name] for f in dataclasses.fields(TrainConfig)}
-
-
-def _coerce(name: str, raw: Any, types: dict[str, Any]) -> Any:
-    """Convert a --set / TOML / config.json value to the field's type; CliError naming the
-    field otherwise. Tuples come as "a,b,c" or a list, mappings as "k=v,k=v" or a table."""
-    if name not in types:
-        raise CliError(f"unknown config field {name!r}; known: {', '.join(sorted(types))}")
-    tp = types[name]
-    origin = typing.get_origin(tp)
-    try:
-        if tp is bool:
-            if isinstance(raw, bool):
-                return raw
-            text = str(raw).strip().lower()
-            if text in ("1", "true", "yes", "on"):
-                return True
-            if text in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(raw)
-        if tp is int:
-            if isinstance(raw, float) and not raw.is_integer():
-                raise ValueError(raw)
-            return int(float(raw)) if isinstance(raw, str) and "e" in raw.lower() else int(raw)
-        if tp is float:
-            return float(raw)
-        if origin is typing.Literal:
-            allowed = typing.get_args(tp)
-            if raw not in allowed:
-                raise CliError(f"{name}={raw!r} must be one of {', '.join(map(str, allowed))}")
-            return raw
-        if origin is tuple:  # tuple[float, ...]
-            items = _split(raw) if isinstance(raw, str) else raw
-            if not isinstance(items, (list, tuple)):
-                raise ValueError(raw)
-            return tuple(_number(name, raw, item) for item in items)
-        if origin is dict:  # dict[str, float]
-            if isinstance(raw, dict):
-                return {str(k): _number(name, raw, v) for k, v in raw.items()}
-            if not isinstance(raw, str):
-                raise ValueError(raw)
-            out: dict[str, float] = {}
-            for item in _split(raw):
-                key, sep, value = item.partition("=")
-                if not sep:
-                    raise CliError(f"{name}={raw!r}: {item!r} must look like name=number")
-                out[key.strip()] = _number(name, raw, value)
-            return out
-        return str(raw)
-    except (TypeError, ValueError):
-        raise CliError(f"{name}={raw!r} is not a valid {getattr(tp, '__name__', tp)}") from None
-
-
-def _split(text: str) -> list[str]:
-    """The non-empty comma-separated items of ``text`` ("" = none)."""
-    return [part.strip() for part in text.split(",") if part.strip()]
-
-
-def _number(name: str, raw: Any, item: Any) -> float:
-    """``item`` of field ``name`` as a float; CliError naming the field otherwise."""
-    try:
-        if isinstance(item, bool):  # float(True) would pass a TOML true as 1.0
-            raise TypeError(item)
-        return float(item)
-    except (TypeError, ValueError):
-        raise CliError(f"{name}={raw!r}: {item!r} must be a number") from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="python -m hybridorbit.train",
@@ -198,14 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="base settings (hybrid: the hybrid's planner, see python -m hybridorbit.train_hybrid)",
     )
-    p.add_argument("--config", type=Path, default=None, help="TOML file of TrainConfig fields")
+    p.add_argument(
+        "--config", type=Path, default=None, help="TOML file of TrainConfig keys (flat or tables)"
+    )
     p.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a TrainConfig field (repeatable)",
+        help="override a TrainConfig field: a dotted path (agent.gamma) or a field name that "
+        "names one field (gamma); repeatable",
     )
     p.add_argument("--seed", type=int, default=None, help="master seed")
     p.add_argument(
@@ -256,47 +189,51 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_config(args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
-    """TrainConfig from defaults <- (base or preset) <- --config <- flags <- --set."""
-    from policies.sac.run_config import TrainConfig
+    """TrainConfig from defaults <- (base or preset) <- --config <- flags <- --set.
 
-    types = _field_types()
+    Every layer goes through ``policies.sac.run_config.resolve_mapping`` (dotted paths or bare
+    field names, values converted to the fields' types) and the config is built once, from the
+    merged {path: value}; ``base`` is such a mapping (a resumed run's stored config).
+
+    :return: the config and the explicit layers' {path: value} (--config, flags, --set).
+    """
+    from policies.sac.run_config import TrainConfig, resolve_mapping
+
     values: dict[str, Any] = dict(base) if base is not None else {}
-    if base is None and args.preset:
-        values.update(PRESETS[args.preset])
     explicit: dict[str, Any] = {}
-    if args.config is not None:
-        try:
-            data = tomllib.loads(args.config.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise CliError(f"--config {args.config}: {exc}") from None
-        data = data.get("train", data)
-        explicit.update({k: _coerce(k, v, types) for k, v in data.items()})
-    for flag, name in (
-        ("seed", "seed"),
-        ("algo", "algo"),
-        ("total_steps", "total_steps"),
-        ("n_envs", "n_envs"),
-        ("max_wall_s", "max_wall_s"),
-    ):
-        value = getattr(args, flag)
-        if value is not None:
-            explicit[name] = _coerce(name, value, types)
-    if args.filter is not None:
-        explicit["filter"] = args.filter == "on"
-    if args.no_progress:
-        explicit["progress"] = False
-    for item in args.overrides:
-        if "=" not in item:
-            raise CliError(f"--set {item!r} must look like key=value")
-        key, raw = item.split("=", 1)
-        explicit[key.strip()] = _coerce(key.strip(), raw.strip(), types)
+    try:
+        if base is None and args.preset:
+            values.update(resolve_mapping(PRESETS[args.preset]))
+        if args.config is not None:
+            try:
+                data = tomllib.loads(args.config.read_text())
+            except (OSError, tomllib.TOMLDecodeError) as exc:
+                raise CliError(f"--config {args.config}: {exc}") from None
+            explicit.update(resolve_mapping(data.get("train", data)))
+        flags = {name: getattr(args, name) for name in _CONFIG_FLAGS}
+        explicit.update(resolve_mapping({k: v for k, v in flags.items() if v is not None}))
+        if args.filter is not None:
+            explicit.update(resolve_mapping({"filter": args.filter == "on"}))
+        if args.no_progress:
+            explicit.update(resolve_mapping({"progress": False}))
+        for item in args.overrides:
+            if "=" not in item:
+                raise CliError(f"--set {item!r} must look like key=value")
+            key, raw = item.split("=", 1)
+            explicit.update(resolve_mapping({key.strip(): raw.strip()}))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     values.update(explicit)
     try:
-        cfg = TrainConfig(**{k: v for k, v in values.items() if k in types})
+        cfg = TrainConfig.from_mapping(values)
         reward_config(cfg.reward)  # the env's own checks, before any work
     except ValueError as exc:
         raise CliError(str(exc)) from None
     return cfg, explicit
+
+
+_CONFIG_FLAGS = ("seed", "algo", "total_steps", "n_envs", "max_wall_s")
+"""Flags that set the config field of the same name (``--total-steps`` -> total_steps)."""
 
 
 HYBRID_PRESET = "hybrid"
@@ -409,17 +346,18 @@ def _run_config_and_folder(args: argparse.Namespace) -> tuple[Any, Path]:
         if not ckpt.exists() or not cfg_path.exists():
             raise CliError(f"--resume: {ckpt} or {cfg_path} does not exist")
         # The stored config goes through the CLI's conversion too: JSON has lists for tuples,
-        # and older runs wrote tolerance_scales and reward as strings.
-        types = _field_types()
-        stored = {
-            k: _coerce(k, v, types)
-            for k, v in json.loads(cfg_path.read_text())["config"].items()
-            if k in types
-        }
+        # older runs wrote tolerance_scales and reward as strings, and runs from before
+        # TrainConfig's sections wrote it flat.
+        from policies.sac.run_config import TrainConfig, resolve_key, resolve_mapping
+
+        try:
+            old = TrainConfig.from_mapping(json.loads(cfg_path.read_text())["config"])
+        except (ValueError, KeyError, json.JSONDecodeError) as exc:
+            raise CliError(f"--resume: {cfg_path}: {' '.join(str(exc).split())}") from None
+        stored = resolve_mapping(dataclasses.asdict(old))
         cfg, explicit = resolve_config(args, base=stored)
-        changed = sorted(
-            k for k in explicit if k not in RESUMABLE_OVERRIDES and stored.get(k) != explicit[k]
-        )
+        resumable = {resolve_key(k) for k in RESUMABLE_OVERRIDES}
+        changed = sorted(k for k in explicit if k not in resumable and stored[k] != explicit[k])
         if changed:
             raise CliError(f"--resume cannot change {', '.join(changed)} (trajectory fields)")
     else:

@@ -120,7 +120,7 @@ class MissionProvider:
     def demo_policy(self, name: str) -> Any:
         """The expert controller ``name`` (one of ``DEMO_POLICIES``) for demonstrations."""
         from hybridorbit.experiment import build_policy
-        from policies.sac.demonstrations import DEMO_POLICIES
+        from policies.sac.config import DEMO_POLICIES
 
         if name not in DEMO_POLICIES:
             raise ValueError(f"demo_policy: got {name!r}, allowed {list(DEMO_POLICIES)}")

@@ -118,11 +118,10 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
 
 
 def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
-    """Deterministic policy of ``path`` on stage ``cfg.start_stage``'s fixed validation missions
-    (``cfg.eval_episodes`` of them from ``cfg.eval_seed``): the model-selection measure, kept
-    apart from the test set. The transfer tolerances are those of ``cfg.tolerance_scales`` for
-    that stage (true ones by default), as in training."""
-    from policies.sac.curriculum import CurriculumConfig
+    """Deterministic policy of ``path`` on stage ``cfg.curriculum.start_stage``'s fixed
+    validation missions (``curriculum.eval_episodes`` of them from ``curriculum.eval_seed``): the
+    model-selection measure, kept apart from the test set. The transfer tolerances are those of
+    ``cfg.tolerance_scales`` for that stage (true ones by default), as in training."""
     from policies.sac.evaluation import apply_tolerance_scale, run_episodes, summarise
     from policies.sac.trainer import agent_class
     from policies.torch_utils import configure_torch, safe_load
@@ -131,11 +130,10 @@ def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
     algo = str(safe_load(path).get("algo", ""))
     provider = MissionProvider(filter_on=False, seed=0, dt_s=float(cfg.dt_s))
     agent, _ = agent_class(algo).load(path, layout=provider.layout)
-    seeds = CurriculumConfig(
-        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed
-    ).validation_seeds(cfg.start_stage)
-    env = provider.make_validation_env(cfg.start_stage, seeds)
-    scale = cfg.tolerance_scale(cfg.start_stage)
+    stage = cfg.curriculum.start_stage
+    seeds = cfg.curriculum.validation_seeds(stage)
+    env = provider.make_validation_env(stage, seeds)
+    scale = cfg.tolerance_scale(stage)
     apply_tolerance_scale(env, scale)
     try:
         records = run_episodes(env, provider, lambda o: agent.act(o, deterministic=True), seeds)
@@ -143,7 +141,7 @@ def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
         env.close()
     return {
         "checkpoint": str(path),
-        "stage": cfg.start_stage,
+        "stage": stage,
         "tolerance_scale": scale,
         **summarise(records),
     }
@@ -167,6 +165,9 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
     raw = safe_load(src)
     algo = str(raw.get("algo", ""))
     trainer_state = raw.get("extra", {}).get("trainer", {})
+    # TrainConfig as the checkpoint stored it: nested (dataclasses.asdict), or flat in runs made
+    # before its sections. dt_s is a run-level field, at the top in both; the card copies it as
+    # stored (``TrainConfig.from_mapping`` reads either).
     tcfg = trainer_state.get("train_config", {})
     provider = MissionProvider(filter_on=False, seed=0, dt_s=float(tcfg.get("dt_s", 0.0)))
     agent, _ = agent_class(algo).load(src, layout=provider.layout)

@@ -119,21 +119,22 @@ def paper_config(
     if max_steps_per_stage is not None:
         values["max_steps_per_stage"] = max_steps_per_stage
     values.update(progress=False, test_eval=False, figure=False)
-    return TrainConfig(**values)
+    return TrainConfig.from_mapping(values)
 
 
 def sb3_kwargs(cfg: Any, net_arch: Sequence[int]) -> dict[str, Any]:
     """SB3 SAC constructor arguments: SB3 defaults except the data budget and task fields."""
-    gradient_steps = cfg.utd_ratio * cfg.n_envs
+    loop = cfg.loop
+    gradient_steps = loop.utd_ratio * cfg.n_envs
     if not float(gradient_steps).is_integer() or gradient_steps < 1:
         raise ValueError(
             f"utd_ratio x n_envs = {gradient_steps} must be a whole number of gradient steps"
         )
     return {
-        "buffer_size": int(cfg.replay_capacity),
-        "learning_starts": int(cfg.learning_starts),
-        "batch_size": int(cfg.batch_size),
-        "gamma": float(cfg.gamma),
+        "buffer_size": int(loop.replay_capacity),
+        "learning_starts": int(loop.learning_starts),
+        "batch_size": int(loop.batch_size),
+        "gamma": float(cfg.agent.gamma),
         "train_freq": 1,
         "gradient_steps": int(gradient_steps),
         "seed": int(cfg.seed),
@@ -160,10 +161,14 @@ class RunSettings:
 def run_settings(args: argparse.Namespace) -> RunSettings:
     """The settings of ``args.out``: from the command line, or from the run folder on resume
     (where ``--total-steps`` / ``--max-steps-per-stage`` may extend the stored ones)."""
+    from policies.sac.run_config import TrainConfig
+
     if args.resume:
         meta = _read_json(args.out / "config.json")
         state = _read_json(args.out / "state.json")
-        max_per_stage = args.max_steps_per_stage or meta["train_config"]["max_steps_per_stage"]
+        # train_config: nested, or flat in run folders written before TrainConfig's sections.
+        stored = TrainConfig.from_mapping(meta["train_config"])
+        max_per_stage = args.max_steps_per_stage or stored.curriculum.max_steps_per_stage
         total = args.total_steps or meta["total_steps"]
         tiny = bool(meta["tiny"])
         cfg = paper_config(meta["seed"], total, tiny, max_per_stage)
@@ -174,8 +179,8 @@ def run_settings(args: argparse.Namespace) -> RunSettings:
         tiny = bool(args.test_tiny)
         cfg = paper_config(args.seed, total, tiny, args.max_steps_per_stage)
         net_arch = TINY_NET_ARCH if tiny else SB3_DEFAULT_NET_ARCH
-    cfg = dataclasses.replace(
-        cfg, progress=not args.no_progress, checkpoint_every_steps=args.checkpoint_every
+    cfg = TrainConfig.from_mapping(
+        {"progress": not args.no_progress, "checkpoint_every_steps": args.checkpoint_every}, cfg
     )
     return RunSettings(cfg, net_arch, tiny, state)
 
@@ -223,7 +228,7 @@ def train(args: argparse.Namespace, command: str) -> dict[str, Any]:
     t0_s = time.perf_counter()
     try:
         model.learn(
-            cfg.total_steps - steps0 if args.resume else cfg.total_steps,
+            cfg.loop.total_steps - steps0 if args.resume else cfg.loop.total_steps,
             callback=callback,
             reset_num_timesteps=not args.resume,
             log_interval=None,
@@ -249,7 +254,7 @@ def run_meta(
     cfg = settings.cfg
     meta = {
         "seed": int(cfg.seed),
-        "total_steps": int(cfg.total_steps),
+        "total_steps": int(cfg.loop.total_steps),
         "tiny": settings.tiny,
         "net_arch": list(settings.net_arch),
         "sb3_kwargs": sb3_kwargs(cfg, settings.net_arch),

@@ -17,7 +17,7 @@ ACTIVATIONS = ("relu", "gelu", "silu", "tanh")
 
 
 def _check_positive_int(name: str, value: int) -> None:
-    if not isinstance(value, int) or value < 1:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ValueError(f"{name}={value!r} must be an integer >= 1")
 
 
@@ -171,7 +171,11 @@ class DDPGConfig:
 
 @dataclass(frozen=True)
 class TrainLoopConfig:
-    """Settings of the generic off-policy training loop (``policies.sac.loop.train_off_policy``)."""
+    """Settings of the generic off-policy training loop (``policies.sac.loop.train_off_policy``).
+
+    The curriculum trainer (``policies.sac.trainer``, section ``loop`` of ``TrainConfig``) uses
+    every field too, with one difference of meaning: there ``log_every_steps`` is the interval
+    of train.csv's rows (and of the bar's postfix), not of a `logging` line."""
 
     total_steps: int = 100_000
     """Environment transitions to collect, summed over the vector env's sub-envs."""
@@ -194,7 +198,11 @@ class TrainLoopConfig:
 
     def __post_init__(self) -> None:
         _check_positive_int("total_steps", self.total_steps)
-        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
+        if (
+            not isinstance(self.learning_starts, int)
+            or isinstance(self.learning_starts, bool)
+            or self.learning_starts < 0
+        ):
             raise ValueError(f"learning_starts={self.learning_starts!r} must be an integer >= 0")
         if not (math.isfinite(self.utd_ratio) and self.utd_ratio > 0.0):
             raise ValueError(f"utd_ratio={self.utd_ratio!r} must be finite and > 0")
@@ -202,3 +210,52 @@ class TrainLoopConfig:
         _check_positive_int("replay_capacity", self.replay_capacity)
         _check_positive_int("num_threads", self.num_threads)
         _check_positive_int("log_every_steps", self.log_every_steps)
+
+
+DEMO_POLICIES = ("traditional", "classic", "lqr", "mpc")
+"""Controllers that can serve as the expert (names of ``hybridorbit.experiment.build_policy``)."""
+
+
+def _check_count(name: str, value: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ValueError(f"{name}={value!r} must be an integer >= 0")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Expert demonstrations for SAC (``policies.sac.demonstrations``): a buffer of a classic
+    controller's transitions mixed into every update batch, and a decaying behaviour-cloning
+    term on its rows. ``demo_steps = 0`` (the default) uses none."""
+
+    demo_policy: str = ""
+    """Expert controller whose transitions seed the demonstration buffer ("" = none; one of
+    ``DEMO_POLICIES``)."""
+    demo_steps: int = 0
+    """Demonstration transitions to collect before training (cycling through every stage)."""
+    demo_fraction: float = 0.25
+    """Share of each update batch drawn from the demonstrations, in (0, 1)."""
+    bc_weight: float = 0.0
+    """Initial behaviour-cloning weight on the demonstration rows (relative to mean|Q|), >= 0."""
+    bc_decay_steps: int = 0
+    """Transitions over which bc_weight decays linearly to 0 (0 = constant)."""
+    bc_pretrain_updates: int = 0
+    """Behaviour-cloning updates of the actor alone before the first transition."""
+
+    def __post_init__(self) -> None:
+        for name in ("demo_steps", "bc_decay_steps", "bc_pretrain_updates"):
+            _check_count(name, getattr(self, name))
+        if self.demo_policy not in ("", *DEMO_POLICIES):
+            raise ValueError(
+                f"demo_policy={self.demo_policy!r} must be '' or one of {DEMO_POLICIES}"
+            )
+        if (self.demo_steps > 0) != (self.demo_policy != ""):
+            raise ValueError("demo_policy and demo_steps: set both (or neither)")
+        if not (math.isfinite(self.demo_fraction) and 0.0 < self.demo_fraction < 1.0):
+            raise ValueError(f"demo_fraction={self.demo_fraction!r} must lie in (0, 1)")
+        if not (math.isfinite(self.bc_weight) and self.bc_weight >= 0.0):
+            raise ValueError(f"bc_weight={self.bc_weight!r} must be finite and >= 0")
+
+    @property
+    def enabled(self) -> bool:
+        """True when the run collects demonstrations (``demo_steps > 0``)."""
+        return self.demo_steps > 0

@@ -24,6 +24,9 @@ from typing import Any
 
 logger = logging.getLogger(__name__)
 
+EVAL_SEED_RANGE: tuple[int, int] = (0, 2**31 - 1)
+"""Allowed validation base seeds (stage seeds add 1000 per stage and the mission index)."""
+
 
 @dataclass(frozen=True)
 class CurriculumConfig:
@@ -44,7 +47,8 @@ class CurriculumConfig:
     eval_episodes: int = 16
     """Missions in one validation batch (deterministic policy, fixed seeds)."""
     eval_seed: int = 900_000
-    """Base seed of the validation missions; stage s uses eval_seed + 1000 s + k, k < episodes."""
+    """Base seed of the validation missions, in ``EVAL_SEED_RANGE``; stage s uses
+    eval_seed + 1000 s + k, k < episodes."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.n_stages, int) or self.n_stages < 1:
@@ -66,6 +70,10 @@ class CurriculumConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r} must be an integer >= 1")
+        lo, hi = EVAL_SEED_RANGE
+        seed = self.eval_seed
+        if not isinstance(seed, int) or isinstance(seed, bool) or not lo <= seed <= hi:
+            raise ValueError(f"eval_seed={seed!r} must be an integer in [{lo}, {hi}]")
 
     def validation_seeds(self, stage: int) -> list[int]:
         """The fixed mission seeds of stage ``stage``'s validation batch."""

@@ -14,6 +14,10 @@ The expert acts on a perfect navigation estimate (truth state, visible debris fr
 simulator, covariances of the default sensors); the stored observation is the env's own (with
 the mission's sensor noise), the stored action is the executed command, the reward and
 termination are the env's. Nothing here changes the env or the reward.
+
+The run's settings are ``DemoConfig`` (section ``demo`` of ``TrainConfig``); it lives in
+``policies.sac.config``, beside the other frozen configs, so that building a config does not
+import torch, and is re-exported here.
 """
 
 from __future__ import annotations
@@ -25,12 +29,18 @@ from typing import Any
 import numpy as np
 
 from policies.sac.agent import inverse_deadband
+from policies.sac.config import DEMO_POLICIES, DemoConfig
 from policies.sac.replay import ReplayBuffer
 
-logger = logging.getLogger(__name__)
+__all__ = [
+    "DEMO_POLICIES",
+    "DemoConfig",
+    "bc_weight_at",
+    "collect_demonstrations",
+    "perfect_estimate",
+]
 
-DEMO_POLICIES = ("traditional", "classic", "lqr", "mpc")
-"""Controllers that can serve as the expert (names of ``hybridorbit.experiment.build_policy``)."""
+logger = logging.getLogger(__name__)
 
 _DEBRIS_POS_SIGMA_M = 100.0
 _DEBRIS_VEL_SIGMA_M_S = 0.1

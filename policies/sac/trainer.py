@@ -127,13 +127,13 @@ class Trainer:
         self.provider = provider
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        configure_torch(cfg.num_threads, flush_denormal=True)
+        configure_torch(cfg.loop.num_threads, flush_denormal=cfg.loop.flush_denormal)
         self.agent = build_agent(cfg, provider.layout)
         if cfg.init_from:
             warm, _ = agent_class(cfg.algo).load(cfg.init_from, layout=provider.layout)
             self.agent.load_state_dict(warm.state_dict())
             logger.info("networks initialised from %s", cfg.init_from)
-        self.replay = ReplayBuffer(cfg.replay_capacity, self.agent.obs_dim, self.agent.act_dim)
+        self.replay = ReplayBuffer(cfg.loop.replay_capacity, self.agent.obs_dim, self.agent.act_dim)
         self.demos: ReplayBuffer | None = None
         self.demo_summary: dict[str, float] = {}
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
@@ -242,8 +242,8 @@ class Trainer:
         On a resume from a checkpoint with a replay the buffer comes from the checkpoint; the
         pretraining runs only in a fresh run (no update yet).
         """
-        cfg = self.cfg
-        if cfg.demo_steps <= 0:
+        cfg, demo = self.cfg, self.cfg.demo
+        if not demo.enabled:
             return
         if self.demos is None:
             from policies.sac.demonstrations import collect_demonstrations
@@ -255,28 +255,28 @@ class Trainer:
             if expert is None:
                 raise ValueError("demo_steps: the env provider cannot build an expert policy")
             self.demos, self.demo_summary = collect_demonstrations(
-                expert(cfg.demo_policy),
-                cfg.demo_steps,
-                stages=list(range(1, cfg.n_stages + 1)),
+                expert(demo.demo_policy),
+                demo.demo_steps,
+                stages=list(range(1, cfg.curriculum.n_stages + 1)),
                 seed=cfg.seed,
                 env_config=env_config,
-                progress=cfg.progress,
-                action_deadband=cfg.action_deadband,
+                progress=cfg.loop.progress,
+                action_deadband=cfg.agent.action_deadband,
             )
-        if self.counters.updates == 0 and cfg.bc_pretrain_updates > 0:
+        if self.counters.updates == 0 and demo.bc_pretrain_updates > 0:
             assert isinstance(self.agent, SAC)
-            for _ in range(cfg.bc_pretrain_updates):
-                b = self.demos.sample(cfg.batch_size, self.rng)
+            for _ in range(demo.bc_pretrain_updates):
+                b = self.demos.sample(cfg.loop.batch_size, self.rng)
                 loss = self.agent.pretrain_actor(b.obs, b.action, BC_LOG_STD_TARGET)
             logger.info("actor pretrained on demonstrations: bc loss %.4f", float(loss))
 
     def _sample_batch(self) -> tuple[ReplayBatch, int]:
         """An update batch: online transitions, then ``demo_fraction`` of demonstrations."""
-        cfg = self.cfg
+        batch_size = self.cfg.loop.batch_size
         if self.demos is None:
-            return self.replay.sample(cfg.batch_size, self.rng), 0
-        n_demo = max(1, round(cfg.batch_size * cfg.demo_fraction))
-        online = self.replay.sample(cfg.batch_size - n_demo, self.rng)
+            return self.replay.sample(batch_size, self.rng), 0
+        n_demo = max(1, round(batch_size * self.cfg.demo.demo_fraction))
+        online = self.replay.sample(batch_size - n_demo, self.rng)
         demo = self.demos.sample(n_demo, self.rng)
         parts = (np.concatenate([a, b]) for a, b in zip(online, demo, strict=True))
         return ReplayBatch(*parts), n_demo
@@ -306,7 +306,7 @@ class Trainer:
         batch, n_demo = self._sample_batch()
         if not n_demo:
             return self.agent.update(batch)
-        bc = bc_weight_at(steps, self.cfg.bc_weight, self.cfg.bc_decay_steps)
+        bc = bc_weight_at(steps, self.cfg.demo.bc_weight, self.cfg.demo.bc_decay_steps)
         return self.agent.update(batch, n_demo=n_demo, bc_weight=bc)  # type: ignore[call-arg]
 
     # -- the loop -------------------------------------------------------------------------------
@@ -315,17 +315,18 @@ class Trainer:
         self._stop_requested = True
 
     def train(self) -> TrainSummary:
-        """Run to ``total_steps`` (or ``max_wall_s``, or a stop request); checkpoint at the end."""
-        cfg, counters = self.cfg, self.counters
+        """Run to ``loop.total_steps`` (or ``max_wall_s``, or a stop request); checkpoint at the
+        end."""
+        cfg, loop, counters = self.cfg, self.cfg.loop, self.counters
         from tqdm.auto import tqdm
 
         t_start = time.perf_counter()
         wall0, start = self.wall_s, dataclasses.replace(counters)
         log = RunLog(self.run_dir, counters.steps, counters.updates, t_start)
         next_ckpt = _next_multiple(counters.steps, cfg.checkpoint_every_steps)
-        next_log = _next_multiple(counters.steps, cfg.log_every_steps)
+        next_log = _next_multiple(counters.steps, loop.log_every_steps)
         stopped = "total_steps"
-        bar = tqdm(total=cfg.total_steps, initial=counters.steps, disable=not cfg.progress,
+        bar = tqdm(total=loop.total_steps, initial=counters.steps, disable=not loop.progress,
                    unit="step", dynamic_ncols=True)  # fmt: skip
         losses: Losses = {}
         self._prepare_demonstrations()
@@ -333,16 +334,16 @@ class Trainer:
         settings = self._step_settings()
         applied_action = self.provider.applied_action if cfg.filter else None
         with _stop_on_signals(self.request_stop), contextlib.closing(bar):
-            while counters.steps < cfg.total_steps:
+            while counters.steps < loop.total_steps:
                 step = off_policy_step(rollout, self.agent, self.replay, self.rng, counters,
                                        settings, self._update_once, applied_action)  # fmt: skip
                 losses = step.losses or losses
                 self._log_episodes(log, step.episodes)
                 bar.update(step.n_new)
                 if counters.steps >= next_log:
-                    next_log += cfg.log_every_steps
+                    next_log += loop.log_every_steps
                     self._log_progress(log, bar, losses, wall0 - t_start)
-                learning = self.replay.size >= cfg.learning_starts
+                learning = self.replay.size >= loop.learning_starts
                 if self.curriculum.due(counters.steps) and learning:
                     if self._validate_and_decide(log.eval):
                         rollout = self._start_segment()
@@ -350,7 +351,7 @@ class Trainer:
                 if self._stop_requested or out_of_time:
                     stopped = "signal" if self._stop_requested else "max_wall_s"
                     break
-                if counters.steps >= next_ckpt and counters.steps < cfg.total_steps:
+                if counters.steps >= next_ckpt and counters.steps < loop.total_steps:
                     next_ckpt += cfg.checkpoint_every_steps
                     self.wall_s = self._wall(wall0, t_start)
                     self._sync_checkpoint(log)
@@ -369,8 +370,8 @@ class Trainer:
     def _step_settings(self) -> StepSettings:
         cfg = self.cfg
         return StepSettings(
-            learning_starts=cfg.learning_starts,
-            utd_ratio=cfg.utd_ratio,
+            learning_starts=cfg.loop.learning_starts,
+            utd_ratio=cfg.loop.utd_ratio,
             reward_scale=cfg.reward_scale,
             intervention_penalty=cfg.intervention_penalty,
             # Demonstrations (and their pretrained actor) replace the random warm-up.

@@ -128,7 +128,7 @@ def test_demonstrations_are_consistent_env_transitions() -> None:
 )
 def test_bad_demonstration_settings_name_the_field(changes: dict, needle: str) -> None:
     with pytest.raises(ValueError, match=needle):
-        TrainConfig(**changes)
+        TrainConfig.from_mapping(changes)
 
 
 def test_train_cli_with_demonstrations_stores_them_and_logs_bc(tmp_path: Path) -> None:
@@ -157,7 +157,7 @@ def test_train_cli_with_demonstrations_stores_them_and_logs_bc(tmp_path: Path) -
     header = rows[0].split(",")
     bc = [r.split(",")[header.index("bc_loss")] for r in rows[1:]]
     assert any(v not in ("", "nan") and float(v) >= 0.0 for v in bc)
-    assert json.loads((out / "config.json").read_text())["config"]["demo_policy"] == "lqr"
+    assert json.loads((out / "config.json").read_text())["config"]["demo"]["demo_policy"] == "lqr"
 
 
 @pytest.mark.parametrize(
@@ -175,7 +175,9 @@ def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> No
     from policies.sac.trainer import Trainer
     from tests.mission.helpers import transfer_mission
 
-    cfg = TrainConfig(tolerance_scales=(1.0, 30.0), n_envs=2, total_steps=10)
+    cfg = TrainConfig.from_mapping(
+        {"tolerance_scales": (1.0, 30.0), "n_envs": 2, "total_steps": 10}
+    )
     assert [cfg.tolerance_scale(s) for s in (1, 2, 3)] == [1.0, 30.0, 1.0]
     trainer = Trainer(cfg, MissionProvider(filter_on=False, seed=0), tmp_path)
     # A coasting spacecraft, transfer target 20 km above (tolerance 1 km): met at once with the
@@ -198,7 +200,7 @@ def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> N
     from hybridorbit.train_envs import PendulumProvider
     from policies.sac.trainer import Trainer
 
-    cfg = TrainConfig(tolerance_scales=(3.0,), network="mlp")
+    cfg = TrainConfig.from_mapping({"tolerance_scales": (3.0,), "network": "mlp"})
     trainer = Trainer(cfg, PendulumProvider(), tmp_path)
     env = trainer.provider.make_validation_env(1, [0])
     with pytest.raises(ValueError, match="set_tolerance_scale"):

@@ -105,7 +105,7 @@ def test_sb3_settings_match_our_paper_run():
     assert kwargs["buffer_size"] == paper["replay_capacity"]
     assert kwargs["gamma"] == 0.995 and kwargs["batch_size"] == 256
     assert cfg.filter and cfg.domain_randomisation
-    assert cfg.action_deadband == paper["action_deadband"]
+    assert cfg.agent.action_deadband == paper["action_deadband"]
     assert [cfg.tolerance_scale(s) for s in (1, 2, 3)] == [3.0, 2.0, 1.0]
     assert kwargs["policy_kwargs"] == {"net_arch": [256, 256]}
 

@@ -46,7 +46,7 @@ def test_smoke_run_writes_config_log_checkpoint_and_resumes(tmp_path: Path) -> N
     proc = _run(*TINY, "--total-steps", "200", "--out", str(out), "--seed", "3")
     assert proc.returncode == 0, proc.stderr[-2000:]
     meta = json.loads((out / "config.json").read_text())
-    assert meta["config"]["total_steps"] == 200 and meta["config"]["seed"] == 3
+    assert meta["config"]["loop"]["total_steps"] == 200 and meta["config"]["seed"] == 3
     assert meta["config"]["n_envs"] == 2 and meta["preset"] == "smoke"
     assert meta["layout"]["version"]
     assert meta["config"]["tolerance_scales"] == [] and meta["config"]["reward"] == {}
@@ -157,11 +157,97 @@ def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> N
     args = build_parser().parse_args([*argv, "--set", "tolerance_scales=3,2,1"])
     cfg, _ = _run_config_and_folder(args)
     assert cfg.tolerance_scales == (3.0, 2.0, 1.0) and cfg.reward == {"fuel_eta": 0.25}
-    assert cfg.total_steps == 300
+    assert cfg.loop.total_steps == 300
     from hybridorbit.train import CliError
 
     with pytest.raises(CliError, match="tolerance_scales"):
         _run_config_and_folder(build_parser().parse_args([*argv, "--set", "tolerance_scales=2"]))
+
+
+# config.json of a run folder made before TrainConfig's sections (runs/v7-s0, flat).
+OLD_FLAT_CONFIG = {
+    "algo": "sac", "seed": 0, "total_steps": 740000, "max_wall_s": 6300.0, "n_envs": 16,
+    "utd_ratio": 0.25, "batch_size": 256, "learning_starts": 10000, "replay_capacity": 400000,
+    "gamma": 0.995, "tau": 0.005, "actor_lr": 0.0003, "critic_lr": 0.0003, "alpha_lr": 0.0003,
+    "init_alpha": 0.2, "target_entropy": -3.0, "exploration_noise": 0.2,
+    "network": "attention", "d_model": 32, "n_heads": 4, "hidden": 128, "n_res_blocks": 1,
+    "share_encoder": True, "curriculum": True, "start_stage": 1, "n_stages": 3,
+    "promote_success": 0.7, "min_steps_per_stage": 30000, "max_steps_per_stage": 200000,
+    "eval_every_steps": 20000, "eval_episodes": 16, "eval_seed": 900000, "dt_s": 0.0,
+    "reward_scale": 1.0, "init_from": "", "filter": True, "domain_randomisation": True,
+    "intervention_penalty": 0.0, "checkpoint_every_steps": 100000, "save_replay": True,
+    "log_every_steps": 5000, "num_threads": 1, "progress": False, "test_eval": True,
+    "figure": True, "tolerance_scales": [3.0, 2.0, 1.0], "reward": {}, "action_deadband": 0.25,
+    "demo_policy": "", "demo_steps": 0, "demo_fraction": 0.25, "bc_weight": 0.0,
+    "bc_decay_steps": 0, "bc_pretrain_updates": 0,
+}  # fmt: skip
+
+
+def test_resume_reads_an_old_flat_config_json(tmp_path: Path) -> None:
+    """Run folders made before the sections hold a flat config (``curriculum`` a bool)."""
+    from hybridorbit.train import CliError, _run_config_and_folder, build_parser
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(b"")
+    (out / "config.json").write_text(json.dumps({"config": OLD_FLAT_CONFIG}))
+    argv = ["--out", str(out), "--resume", "--no-progress"]
+    cfg, _ = _run_config_and_folder(build_parser().parse_args(
+        [*argv, "--total-steps", "900000", "--set", "max_steps_per_stage=250000"]
+    ))  # fmt: skip
+    assert cfg.loop.total_steps == 900_000 and cfg.curriculum.max_steps_per_stage == 250_000
+    assert cfg.use_curriculum and cfg.filter and cfg.domain_randomisation
+    assert cfg.agent.net.d_model == 32 and cfg.agent.net.share_encoder
+    assert cfg.agent.target_entropy == -3.0 and cfg.agent.action_deadband == 0.25
+    assert cfg.tolerance_scales == (3.0, 2.0, 1.0) and not cfg.loop.progress
+    # Restating a trajectory field (in either spelling) is no change; changing one is refused.
+    _run_config_and_folder(build_parser().parse_args([*argv, "--set", "agent.gamma=0.995"]))
+    for change, path in (
+        ("gamma=0.99", "agent.gamma"),
+        ("d_model=64", "agent.net.d_model"),
+        ("curriculum=false", "use_curriculum"),
+        ("n_envs=8", "n_envs"),
+    ):
+        with pytest.raises(CliError, match=rf"cannot change {path}\b"):
+            _run_config_and_folder(build_parser().parse_args([*argv, "--set", change]))
+
+
+def test_set_takes_dotted_paths_and_bare_names_and_names_bad_keys(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from hybridorbit.train import build_parser, resolve_config
+
+    cfg, explicit = resolve_config(build_parser().parse_args(
+        ["--preset", "smoke", "--set", "agent.gamma=0.99", "--set", "net.hidden=32",
+         "--set", "curriculum.max_steps_per_stage=1000", "--set", "utd_ratio=1",
+         "--set", "demo.bc_weight=0.5", "--set", "curriculum=off"]
+    ))  # fmt: skip
+    assert cfg.agent.gamma == 0.99 and cfg.agent.net.hidden == 32
+    assert cfg.agent.net.d_model == 16  # the preset's
+    assert cfg.curriculum.max_steps_per_stage == 1000 and cfg.loop.utd_ratio == 1.0
+    assert cfg.demo.bc_weight == 0.5 and cfg.use_curriculum is False
+    assert set(explicit) == {
+        "agent.gamma", "agent.net.hidden", "curriculum.max_steps_per_stage", "loop.utd_ratio",
+        "demo.bc_weight", "use_curriculum",
+    }  # fmt: skip
+    for bad, needle in (("agent.d_model=8", "agent.d_model"), ("curriculum.gamma=1", "allowed")):
+        assert main(["--preset", "smoke", "--set", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err
+
+
+def test_toml_config_takes_tables_of_sections(tmp_path: Path) -> None:
+    from hybridorbit.train import build_parser, resolve_config
+
+    toml = tmp_path / "run.toml"
+    toml.write_text(
+        "[train]\nseed = 4\nuse_curriculum = false\n[train.agent]\ngamma = 0.98\n"
+        "[train.agent.net]\nd_model = 8\nn_heads = 2\n[train.curriculum]\nstart_stage = 2\n"
+    )
+    cfg, _ = resolve_config(build_parser().parse_args(["--config", str(toml)]))
+    assert cfg.seed == 4 and not cfg.use_curriculum and cfg.agent.gamma == 0.98
+    assert cfg.agent.net.d_model == 8 and cfg.curriculum.start_stage == 2
+    assert cfg.curriculum_config().n_stages == 2
 
 
 @pytest.mark.slow
@@ -194,7 +280,9 @@ def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
     path = agent.save(tmp_path / "coast.pt")
     rates = {}
     for scales in ((), (1.0, 100.0)):
-        cfg = TrainConfig(start_stage=2, eval_episodes=4, tolerance_scales=scales)
+        cfg = TrainConfig.from_mapping(
+            {"start_stage": 2, "eval_episodes": 4, "tolerance_scales": scales}
+        )
         out = validate_checkpoint(path, cfg)
         assert out["dv_mean_mps"] == 0.0  # it really coasts
         rates[out["tolerance_scale"]] = out["success_rate"]
@@ -242,7 +330,7 @@ def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
 
     value = raw if name == "init_from" else (int(raw) if "seed" in name else float(raw))
     with pytest.raises(ValueError, match=name):
-        TrainConfig(**{name: value})
+        TrainConfig.from_mapping({name: value})
 
 
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])

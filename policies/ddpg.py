@@ -15,11 +15,10 @@ encoder + attention + residual MLP, or the plain MLP) and the same replay buffer
 from __future__ import annotations
 
 import copy
-from typing import Any
 
 import torch
 
-from policies.sac.agent import OffPolicyAgent, batch_to_tensors
+from policies.sac.agent import OffPolicyAgent, batch_to_tensors, gradient_step
 from policies.sac.config import DDPGConfig
 from policies.sac.networks import LayoutLike
 from policies.sac.replay import ReplayBatch
@@ -32,6 +31,7 @@ class DDPG(OffPolicyAgent):
 
     algo = "ddpg"
     config_cls = DDPGConfig
+    checkpoint_parts = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
 
     def __init__(
         self, layout: LayoutLike, act_dim: int = 3, config: DDPGConfig | None = None, seed: int = 0
@@ -61,20 +61,13 @@ class DDPG(OffPolicyAgent):
         feat = self.critic.encoder(obs)
         q = self.critic.q_from_features(feat, act)[0]
         critic_loss = (q - y).square().mean()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss)
 
-        for p in self._critic_params:
-            p.requires_grad_(False)
-        obs_feat, actor_in = self._actor_loss_inputs(obs, feat)
-        pi_act = self.actor.deterministic(actor_in)
-        actor_loss = -self.critic.q_from_features(obs_feat, pi_act)[0].mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_opt.step()
-        for p in self._critic_params:
-            p.requires_grad_(True)
+        with self.critic_frozen():
+            obs_feat, actor_in = self._actor_loss_inputs(obs, feat)
+            pi_act = self.actor.deterministic(actor_in)
+            actor_loss = -self.critic.q_from_features(obs_feat, pi_act)[0].mean()
+            gradient_step(self.actor_opt, actor_loss)
 
         polyak_update(self.critic_targ, self.critic, cfg.tau)
         polyak_update(self.actor_targ, self.actor, cfg.tau)
@@ -83,24 +76,3 @@ class DDPG(OffPolicyAgent):
             "actor_loss": actor_loss.detach(),
             "q_mean": q.detach().mean(),
         }
-
-    def state_dict(self) -> dict[str, Any]:
-        """Networks, target networks, optimisers and the noise generator state."""
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_targ": self.actor_targ.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "generator": self.generator.get_state(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.actor_targ.load_state_dict(state["actor_targ"])
-        self.critic_targ.load_state_dict(state["critic_targ"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.generator.set_state(state["generator"])

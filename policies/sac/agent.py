@@ -26,6 +26,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
@@ -105,11 +107,35 @@ def gamma_power_tensor(batch: ReplayBatch) -> torch.Tensor | None:
     return torch.from_numpy(np.ascontiguousarray(batch.gamma_power, dtype=np.float32))
 
 
+def gradient_step(optimiser: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One optimiser step on ``loss`` (gradients cleared to None first)."""
+    optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    optimiser.step()
+
+
+def _part_state(part: Any) -> Any:
+    """What a checkpoint stores of one agent part: a tensor's values, else its state_dict."""
+    if isinstance(part, torch.Tensor):
+        return part.detach().clone()
+    return part.state_dict()
+
+
+def _load_part(part: Any, saved: Any) -> None:
+    """Restore one agent part in place from ``_part_state``'s record."""
+    if isinstance(part, torch.Tensor):
+        # In place, so the optimiser that holds the tensor keeps stepping it.
+        with torch.no_grad():
+            part.copy_(saved)
+    else:
+        part.load_state_dict(saved)
+
+
 class OffPolicyAgent:
     """Common base of SAC and DDPG: acting on numpy observations, checkpoints, layout checks.
 
-    Subclasses set ``algo`` and ``config_cls`` and implement ``_act_tensor``, ``update``,
-    ``state_dict``, ``load_state_dict``.
+    Subclasses set ``algo``, ``config_cls`` and ``checkpoint_parts`` and implement
+    ``_act_tensor`` and ``update``.
 
     :param layout: observation layout (``ObsLayout`` or ``TokenLayout``).
     :param act_dim: action axes; actions are normalised to [-1, 1].
@@ -120,6 +146,9 @@ class OffPolicyAgent:
 
     algo: ClassVar[str] = ""
     config_cls: ClassVar[type] = SACConfig
+    checkpoint_parts: ClassVar[tuple[str, ...]] = ()
+    """Attributes saved by ``state_dict``, in checkpoint order: modules and optimisers (their
+    ``state_dict``) or tensors (a detached copy of the values)."""
     actor: Actor
     critic: Critic
     critic_targ: Critic
@@ -210,16 +239,34 @@ class OffPolicyAgent:
         return obs_feat, obs
 
     # -- learning -------------------------------------------------------------------------------
+    @contextmanager
+    def critic_frozen(self) -> Iterator[None]:
+        """The critic's parameters without gradients inside the block: the actor loss
+        backpropagates through Q to the action only (no wasted critic gradients)."""
+        for p in self._critic_params:
+            p.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for p in self._critic_params:
+                p.requires_grad_(True)
+
     def update(self, batch: ReplayBatch) -> dict[str, torch.Tensor]:
         """One gradient step on ``batch``; returns detached 0-d tensors (losses, alpha, ...)."""
         raise NotImplementedError
 
     # -- persistence ----------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        raise NotImplementedError
+        """The ``checkpoint_parts`` (networks, targets, optimisers, ...) and the sampling
+        generator state."""
+        state = {name: _part_state(getattr(self, name)) for name in self.checkpoint_parts}
+        state["generator"] = self.generator.get_state()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        raise NotImplementedError
+        for name in self.checkpoint_parts:
+            _load_part(getattr(self, name), state[name])
+        self.generator.set_state(state["generator"])
 
     def checkpoint(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         """Everything needed to rebuild this agent: tensors, ints, floats, strings only."""
@@ -286,6 +333,15 @@ class SAC(OffPolicyAgent):
 
     algo = "sac"
     config_cls = SACConfig
+    checkpoint_parts = (
+        "actor",
+        "critic",
+        "critic_targ",
+        "log_alpha",
+        "actor_opt",
+        "critic_opt",
+        "alpha_opt",
+    )
 
     def __init__(
         self, layout: LayoutLike, act_dim: int = 3, config: SACConfig | None = None, seed: int = 0
@@ -350,27 +406,20 @@ class SAC(OffPolicyAgent):
         feat = self.critic.encoder(obs)
         q = self.critic.q_from_features(feat, act)  # (2, B): q1, q2
         critic_loss = 0.5 * (q - y).square().mean(dim=1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss)
 
-        for p in self._critic_params:
-            p.requires_grad_(False)
-        obs_feat, actor_in = self._actor_loss_inputs(obs, feat)
-        mean, log_std = self.actor(actor_in)
-        assert log_std is not None
-        pi_act, logp = squashed_gaussian_sample(mean, log_std, self.generator)
-        q_pi = self.critic.q_from_features(obs_feat, pi_act).amin(dim=0)
-        actor_loss = (alpha * logp - q_pi).mean()
-        bc_loss = None
-        if n_demo > 0 and bc_weight > 0.0:
-            bc_loss = self._cloning_error(mean[-n_demo:], act[-n_demo:])
-            actor_loss = actor_loss + bc_weight * q_pi.detach().abs().mean() * bc_loss
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_opt.step()
-        for p in self._critic_params:
-            p.requires_grad_(True)
+        with self.critic_frozen():
+            obs_feat, actor_in = self._actor_loss_inputs(obs, feat)
+            mean, log_std = self.actor(actor_in)
+            assert log_std is not None
+            pi_act, logp = squashed_gaussian_sample(mean, log_std, self.generator)
+            q_pi = self.critic.q_from_features(obs_feat, pi_act).amin(dim=0)
+            actor_loss = (alpha * logp - q_pi).mean()
+            bc_loss = None
+            if n_demo > 0 and bc_weight > 0.0:
+                bc_loss = self._cloning_error(mean[-n_demo:], act[-n_demo:])
+                actor_loss = actor_loss + bc_weight * q_pi.detach().abs().mean() * bc_loss
+            gradient_step(self.actor_opt, actor_loss)
 
         logp_d = logp.detach()
         out = {
@@ -384,9 +433,7 @@ class SAC(OffPolicyAgent):
             out["bc_loss"] = bc_loss.detach()
         if cfg.learn_alpha:
             alpha_loss = -(self.log_alpha * (logp_d + self.target_entropy)).mean()
-            self.alpha_opt.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_opt.step()
+            gradient_step(self.alpha_opt, alpha_loss)
             out["alpha_loss"] = alpha_loss.detach()
 
         polyak_update(self.critic_targ, self.critic, cfg.tau)
@@ -424,31 +471,5 @@ class SAC(OffPolicyAgent):
         loss = bc
         if log_std_target is not None and log_std is not None:
             loss = loss + (log_std - log_std_target).square().mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_opt.step()
+        gradient_step(self.actor_opt, loss)
         return bc.detach()
-
-    def state_dict(self) -> dict[str, Any]:
-        """Networks, target networks, optimisers, log_alpha and the sampling generator state."""
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "alpha_opt": self.alpha_opt.state_dict(),
-            "generator": self.generator.get_state(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_targ.load_state_dict(state["critic_targ"])
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
-        self.generator.set_state(state["generator"])

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from hybridorbit.train import main
+from tests.policies.flat_configs import OLD_FLAT_RUN_CONFIG
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -164,25 +165,6 @@ def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> N
         _run_config_and_folder(build_parser().parse_args([*argv, "--set", "tolerance_scales=2"]))
 
 
-# config.json of a run folder made before TrainConfig's sections (runs/v7-s0, flat).
-OLD_FLAT_CONFIG = {
-    "algo": "sac", "seed": 0, "total_steps": 740000, "max_wall_s": 6300.0, "n_envs": 16,
-    "utd_ratio": 0.25, "batch_size": 256, "learning_starts": 10000, "replay_capacity": 400000,
-    "gamma": 0.995, "tau": 0.005, "actor_lr": 0.0003, "critic_lr": 0.0003, "alpha_lr": 0.0003,
-    "init_alpha": 0.2, "target_entropy": -3.0, "exploration_noise": 0.2,
-    "network": "attention", "d_model": 32, "n_heads": 4, "hidden": 128, "n_res_blocks": 1,
-    "share_encoder": True, "curriculum": True, "start_stage": 1, "n_stages": 3,
-    "promote_success": 0.7, "min_steps_per_stage": 30000, "max_steps_per_stage": 200000,
-    "eval_every_steps": 20000, "eval_episodes": 16, "eval_seed": 900000, "dt_s": 0.0,
-    "reward_scale": 1.0, "init_from": "", "filter": True, "domain_randomisation": True,
-    "intervention_penalty": 0.0, "checkpoint_every_steps": 100000, "save_replay": True,
-    "log_every_steps": 5000, "num_threads": 1, "progress": False, "test_eval": True,
-    "figure": True, "tolerance_scales": [3.0, 2.0, 1.0], "reward": {}, "action_deadband": 0.25,
-    "demo_policy": "", "demo_steps": 0, "demo_fraction": 0.25, "bc_weight": 0.0,
-    "bc_decay_steps": 0, "bc_pretrain_updates": 0,
-}  # fmt: skip
-
-
 def test_resume_reads_an_old_flat_config_json(tmp_path: Path) -> None:
     """Run folders made before the sections hold a flat config (``curriculum`` a bool)."""
     from hybridorbit.train import CliError, _run_config_and_folder, build_parser
@@ -190,7 +172,7 @@ def test_resume_reads_an_old_flat_config_json(tmp_path: Path) -> None:
     out = tmp_path / "run"
     out.mkdir()
     (out / "checkpoint.pt").write_bytes(b"")
-    (out / "config.json").write_text(json.dumps({"config": OLD_FLAT_CONFIG}))
+    (out / "config.json").write_text(json.dumps({"config": OLD_FLAT_RUN_CONFIG}))
     argv = ["--out", str(out), "--resume", "--no-progress"]
     cfg, _ = _run_config_and_folder(build_parser().parse_args(
         [*argv, "--total-steps", "900000", "--set", "max_steps_per_stage=250000"]

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.classic import TraditionalPulsePolicy
@@ -62,7 +63,6 @@ __all__ = [
     "semi_mdp_transitions",
 ]
 
-DEG = math.pi / 180.0
 
 ACTION_NAMES: tuple[str, ...] = ("keep_da", "keep_di", "avoid_margin", "transfer_delay")
 """The planner's action axes, in order (module docstring)."""

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_discrete_are
 
+from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import Spacecraft, accel_drag
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
@@ -63,8 +64,6 @@ __all__ = [
     "lqr_gain",
     "reference_of",
 ]
-
-DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True)

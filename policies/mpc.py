@@ -37,6 +37,7 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
@@ -58,8 +59,6 @@ Array = NDArray[np.float64]
 _log = logging.getLogger(__name__)
 
 __all__ = ["MPCConfig", "MPCPolicy"]
-
-DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True)

@@ -93,7 +93,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hybridorbit.astro.constants import MU_EARTH
+from hybridorbit.astro.constants import DEG, MU_EARTH
 from hybridorbit.astro.dynamics import Spacecraft, accel_drag
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
@@ -120,8 +120,6 @@ __all__ = [
     "node_weight_mean",
     "sliding_mode_accel",
 ]
-
-DEG = math.pi / 180.0
 
 
 # -- configuration ----------------------------------------------------------------------------

@@ -6,6 +6,8 @@ table D-1), IERS mean Earth rotation rate, standard gravity (CGPM 1901).
 
 from __future__ import annotations
 
+import math
+
 MU_EARTH: float = 3.986004418e14
 """Earth's gravitational parameter GM [m^3/s^2]."""
 
@@ -23,3 +25,6 @@ G0: float = 9.80665
 
 SECONDS_PER_DAY: float = 86400.0
 """Length of a day [s]."""
+
+DEG: float = math.pi / 180.0
+"""One degree [rad] (multiply a value in degrees by it)."""

@@ -7,12 +7,12 @@ prepare for the next task. Targets, corridors and tolerances are on MEAN element
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft
 from hybridorbit.mission.perturbations import (
     Perturbation,
@@ -22,7 +22,6 @@ from hybridorbit.mission.perturbations import (
 
 Array = NDArray[np.float64]
 
-DEG = math.pi / 180.0
 D_SAFE_CROSSING_M: float = 1000.0
 """Safety distance for crossing conjunctions [m] (the paper's threat: approach under 1 km)."""
 D_SAFE_PROXIMITY_M: float = 200.0

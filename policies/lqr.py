@@ -54,6 +54,7 @@ Array = NDArray[np.float64]
 _log = logging.getLogger(__name__)
 
 __all__ = [
+    "HeldReference",
     "LQRConfig",
     "LQRStationKeeper",
     "MeanElementFilter",
@@ -246,7 +247,29 @@ def _soft(x: Array, band: float) -> Array:
     return x * (1.0 - band / norm)
 
 
-class LQRStationKeeper:
+class HeldReference:
+    """The (a, i) reference a station keeper holds (the LQR and sliding-mode keepers share it):
+    the one a planner set, else the mission's orbit task, else the orbit it first saw."""
+
+    _mission: object
+    _fixed_ref: tuple[float, float] | None
+
+    def set_reference(self, a_ref: float, inc_ref: float) -> None:
+        """Keep (a_ref [m], inc_ref [rad]) from now on, whatever the mission says."""
+        self._fixed_ref = checked_reference(a_ref, inc_ref)
+
+    def reference(self, estimate: NavigationEstimate, mean: Array) -> tuple[float, float]:
+        """The (a_ref, inc_ref) in force: fixed, else the mission's, else the current orbit."""
+        if self._fixed_ref is not None:
+            return self._fixed_ref
+        ref = reference_of(self._mission, estimate.t_s)
+        if ref is None:
+            self._fixed_ref = (float(mean[0]), float(mean[3]))
+            return self._fixed_ref
+        return ref
+
+
+class LQRStationKeeper(HeldReference):
     """Policy "lqr": mean-ROE LQR keeping of the orbit task's (a, i); see the module docstring.
 
     Standalone it follows `Mission.orbit_task` (a Maintain's reference, or a Transfer's target,
@@ -294,24 +317,10 @@ class LQRStationKeeper:
 
     # -- building blocks for the planners ----------------------------------------------------
 
-    def set_reference(self, a_ref: float, inc_ref: float) -> None:
-        """Keep (a_ref [m], inc_ref [rad]) from now on, whatever the mission says."""
-        self._fixed_ref = checked_reference(a_ref, inc_ref)
-
     def clear_history(self) -> None:
         """Drop the averaging window (call after a burn that changed the orbit)."""
         self._filter.clear()
         self._obs = None
-
-    def reference(self, estimate: NavigationEstimate, mean: Array) -> tuple[float, float]:
-        """The (a_ref, inc_ref) in force: fixed, else the mission's, else the current orbit."""
-        if self._fixed_ref is not None:
-            return self._fixed_ref
-        ref = reference_of(self._mission, estimate.t_s)
-        if ref is None:
-            self._fixed_ref = (float(mean[0]), float(mean[3]))
-            return self._fixed_ref
-        return ref
 
     def gain(self, a_ref: float, dt_s: float, fast: bool = False) -> Array:
         """Cached LQR gain for (a_ref rounded to 100 m, dt rounded to 0.1 s); ``fast`` scales

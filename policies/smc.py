@@ -100,7 +100,7 @@ from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.lqr import (
     DecisionClock,
-    checked_reference,
+    HeldReference,
     checked_state,
     command_from_accel,
     reference_of,
@@ -765,7 +765,7 @@ class SlidingModeBatch:
 # -- the keeper / policy -------------------------------------------------------------------------
 
 
-class SlidingModeKeeper:
+class SlidingModeKeeper(HeldReference):
     """Policy "smc": sliding-mode keeping of the orbit task's (a, e = 0, i); module docstring.
 
     Standalone it follows `Mission.orbit_task` (a Maintain's reference, or a Transfer's target,
@@ -815,10 +815,6 @@ class SlidingModeKeeper:
 
     # -- building blocks for the planners ----------------------------------------------------
 
-    def set_reference(self, a_ref: float, inc_ref: float) -> None:
-        """Keep (a_ref [m], inc_ref [rad]) from now on, whatever the mission says."""
-        self._fixed_ref = checked_reference(a_ref, inc_ref)
-
     def clear_history(self) -> None:
         """Drop the averaging window (call after a burn that changed the orbit)."""
         self._batch.reset()
@@ -828,16 +824,6 @@ class SlidingModeKeeper:
         """The RTN acceleration (3,) [m/s^2] that really reached the thrusters at the last
         `accel_command` (a planner that flies the keeper's request calls this; `act` does)."""
         self._batch.note_applied(np.asarray(accel_rtn, dtype=np.float64).reshape(1, 3))
-
-    def reference(self, estimate: NavigationEstimate, mean: Array) -> tuple[float, float]:
-        """The (a_ref, inc_ref) in force: fixed, else the mission's, else the current orbit."""
-        if self._fixed_ref is not None:
-            return self._fixed_ref
-        ref = reference_of(self._mission, estimate.t_s)
-        if ref is None:
-            self._fixed_ref = (float(mean[0]), float(mean[3]))
-            return self._fixed_ref
-        return ref
 
     def observe(self, estimate: NavigationEstimate) -> Array:
         """Averaged mean elements (6,) = a, ex, ey, i, raan, u at ``estimate`` (once per time).

@@ -11,14 +11,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 ACTIVATIONS = ("relu", "gelu", "silu", "tanh")
 
 
-def _check_positive_int(name: str, value: int) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{name}={value!r} must be an integer >= 1")
+def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> None:
+    """ValueError naming ``name`` unless ``value`` is an int (not a bool) in [lo, hi] (hi None:
+    no upper bound)."""
+    if isinstance(value, int) and not isinstance(value, bool) and lo <= value:
+        if hi is None or value <= hi:
+            return
+    bound = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+    raise ValueError(f"{name}={value!r} must be an integer {bound}")
 
 
 LR_RANGE: tuple[float, float] = (0.0, 1.0)
@@ -78,13 +83,13 @@ class NetworkConfig:
     def __post_init__(self) -> None:
         if self.network not in ("attention", "mlp"):
             raise ValueError(f"network={self.network!r} must be 'attention' or 'mlp'")
-        _check_positive_int("d_model", self.d_model)
-        _check_positive_int("n_heads", self.n_heads)
+        check_int("d_model", self.d_model, 1)
+        check_int("n_heads", self.n_heads, 1)
         if self.d_model % self.n_heads:
             raise ValueError(f"n_heads={self.n_heads} must divide d_model={self.d_model}")
         if not isinstance(self.n_res_blocks, int) or self.n_res_blocks < 0:
             raise ValueError(f"n_res_blocks={self.n_res_blocks!r} must be an integer >= 0")
-        _check_positive_int("hidden", self.hidden)
+        check_int("hidden", self.hidden, 1)
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation={self.activation!r} must be one of {ACTIVATIONS}")
         if self.share_encoder and self.network != "attention":
@@ -197,28 +202,18 @@ class TrainLoopConfig:
     """Log steps/s and the latest losses through `logging` every this many transitions."""
 
     def __post_init__(self) -> None:
-        _check_positive_int("total_steps", self.total_steps)
-        if (
-            not isinstance(self.learning_starts, int)
-            or isinstance(self.learning_starts, bool)
-            or self.learning_starts < 0
-        ):
-            raise ValueError(f"learning_starts={self.learning_starts!r} must be an integer >= 0")
+        check_int("total_steps", self.total_steps, 1)
+        check_int("learning_starts", self.learning_starts, 0)
         if not (math.isfinite(self.utd_ratio) and self.utd_ratio > 0.0):
             raise ValueError(f"utd_ratio={self.utd_ratio!r} must be finite and > 0")
-        _check_positive_int("batch_size", self.batch_size)
-        _check_positive_int("replay_capacity", self.replay_capacity)
-        _check_positive_int("num_threads", self.num_threads)
-        _check_positive_int("log_every_steps", self.log_every_steps)
+        check_int("batch_size", self.batch_size, 1)
+        check_int("replay_capacity", self.replay_capacity, 1)
+        check_int("num_threads", self.num_threads, 1)
+        check_int("log_every_steps", self.log_every_steps, 1)
 
 
 DEMO_POLICIES = ("traditional", "classic", "lqr", "mpc")
 """Controllers that can serve as the expert (names of ``hybridorbit.experiment.build_policy``)."""
-
-
-def _check_count(name: str, value: int) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise ValueError(f"{name}={value!r} must be an integer >= 0")
 
 
 @dataclass(frozen=True)
@@ -243,7 +238,7 @@ class DemoConfig:
 
     def __post_init__(self) -> None:
         for name in ("demo_steps", "bc_decay_steps", "bc_pretrain_updates"):
-            _check_count(name, getattr(self, name))
+            check_int(name, getattr(self, name), 0)
         if self.demo_policy not in ("", *DEMO_POLICIES):
             raise ValueError(
                 f"demo_policy={self.demo_policy!r} must be '' or one of {DEMO_POLICIES}"

@@ -22,6 +22,8 @@ import logging
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from policies.sac.config import check_int
+
 logger = logging.getLogger(__name__)
 
 EVAL_SEED_RANGE: tuple[int, int] = (0, 2**31 - 1)
@@ -70,10 +72,7 @@ class CurriculumConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}={value!r} must be an integer >= 1")
-        lo, hi = EVAL_SEED_RANGE
-        seed = self.eval_seed
-        if not isinstance(seed, int) or isinstance(seed, bool) or not lo <= seed <= hi:
-            raise ValueError(f"eval_seed={seed!r} must be an integer in [{lo}, {hi}]")
+        check_int("eval_seed", self.eval_seed, *EVAL_SEED_RANGE)
 
     def validation_seeds(self, stage: int) -> list[int]:
         """The fixed mission seeds of stage ``stage``'s validation batch."""

@@ -37,6 +37,7 @@ from policies.sac.config import (
     DemoConfig,
     SACConfig,
     TrainLoopConfig,
+    check_int,
 )
 from policies.sac.curriculum import EVAL_SEED_RANGE, CurriculumConfig
 
@@ -145,21 +146,13 @@ class TrainConfig:
             if not isinstance(value, cls):
                 raise ValueError(f"{name}={value!r} must be a {cls.__name__}")
         for name in ("n_envs", "checkpoint_every_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name}={value!r} must be an integer >= 1")
+            check_int(name, getattr(self, name), 1)
         # NaN and inf first: every range test below is a comparison, and NaN passes "not < 0".
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type == "float" and not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ValueError(f"{f.name}={value!r} must be a finite number")
-        lo, hi = SEED_RANGE
-        if (
-            not isinstance(self.seed, int)
-            or isinstance(self.seed, bool)
-            or not lo <= self.seed <= hi
-        ):
-            raise ValueError(f"seed={self.seed!r} must be an integer in [{lo}, {hi}]")
+        check_int("seed", self.seed, *SEED_RANGE)
         if self.max_wall_s < 0:
             raise ValueError(f"max_wall_s={self.max_wall_s!r} must be >= 0 (0 = no limit)")
         if not self.reward_scale > 0:
@@ -358,11 +351,11 @@ def _replace_paths(obj: Any, values: dict[str, Any], prefix: str) -> Any:
             own[head] = value
     for head, sub in nested.items():
         own[head] = _replace_paths(getattr(obj, head), sub, f"{prefix}{head}.")
-    if not prefix:
-        return dataclasses.replace(obj, **own)
     try:
         return dataclasses.replace(obj, **own)
     except ValueError as exc:
+        if not prefix:
+            raise
         # The section's message starts with its field's name: prefix the section's path.
         raise ValueError(f"{prefix}{exc}") from None
 

@@ -211,11 +211,11 @@ def resolve_config(args: argparse.Namespace, base: dict[str, Any] | None = None)
                 raise CliError(f"--config {args.config}: {exc}") from None
             explicit.update(resolve_mapping(data.get("train", data)))
         flags = {name: getattr(args, name) for name in _CONFIG_FLAGS}
-        explicit.update(resolve_mapping({k: v for k, v in flags.items() if v is not None}))
         if args.filter is not None:
-            explicit.update(resolve_mapping({"filter": args.filter == "on"}))
+            flags["filter"] = args.filter == "on"
         if args.no_progress:
-            explicit.update(resolve_mapping({"progress": False}))
+            flags["progress"] = False
+        explicit.update(resolve_mapping({k: v for k, v in flags.items() if v is not None}))
         for item in args.overrides:
             if "=" not in item:
                 raise CliError(f"--set {item!r} must look like key=value")

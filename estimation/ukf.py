@@ -446,7 +446,7 @@ class OrbitUKF:
         """(estimate, 1-sigma) of the scale factor at state index i (< 0: not estimated, the
         mean of ``nominal`` and 0)."""
         if i < 0:
-            return float(np.mean(nominal)), 0.0
+            return float(np.mean(np.asarray(nominal, dtype=np.float64))), 0.0
         return self.kf.x[i] / PARAM_UNIT, math.sqrt(max(self.kf.P[i, i], 0.0)) / PARAM_UNIT
 
     # ----------------------------------------------------------------- numerical guards

@@ -239,7 +239,9 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
     # The training configuration too (make_safety_filter): judged behind what it trained with.
     safety_filter = make_safety_filter(setup.dt_s) if setup.filter_on else PassThroughFilter()
 
-    def make_obstacles(rel_pos, rel_vel, radius, cov, kinds):  # type: ignore[no-untyped-def]
+    def make_obstacles(
+        rel_pos: np.ndarray, rel_vel: np.ndarray, radius: np.ndarray, cov: np.ndarray, kinds: Any
+    ) -> Obstacles:
         return Obstacles(rel_pos, rel_vel, radius, cov, kind=kinds)
 
     return {

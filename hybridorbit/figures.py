@@ -37,6 +37,7 @@ from hybridorbit.io import atomic_write
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d import Axes3D
 
 logger = logging.getLogger(__name__)
 
@@ -296,7 +297,7 @@ def _debris_positions_km(series: Series, n: int, k_obj: int) -> Floats:
     return deb[..., :3] / 1e3
 
 
-def _draw_earth(ax: Axes) -> None:
+def _draw_earth(ax: Axes3D) -> None:
     # Earth: translucent wireframe, coarse enough not to hide the orbit behind it.
     u = np.linspace(0.0, 2.0 * np.pi, 37)
     v = np.linspace(0.0, np.pi, 19)
@@ -306,7 +307,7 @@ def _draw_earth(ax: Axes) -> None:
     ax.plot_wireframe(ex, ey, ez, rstride=2, cstride=2, color="0.6", alpha=0.25, lw=0.4)
 
 
-def _draw_own_track(fig: Figure, ax: Axes, r_km: Floats, t_h: Floats, ok: NDArray[Any]) -> None:
+def _draw_own_track(fig: Figure, ax: Axes3D, r_km: Floats, t_h: Floats, ok: NDArray[Any]) -> None:
     """The spacecraft's path coloured by time [h] (with its colour bar), start and end marked."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
@@ -327,7 +328,7 @@ def _draw_own_track(fig: Figure, ax: Axes, r_km: Floats, t_h: Floats, ok: NDArra
 
 
 def _draw_debris_tracks(
-    ax: Axes,
+    ax: Axes3D,
     deb_km: Floats,
     dist_m: Floats,
     r_km: Floats,
@@ -370,7 +371,7 @@ def _draw_debris_tracks(
         )
 
 
-def _equal_axes_km(ax: Axes, own_km: Floats, deb_km: Floats | None) -> None:
+def _equal_axes_km(ax: Axes3D, own_km: Floats, deb_km: Floats | None) -> None:
     """Equal scaling: one cube [km] around the finite data and the Earth, axes labelled."""
     pts = [own_km] if own_km.size else []
     if deb_km is not None:
@@ -741,8 +742,9 @@ def _draw_object_distances(
                 lw=0.9,
                 label=f"d_safe {k} = {_fmt_dist(d_safe_m[k])}" if label else None,
             )
-        if approaches[k] is not None:
-            lows.append(_mark_closest_approach(ax, approaches[k], colour))
+        approach = approaches[k]
+        if approach is not None:
+            lows.append(_mark_closest_approach(ax, approach, colour))
     return lows
 
 

@@ -6,18 +6,22 @@ file, and a resumed sweep can trust every result file it finds.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[BinaryIO], object]) -> Path:
-    """Call ``write(fileobj)`` on a temp file beside ``path`` and rename it into place."""
+def atomic_write(
+    path: str | os.PathLike[str], write: Callable[[io.BufferedWriter], object]
+) -> Path:
+    """Call ``write(fileobj)`` on a temp file beside ``path`` and rename it into place (the
+    file object is binary: both a ``BinaryIO`` and an ``io.BufferedIOBase``)."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")

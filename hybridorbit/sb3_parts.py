@@ -15,7 +15,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium.vector import AutoresetMode
@@ -352,7 +352,8 @@ class CurriculumCallback(BaseCallback):
         self.segment += 1
         stage = self.curriculum.stage
         seed = derived_seed(self.cfg.seed, SEGMENT_SEED_TAG, self.segment)
-        obs = self.training_env.reset_to_stage(stage, self.cfg.tolerance_scale(stage), seed)
+        env = cast(OrbitSB3VecEnv, self.training_env)  # BaseCallback types it as any VecEnv
+        obs = env.reset_to_stage(stage, self.cfg.tolerance_scale(stage), seed)
         self.model._last_obs = obs
 
     # -- logs -------------------------------------------------------------------------------
@@ -467,8 +468,9 @@ class CurriculumCallback(BaseCallback):
         """Model, replay and trainer state, each atomically; state.json last."""
         for log in self.logs.values():
             log.flush()
-        atomic_write(self.run_dir / "checkpoint.zip", self.model.save)
-        atomic_write(self.run_dir / "replay.pkl", self.model.save_replay_buffer)
+        model = cast(SAC, self.model)  # BaseCallback types it as any algorithm
+        atomic_write(self.run_dir / "checkpoint.zip", model.save)
+        atomic_write(self.run_dir / "replay.pkl", model.save_replay_buffer)
         atomic_write_json(self.run_dir / "state.json", self.state())
 
     def close(self) -> None:

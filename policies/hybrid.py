@@ -42,7 +42,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,6 +51,9 @@ from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.classic import TraditionalPulsePolicy
+
+if TYPE_CHECKING:
+    from hybridorbit.mission.tasks import Mission
 
 Array = NDArray[np.float64]
 
@@ -211,9 +214,10 @@ class HybridPolicy(TraditionalPulsePolicy):
         """The planner's observation: the learned policies' encoder (obs-v1, tokens)."""
         from hybridorbit.mission.observation import encode_observation
 
+        mission = cast("Mission", self.mission)  # set by reset; the protocol types it object
         flat = encode_observation(
-            estimate, self.mission, self._prev_command, layout=self.layout, table=self._table
-        )  # type: ignore[arg-type]
+            estimate, mission, self._prev_command, layout=self.layout, table=self._table
+        )
         return np.asarray(flat, dtype=np.float32)
 
     def _decide(self, estimate: NavigationEstimate) -> None:

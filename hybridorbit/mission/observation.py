@@ -299,7 +299,7 @@ def _no_thrust_windows(missions: Sequence[Mission]) -> Array:
     return windows
 
 
-def _truth_columns(missions: Sequence[Mission]) -> dict[str, Array]:
+def _truth_columns(missions: Sequence[Mission]) -> dict[str, Any]:
     """Initial states (M, 7) and each mission's truth perturbation: model scales, actuator
     errors (gain (M,), misalignment rotations (M, 3, 3)) and sensor noise [m, m/s]."""
     from hybridorbit.mission.perturbations import misalignment_matrix

@@ -6,6 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 
 class ReplayBatch(NamedTuple):
@@ -58,12 +59,12 @@ class ReplayBuffer:
 
     def add(
         self,
-        obs: np.ndarray,
-        action: np.ndarray,
-        reward: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-        gamma_power: np.ndarray | None = None,
+        obs: ArrayLike,
+        action: ArrayLike,
+        reward: ArrayLike,
+        next_obs: ArrayLike,
+        terminated: ArrayLike,
+        gamma_power: ArrayLike | None = None,
     ) -> None:
         """Append N transitions. Shapes: obs (N, D), action (N, A), reward (N,), next_obs (N, D),
         terminated (N,) (bool or 0/1), gamma_power (N,) (None: 1, one base period each). A single

@@ -450,6 +450,39 @@ def _target_point(mission: Mission, state: Array) -> tuple[Array, Array] | None:
     return r_t, v_t
 
 
+TRANSFER_ELEMENTS = ("a", "e", "i")
+"""The elements a transfer must reach, in the order of `transfer_closest`'s ratios."""
+
+
+def transfer_closest(transfer: Transfer, t_s: Array, mean: Array) -> dict[str, Any]:
+    """How near the mean elements (T, 6) sampled at t_s (T,) [s] came to ``transfer``'s target.
+
+    Each element's error in units of its tolerance (|da| / tol_a, |de| / tol_e, |di| / tol_i) at
+    the sample where the largest of the three is smallest, within [start, deadline]; "binding"
+    names that largest element. The samples are taken before each decision's step, so a transfer
+    the environment marked reached reads about 1 here (the step that reached it is not sampled).
+    """
+    inside = (t_s >= transfer.start_s) & (t_s <= transfer.deadline_s)
+    if not np.any(inside):
+        return {"worst_ratio": float("nan"), "ratios": [float("nan")] * 3, "binding": None}
+    m = mean[inside]
+    ratios = np.stack(
+        [
+            np.abs(m[:, 0] - transfer.a_target_m) / transfer.tol_a_m,
+            np.abs(np.hypot(m[:, 1], m[:, 2]) - transfer.ecc_target) / transfer.tol_ecc,
+            np.abs(m[:, 3] - transfer.inc_target_rad) / transfer.tol_inc_rad,
+        ],
+        axis=1,
+    )
+    worst = ratios.max(axis=1)
+    k = int(np.argmin(worst))
+    return {
+        "worst_ratio": float(worst[k]),
+        "ratios": ratios[k].tolist(),
+        "binding": TRANSFER_ELEMENTS[int(np.argmax(ratios[k]))],
+    }
+
+
 def episode_metrics(
     mission: Mission,
     series: dict[str, np.ndarray],
@@ -513,6 +546,9 @@ def episode_metrics(
         "dv_ratio_to_bound": dv_total / bound["total"] if bound["total"] > 0 else float("nan"),
         "e_pos_m": e_pos,
         "e_vel_m_s": e_vel,
+        "transfer_closest": [
+            transfer_closest(tr, series["t_s"], series["truth_mean"]) for tr in mission.transfers
+        ],
         "decision_p50_ms": dec_pct["p50"],
         "decision_p99_ms": dec_pct["p99"],
         "estimator_p50_ms": est_pct["p50"],

@@ -30,6 +30,7 @@ import numpy as np
 
 from hybridorbit.cli_common import OneLineParser, fail
 from hybridorbit.io import atomic_write_json, atomic_write_text
+from hybridorbit.loop import TRANSFER_ELEMENTS
 
 BOOTSTRAP_RESAMPLES = 10_000
 """Resamples of the hierarchical bootstrap."""
@@ -44,6 +45,9 @@ class SeedResult:
     """Strict success per episode (bool)."""
     dv_m_s: np.ndarray
     """Delta-v per episode [m/s]."""
+    missed_transfers: list[dict[str, Any]] | None = None
+    """``transfer_closest`` of every transfer not reached (`hybridorbit.loop`), or None where the
+    results predate that record."""
 
 
 def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
@@ -53,11 +57,33 @@ def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
         per_episode = json.loads(path.read_text())["per_episode"]
         success = np.array([bool(e["success"]) for e in per_episode])
         dv = np.array([float(e["dv_total_m_s"]) for e in per_episode])
+        missed = None
+        if per_episode and all("transfer_closest" in e for e in per_episode):
+            missed = [
+                closest
+                for e in per_episode
+                if not e["transfer_done"]
+                for closest in e["transfer_closest"]
+                if closest["worst_ratio"] > 1.0
+            ]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a readable run result ({exc})") from None
     if success.size == 0:
         raise ValueError(f"{path}: no episodes")
-    return SeedResult(run, success, dv)
+    return SeedResult(run, success, dv, missed)
+
+
+def missed_transfer_summary(missed: list[dict[str, Any]] | None) -> dict[str, Any] | None:
+    """Count, median closest worst ratio and the binding element's counts of missed transfers."""
+    if missed is None:
+        return None
+    binding = {name: sum(m["binding"] == name for m in missed) for name in TRANSFER_ELEMENTS}
+    worst = [m["worst_ratio"] for m in missed]
+    return {
+        "missed": len(missed),
+        "median_worst_ratio": float(np.median(worst)) if worst else float("nan"),
+        "binding": binding,
+    }
 
 
 def hierarchical_bootstrap(
@@ -118,6 +144,7 @@ def summarise(
                     "success_ci95": success_interval(r.success.tolist()),
                     "dv_mean_m_s": float(r.dv_m_s.mean()),
                     "dv_std_m_s": float(np.std(r.dv_m_s, ddof=1)) if r.dv_m_s.size > 1 else 0.0,
+                    "missed_transfers": missed_transfer_summary(r.missed_transfers),
                 }
                 for r in results
             ]
@@ -165,6 +192,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         n_runs = len(group["runs"])
         label = f"across {n_runs} seeds" if n_runs > 1 else "1 seed (episodes only)"
         lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
+    lines += _missed_transfer_lines(report)
     training = [
         (name, run, t)
         for name, group in report["groups"].items()
@@ -181,6 +209,35 @@ def to_markdown(report: dict[str, Any]) -> str:
                 f"| {name} | {run} | {t.get('wall_s', math.nan):,.0f} | {steps} | {updates} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _missed_transfer_lines(report: dict[str, Any]) -> list[str]:
+    """Per seed and set: the transfers missed, how near they came and what held them back."""
+    rows = []
+    for name, group in report["groups"].items():
+        for s in report["scenarios"]:
+            for row in group["per_seed"][s]:
+                m = row.get("missed_transfers")
+                if m is None:
+                    continue
+                binding = " / ".join(str(m["binding"][k]) for k in TRANSFER_ELEMENTS)
+                worst = f"{m['median_worst_ratio']:.1f}" if m["missed"] else "-"
+                rows.append(
+                    f"| {name} | {row['run']} | {s} | {m['missed']} | {worst} | {binding} |"
+                )
+    if not rows:
+        return []
+    return [
+        "",
+        "Missed transfers: at the decision where the transfer came nearest its target, each "
+        "element's error in units of its tolerance; the worst of the three (median over the "
+        "missed transfers) and which element it was (a / e / i).",
+        "",
+        "| controller | seed | set | transfers missed | median worst error [x tol] "
+        "| binding a / e / i |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def _parse_group(text: str) -> tuple[str, list[str]]:

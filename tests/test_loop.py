@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from hybridorbit.experiment import EpisodeSetup, apply_knobs, run_named_episode, scenario_size
-from hybridorbit.loop import dv_lower_bound
+from hybridorbit.loop import dv_lower_bound, transfer_closest
 from hybridorbit.mission.scenarios import get_scenario_set
+from hybridorbit.mission.tasks import Transfer
 
 TIMING_KEYS = {"time_policy_s", "time_filter_s", "time_estimator_s"}
 
@@ -88,3 +89,32 @@ def test_typical_traditional_behind_ukf_and_filter_succeeds_safely():
     assert m["min_distance_m"][0] > 1000.0
     # Within 10 % of the physical floor (126.8 m/s transfer + drag + avoidance).
     assert m["dv_lower_bound_m_s"] < m["dv_total_m_s"] < 1.1 * m["dv_lower_bound_m_s"]
+
+
+def test_transfer_closest_picks_the_sample_whose_worst_element_is_smallest():
+    transfer = Transfer(start_s=100.0, a_target_m=7.0e6, inc_target_rad=1.0, deadline_s=300.0)
+    t_s = np.array([0.0, 100.0, 200.0, 300.0, 400.0])
+    mean = np.zeros((5, 6))
+    mean[:, 0] = 7.0e6 + np.array([0.0, 3000.0, 500.0, 200.0, 0.0])  # tol 1 km
+    mean[:, 1], mean[:, 2] = 6e-4, 8e-4  # e = 1e-3 = 1 x tol throughout
+    mean[:, 3] = 1.0 + np.array([0.0, 0.0, 0.0, 5.0, 0.0]) * 0.01 * np.pi / 180  # tol 0.01 deg
+    # t = 0 and 400 lie outside [start, deadline]; of the rest, t = 200 has the smallest worst.
+    closest = transfer_closest(transfer, t_s, mean)
+    assert closest["ratios"] == pytest.approx([0.5, 1.0, 0.0], abs=1e-9)
+    assert closest["worst_ratio"] == pytest.approx(1.0) and closest["binding"] == "e"
+    assert np.isnan(transfer_closest(transfer, t_s[[0, 4]], mean[[0, 4]])["worst_ratio"])
+
+
+def test_transfer_closest_agrees_with_the_environments_reached_test():
+    # The shipped SAC reaches test mission 0's transfer: the last sample before the step that
+    # reached it is just outside the tolerance box (continuous thrust moves little per step).
+    reached = run_named_episode(EpisodeSetup(method="sac"), "test", 0).metrics
+    assert reached["transfer_done"]
+    (closest,) = reached["transfer_closest"]
+    assert 1.0 <= closest["worst_ratio"] < 1.1
+    # Coasting never transfers: nearest at the window's start, 96.6 km below a target with a
+    # 1 km tolerance, so a binds at about 97 x its tolerance (drag lowers it a little more).
+    coast = run_named_episode(EpisodeSetup(method="coast"), "test", 0).metrics
+    (closest,) = coast["transfer_closest"]
+    assert not coast["transfer_done"] and closest["binding"] == "a"
+    assert 95.0 < closest["worst_ratio"] < 100.0

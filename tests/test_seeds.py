@@ -68,3 +68,30 @@ def test_cli_refuses_bad_input_before_writing(
     assert main(["--root", str(tmp_path), "--group", "sac=s9", "--out", str(out)]) == 2
     assert "metrics.json" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_missed_transfers_counted_by_their_binding_element(tmp_path: Path) -> None:
+    folder = tmp_path / "test" / "s0"
+    folder.mkdir(parents=True)
+
+    def episode(done: bool, ratios: list[float]) -> dict:
+        binding = "aei"[int(np.argmax(ratios))]
+        closest = {"worst_ratio": max(ratios), "ratios": ratios, "binding": binding}
+        return {"success": done, "dv_total_m_s": 100.0, "transfer_done": done,
+                "transfer_closest": [closest]}  # fmt: skip
+
+    episodes = [episode(True, [0.9, 1.0, 0.2]), episode(False, [0.5, 4.0, 1.0])]
+    episodes += [episode(False, [2.0, 3.0, 1.0]), episode(False, [6.0, 1.0, 2.0])]
+    (folder / "metrics.json").write_text(json.dumps({"per_episode": episodes}))
+    out = tmp_path / "seeds.md"
+    assert main(["--root", str(tmp_path), "--group", "sac=s0", "--out", str(out)]) == 0
+    row = json.loads(out.with_suffix(".json").read_text())["groups"]["sac"]["per_seed"]["test"][0]
+    # Three missed, worst errors 4, 3, 6 (median 4): e binds twice, a once; the reached one is
+    # not counted.
+    missed = row["missed_transfers"]
+    assert missed == {"missed": 3, "median_worst_ratio": 4.0, "binding": {"a": 1, "e": 2, "i": 0}}
+    assert "| sac | s0 | test | 3 | 4.0 | 1 / 2 / 0 |" in out.read_text()
+    # Results without the record (older runs) give no missed-transfer row rather than a guess.
+    _three_seeds(tmp_path / "old")
+    report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])
+    assert report["groups"]["sac"]["per_seed"]["test"][0]["missed_transfers"] is None

@@ -87,8 +87,7 @@ class NetworkConfig:
         check_int("n_heads", self.n_heads, 1)
         if self.d_model % self.n_heads:
             raise ValueError(f"n_heads={self.n_heads} must divide d_model={self.d_model}")
-        if not isinstance(self.n_res_blocks, int) or self.n_res_blocks < 0:
-            raise ValueError(f"n_res_blocks={self.n_res_blocks!r} must be an integer >= 0")
+        check_int("n_res_blocks", self.n_res_blocks, 0)
         check_int("hidden", self.hidden, 1)
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation={self.activation!r} must be one of {ACTIVATIONS}")

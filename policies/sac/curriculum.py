@@ -53,25 +53,20 @@ class CurriculumConfig:
     eval_seed + 1000 s + k, k < episodes."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.n_stages, int) or self.n_stages < 1:
-            raise ValueError(f"n_stages={self.n_stages!r} must be an integer >= 1")
+        check_int("n_stages", self.n_stages, 1)
         if not isinstance(self.start_stage, int) or not 1 <= self.start_stage <= self.n_stages:
             raise ValueError(f"start_stage={self.start_stage!r} must lie in [1, {self.n_stages}]")
         if not 0.0 <= self.promote_success <= 1.0:
             raise ValueError(f"promote_success={self.promote_success!r} must lie in [0, 1]")
         for name in ("min_steps_per_stage", "max_steps_per_stage"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name}={value!r} must be an integer >= 0")
+            check_int(name, getattr(self, name), 0)
         if self.max_steps_per_stage and self.max_steps_per_stage < self.min_steps_per_stage:
             raise ValueError(
                 f"max_steps_per_stage={self.max_steps_per_stage} must be 0 or >= "
                 f"min_steps_per_stage={self.min_steps_per_stage}"
             )
         for name in ("eval_every_steps", "eval_episodes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}={value!r} must be an integer >= 1")
+            check_int(name, getattr(self, name), 1)
         check_int("eval_seed", self.eval_seed, *EVAL_SEED_RANGE)
 
     def validation_seeds(self, stage: int) -> list[int]:

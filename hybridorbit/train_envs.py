@@ -105,12 +105,13 @@ class MissionProvider:
         pool_size: int = 256,
         reward: dict[str, float] | None = None,
         randomise: bool = False,
+        obs_version: str = "obs-v1",
     ) -> None:
-        from hybridorbit.mission import EnvConfig, ObsLayout
+        from hybridorbit.mission import EnvConfig
 
-        env = {"reward": reward_config(reward or {})}
+        env = {"reward": reward_config(reward or {}), "obs_version": obs_version}
         self.env_config = EnvConfig(dt_s=dt_s, **env) if dt_s > 0 else EnvConfig(**env)
-        self.layout = ObsLayout(n_debris_max=self.env_config.n_debris_max)
+        self.layout = self.env_config.layout
         self.filter_on = filter_on
         self.seed = seed
         self.pool_size = pool_size
@@ -188,4 +189,5 @@ def make_provider(env: str, cfg: Any) -> Any:
         seed=int(cfg.seed),
         dt_s=float(cfg.dt_s),
         reward=dict(cfg.reward),
+        obs_version=str(cfg.obs_version),
     )

@@ -128,7 +128,9 @@ def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
 
     configure_torch(1)
     algo = str(safe_load(path).get("algo", ""))
-    provider = MissionProvider(filter_on=False, seed=0, dt_s=float(cfg.dt_s))
+    provider = MissionProvider(
+        filter_on=False, seed=0, dt_s=float(cfg.dt_s), obs_version=str(cfg.obs_version)
+    )
     agent, _ = agent_class(algo).load(path, layout=provider.layout)
     stage = cfg.curriculum.start_stage
     seeds = cfg.curriculum.validation_seeds(stage)
@@ -169,7 +171,12 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
     # before its sections. dt_s is a run-level field, at the top in both; the card copies it as
     # stored (``TrainConfig.from_mapping`` reads either).
     tcfg = trainer_state.get("train_config", {})
-    provider = MissionProvider(filter_on=False, seed=0, dt_s=float(tcfg.get("dt_s", 0.0)))
+    provider = MissionProvider(
+        filter_on=False,
+        seed=0,
+        dt_s=float(tcfg.get("dt_s", 0.0)),
+        obs_version=str(tcfg.get("obs_version", "obs-v1")),
+    )
     agent, _ = agent_class(algo).load(src, layout=provider.layout)
     del raw
     evaluation = evaluate_scenario_set(agent, provider, "test")

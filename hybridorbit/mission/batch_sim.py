@@ -21,7 +21,8 @@ from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 from hybridorbit.mission.encounters import build_ephemeris
 from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.observation import (
-    DEFAULT_LAYOUT,
+    OBS_VERSION,
+    OBS_VERSIONS,
     MissionTable,
     ObsLayout,
     compile_missions,
@@ -90,6 +91,9 @@ class EnvConfig:
     mission_sensor_noise: bool = True
     """Where obs_*_sigma is 0, use the mission's Perturbation.pos_sigma_m / vel_sigma_m_s (a
     sensor-noise sweep point then reaches the observations); the truth is never noisy."""
+    obs_version: str = OBS_VERSION
+    """Observation layout version, one of ``observation.OBS_VERSIONS`` (obs-v1: every shipped
+    policy; obs-v2: local-frame e-vector and Gauss steering features)."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -105,9 +109,15 @@ class EnvConfig:
                 int(self.substeps) == self.substeps and self.substeps >= 1,
                 "integer >= 1",
             )
+        checks["obs_version"] = (self.obs_version in OBS_VERSIONS, str(list(OBS_VERSIONS)))
         for name, (ok, allowed) in checks.items():
             if not ok:
                 raise ValueError(f"EnvConfig.{name}: got {getattr(self, name)}, allowed {allowed}")
+
+    @property
+    def layout(self) -> ObsLayout:
+        """The observation layout of envs made with this config."""
+        return ObsLayout(n_debris_max=self.n_debris_max, version=self.obs_version)
 
     @property
     def n_substeps(self) -> int:
@@ -564,7 +574,8 @@ def step_info(
 class BatchSim:
     """N missions stepped together. Not a gymnasium object: the envs wrap it."""
 
-    def __init__(self, n: int, config: EnvConfig, layout: ObsLayout = DEFAULT_LAYOUT) -> None:
+    def __init__(self, n: int, config: EnvConfig, layout: ObsLayout | None = None) -> None:
+        layout = config.layout if layout is None else layout
         if layout.n_debris_max != config.n_debris_max:
             raise ValueError(
                 f"layout.n_debris_max: got {layout.n_debris_max}, must equal "

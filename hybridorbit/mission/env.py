@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.mission.batch_sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.estimate import NavigationEstimate
-from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
+from hybridorbit.mission.observation import OBS_BOUND
 from hybridorbit.mission.reward import TERMS
 from hybridorbit.mission.scenarios import STAGES, get_scenario_set, sample_training_mission
 from hybridorbit.mission.tasks import TASK_MODES, Mission
@@ -83,7 +83,7 @@ class OrbitControlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if render_mode is not None:
             raise ValueError(f"render_mode: got {render_mode!r}, allowed None")
         self.config = config or EnvConfig()
-        self.layout = ObsLayout(n_debris_max=self.config.n_debris_max)
+        self.layout = self.config.layout
         self.stage = check_stage(stage)
         if scenario is not None:
             missions = get_scenario_set(scenario)

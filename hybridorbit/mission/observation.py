@@ -1,6 +1,14 @@
-"""Observation layout "obs-v1" and its batched encoder (paper eq. 2, docs/OBS_CONTRACT.md).
+"""Observation layouts "obs-v1" / "obs-v2" and their batched encoder (paper eq. 2,
+docs/OBS_CONTRACT.md).
 
     flat = [ own (16) | task_cur (11) | task_next (11) | debris_0..4 (12 each) | mask (5) ]
+
+The two versions differ in four own features only (OWN_FEATURES_V2): obs-v2 gives the
+e-vector in the local frame (e . r_hat, e . t_hat) instead of the node frame, and in place of
+the RAAN (no task targets it) the two Gauss steering signs: the along-track thrust that moves
+e toward its target is proportional to -sign(e - e_t) cos(nu), the cross-track thrust that moves
+i toward its target to -sign(i - i_t) cos(u). In obs-v1 those laws are products of features
+that a network has to learn; in obs-v2 they are linear in one feature each.
 
 The same encoder serves the env (truth or truth + noise) and the closed loop (UKF estimates
 through `encode_observation`), so a policy sees identical features in training and evaluation.
@@ -36,6 +44,8 @@ from hybridorbit.mission.tasks import (
 Array = NDArray[np.float64]
 
 OBS_VERSION = "obs-v1"
+"""The default layout version (every shipped policy was trained on it)."""
+OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2")
 N_TASKS_MAX: int = 12
 """Task slots of a compiled mission table (a mission may have more tasks than the 2 tokens)."""
 
@@ -72,6 +82,14 @@ OWN_FEATURES: tuple[str, ...] = (
     "previous command T",
     "previous command N",
 )
+OWN_FEATURES_V2: dict[int, str] = {
+    2: "e . r_hat / 0.01 = (ex cos u + ey sin u) / 0.01 = e cos(nu) / 0.01",
+    3: "e . t_hat / 0.01 = (ey cos u - ex sin u) / 0.01 = e sin(nu) / 0.01",
+    9: "e steering = -tanh((e - e_t)/1e-3) * (e . r_hat) / max(e, 1e-3)",
+    10: "i steering = -tanh((i - i_t)/0.01 deg) * cos u",
+}
+"""The own features obs-v2 replaces (index -> meaning); the others are OWN_FEATURES'."""
+
 TASK_FEATURES: tuple[str, ...] = (
     "mode none",
     "mode maintain",
@@ -116,7 +134,13 @@ class ObsLayout:
     n_debris_max: int = 5
     """Debris slots (new-threat has 5)."""
     version: str = OBS_VERSION
-    """Layout version stored in checkpoints."""
+    """Layout version stored in checkpoints, one of OBS_VERSIONS."""
+
+    def __post_init__(self) -> None:
+        if self.version not in OBS_VERSIONS:
+            raise ValueError(
+                f"ObsLayout.version: got {self.version!r}, allowed {list(OBS_VERSIONS)}"
+            )
 
     @property
     def dim(self) -> int:
@@ -384,10 +408,12 @@ def _own_features(
     mean: Array,
     prev_command: Array,
     spacecraft: Spacecraft,
+    version: str = OBS_VERSION,
 ) -> None:
-    """Fill the own block (N, own_dim) in place (OWN_FEATURES): mean elements (N, 6) against
-    the orbit task's reference (the member's own elements where it has none), propellant,
-    altitude, previous command. ``cols`` are the table's stacked task columns."""
+    """Fill the own block (N, own_dim) in place (OWN_FEATURES, with OWN_FEATURES_V2 in obs-v2):
+    mean elements (N, 6) against the orbit task's reference (the member's own elements where it
+    has none), propellant, altitude, previous command. ``cols`` are the table's stacked task
+    columns."""
     a, ex, ey, inc, raan, u = mean.T
     ecc = np.hypot(ex, ey)
     g = cols[np.arange(own.shape[0]), np.maximum(orbit, 0)]
@@ -412,6 +438,13 @@ def _own_features(
     )
     own[:, 12] = (a - R_EARTH - ALT_REF_M) / ALT_SCALE_M
     own[:, 13:16] = prev_command
+    if version == "obs-v2":
+        cos_u, sin_u = own[:, 8], own[:, 7]
+        e_radial = ex * cos_u + ey * sin_u
+        own[:, 2] = e_radial / E_COARSE
+        own[:, 3] = (ey * cos_u - ex * sin_u) / E_COARSE
+        own[:, 9] = -own[:, 4] * e_radial / np.maximum(ecc, E_FINE)
+        own[:, 10] = -own[:, 6] * cos_u
 
 
 def _task_token(tok: Array, cols: Array, idx: NDArray[np.int64], t: Array, mean: Array) -> None:
@@ -498,7 +531,16 @@ def encode_batch(
     out = np.zeros((n, layout.dim), dtype=np.float64)
     orbit, current, nxt = task_indices(table, t) if indices is None else indices
     cols = table.task_cols
-    _own_features(out[:, : layout.own_dim], cols, orbit, state, mean, prev_command, spacecraft)
+    _own_features(
+        out[:, : layout.own_dim],
+        cols,
+        orbit,
+        state,
+        mean,
+        prev_command,
+        spacecraft,
+        str(getattr(layout, "version", OBS_VERSION)),
+    )
     base = layout.own_dim
     for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):
         start = base + slot * layout.task_dim

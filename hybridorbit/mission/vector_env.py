@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.mission.batch_sim import BatchFilter, BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.env import check_stage
-from hybridorbit.mission.observation import OBS_BOUND, ObsLayout
+from hybridorbit.mission.observation import OBS_BOUND
 from hybridorbit.mission.randomisation import randomised_training_missions
 from hybridorbit.mission.scenarios import STAGES, get_scenario_set, sample_training_missions
 from hybridorbit.mission.tasks import Mission
@@ -71,7 +71,7 @@ class OrbitControlVectorEnv(VectorEnv):
             raise ValueError("missions and scenario: give at most one of them")
         self.num_envs = num_envs
         self.config = config or EnvConfig()
-        self.layout = ObsLayout(n_debris_max=self.config.n_debris_max)
+        self.layout = self.config.layout
         if scenario is not None:
             missions = get_scenario_set(scenario)
         self._fixed = MissionPool.build(list(missions), self.config) if missions else None

@@ -7,8 +7,10 @@ share one definition of the observation) and returns the actor's deterministic a
 ``tanh(mean)`` (SAC) or the deterministic head (DDPG).
 
 Loading checks the observation layout: the checkpoint stores the five ``ObsLayout`` integers and
-its version string, and a checkpoint trained on another layout is refused with a ``ValueError``
-that names the differing fields. Checkpoints are read with ``torch.load(weights_only=True)``.
+its version string; without a layout from the caller the policy encodes with the checkpoint's
+own (obs-v1 or obs-v2), and with one a checkpoint trained on another layout is refused with a
+``ValueError`` that names the differing fields. Checkpoints are read with
+``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -24,16 +26,31 @@ from numpy.typing import NDArray
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.ddpg import DDPG
 from policies.sac.agent import SAC, OffPolicyAgent
-from policies.sac.networks import LayoutLike
+from policies.sac.networks import LayoutLike, layout_record
 
 PACKAGE_CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 """Folder of the shipped policies (``sac_paper.pt``, ``ddpg_paper.pt`` and their JSON cards)."""
 
 
-def _default_layout() -> LayoutLike:
-    from hybridorbit.mission.observation import ObsLayout
+def _env_layout(path: Path, record: dict[str, Any]) -> LayoutLike:
+    """The env package's ``ObsLayout`` of a checkpoint's stored layout record: the canonical
+    layout of its version and debris slots. An unknown version, or sizes other than that
+    version's, raise ValueError naming the fields."""
+    from hybridorbit.mission.observation import OBS_VERSIONS, ObsLayout
 
-    return ObsLayout()
+    if record.get("version") not in OBS_VERSIONS:
+        raise ValueError(
+            f"{path}: observation layout version {record.get('version')!r} is not one the "
+            f"encoder knows, allowed {list(OBS_VERSIONS)}"
+        )
+    layout = ObsLayout(n_debris_max=int(record["n_debris_max"]), version=str(record["version"]))
+    diff = {k: (record.get(k), v) for k, v in layout_record(layout).items() if record.get(k) != v}
+    if diff:
+        raise ValueError(
+            f"{path}: observation layout mismatch (checkpoint, env): {diff}; "
+            "the policy was trained on another observation layout"
+        )
+    return layout
 
 
 class LearnedPolicy:
@@ -65,15 +82,17 @@ class LearnedPolicy:
         """Load a checkpoint written by the trainer (or a shipped one).
 
         :param path: checkpoint file; None = the shipped ``policies/checkpoints/<algo>_paper.pt``.
-        :param layout: the observation layout the caller's encoder produces; None = the env
-            package's ``ObsLayout()``. A different layout in the checkpoint raises ValueError.
+        :param layout: the observation layout the caller's encoder produces; a different layout
+            in the checkpoint raises ValueError. None = the checkpoint's own layout (any version
+            the env package's encoder knows), which the policy then encodes with.
         """
         path = Path(path) if path is not None else PACKAGE_CHECKPOINTS / cls.default_checkpoint
         if not path.is_file():
             raise FileNotFoundError(f"policy checkpoint {path} does not exist")
-        layout = layout if layout is not None else _default_layout()
         try:
             agent, extra = cls.agent_cls.load(path, layout=layout)
+            if layout is None:
+                agent.layout = _env_layout(path, dict(agent.layout_info))
         except ValueError:
             raise
         except Exception as exc:  # a foreign or corrupt file: say which, as a ValueError

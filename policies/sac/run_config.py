@@ -87,6 +87,10 @@ class TrainConfig:
     domain_randomisation: bool = False
     """Draw every training-pool mission's truth model, actuator errors, observation noise and
     debris count (``hybridorbit.mission.randomisation``); validation missions stay nominal."""
+    obs_version: str = "obs-v1"
+    """Observation layout of the mission env ("obs-v1" or "obs-v2", see
+    ``hybridorbit.mission.observation``); stored in the checkpoint, which the loader then
+    encodes with."""
     intervention_penalty: float = 0.0
     """Reward penalty per unit |a_filtered - a|^2 of the filter's intervention, >= 0."""
     checkpoint_every_steps: int = 50_000
@@ -159,6 +163,10 @@ class TrainConfig:
             raise ValueError(f"reward_scale={self.reward_scale!r} must be > 0")
         if self.dt_s < 0:
             raise ValueError(f"dt_s={self.dt_s!r} must be >= 0 (0 = env default)")
+        from hybridorbit.mission.observation import OBS_VERSIONS
+
+        if self.obs_version not in OBS_VERSIONS:
+            raise ValueError(f"obs_version: got {self.obs_version!r}, allowed {list(OBS_VERSIONS)}")
         if self.intervention_penalty < 0:
             raise ValueError(f"intervention_penalty={self.intervention_penalty!r} must be >= 0")
         # Checked whichever algo runs: a bad value must not wait for the day someone switches.

@@ -460,7 +460,9 @@ def transfer_closest(transfer: Transfer, t_s: Array, mean: Array) -> dict[str, A
     Each element's error in units of its tolerance (|da| / tol_a, |de| / tol_e, |di| / tol_i) at
     the sample where the largest of the three is smallest, within [start, deadline]; "binding"
     names that largest element. The samples are taken before each decision's step, so a transfer
-    the environment marked reached reads about 1 here (the step that reached it is not sampled).
+    the environment marked reached reads about 1 here (the step that reached it is not sampled):
+    whether it was reached is the environment's own flag, which `episode_metrics` stores beside
+    this record as "reached".
     """
     inside = (t_s >= transfer.start_s) & (t_s <= transfer.deadline_s)
     if not np.any(inside):
@@ -547,7 +549,12 @@ def episode_metrics(
         "e_pos_m": e_pos,
         "e_vel_m_s": e_vel,
         "transfer_closest": [
-            transfer_closest(tr, series["t_s"], series["truth_mean"]) for tr in mission.transfers
+            {
+                **transfer_closest(task, series["t_s"], series["truth_mean"]),
+                "reached": bool(sim.done_task[0, k]),
+            }
+            for k, task in enumerate(mission.tasks)
+            if isinstance(task, Transfer)
         ],
         "decision_p50_ms": dec_pct["p50"],
         "decision_p99_ms": dec_pct["p99"],

@@ -50,6 +50,16 @@ class SeedResult:
     results predate that record."""
 
 
+def _reached(closest: dict[str, Any], transfer_done: bool) -> bool:
+    """Whether one transfer of an episode was reached: the environment's flag where the record
+    has it; in records from before it, inferred (the episode's transfers all done, or the
+    closest sample inside the tolerances; a reached transfer reads 1.0-1.1 there, so this
+    inference is only right for one transfer per mission, as in every shipped set)."""
+    if "reached" in closest:
+        return bool(closest["reached"])
+    return transfer_done or not closest["worst_ratio"] > 1.0
+
+
 def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
     """The episodes of ``ROOT/SCENARIO/RUN/metrics.json``; ValueError naming the file."""
     path = root / scenario / run / "metrics.json"
@@ -62,9 +72,8 @@ def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
             missed = [
                 closest
                 for e in per_episode
-                if not e["transfer_done"]
                 for closest in e["transfer_closest"]
-                if closest["worst_ratio"] > 1.0
+                if not _reached(closest, bool(e["transfer_done"]))
             ]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a readable run result ({exc})") from None
@@ -78,7 +87,8 @@ def missed_transfer_summary(missed: list[dict[str, Any]] | None) -> dict[str, An
     if missed is None:
         return None
     binding = {name: sum(m["binding"] == name for m in missed) for name in TRANSFER_ELEMENTS}
-    worst = [m["worst_ratio"] for m in missed]
+    # A transfer whose window never opened (the episode ended first) has no closest sample.
+    worst = [m["worst_ratio"] for m in missed if np.isfinite(m["worst_ratio"])]
     return {
         "missed": len(missed),
         "median_worst_ratio": float(np.median(worst)) if worst else float("nan"),

@@ -1,10 +1,13 @@
 """Closed loop: determinism, the filter's effect on a planned conjunction, metric definitions."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from hybridorbit.experiment import EpisodeSetup, apply_knobs, run_named_episode, scenario_size
 from hybridorbit.loop import dv_lower_bound, transfer_closest
+from hybridorbit.mission import BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Transfer
 
@@ -111,10 +114,28 @@ def test_transfer_closest_agrees_with_the_environments_reached_test():
     reached = run_named_episode(EpisodeSetup(method="sac"), "test", 0).metrics
     assert reached["transfer_done"]
     (closest,) = reached["transfer_closest"]
-    assert 1.0 <= closest["worst_ratio"] < 1.1
+    assert 1.0 <= closest["worst_ratio"] < 1.1 and closest["reached"]
     # Coasting never transfers: nearest at the window's start, 96.6 km below a target with a
     # 1 km tolerance, so a binds at about 97 x its tolerance (drag lowers it a little more).
     coast = run_named_episode(EpisodeSetup(method="coast"), "test", 0).metrics
     (closest,) = coast["transfer_closest"]
-    assert not coast["transfer_done"] and closest["binding"] == "a"
+    assert not coast["transfer_done"] and not closest["reached"] and closest["binding"] == "a"
     assert 95.0 < closest["worst_ratio"] < 100.0
+
+
+def test_transfer_done_needs_every_transfer_of_the_mission():
+    # Two transfers on one timeline: one reached is not the mission's transfers done.
+    base = get_scenario_set("test")[0]
+    first = base.transfers[0]
+    second = dataclasses.replace(first, start_s=first.deadline_s, deadline_s=2 * first.deadline_s)
+    mission = dataclasses.replace(
+        base, tasks=(*base.tasks, second), duration_s=2 * first.deadline_s
+    )
+    cfg = EnvConfig()
+    sim = BatchSim(1, cfg)
+    sim.load(np.array([0]), MissionPool.build([mission], cfg), np.array([0]))
+    slots = [k for k, task in enumerate(mission.tasks) if isinstance(task, Transfer)]
+    sim.done_task[0, slots[0]] = True
+    assert not sim.episode_info(slice(0, 1))["transfer_done"][0]
+    sim.done_task[0, slots[1]] = True
+    assert sim.episode_info(slice(0, 1))["transfer_done"][0]

@@ -91,6 +91,15 @@ def test_missed_transfers_counted_by_their_binding_element(tmp_path: Path) -> No
     missed = row["missed_transfers"]
     assert missed == {"missed": 3, "median_worst_ratio": 4.0, "binding": {"a": 1, "e": 2, "i": 0}}
     assert "| sac | s0 | test | 3 | 4.0 | 1 / 2 / 0 |" in out.read_text()
+    # Where the record carries the env's own flag, it decides: in a two-transfer episode with one
+    # reached (read 1.05 before the step that reached it) only the other one is missed.
+    reached = {"worst_ratio": 1.05, "ratios": [1.05, 0.2, 0.1], "binding": "a", "reached": True}
+    missed_one = {"worst_ratio": 5.0, "ratios": [0.1, 5.0, 0.1], "binding": "e", "reached": False}
+    two = {"success": False, "dv_total_m_s": 100.0, "transfer_done": False,
+           "transfer_closest": [reached, missed_one]}  # fmt: skip
+    (folder / "metrics.json").write_text(json.dumps({"per_episode": [two]}))
+    missed_two = read_seed(tmp_path, "test", "s0").missed_transfers
+    assert missed_two == [missed_one]
     # Results without the record (older runs) give no missed-transfer row rather than a guess.
     _three_seeds(tmp_path / "old")
     report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])

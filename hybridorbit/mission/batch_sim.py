@@ -883,7 +883,8 @@ class BatchSim:
             "episode_return": self.ep_return[idx].copy(),
             "episode_dv_m_s": self.ep_dv[idx].copy(),
             "episode_steps": self.ep_steps[idx].copy(),
-            "transfer_done": (self.done_task[idx] & is_tr).any(axis=1),
+            # Every transfer reached (False for a mission without one; callers test has_tr).
+            "transfer_done": has_tr & (self.done_task[idx] | ~is_tr).all(axis=1),
             "n_violations": self.violated[idx].sum(axis=1),
             "left_corridor": self.left_corridor[idx].copy(),
             "success": success,

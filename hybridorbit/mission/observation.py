@@ -84,7 +84,7 @@ OWN_FEATURES: tuple[str, ...] = (
 )
 OWN_FEATURES_V2: dict[int, str] = {
     2: "e . r_hat / 0.01 = (ex cos u + ey sin u) / 0.01 = e cos(nu) / 0.01",
-    3: "e . t_hat / 0.01 = (ey cos u - ex sin u) / 0.01 = e sin(nu) / 0.01",
+    3: "e . t_hat / 0.01 = (ey cos u - ex sin u) / 0.01 = -e sin(nu) / 0.01",
     9: "e steering = -tanh((e - e_t)/1e-3) * (e . r_hat) / max(e, 1e-3)",
     10: "i steering = -tanh((i - i_t)/0.01 deg) * cos u",
 }

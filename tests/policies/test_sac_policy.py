@@ -54,6 +54,23 @@ def test_sac_policy_loads_and_acts_deterministically(tmp_path: Path, typical: ob
     np.testing.assert_array_equal(policy.act(est), a1)
 
 
+def test_an_obs_v2_checkpoint_is_flown_with_obs_v2_features(
+    tmp_path: Path, typical: object
+) -> None:
+    v2 = ObsLayout(version="obs-v2")
+    path = SAC(v2, 3, SACConfig(net=SMALL), seed=5).save(tmp_path / "v2.pt")
+    policy = SACPolicy.from_checkpoint(path)
+    assert policy.agent.layout == v2
+    policy.reset(typical)
+    est = _estimate(typical)
+    want = encode_observation(est, typical, np.zeros(3), layout=v2)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(policy.encode(est), want)
+    v1 = encode_observation(est, typical, np.zeros(3))  # type: ignore[arg-type]
+    assert not np.array_equal(want, v1)  # the e-vector and steering features differ
+    with pytest.raises(ValueError, match=r"layout mismatch.*version"):
+        SACPolicy.from_checkpoint(path, layout=ObsLayout())
+
+
 def test_layout_mismatch_is_a_clear_value_error(tmp_path: Path) -> None:
     other = TokenLayout(own_dim=15, task_dim=11, n_tasks=2, debris_dim=12, n_debris_max=5,
                         version="obs-v1")  # fmt: skip

@@ -169,6 +169,7 @@ def run_settings(args: argparse.Namespace) -> RunSettings:
         # train_config: nested, or flat in run folders written before TrainConfig's sections.
         stored = TrainConfig.from_mapping(meta["train_config"])
         max_per_stage = args.max_steps_per_stage or stored.curriculum.max_steps_per_stage
+        obs_version = stored.obs_version
         total = args.total_steps or meta["total_steps"]
         tiny = bool(meta["tiny"])
         cfg = paper_config(meta["seed"], total, tiny, max_per_stage)
@@ -179,9 +180,13 @@ def run_settings(args: argparse.Namespace) -> RunSettings:
         tiny = bool(args.test_tiny)
         cfg = paper_config(args.seed, total, tiny, args.max_steps_per_stage)
         net_arch = TINY_NET_ARCH if tiny else SB3_DEFAULT_NET_ARCH
-    cfg = TrainConfig.from_mapping(
-        {"progress": not args.no_progress, "checkpoint_every_steps": args.checkpoint_every}, cfg
-    )
+        obs_version = args.obs_version
+    run = {
+        "progress": not args.no_progress,
+        "checkpoint_every_steps": args.checkpoint_every,
+        "obs_version": obs_version,
+    }
+    cfg = TrainConfig.from_mapping(run, cfg)
     return RunSettings(cfg, net_arch, tiny, state)
 
 
@@ -316,7 +321,9 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
     from policies.torch_utils import configure_torch, safe_load
 
     configure_torch(1)
-    provider = MissionProvider(filter_on=False, seed=0)
+    # The env encodes with the observation version the actor was trained on.
+    version = str(safe_load(src)["obs_layout"]["version"])
+    provider = MissionProvider(filter_on=False, seed=0, obs_version=version)
     agent, extra = load_actor(src, provider.layout)
     evaluation = evaluate_scenario_set(agent, provider, "test")
     run = _read_json(src.parent / "summary.json")
@@ -416,6 +423,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="force promotion after this many transitions in a stage (default: the paper "
         "preset's; pass our run's value, e.g. 100000 for the v6 runs)",
     )
+    p.add_argument(
+        "--obs-version",
+        default="obs-v1",
+        help="observation layout to train on, obs-v1 (default, the shipped actor's) or obs-v2 "
+        "(local-frame e-vector and steering features); a resumed run keeps its own",
+    )
     p.add_argument("--resume", action="store_true", help="continue OUT from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.add_argument(
@@ -450,6 +463,10 @@ def check_args(args: argparse.Namespace) -> None:
         _check_export_args(args)
         return
     check_range("--seed", args.seed, *SEED_RANGE)
+    from hybridorbit.mission.observation import OBS_VERSIONS
+
+    if args.obs_version not in OBS_VERSIONS:
+        raise ValueError(f"--obs-version: got {args.obs_version!r}, allowed {list(OBS_VERSIONS)}")
     for flag, value, bounds in (
         ("--total-steps", args.total_steps, TOTAL_STEPS_RANGE),
         ("--checkpoint-every", args.checkpoint_every, CHECKPOINT_RANGE),

@@ -27,7 +27,7 @@ from torch import nn
 
 from policies.sac.agent import deadband
 from policies.sac.networks import LayoutLike, layout_record
-from policies.sac.policy import PACKAGE_CHECKPOINTS, LearnedPolicy
+from policies.sac.policy import PACKAGE_CHECKPOINTS, LearnedPolicy, checkpoint_layout
 from policies.torch_utils import atomic_save, check_finite_state, safe_load
 
 ACTOR_FORMAT = "hybridorbit-sb3-sac-actor-v1"
@@ -131,18 +131,19 @@ def load_actor(
 ) -> tuple[SB3ActorAgent, dict[str, Any]]:
     """Read ``save_actor``'s file: the rebuilt actor (eval mode) and its ``extra`` record.
 
-    :param layout: the layout the caller's encoder produces (None: ``ObsLayout()``); a file
-        trained on another layout raises ValueError naming the differing fields.
+    :param layout: the layout the caller's encoder produces; a file trained on another layout
+        raises ValueError naming the differing fields. None: the file's own layout (any version
+        the env package's encoder knows, with that version's sizes), which the actor then
+        encodes with.
     :raises FileNotFoundError: no such file.
     :raises ValueError: a foreign, corrupt, mismatched or non-finite file.
     """
-    from hybridorbit.mission.observation import ObsLayout
-
-    layout = layout if layout is not None else ObsLayout()
     raw = safe_load(path)
     if not isinstance(raw, dict) or raw.get("format") != ACTOR_FORMAT:
         raise ValueError(f"{path}: not an SB3 SAC actor file (format {ACTOR_FORMAT!r})")
-    expected, stored = layout_record(layout), dict(raw["obs_layout"])
+    stored = dict(raw["obs_layout"])
+    layout = layout if layout is not None else checkpoint_layout(path, stored)
+    expected = layout_record(layout)
     diff = sorted(k for k in expected if stored.get(k) != expected[k])
     if diff:
         got = {k: stored.get(k) for k in diff}

@@ -32,7 +32,7 @@ PACKAGE_CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 """Folder of the shipped policies (``sac_paper.pt``, ``ddpg_paper.pt`` and their JSON cards)."""
 
 
-def _env_layout(path: Path, record: dict[str, Any]) -> LayoutLike:
+def checkpoint_layout(path: str | os.PathLike[str], record: dict[str, Any]) -> LayoutLike:
     """The env package's ``ObsLayout`` of a checkpoint's stored layout record: the canonical
     layout of its version and debris slots. An unknown version, or sizes other than that
     version's, raise ValueError naming the fields."""
@@ -92,7 +92,7 @@ class LearnedPolicy:
         try:
             agent, extra = cls.agent_cls.load(path, layout=layout)
             if layout is None:
-                agent.layout = _env_layout(path, dict(agent.layout_info))
+                agent.layout = checkpoint_layout(path, dict(agent.layout_info))
         except ValueError:
             raise
         except Exception as exc:  # a foreign or corrupt file: say which, as a ValueError

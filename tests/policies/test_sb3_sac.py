@@ -14,8 +14,9 @@ pytest.importorskip("stable_baselines3")
 
 from hybridorbit import sb3_parts, train_sb3
 from hybridorbit.mission import NavigationEstimate, sample_training_missions
+from hybridorbit.mission.observation import ObsLayout
 from policies.sac.agent import deadband, inverse_deadband
-from policies.sb3_sac import SB3SACPolicy, load_actor
+from policies.sb3_sac import SB3Actor, SB3SACPolicy, load_actor, save_actor
 
 N_ENVS = 4
 DEADBAND = 0.25
@@ -91,6 +92,20 @@ def test_rebuilt_actor_equals_sb3_predict(tmp_path: Path):
     command = policy.act(est)
     sb3_action, _ = model.predict(policy.encode(est), deterministic=True)
     np.testing.assert_allclose(command, deadband(sb3_action, DEADBAND), atol=1e-6)
+
+
+def test_an_obs_v2_run_trains_and_ships_on_obs_v2(tmp_path: Path):
+    args = train_sb3.build_parser().parse_args(["--obs-version", "obs-v2", "--out", "x"])
+    settings = train_sb3.run_settings(args)
+    assert settings.cfg.obs_version == "obs-v2"
+    assert train_sb3.make_provider(settings.cfg, tiny=True).layout == ObsLayout(version="obs-v2")
+    # An actor file trained on obs-v2 is flown with obs-v2 features, and refused by a v1 encoder.
+    v2 = ObsLayout(version="obs-v2")
+    actor = SB3Actor(v2.dim, [8, 8], 3)
+    path = save_actor(tmp_path / "v2.pt", actor.state_dict(), [8, 8], v2, DEADBAND)
+    assert SB3SACPolicy.from_checkpoint(path).agent.layout == v2
+    with pytest.raises(ValueError, match="another observation layout"):
+        load_actor(path, ObsLayout())
 
 
 def test_sb3_settings_match_our_paper_run():
@@ -179,6 +194,7 @@ def test_the_registered_policy_loads_the_shipped_file():
         (["--checkpoint-every", "5"], "--checkpoint-every"),
         (["--resume"], "--resume"),
         (["--export", "nowhere.pt", "--ship-as", "x.pt"], "--export"),
+        (["--obs-version", "v2"], "--obs-version"),
         (["--bogus"], "--bogus"),
     ],
 )

@@ -463,10 +463,9 @@ def check_args(args: argparse.Namespace) -> None:
         _check_export_args(args)
         return
     check_range("--seed", args.seed, *SEED_RANGE)
-    from hybridorbit.mission.observation import OBS_VERSIONS
+    from hybridorbit.mission.observation import check_obs_version
 
-    if args.obs_version not in OBS_VERSIONS:
-        raise ValueError(f"--obs-version: got {args.obs_version!r}, allowed {list(OBS_VERSIONS)}")
+    check_obs_version("--obs-version", args.obs_version)
     for flag, value, bounds in (
         ("--total-steps", args.total_steps, TOTAL_STEPS_RANGE),
         ("--checkpoint-every", args.checkpoint_every, CHECKPOINT_RANGE),

@@ -46,6 +46,14 @@ Array = NDArray[np.float64]
 OBS_VERSION = "obs-v1"
 """The default layout version (every shipped policy was trained on it)."""
 OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2")
+
+
+def check_obs_version(name: str, value: object) -> None:
+    """ValueError naming ``name`` unless ``value`` is one of OBS_VERSIONS."""
+    if value not in OBS_VERSIONS:
+        raise ValueError(f"{name}: got {value!r}, allowed {list(OBS_VERSIONS)}")
+
+
 N_TASKS_MAX: int = 12
 """Task slots of a compiled mission table (a mission may have more tasks than the 2 tokens)."""
 
@@ -137,10 +145,7 @@ class ObsLayout:
     """Layout version stored in checkpoints, one of OBS_VERSIONS."""
 
     def __post_init__(self) -> None:
-        if self.version not in OBS_VERSIONS:
-            raise ValueError(
-                f"ObsLayout.version: got {self.version!r}, allowed {list(OBS_VERSIONS)}"
-            )
+        check_obs_version("ObsLayout.version", self.version)
 
     @property
     def dim(self) -> int:

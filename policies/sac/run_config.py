@@ -163,10 +163,9 @@ class TrainConfig:
             raise ValueError(f"reward_scale={self.reward_scale!r} must be > 0")
         if self.dt_s < 0:
             raise ValueError(f"dt_s={self.dt_s!r} must be >= 0 (0 = env default)")
-        from hybridorbit.mission.observation import OBS_VERSIONS
+        from hybridorbit.mission.observation import check_obs_version
 
-        if self.obs_version not in OBS_VERSIONS:
-            raise ValueError(f"obs_version: got {self.obs_version!r}, allowed {list(OBS_VERSIONS)}")
+        check_obs_version("obs_version", self.obs_version)
         if self.intervention_penalty < 0:
             raise ValueError(f"intervention_penalty={self.intervention_penalty!r} must be >= 0")
         # Checked whichever algo runs: a bad value must not wait for the day someone switches.

@@ -317,14 +317,15 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
     (``shipping_card``; with ``reference``, one of our run folders, the wall-time ratio)."""
     from hybridorbit.train_envs import MissionProvider
     from hybridorbit.train_export import evaluate_scenario_set
+    from policies.sac.networks import layout_record
     from policies.sb3_sac import load_actor, save_actor
     from policies.torch_utils import configure_torch, safe_load
 
     configure_torch(1)
+    agent, extra = load_actor(src)  # its own layout, checked against its version's sizes
     # The env encodes with the observation version the actor was trained on.
-    version = str(safe_load(src)["obs_layout"]["version"])
+    version = str(layout_record(agent.layout)["version"])
     provider = MissionProvider(filter_on=False, seed=0, obs_version=version)
-    agent, extra = load_actor(src, provider.layout)
     evaluation = evaluate_scenario_set(agent, provider, "test")
     run = _read_json(src.parent / "summary.json")
     card = shipping_card(src, dst, extra, evaluation, command)

@@ -544,7 +544,7 @@ def encode_batch(
         mean,
         prev_command,
         spacecraft,
-        str(getattr(layout, "version", OBS_VERSION)),
+        layout.version,
     )
     base = layout.own_dim
     for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):

@@ -9,9 +9,12 @@ for one seed's checkpoint on one scenario set (closed loop: UKF and CBF filter).
 gives, per seed, strict success with its 95 % Wilson interval and Delta-v mean and standard
 deviation; across seeds, the mean of the per-seed values with a 95 % hierarchical bootstrap
 interval: resample the seeds, then each drawn seed's episodes, 10,000 times (with three seeds the
-seed level alone would give only three distinct means). The median seed is the one in the middle
-by (test success, then lower test Delta-v): the checkpoint to ship, not the best. Where
-``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and env steps are listed too.
+seed level alone would give only three distinct means). Each interval draws from its own random
+stream, keyed by the seed, the group's runs, the scenario set and the metric, so a group's
+intervals do not depend on which other groups share the report or on their order. The median
+seed is the one in the middle by (test success, then lower test Delta-v): the checkpoint to
+ship, not the best. Where ``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
+env steps are listed too.
 The markdown and a JSON twin (``--out`` with ``.json``) are written atomically.
 """
 
@@ -21,6 +24,7 @@ import json
 import math
 import shlex
 import sys
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -112,6 +116,13 @@ def hierarchical_bootstrap(
     return float(lo), float(hi)
 
 
+def interval_rng(seed: int, runs: Sequence[str], scenario: str, metric: str) -> np.random.Generator:
+    """The random stream of one interval: a function of its own cell only (crc32 is stable
+    across processes, unlike ``hash``)."""
+    key = "\x1f".join([*runs, scenario, metric]).encode()
+    return np.random.default_rng([seed, zlib.crc32(key)])
+
+
 def median_seed(test_results: Sequence[SeedResult]) -> str:
     """The run in the middle by (test success, then lower Delta-v); the lower middle of an even
     count."""
@@ -140,7 +151,6 @@ def summarise(
     """Per-seed and across-seed statistics of every group on every scenario set."""
     from hybridorbit.metrics import success_interval
 
-    rng = np.random.default_rng(seed)
     report: dict[str, Any] = {"scenarios": list(scenarios), "groups": {}}
     for name, runs in groups.items():
         group: dict[str, Any] = {"runs": runs, "per_seed": {}, "across_seeds": {}}
@@ -161,10 +171,13 @@ def summarise(
             group["across_seeds"][scenario] = {
                 "success_mean": float(np.mean([r.success.mean() for r in results])),
                 "success_ci95": hierarchical_bootstrap(
-                    [r.success.astype(float) for r in results], rng
+                    [r.success.astype(float) for r in results],
+                    interval_rng(seed, runs, scenario, "success"),
                 ),
                 "dv_mean_m_s": float(np.mean([r.dv_m_s.mean() for r in results])),
-                "dv_ci95_m_s": hierarchical_bootstrap([r.dv_m_s for r in results], rng),
+                "dv_ci95_m_s": hierarchical_bootstrap(
+                    [r.dv_m_s for r in results], interval_rng(seed, runs, scenario, "dv")
+                ),
             }
             if scenario == "test":
                 group["median_seed"] = median_seed(results)

@@ -43,6 +43,22 @@ def test_bootstrap_limits() -> None:
     assert lo == 0.0 and hi == 1.0
 
 
+def test_a_groups_intervals_do_not_depend_on_the_other_groups(tmp_path: Path) -> None:
+    # One stream per interval: adding a group before another, or reordering, leaves that
+    # group's intervals as they were (one shared stream shifted them with the group order).
+    _three_seeds(tmp_path)
+    for k, n_ok in enumerate((5, 9, 7)):
+        _write(
+            tmp_path, "test", f"b{k}", [i < n_ok for i in range(20)], [90.0 + i for i in range(20)]
+        )
+    alone = summarise(tmp_path, {"sac": ["s0", "s1", "s2"]}, ["test"])
+    after = summarise(tmp_path, {"sb3": ["b0", "b1", "b2"], "sac": ["s0", "s1", "s2"]}, ["test"])
+    assert alone["groups"]["sac"]["across_seeds"] == after["groups"]["sac"]["across_seeds"]
+    # The report seed still drives the streams.
+    other = summarise(tmp_path, {"sac": ["s0", "s1", "s2"]}, ["test"], seed=1)
+    assert other["groups"]["sac"]["across_seeds"] != alone["groups"]["sac"]["across_seeds"]
+
+
 def test_median_seed_is_the_middle_not_the_best(tmp_path: Path) -> None:
     _three_seeds(tmp_path)
     results = [read_seed(tmp_path, "test", f"s{k}") for k in range(3)]

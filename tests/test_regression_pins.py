@@ -1,8 +1,8 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
-The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v2, test
-mission 0, filter on, noise x1, seed 0), before the session's renames and refactors; they
-were reproduced bit for bit afterwards. A change that moves them changes every result: rerun
+The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v2, then
+runs/sweep_v3 for the v8 SAC; test mission 0, filter on, noise x1, seed 0); they were reproduced
+bit for bit through later renames and refactors. A change that moves them changes every result: rerun
 the sweeps and update both this file and docs/RESULTS.md, on purpose.
 """
 
@@ -30,7 +30,7 @@ EPISODE_PINS = {
     "hybrid_zero": (56.20350218280383, True, 288),
     "traditional_smc": (56.22545671478459, True, 288),
     "smc": (69.37896210173356, False, 522),
-    "sac": (89.54810737132738, True, 299),
+    "sac": (88.72225216524781, True, 299),
     "coast": (1.5967496393368992, False, 822),
     "lqr": (61.47238982605529, False, 485),
 }

@@ -44,7 +44,9 @@ from hybridorbit.mission.tasks import (
 Array = NDArray[np.float64]
 
 OBS_VERSION = "obs-v1"
-"""The default layout version (every shipped policy was trained on it)."""
+"""The default layout version: the shipped DDPG and the hybrid's planner were trained on it, the
+shipped SAC (v8) and SB3 baseline on obs-v2; a checkpoint loaded without a layout encodes with
+its own version."""
 OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2")
 
 

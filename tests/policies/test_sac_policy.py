@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from hybridorbit.mission.estimate import NavigationEstimate
-from hybridorbit.mission.observation import ObsLayout, encode_observation
+from hybridorbit.mission.observation import OBS_VERSIONS, ObsLayout, encode_observation
 from hybridorbit.mission.scenarios import get_scenario_set
 from policies.base import Policy
 from policies.ddpg import DDPG
@@ -116,9 +116,11 @@ def test_shipped_policy_loads_with_this_code(cls: type, name: str, typical: obje
         pytest.skip(f"{ckpt.name} not shipped")
     assert ckpt.stat().st_size < 5_000_000
     card = json.loads(ckpt.with_suffix(".json").read_text())
-    assert card["obs_layout"]["version"] == ObsLayout().version
+    assert card["obs_layout"]["version"] in OBS_VERSIONS
     assert card["steps"] > 0 and card["evaluation"]["test_env"]["episodes"] == 20
     policy = cls.from_checkpoint(ckpt)
+    # Loaded without a layout, the policy encodes with the version its card names.
+    assert policy.agent.layout.version == card["obs_layout"]["version"]
     policy.reset(typical)
     a = policy.act(_estimate(typical))
     assert a.shape == (3,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)

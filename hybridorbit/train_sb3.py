@@ -427,8 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--obs-version",
         default="obs-v1",
-        help="observation layout to train on, obs-v1 (default, the shipped actor's) or obs-v2 "
-        "(local-frame e-vector and steering features); a resumed run keeps its own",
+        help="observation layout to train on, obs-v1 (default) or obs-v2 (local-frame e-vector "
+        "and steering features, the shipped actor's); a resumed run keeps its own",
     )
     p.add_argument("--resume", action="store_true", help="continue OUT from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")

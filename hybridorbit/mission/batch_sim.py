@@ -92,8 +92,9 @@ class EnvConfig:
     """Where obs_*_sigma is 0, use the mission's Perturbation.pos_sigma_m / vel_sigma_m_s (a
     sensor-noise sweep point then reaches the observations); the truth is never noisy."""
     obs_version: str = OBS_VERSION
-    """Observation layout version, one of ``observation.OBS_VERSIONS`` (obs-v1: every shipped
-    policy; obs-v2: local-frame e-vector and Gauss steering features)."""
+    """Observation layout version, one of ``observation.OBS_VERSIONS`` (obs-v1: the shipped DDPG
+    and hybrid planner; obs-v2: local-frame e-vector and Gauss steering features, the shipped
+    SAC and SB3 baseline)."""
 
     def __post_init__(self) -> None:
         checks = {

@@ -1,9 +1,10 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
 The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v3: test
-mission 0, filter on, noise x1, seed 0; the non-SAC pins are sweep_v2's, which sweep_v3
-reproduced bit for bit). A change that moves them changes every result: rerun the sweeps and
-update both this file and docs/RESULTS.md, on purpose.
+mission 0, filter on, noise x1, seed 0). The non-SAC pins are sweep_v2's: sweep_v3's worker
+processes reproduced them to 1e-12 relative, and this test, in one process, bit for bit. A
+change that moves them changes every result: rerun the sweeps and update both this file and
+docs/RESULTS.md, on purpose.
 """
 
 from __future__ import annotations

@@ -331,7 +331,9 @@ def _certify(
 ) -> tuple[Any, Any]:
     """The safety filter's (command, record) for ``u_nominal``, judged on the estimate."""
     obstacles = _obstacles_from(estimate, mission, make_obstacles) if make_obstacles else None
-    no_thrust = any(w0 <= t_s < w1 for w0, w1 in mission.no_thrust_windows)
+    # The whole hold period [t, t + dt) counts: a command decided just before a window opens
+    # would otherwise thrust inside it.
+    no_thrust = mission.thrust_blocked(t_s, t_s + dt_s)
     return safety_filter.filter(
         u_nominal,
         estimate.state[:3],

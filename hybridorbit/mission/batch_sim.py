@@ -29,6 +29,7 @@ from hybridorbit.mission.observation import (
     encode_batch,
     task_indices,
 )
+from hybridorbit.mission.orbit_average import A_MAX_M, OrbitAverage, orbital_period_s
 from hybridorbit.mission.perturbations import apply_actuator
 from hybridorbit.mission.reward import (
     TERMS,
@@ -39,7 +40,7 @@ from hybridorbit.mission.reward import (
     reward_terms,
     total_reward,
 )
-from hybridorbit.mission.tasks import Mission
+from hybridorbit.mission.tasks import Mission, window_overlap_s
 
 Array = NDArray[np.float64]
 
@@ -266,10 +267,7 @@ def no_thrust_exposure(
 ) -> Array:
     """Seconds (N,) of the step [t0, t1] (N,) [s] inside the no-thrust windows (N, W, 2) [s],
     times |command| (N, 3), where thrust is possible (``has_prop`` (N,))."""
-    start = np.maximum(windows[:, :, 0], t0[:, None])
-    end = np.minimum(windows[:, :, 1], t1[:, None])
-    overlap = np.sum(np.maximum(end - start, 0.0), axis=1)
-    return overlap * np.linalg.norm(command, axis=1) * has_prop
+    return window_overlap_s(windows, t0, t1) * np.linalg.norm(command, axis=1) * has_prop
 
 
 def spent_delta_v(mass0_kg: Array, mass1_kg: Array, isp_s: float) -> Array:
@@ -614,6 +612,12 @@ class BatchSim:
         self.rel_vel = np.zeros((n, k_n, 3))
         self.vis = np.zeros((n, k_n), bool)
         self.mean = np.zeros((n, 6))
+        """Truth-J2 mean elements of the truth state: what tasks are judged on."""
+        samples_per_orbit = math.ceil(orbital_period_s(np.array([A_MAX_M]))[0] / config.dt_s)
+        self.orbit_average = (
+            OrbitAverage(n, samples_per_orbit + 2) if layout.uses_orbit_average else None
+        )
+        """obs-v3's history of the model's mean a, one sample per decision."""
         self.mission_index = np.zeros(n, np.int64)
         self._indices: tuple[NDArray[np.int64], ...] | None = None
         self.pool_of: list[MissionPool | None] = [None] * n
@@ -695,6 +699,13 @@ class BatchSim:
             idx, self.k[idx], self.state[idx]
         )
         self.mean[idx] = self._truth_mean(self.state[idx], idx)
+        if self.orbit_average is not None:
+            self.orbit_average.reset(idx, self.t[idx], self._model_mean(self.state[idx])[:, 0])
+
+    def _model_mean(self, state: Array) -> Array:
+        """Mean elements under the controller's model, nominal J2: what the policy observes (the
+        closed loop's encoder does the same with the navigator's estimate)."""
+        return mean_elements_fast(state, self._fm_base.mu, self._fm_base.j2)
 
     def _truth_mean(self, state: Array, idx: NDArray[np.int64] | slice) -> Array:
         """Mean elements under each member's TRUTH J2: tolerances and corridors judge the real
@@ -749,7 +760,7 @@ class BatchSim:
             sel = idx
             sub = MissionTable(**{f.name: getattr(tbl, f.name)[idx] for f in fields(MissionTable)})
             indices, n = None, idx.size
-        state, mean = self.state[sel], self.mean[sel]
+        state = self.state[sel]
         rel_pos, rel_vel, vis = self.rel_pos[sel], self.rel_vel[sel], self.vis[sel]
         if rng is not None and self._noisy:
             ps = self.pos_sigma[sel][:, None]
@@ -757,10 +768,15 @@ class BatchSim:
             state = state.copy()
             state[:, :3] += ps * rng.standard_normal((n, 3))
             state[:, 3:6] += vs * rng.standard_normal((n, 3))
-            mean = self._truth_mean(state, sel)
             m3 = vis[:, :, None]
             rel_pos = rel_pos + ps[:, :, None] * rng.standard_normal(rel_pos.shape) * m3
             rel_vel = rel_vel + vs[:, :, None] * rng.standard_normal(rel_vel.shape) * m3
+        mean = self._model_mean(state)
+        orbit_average = (
+            None
+            if self.orbit_average is None
+            else self.orbit_average.average(sel, self.t[sel], mean[:, 0])
+        )
         return encode_batch(
             sub,
             self.t[sel],
@@ -773,6 +789,7 @@ class BatchSim:
             self.cfg.spacecraft,
             self.layout,
             indices,  # type: ignore[arg-type]
+            orbit_average,
         )
 
     # ------------------------------------------------------------------ step
@@ -815,6 +832,8 @@ class BatchSim:
         reward = total_reward(terms)
 
         self.state, self.t, self.k, self.prev_cmd, self.mean = state1, t1, k1, cmd, mean1
+        if self.orbit_average is not None:
+            self.orbit_average.push(slice(None), t1, self._model_mean(state1)[:, 0])
         self.rel_pos, self.rel_vel, self.vis = rel_pos1, rel_vel1, vis1
         self._record_encounters(events, screen)
         self._record_tasks(progress)
@@ -836,6 +855,11 @@ class BatchSim:
             self.t, self.state, self.rel_pos, self.rel_vel, self.vis, cmd
         )
         cmd, filter_excess2 = clip_to_box(np.asarray(filtered, dtype=np.float64).reshape(self.n, 3))
+        # The closed loop's filter rule (`Mission.thrust_blocked`): a decision whose hold
+        # period touches a no-thrust window is zeroed, so training meets the same filter.
+        assert self.table is not None
+        blocked = window_overlap_s(self.table.windows, self.t, self.t + self.cfg.dt_s) > 0.0
+        cmd[blocked] = 0.0
         return cmd, excess2 + filter_excess2, record
 
     def _record_encounters(self, events: EncounterEvents, screen: Screening) -> None:

@@ -1,14 +1,21 @@
-"""Observation layouts "obs-v1" / "obs-v2" and their batched encoder (paper eq. 2,
+"""Observation layouts "obs-v1" / "obs-v2" / "obs-v3" and their batched encoder (paper eq. 2,
 docs/OBS_CONTRACT.md).
 
-    flat = [ own (16) | task_cur (11) | task_next (11) | debris_0..4 (12 each) | mask (5) ]
+    flat = [ own (16; 18 in obs-v3) | task_cur (11) | task_next (11) | debris_0..4 (12 each)
+             | mask (5) ]
 
-The two versions differ in four own features only (OWN_FEATURES_V2): obs-v2 gives the
+obs-v1 and obs-v2 differ in four own features only (OWN_FEATURES_V2): obs-v2 gives the
 e-vector in the local frame (e . r_hat, e . t_hat) instead of the node frame, and in place of
 the RAAN (no task targets it) the two Gauss steering signs: the along-track thrust that moves
 e toward its target is proportional to -sign(e - e_t) cos(nu), the cross-track thrust that moves
 i toward its target to -sign(i - i_t) cos(u). In obs-v1 those laws are products of features
-that a network has to learn; in obs-v2 they are linear in one feature each.
+that a network has to learn; in obs-v2 they are linear in one feature each. obs-v3 is obs-v2
+plus two own features (OWN_FEATURES_V3_EXTRA): the error of the mean a averaged over the last
+orbital period, which a J2 model error does not ripple (`orbit_average`), and how much of the
+period that average covers yet.
+
+Mean elements in the observation always use the controller's model (nominal J2), in the env as
+in the closed loop: the truth's J2 scale judges tasks, it is never observed.
 
 The same encoder serves the env (truth or truth + noise) and the closed loop (UKF estimates
 through `encode_observation`), so a policy sees identical features in training and evaluation.
@@ -47,7 +54,7 @@ OBS_VERSION = "obs-v1"
 """The default layout version: the shipped DDPG and the hybrid's planner were trained on it, the
 shipped SAC (v8) and SB3 baseline on obs-v2; a checkpoint loaded without a layout encodes with
 its own version."""
-OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2")
+OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2", "obs-v3")
 
 
 def check_obs_version(name: str, value: object) -> None:
@@ -98,7 +105,20 @@ OWN_FEATURES_V2: dict[int, str] = {
     9: "e steering = -tanh((e - e_t)/1e-3) * (e . r_hat) / max(e, 1e-3)",
     10: "i steering = -tanh((i - i_t)/0.01 deg) * cos u",
 }
-"""The own features obs-v2 replaces (index -> meaning); the others are OWN_FEATURES'."""
+"""The own features obs-v2 (and obs-v3) replace (index -> meaning); the others are
+OWN_FEATURES'."""
+OWN_FEATURES_V3_EXTRA: tuple[str, ...] = (
+    "da_orbit = tanh((a_orbit - a_t)/1 km), a_orbit the mean a averaged over the last period",
+    "orbit fill = the fraction of the last period a_orbit covers, [0, 1]",
+)
+"""The own features obs-v3 appends to obs-v2's (`orbit_average`): a J2 model error leaves a
+once-per-revolution ripple in the nominal mean a that the period average removes."""
+OWN_DIMS: dict[str, int] = {
+    "obs-v1": len(OWN_FEATURES),
+    "obs-v2": len(OWN_FEATURES),
+    "obs-v3": len(OWN_FEATURES) + len(OWN_FEATURES_V3_EXTRA),
+}
+"""Own-block size per layout version."""
 
 TASK_FEATURES: tuple[str, ...] = (
     "mode none",
@@ -133,8 +153,8 @@ DEBRIS_FEATURES: tuple[str, ...] = (
 class ObsLayout:
     """Sizes of the flat observation's blocks (OBS_CONTRACT.md); networks split on these."""
 
-    own_dim: int = len(OWN_FEATURES)
-    """Own-spacecraft features."""
+    own_dim: int = 0
+    """Own-spacecraft features: `OWN_DIMS` of the version (0 = that; another value raises)."""
     task_dim: int = len(TASK_FEATURES)
     """Features per task token."""
     n_tasks: int = 2
@@ -148,6 +168,16 @@ class ObsLayout:
 
     def __post_init__(self) -> None:
         check_obs_version("ObsLayout.version", self.version)
+        want = OWN_DIMS[self.version]
+        if self.own_dim == 0:
+            object.__setattr__(self, "own_dim", want)
+        elif self.own_dim != want:
+            raise ValueError(f"ObsLayout.own_dim: got {self.own_dim}, {self.version} has {want}")
+
+    @property
+    def uses_orbit_average(self) -> bool:
+        """Whether the encoder needs the period-averaged mean a (`orbit_average`)."""
+        return self.version == "obs-v3"
 
     @property
     def dim(self) -> int:
@@ -416,11 +446,13 @@ def _own_features(
     prev_command: Array,
     spacecraft: Spacecraft,
     version: str = OBS_VERSION,
+    orbit_average: tuple[Array, Array] | None = None,
 ) -> None:
-    """Fill the own block (N, own_dim) in place (OWN_FEATURES, with OWN_FEATURES_V2 in obs-v2):
-    mean elements (N, 6) against the orbit task's reference (the member's own elements where it
-    has none), propellant, altitude, previous command. ``cols`` are the table's stacked task
-    columns."""
+    """Fill the own block (N, own_dim) in place (OWN_FEATURES, with OWN_FEATURES_V2 in obs-v2
+    and obs-v3, and OWN_FEATURES_V3_EXTRA from ``orbit_average`` = (a_orbit (N,) [m], fill
+    (N,)) in obs-v3): mean elements (N, 6) against the orbit task's reference (the member's own
+    elements where it has none), propellant, altitude, previous command. ``cols`` are the
+    table's stacked task columns."""
     a, ex, ey, inc, raan, u = mean.T
     ecc = np.hypot(ex, ey)
     g = cols[np.arange(own.shape[0]), np.maximum(orbit, 0)]
@@ -445,13 +477,19 @@ def _own_features(
     )
     own[:, 12] = (a - R_EARTH - ALT_REF_M) / ALT_SCALE_M
     own[:, 13:16] = prev_command
-    if version == "obs-v2":
+    if version in ("obs-v2", "obs-v3"):
         cos_u, sin_u = own[:, 8], own[:, 7]
         e_radial = ex * cos_u + ey * sin_u
         own[:, 2] = e_radial / E_COARSE
         own[:, 3] = (ey * cos_u - ex * sin_u) / E_COARSE
         own[:, 9] = -own[:, 4] * e_radial / np.maximum(ecc, E_FINE)
         own[:, 10] = -own[:, 6] * cos_u
+    if version == "obs-v3":
+        if orbit_average is None:
+            raise ValueError("orbit_average: obs-v3 needs (a_orbit, fill), got None")
+        a_orbit, fill = orbit_average
+        own[:, 16] = np.tanh((a_orbit - a_t) / A_FINE_M)
+        own[:, 17] = fill
 
 
 def _task_token(tok: Array, cols: Array, idx: NDArray[np.int64], t: Array, mean: Array) -> None:
@@ -526,13 +564,15 @@ def encode_batch(
     spacecraft: Spacecraft,
     layout: ObsLayout = DEFAULT_LAYOUT,
     indices: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None = None,
+    orbit_average: tuple[Array, Array] | None = None,
 ) -> NDArray[np.float32]:
     """Flat observations (N, dim) float32 from batched quantities.
 
     ``table`` holds the N missions row-aligned with the states; ``mean`` (N, 6) are the mean
     elements of ``state`` (N, 7); rel_pos / rel_vel (N, K, 3) are object-minus-spacecraft in ECI,
     ``mask`` (N, K) marks visible objects (K = layout.n_debris_max). ``indices`` are
-    `task_indices(table, t)` when the caller has them already.
+    `task_indices(table, t)` when the caller has them already. ``orbit_average`` = (a_orbit
+    (N,) [m], fill (N,)) from `OrbitAverage.average`, needed by obs-v3 only.
     """
     n = state.shape[0]
     out = np.zeros((n, layout.dim), dtype=np.float64)
@@ -547,6 +587,7 @@ def encode_batch(
         prev_command,
         spacecraft,
         layout.version,
+        orbit_average,
     )
     base = layout.own_dim
     for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):
@@ -569,12 +610,14 @@ def encode_observation(
     spacecraft: Spacecraft | None = None,
     layout: ObsLayout = DEFAULT_LAYOUT,
     table: MissionTable | None = None,
+    orbit_average: tuple[float, float] | None = None,
 ) -> NDArray[np.float32]:
     """Flat obs (dim,) float32 from a navigation estimate: the closed loop's entry point.
 
     Tracks in ``estimate`` are placed in the slot of their mission object index; objects are
     visible while appear_s <= t < depart_s and tracked. Pass a precompiled ``table``
-    (`compile_missions([mission])`) to skip recompiling the mission each call.
+    (`compile_missions([mission])`) to skip recompiling the mission each call; obs-v3 needs
+    ``orbit_average`` = (a_orbit [m], fill) of the estimate's history (`OrbitAverage`).
     """
     tbl = table if table is not None else compile_missions([mission], layout.n_debris_max)
     state = np.asarray(estimate.state, dtype=np.float64)[None, :]
@@ -603,4 +646,7 @@ def encode_observation(
         np.asarray(prev_command, dtype=np.float64).reshape(1, 3),
         spacecraft or Spacecraft(),
         layout,
+        orbit_average=None
+        if orbit_average is None
+        else (np.array([orbit_average[0]]), np.array([orbit_average[1]])),
     )[0]

@@ -176,6 +176,14 @@ class Mission:
     no_thrust_windows: tuple[tuple[float, float], ...] = ()
     """Communication windows [(t0, t1), ...] during which thrusting is penalised [s]."""
 
+    def thrust_blocked(self, t0_s: float, t1_s: float) -> bool:
+        """Whether a command held over [t0_s, t1_s) would thrust inside a no-thrust window: the
+        safety filter zeroes the whole decision (a zero-order hold cannot stop mid-period)."""
+        if not self.no_thrust_windows:
+            return False
+        windows = np.asarray(self.no_thrust_windows, dtype=np.float64)[None]
+        return bool(window_overlap_s(windows, np.array([t0_s]), np.array([t1_s]))[0] > 0.0)
+
     def __post_init__(self) -> None:
         starts = [t.start_s for t in self.tasks]
         if starts != sorted(starts):
@@ -229,3 +237,12 @@ class Mission:
         from hybridorbit.mission.encounters import debris_states_at
 
         return debris_states_at(self, t_s, base)
+
+
+def window_overlap_s(windows: NDArray[np.float64], t0_s: NDArray[np.float64],
+                     t1_s: NDArray[np.float64]) -> NDArray[np.float64]:  # fmt: skip
+    """Seconds (N,) of the intervals [t0_s, t1_s] (N,) inside the windows (N, W, 2) [s]
+    (padding rows (inf, inf) add nothing)."""
+    start = np.maximum(windows[:, :, 0], t0_s[:, None])
+    end = np.minimum(windows[:, :, 1], t1_s[:, None])
+    return np.sum(np.maximum(end - start, 0.0), axis=1)

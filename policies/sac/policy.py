@@ -74,6 +74,8 @@ class LearnedPolicy:
         self._mission: Any = None
         self._table: Any = None
         self._prev = np.zeros(agent.act_dim, dtype=np.float64)
+        self._orbit_average: Any = None
+        self._orbit_t_s: float | None = None
 
     @classmethod
     def from_checkpoint(
@@ -110,6 +112,11 @@ class LearnedPolicy:
         # Compiled once per episode: the per-decision encode then skips the mission parsing.
         self._table = compile_missions([mission], int(self.agent.layout.n_debris_max))  # type: ignore[list-item]
         self._prev = np.zeros(self.agent.act_dim, dtype=np.float64)
+        if getattr(self.agent.layout, "uses_orbit_average", False):
+            from hybridorbit.mission.orbit_average import OrbitAverage
+
+            self._orbit_average = OrbitAverage(1)
+        self._orbit_t_s = None
 
     def observe_applied(self, command: NDArray[np.float64]) -> None:
         """Tell the policy what reached the thrusters (after the safety filter), so that its
@@ -128,8 +135,26 @@ class LearnedPolicy:
             self._prev,
             layout=self.agent.layout,  # type: ignore[arg-type]
             table=self._table,
+            orbit_average=self._orbit_feature(estimate),
         )
         return np.asarray(flat, dtype=np.float32)
+
+    def _orbit_feature(self, estimate: NavigationEstimate) -> tuple[float, float] | None:
+        """obs-v3's (period-averaged mean a [m], fill) of the estimates seen this episode, one
+        sample per decision time, as the env keeps it; None for the other layouts."""
+        if self._orbit_average is None:
+            return None
+        from hybridorbit.mission.env_kernels import mean_elements_fast
+
+        t = np.array([float(estimate.t_s)])
+        a = mean_elements_fast(np.asarray(estimate.state, dtype=np.float64)[None, :])[:, 0]
+        if self._orbit_t_s is None:
+            self._orbit_average.reset(slice(None), t, a)
+        elif t[0] > self._orbit_t_s:
+            self._orbit_average.push(slice(None), t, a)
+        self._orbit_t_s = float(t[0])
+        avg, fill = self._orbit_average.average(slice(None), t, a)
+        return float(avg[0]), float(fill[0])
 
     def act(self, estimate: NavigationEstimate) -> NDArray[np.float64]:
         """Deterministic normalised RTN command (3,) in [-1, 1] for this decision."""

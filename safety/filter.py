@@ -677,7 +677,11 @@ class CBFSafetyFilter(_FilterVerbs):
         self._uncontrollable_any = any_weak and bool(self._uncontrollable.any())
         off = ~act
         scale[off] = 1.0
-        # Inactive rows have g = 0 and b = -inf: inert bounds in the fixed pattern.
+        # Inactive rows have g = 0 and b = -inf: inert bounds in the fixed pattern. Their
+        # gradients must be zeroed, not only their bounds: a crossing row computed and then
+        # dropped can carry entries of 1e11, which wreck OSQP's scaling of the whole QP (it
+        # then hits max_iter and the filter falls back to a full-thrust box vertex).
+        g_a[off] = 0.0
         self._G = g_a / scale[:, None]
         b /= scale
         b[off] = -_INF

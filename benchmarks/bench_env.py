@@ -11,6 +11,9 @@ under load the CPU time is the steadier figure. Rows run interleaved, best of ``
 
     python benchmarks/bench_env.py                 # N = 256, 200 vector steps, best of 5
     python benchmarks/bench_env.py --quick         # smoke run
+
+A third row times the vector env on obs-v3 (the period-averaged mean a: one ring buffer per
+member, a masked mean per observation) against the same env on obs-v2, the layout it extends.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import time
 
 import numpy as np
 
+from hybridorbit.mission import EnvConfig
 from hybridorbit.mission.env import OrbitControlEnv
 from hybridorbit.mission.vector_env import OrbitControlVectorEnv
 
@@ -45,6 +49,14 @@ def main(argv: list[str] | None = None) -> int:
     pool_size = 128
     venv = OrbitControlVectorEnv(n, stage=3, pool_size=pool_size, pool_seed=0)
     venv.reset(seed=0)
+    by_version = {
+        v: OrbitControlVectorEnv(
+            n, stage=3, config=EnvConfig(obs_version=v), pool_size=pool_size, pool_seed=0
+        )
+        for v in ("obs-v2", "obs-v3")
+    }
+    for env in by_version.values():
+        env.reset(seed=0)
     pool = venv.pool(3)
     # The loop's envs draw from the same pool of missions (no mission generation in the timing).
     singles = [OrbitControlEnv(missions=list(pool.missions)) for _ in range(n)]
@@ -64,14 +76,27 @@ def main(argv: list[str] | None = None) -> int:
                 if te or tr:
                     env.reset()
 
+    def run_version(v: str):  # type: ignore[no-untyped-def]
+        def go() -> None:
+            for k in range(args.steps):
+                by_version[v].step(actions[k])
+
+        return go
+
     run_vector()  # warm-up: pools, caches
+    for v in by_version:
+        run_version(v)()
     best_v = (np.inf, np.inf)
     best_l = (np.inf, np.inf)
+    best_ver = {v: (np.inf, np.inf) for v in by_version}
     for _ in range(args.repeats):
         wv, cv = _time(run_vector)
         wl, cl = _time(run_loop)
         best_v = min(best_v, (cv, wv))
         best_l = min(best_l, (cl, wl))
+        for v in by_version:
+            wx, cx = _time(run_version(v))
+            best_ver[v] = min(best_ver[v], (cx, wx))
     cpu_v, wall_v = best_v
     cpu_l, wall_l = best_l
     steps_v = args.steps * n
@@ -87,6 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"ratio vector / loop: {(steps_v / cpu_v) / (steps_l / cpu_l):.1f}x (CPU), "
         f"{(steps_v / wall_v) / (steps_l / wall_l):.1f}x (wall)"
+    )
+    (c2, w2), (c3, w3) = best_ver["obs-v2"], best_ver["obs-v3"]
+    print(
+        f"vector env obs-v3 / obs-v2 step time: {c3 / c2:.3f}x (CPU), {w3 / w2:.3f}x (wall); "
+        f"{steps_v / c3:,.0f} vs {steps_v / c2:,.0f} steps/s (CPU)"
     )
     return 0
 

@@ -65,13 +65,9 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
     """
     import torch
 
-    from hybridorbit.mission import (
-        NavigationEstimate,
-        compile_missions,
-        encode_observation,
-        get_scenario_set,
-    )
+    from hybridorbit.mission import NavigationEstimate, get_scenario_set
     from policies.sac.evaluation import run_episodes, summarise
+    from policies.sac.policy import LearnedPolicy
 
     # The env's members take the set's missions in order, so record k is mission k.
     missions = get_scenario_set(scenario)
@@ -92,20 +88,21 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
         }
         for k, r in enumerate(records)
     ]
-    # Decision time: what the closed loop pays per decision (encode the estimate + actor).
+    # Decision time: what the closed loop pays per decision (the policy wrapper's encoder, its
+    # obs-v3 history included, + actor), one decision period apart.
     if missions:
         mission = missions[0]
-        table = compile_missions([mission], int(provider.layout.n_debris_max))
-        est = NavigationEstimate(t_s=0.0, state=np.asarray(mission.initial_state, float),
-                                 covariance=np.eye(6))  # fmt: skip
-        prev = np.zeros(3)
+        policy = LearnedPolicy(agent)
+        policy.reset(mission)
+        state = np.asarray(mission.initial_state, float)
         times = np.zeros((300, 2))
         with torch.inference_mode():
             for k in range(times.shape[0]):
+                est = NavigationEstimate(t_s=30.0 * k, state=state, covariance=np.eye(6))
                 t0 = time.perf_counter()
-                obs = encode_observation(est, mission, prev, layout=provider.layout, table=table)
+                obs = policy.encode(est)
                 t1 = time.perf_counter()
-                prev = agent.act(obs, deterministic=True)
+                policy.observe_applied(agent.act(obs, deterministic=True))
                 times[k] = (t1 - t0, time.perf_counter() - t1)
         ms = 1e3 * times[50:]
         total = ms.sum(axis=1)

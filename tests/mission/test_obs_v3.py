@@ -112,3 +112,14 @@ def test_v3_needs_the_average() -> None:
     assert V3.own_dim == 18 and V3.dim == ObsLayout().dim + 2
     with pytest.raises(ValueError, match="own_dim"):
         ObsLayout(own_dim=16, version="obs-v3")
+
+
+def test_export_evaluates_an_obs_v3_agent_through_env_and_wrapper() -> None:
+    from hybridorbit.train_envs import MissionProvider
+    from hybridorbit.train_export import evaluate_scenario_set
+
+    agent = SAC(V3, 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)), seed=0)
+    provider = MissionProvider(filter_on=False, seed=0, obs_version="obs-v3")
+    out = evaluate_scenario_set(agent, provider, "typical")
+    assert len(out["missions"]) == 1
+    assert 0.0 < out["decision_ms_p50"] < 1e3

@@ -1,8 +1,9 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
-The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v3: test
-mission 0, filter on, noise x1, seed 0). The non-SAC pins are sweep_v2's: sweep_v3's worker
-processes reproduced them to 1e-12 relative, and this test, in one process, bit for bit. A
+The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v4: test
+mission 0, filter on, noise x1, seed 0). The non-SAC pins are sweep_v2's: sweep_v3's and
+sweep_v4's worker processes reproduced them to 1e-12 relative, and this test, in one process,
+bit for bit; the SAC pin is the shipped v9-s1's. A
 change that moves them changes every result: rerun the sweeps and update both this file and
 docs/RESULTS.md, on purpose.
 """
@@ -31,7 +32,7 @@ EPISODE_PINS = {
     "hybrid_zero": (56.20350218280383, True, 288),
     "traditional_smc": (56.22545671478459, True, 288),
     "smc": (69.37896210173356, False, 522),
-    "sac": (88.72225216524781, True, 299),
+    "sac": (91.36979613315908, True, 776),
     "coast": (1.5967496393368992, False, 822),
     "lqr": (61.47238982605529, False, 485),
 }

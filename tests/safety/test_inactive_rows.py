@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from tests.safety.qp_reference import INF, solve_with_clarabel
 
 cp = pytest.importorskip("cvxpy")
 
 CASE = Path(__file__).resolve().parents[1] / "data" / "safety" / "fallback_new_threat.npz"
-INF = 1e29
 
 
 def _case():
@@ -30,16 +30,6 @@ def _case():
     return z, obstacles
 
 
-def _clarabel(qp):
-    x = cp.Variable(qp.q.size)
-    lo, hi = qp.l > -INF, qp.u < INF
-    cons = [qp.A[lo] @ x >= qp.l[lo], qp.A[hi] @ x <= qp.u[hi]]
-    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.P)) + qp.q @ x), cons)
-    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
-    assert prob.status == cp.OPTIMAL
-    return np.asarray(x.value)
-
-
 def test_recorded_new_threat_decision_is_solved_not_a_fallback() -> None:
     z, obstacles = _case()
     flt = CBFSafetyFilter(SafetyConfig(dt_s=float(z["dt"]), crossing_prediction="propagated"))
@@ -47,7 +37,7 @@ def test_recorded_new_threat_decision_is_solved_not_a_fallback() -> None:
     assert not rec.fallback and rec.status in ("solved", "solved_cold", "relaxed")
     np.testing.assert_array_equal(np.abs(z["old_command"]), 1.0)  # what the bug produced
     qp = flt.qp_data()
-    np.testing.assert_allclose(a, _clarabel(qp)[:3], atol=1e-5)
+    np.testing.assert_allclose(a, solve_with_clarabel(qp)[:3], atol=1e-5)
     assert np.max(np.abs(a)) < 0.5
 
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from safety import CBFSafetyFilter, Obstacles, SafetyConfig, rtn_basis
+from tests.safety.qp_reference import INF, solve_with_clarabel
 
 cp = pytest.importorskip("cvxpy")
 qpsolvers = pytest.importorskip("qpsolvers")
 
 MU = 3.986004418e14
 R_E = 6378137.0
-INF = 1e29
 
 FILTERS = (
     SafetyConfig(dt_s=10.0),
@@ -57,16 +57,6 @@ def _instance(rng):
     return u, r, v, mass, obs
 
 
-def _cvxpy(qp):
-    x = cp.Variable(qp.q.size)
-    lo, hi = qp.l > -INF, qp.u < INF
-    cons = [qp.A[lo] @ x >= qp.l[lo], qp.A[hi] @ x <= qp.u[hi]]
-    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.P)) + qp.q @ x), cons)
-    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
-    assert prob.status == cp.OPTIMAL
-    return np.asarray(x.value)
-
-
 def _qpsolvers(qp):
     lo, hi = qp.l > -INF, qp.u < INF
     g = np.vstack((-qp.A[lo], qp.A[hi]))
@@ -87,7 +77,7 @@ def _run(n, seed):
         u, r, v, mass, obs = _instance(rng)
         a, rec = flt.filter(u, r, v, mass, obs)
         qp = flt.qp_data()
-        x_ref = _cvxpy(qp)
+        x_ref = solve_with_clarabel(qp)
         x_qps = _qpsolvers(qp)
         # "feasible instance": the reference needs no slack
         if np.max(x_ref[3:]) > 1e-7:

@@ -133,13 +133,9 @@ def in_no_thrust_window(mission: object, t_s: float, dt_s: float = 0.0) -> bool:
     """True when the step [t_s, t_s + dt_s) touches one of ``mission.no_thrust_windows``
     (communication passes: any thrust during the overlap is penalised): the rule the safety
     filter applies (``Mission.thrust_blocked``), on any object with the windows attribute."""
-    from hybridorbit.mission.tasks import window_overlap_s
+    from hybridorbit.mission.tasks import windows_touched
 
-    windows = getattr(mission, "no_thrust_windows", ())
-    if not windows:
-        return False
-    t0, t1 = np.array([t_s]), np.array([t_s + max(dt_s, 1e-9)])
-    return bool(window_overlap_s(np.asarray(windows, dtype=np.float64)[None], t0, t1)[0] > 0.0)
+    return windows_touched(getattr(mission, "no_thrust_windows", ()), t_s, t_s + max(dt_s, 1e-9))
 
 
 class DecisionClock:

@@ -7,6 +7,7 @@ prepare for the next task. Targets, corridors and tolerances are on MEAN element
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,10 +180,7 @@ class Mission:
     def thrust_blocked(self, t0_s: float, t1_s: float) -> bool:
         """Whether a command held over [t0_s, t1_s) would thrust inside a no-thrust window: the
         safety filter zeroes the whole decision (a zero-order hold cannot stop mid-period)."""
-        if not self.no_thrust_windows:
-            return False
-        windows = np.asarray(self.no_thrust_windows, dtype=np.float64)[None]
-        return bool(window_overlap_s(windows, np.array([t0_s]), np.array([t1_s]))[0] > 0.0)
+        return windows_touched(self.no_thrust_windows, t0_s, t1_s)
 
     def __post_init__(self) -> None:
         starts = [t.start_s for t in self.tasks]
@@ -246,3 +244,12 @@ def window_overlap_s(windows: NDArray[np.float64], t0_s: NDArray[np.float64],
     start = np.maximum(windows[:, :, 0], t0_s[:, None])
     end = np.minimum(windows[:, :, 1], t1_s[:, None])
     return np.sum(np.maximum(end - start, 0.0), axis=1)
+
+
+def windows_touched(windows: Sequence[tuple[float, float]], t0_s: float, t1_s: float) -> bool:
+    """Whether the interval [t0_s, t1_s) [s] overlaps any of ``windows`` [(w0, w1), ...] [s]: the
+    one-interval form of `window_overlap_s`."""
+    if not windows:
+        return False
+    w = np.asarray(windows, dtype=np.float64)[None]
+    return bool(window_overlap_s(w, np.array([t0_s]), np.array([t1_s]))[0] > 0.0)

@@ -184,24 +184,50 @@ loop alike (``hybridorbit.loop`` passes zeros): each object kind's d_safe alread
 keep-out margin."""
 
 
-def safety_config(dt_s: float) -> Any:
+AVOIDANCE_WEIGHTS_RTN = (1.0, 10.0, 1.0)
+"""Weights of the filter's deviation cost on the radial, along-track and normal command [-].
+
+With equal weights the QP pushes away from a conjunction mostly along-track, the axis that
+moves the miss fastest; but 1 m/s along-track moves the mean semi-major axis by about 1.8 km
+in LEO (2 dv / n), against a 1 km maintain corridor. Of the 56 corridor exits of the three v9
+SAC seeds on test, high-perturbation and new-threat (180 episodes), 37 began within 40
+decisions of a filter push. A radial push moves the miss too (through the along-track
+oscillation it starts) and leaves a alone; the normal axis stays cheap because the normal
+push moves i against a 0.01 deg corridor. Measured with (1, 1, 1) -> (1, 10, 1), 20 missions
+per set, UKF + filter: classic test / high-perturbation / new-threat 0.90 / 0.60 / 0.60 ->
+1.00 / 0.65 / 0.95; the shipped SAC (trained behind the old weights) 0.80 / 0.40 / 0.55 ->
+0.90 / 0.40 / 0.60, its 18 corridor exits -> 13, none after a filter push. (1, 10, 10): classic
+new-threat 0.85; (1, 30, 1): 0.95. docs/RESULTS.md, "Safety filter weights"."""
+
+
+def safety_config(
+    dt_s: float, weights_rtn: tuple[float, float, float] = AVOIDANCE_WEIGHTS_RTN
+) -> Any:
     """The one `safety.SafetyConfig` that training (``hybridorbit.train_envs.make_batch_filter``)
     and the closed loop (`build_parts`) both use: a policy is trained and judged behind the
     same filter (issue 14).
 
     Propagated crossing prediction: the straight-line default misjudges conjunctions more than
     a few minutes ahead and let 4 of 8 new-threat missions breach d_safe (0 with propagation).
+
+    Along-track deviations cost 10x the radial and normal ones (`AVOIDANCE_WEIGHTS_RTN`);
+    ``weights_rtn`` other than that is for experiments on the closed loop only (``run
+    --filter-weights``): a policy trained behind the default is then judged behind another.
     """
     from safety import SafetyConfig
 
-    return SafetyConfig(dt_s=dt_s, crossing_prediction="propagated")
+    return SafetyConfig(
+        dt_s=dt_s, crossing_prediction="propagated", deviation_weights_rtn=weights_rtn
+    )
 
 
-def make_safety_filter(dt_s: float) -> Any:
+def make_safety_filter(
+    dt_s: float, weights_rtn: tuple[float, float, float] = AVOIDANCE_WEIGHTS_RTN
+) -> Any:
     """A `safety.CBFSafetyFilter` with `safety_config` at decision period ``dt_s`` [s]."""
     from safety import CBFSafetyFilter
 
-    return CBFSafetyFilter(safety_config(dt_s))
+    return CBFSafetyFilter(safety_config(dt_s, weights_rtn))
 
 
 @dataclass(frozen=True)
@@ -214,6 +240,8 @@ class EpisodeSetup:
     seed: int = 0
     checkpoint: str | None = None
     dt_s: float = 30.0
+    filter_weights_rtn: tuple[float, float, float] = AVOIDANCE_WEIGHTS_RTN
+    """The filter's deviation weights (R, T, N) [-]; see `AVOIDANCE_WEIGHTS_RTN`."""
 
 
 def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
@@ -237,7 +265,11 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> dict[str, Any]:
         debris_velocity_sigma_mps=k * base.debris_velocity_sigma_mps,
     )
     # The training configuration too (make_safety_filter): judged behind what it trained with.
-    safety_filter = make_safety_filter(setup.dt_s) if setup.filter_on else PassThroughFilter()
+    safety_filter = (
+        make_safety_filter(setup.dt_s, setup.filter_weights_rtn)
+        if setup.filter_on
+        else PassThroughFilter()
+    )
 
     def make_obstacles(
         rel_pos: np.ndarray, rel_vel: np.ndarray, radius: np.ndarray, cov: np.ndarray, kinds: Any

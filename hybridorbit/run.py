@@ -12,6 +12,7 @@ the comparison method, element errors, distances, navigation errors).
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -52,6 +53,14 @@ SUMMARY_KEYS = (
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog="python -m hybridorbit.run", description=__doc__.split("\n")[0])
     p.add_argument("--filter", choices=["on", "off"], default="on", help="CBF safety filter")
+    p.add_argument(
+        "--filter-weights",
+        default=None,
+        metavar="R,T,N",
+        help="the filter's deviation weights on the radial, along-track and normal command, "
+        "three numbers > 0 (default 1,10,1, what training uses; other values judge a policy "
+        "behind a filter it was not trained with)",
+    )
     p.add_argument("--policy", choices=METHODS, default="sac")
     p.add_argument("--scenario", choices=SCENARIOS, default="typical")
     p.add_argument(
@@ -137,6 +146,27 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
     }
 
 
+def filter_weights(args: Any) -> tuple[float, float, float]:
+    """--filter-weights as (R, T, N), or the default when not given.
+
+    :raises ValueError: not three finite numbers > 0, or given with --filter off.
+    """
+    from hybridorbit.experiment import AVOIDANCE_WEIGHTS_RTN
+
+    if args.filter_weights is None:
+        return AVOIDANCE_WEIGHTS_RTN
+    if args.filter == "off":
+        raise ValueError("--filter-weights: must come with --filter on (no filter to weight)")
+    allowed = "allowed: three comma-separated numbers > 0, e.g. 1,10,1"
+    try:
+        values = tuple(float(x) for x in str(args.filter_weights).split(","))
+    except ValueError:
+        raise ValueError(f"--filter-weights: got {args.filter_weights!r}; {allowed}") from None
+    if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"--filter-weights: got {args.filter_weights!r}; {allowed}")
+    return values[0], values[1], values[2]
+
+
 def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:
     """Every flag checked before the first write (a bad value must not leave a config.json or a
     half-made run folder behind); returns the CDM record and its mission with --cdm, else Nones.
@@ -147,6 +177,7 @@ def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:
 
     check_noise_scale("--noise", args.noise)
     check_seed("--seed", args.seed)
+    filter_weights(args)
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"--episodes: got {args.episodes}, allowed integers >= 1")
     if compare is not None and compare not in experiment.POLICY_FACTORIES:
@@ -232,11 +263,16 @@ def _episode_setups(args: Any, compare: str | None) -> tuple[Any, Any | None]:
         noise_scale=args.noise,
         seed=args.seed,
         checkpoint=args.checkpoint,
+        filter_weights_rtn=filter_weights(args),
     )
     if compare is None:
         return setup, None
     return setup, experiment.EpisodeSetup(
-        method=compare, filter_on=setup.filter_on, noise_scale=args.noise, seed=args.seed
+        method=compare,
+        filter_on=setup.filter_on,
+        noise_scale=args.noise,
+        seed=args.seed,
+        filter_weights_rtn=setup.filter_weights_rtn,
     )
 
 

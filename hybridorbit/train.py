@@ -63,15 +63,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         "log_every_steps": 500,
         "test_eval": False,
     },
-    # The shipped policy: sized for the 2-hour budget on 2 shared cores (docs/TRAIN_API.md).
-    # The actor shares the critic's encoder (1.4x the steps per wall second) and stages 1-2
-    # train with the transfer tolerances x3 and x2 (stage 3 and the test: x1). It trains behind
-    # the closed loop's safety filter and with domain randomisation (v6).
+    # The shipped policy: sized for 100 minutes on 2 cores shared by three seeds
+    # (docs/TRAIN_API.md). The actor shares the critic's encoder (1.4x the steps per wall
+    # second) and stages 1-2 train with the transfer tolerances x3 and x2 (stage 3 and the
+    # test: x1). It trains behind the closed loop's safety filter, with domain randomisation
+    # and on obs-v3 (the v9/v10 runs).
     "paper": {
         "filter": True,
         "domain_randomisation": True,
-        "total_steps": 1_200_000,
-        "max_wall_s": 4_500.0,
+        "obs_version": "obs-v3",
+        "total_steps": 740_000,
+        "max_wall_s": 6_000.0,
         "share_encoder": True,
         "tolerance_scales": (3.0, 2.0, 1.0),
         "n_envs": 16,
@@ -84,7 +86,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "n_res_blocks": 1,
         "promote_success": 0.7,
         "min_steps_per_stage": 30_000,
-        "max_steps_per_stage": 250_000,
+        "max_steps_per_stage": 200_000,
         "eval_every_steps": 20_000,
         "eval_episodes": 16,
         "checkpoint_every_steps": 100_000,

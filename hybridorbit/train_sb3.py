@@ -72,8 +72,6 @@ INSTALL_HINT = "stable-baselines3 is needed to train the SB3 baseline: pip insta
 SEED_RANGE = (0, 2**31 - 1)
 """SB3 seeds numpy's legacy generator (< 2**32) with seed + sub-env index."""
 TOTAL_STEPS_RANGE = (1, 100_000_000)
-DEFAULT_TOTAL_STEPS = 450_000
-"""Env transitions of a run, as our v6 runs."""
 CHECKPOINT_RANGE = (1_000, 10_000_000)
 MAX_PER_STAGE_RANGE = (30_000, 100_000_000)
 """Forced promotion: at least the paper preset's min_steps_per_stage."""
@@ -105,6 +103,12 @@ TINY_POOL_SIZE = 8
 # ---------------------------------------------------------------------------------------------
 # the run's settings
 # ---------------------------------------------------------------------------------------------
+def _preset_total_steps() -> int:
+    from hybridorbit.train import PRESETS
+
+    return int(PRESETS["paper"]["total_steps"])
+
+
 def paper_config(
     seed: int, total_steps: int, tiny: bool = False, max_steps_per_stage: int | None = None
 ) -> Any:
@@ -176,11 +180,11 @@ def run_settings(args: argparse.Namespace) -> RunSettings:
         net_arch = tuple(meta["net_arch"])
     else:
         state = {}
-        total = args.total_steps or DEFAULT_TOTAL_STEPS
+        total = args.total_steps or _preset_total_steps()
         tiny = bool(args.test_tiny)
         cfg = paper_config(args.seed, total, tiny, args.max_steps_per_stage)
         net_arch = TINY_NET_ARCH if tiny else SB3_DEFAULT_NET_ARCH
-        obs_version = args.obs_version
+        obs_version = args.obs_version or cfg.obs_version
     run = {
         "progress": not args.no_progress,
         "checkpoint_every_steps": args.checkpoint_every,
@@ -409,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--total-steps",
         type=int,
         default=None,
-        help="env transitions to collect (default 450000, as our v6 runs)",
+        help="env transitions to collect (default: the paper preset's total_steps, 740000; our "
+        "runs stop on their wall-time limit first, so pass the steps the compared run reached)",
     )
     p.add_argument(
         "--checkpoint-every",
@@ -426,9 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--obs-version",
-        default="obs-v1",
-        help="observation layout to train on, obs-v1 (default) or obs-v2 (local-frame e-vector "
-        "and steering features, the shipped actor's); a resumed run keeps its own",
+        default=None,
+        help="observation layout to train on, obs-v1, obs-v2 or obs-v3 (default: the paper "
+        "preset's, obs-v3; the shipped SB3 actor is obs-v2); a resumed run keeps its own",
     )
     p.add_argument("--resume", action="store_true", help="continue OUT from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
@@ -466,7 +471,8 @@ def check_args(args: argparse.Namespace) -> None:
     check_range("--seed", args.seed, *SEED_RANGE)
     from hybridorbit.mission.observation import check_obs_version
 
-    check_obs_version("--obs-version", args.obs_version)
+    if args.obs_version is not None:
+        check_obs_version("--obs-version", args.obs_version)
     for flag, value, bounds in (
         ("--total-steps", args.total_steps, TOTAL_STEPS_RANGE),
         ("--checkpoint-every", args.checkpoint_every, CHECKPOINT_RANGE),

@@ -124,6 +124,11 @@ RUN_REFUSALS = f"""
     --seed -1
     --seed {2**32}
     --episodes 0
+    --filter-weights 1,0,1
+    --filter-weights 1,10
+    --filter-weights 1,nan,1
+    --filter-weights a,b,c
+    --filter-weights 1,1,1 --filter off
 """
 
 

@@ -1,11 +1,11 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
-The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v4: test
-mission 0, filter on, noise x1, seed 0). The non-SAC pins are sweep_v2's: sweep_v3's and
-sweep_v4's worker processes reproduced them to 1e-12 relative, and this test, in one process,
-bit for bit; the SAC pin is the shipped v9-s1's. A
-change that moves them changes every result: rerun the sweeps and update both this file and
-docs/RESULTS.md, on purpose.
+The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v5: test
+mission 0, filter on, noise x1, seed 0); the SAC pin is the shipped checkpoint's. One more
+pin flies the coast controller behind the filter's earlier equal deviation weights
+(``--filter-weights 1,1,1``) and must give sweep_v4's number: the weights are the only change
+between the two sweeps. A change that moves them changes every result: rerun the sweeps and
+update both this file and docs/RESULTS.md, on purpose.
 """
 
 from __future__ import annotations
@@ -27,15 +27,18 @@ SET_PINS = {
 
 # policy: (Delta-v [m/s], strict success, loop steps)
 EPISODE_PINS = {
-    "traditional": (56.20350218280383, True, 288),
-    "hybrid": (56.80691239304788, True, 288),
-    "hybrid_zero": (56.20350218280383, True, 288),
-    "traditional_smc": (56.22545671478459, True, 288),
-    "smc": (69.37896210173356, False, 522),
+    "traditional": (56.20350218282108, True, 288),
+    "hybrid": (56.806912393078534, True, 288),
+    "hybrid_zero": (56.20350218282108, True, 288),
+    "traditional_smc": (56.22545671476304, True, 288),
+    "smc": (67.94921676099524, True, 522),
     "sac": (91.36979613315908, True, 776),
-    "coast": (1.5967496393368992, False, 822),
-    "lqr": (61.47238982605529, False, 485),
+    "coast": (1.3374722010259215, False, 822),
+    "lqr": (60.21724198602863, True, 484),
 }
+
+EQUAL_WEIGHTS_COAST_PIN = (1.5967496393368992, False, 822)
+"""sweep_v4's coast episode (filter deviation weights 1, 1, 1)."""
 
 
 @pytest.mark.parametrize("name", sorted(SET_PINS))
@@ -58,4 +61,12 @@ def test_one_closed_loop_episode_per_policy_is_unchanged(method: str, one_torch_
     assert metrics["steps"] == steps
     assert bool(metrics["success"]) is success
     # Stated tolerance: 1e-9 relative (the runs reproduced it bit for bit on this machine).
+    assert metrics["dv_total_m_s"] == pytest.approx(dv, rel=1e-9)
+
+
+def test_equal_filter_weights_reproduce_the_previous_sweep() -> None:
+    dv, success, steps = EQUAL_WEIGHTS_COAST_PIN
+    setup = EpisodeSetup(method="coast", filter_weights_rtn=(1.0, 1.0, 1.0))
+    metrics = run_named_episode(setup, "test", 0).metrics
+    assert (metrics["steps"], bool(metrics["success"])) == (steps, success)
     assert metrics["dv_total_m_s"] == pytest.approx(dv, rel=1e-9)

@@ -192,12 +192,12 @@ moves the miss fastest; but 1 m/s along-track moves the mean semi-major axis by 
 in LEO (2 dv / n), against a 1 km maintain corridor. Of the 56 corridor exits of the three v9
 SAC seeds on test, high-perturbation and new-threat (180 episodes), 37 began within 40
 decisions of a filter push. A radial push moves the miss too (through the along-track
-oscillation it starts) and leaves a alone; the normal axis stays cheap because the normal
-push moves i against a 0.01 deg corridor. Measured with (1, 1, 1) -> (1, 10, 1), 20 missions
-per set, UKF + filter: classic test / high-perturbation / new-threat 0.90 / 0.60 / 0.60 ->
-1.00 / 0.65 / 0.95; the shipped SAC (trained behind the old weights) 0.80 / 0.40 / 0.55 ->
-0.90 / 0.40 / 0.60, its 18 corridor exits -> 13, none after a filter push. (1, 10, 10): classic
-new-threat 0.85; (1, 30, 1): 0.95. docs/RESULTS.md, "Safety filter weights"."""
+oscillation it starts) and leaves a alone. Measured with (1, 1, 1) -> (1, 10, 1), 20 missions
+per set, UKF + filter: classic test / high-perturbation / new-threat 0.90 / 0.60 / 0.75 ->
+1.00 / 0.65 / 0.95; the shipped v9 SAC (trained behind equal weights) 0.80 / 0.40 / 0.55 ->
+0.90 / 0.40 / 0.60, its 18 corridor exits -> 13, none of them after a filter push. The normal
+axis weighted too, (1, 10, 10), gave classic 0.85 on new-threat; (1, 30, 1) 0.95 as (1, 10,
+1). docs/RESULTS.md, "v10: a filter push that spares the corridor", has every method."""
 
 
 def safety_config(

@@ -14,7 +14,10 @@ stream, keyed by the seed, the group's runs, the scenario set and the metric, so
 intervals do not depend on which other groups share the report or on their order. The median
 seed is the one in the middle by (test success, then lower test Delta-v): the checkpoint to
 ship, not the best. Where ``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
-env steps are listed too.
+env steps are listed too. ``--include EARLIER.json`` copies the groups of an earlier report (its
+JSON twin, on the same scenario sets) into this one as they were computed, so that a new group
+sits beside runs whose checkpoints or episode files are no longer at hand; the table says which
+rows were copied and from where.
 The markdown and a JSON twin (``--out`` with ``.json``) are written atomically.
 """
 
@@ -186,6 +189,34 @@ def summarise(
     return report
 
 
+def include_groups(report: dict[str, Any], paths: Sequence[Path]) -> None:
+    """Add the groups of the earlier reports ``paths`` (JSON twins) to ``report``, unchanged,
+    each marked with the file and the command that made it. ValueError names the file when it is
+    missing, is not a report, covers other scenario sets or repeats a group's name."""
+    for path in paths:
+        if not path.is_file():
+            raise ValueError(f"--include {path}: no such file")
+        try:
+            earlier = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--include {path}: not JSON ({exc.msg})") from None
+        if not isinstance(earlier, dict) or not isinstance(earlier.get("groups"), dict):
+            raise ValueError(f"--include {path}: not a seeds report (no groups)")
+        if earlier.get("scenarios") != report["scenarios"]:
+            raise ValueError(
+                f"--include {path}: its scenarios {earlier.get('scenarios')} differ from "
+                f"--scenarios {report['scenarios']}"
+            )
+        for name, group in earlier["groups"].items():
+            if name in report["groups"]:
+                raise ValueError(f"--include {path}: group {name!r} is already in the report")
+            report["groups"][name] = {
+                **group,
+                "included_from": str(path),
+                "included_command": earlier.get("command", ""),
+            }
+
+
 def _fmt_ci(ci: Sequence[float], digits: int) -> str:
     return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
 
@@ -215,6 +246,10 @@ def to_markdown(report: dict[str, Any]) -> str:
         n_runs = len(group["runs"])
         label = f"across {n_runs} seeds" if n_runs > 1 else "1 seed (episodes only)"
         lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
+    included = [(n, g) for n, g in report["groups"].items() if g.get("included_from")]
+    if included:
+        lines += ["", "Rows copied unchanged from earlier reports:", ""]
+        lines += [f"- {n}: `{g['included_from']}` (`{g['included_command']}`)" for n, g in included]
     lines += _missed_transfer_lines(report)
     training = [
         (name, run, t)
@@ -278,12 +313,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=["test"])
     parser.add_argument("--train-root", type=Path, default=None, help="TRAIN_ROOT/RUN/summary.json")
     parser.add_argument("--out", type=Path, required=True, help="markdown file (+ .json twin)")
+    parser.add_argument(
+        "--include",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="EARLIER.json",
+        help="copy the groups of an earlier report (JSON twin, same --scenarios)",
+    )
     args = parser.parse_args(argv)
     try:
         groups = dict(_parse_group(g) for g in args.group)
         if "test" not in args.scenarios:
             raise ValueError("--scenarios: must include test (the median seed is chosen on it)")
         report = summarise(args.root, groups, args.scenarios, args.train_root)
+        include_groups(report, args.include)
     except ValueError as exc:
         return fail(str(exc))
     report["command"] = "python -m hybridorbit.seeds " + shlex.join(argv or sys.argv[1:])

@@ -387,17 +387,29 @@ def _read_json(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+def reference_counters(reference: Path) -> dict[str, Any]:
+    """Env steps and wall time [s] of our trainer's run: ``reference`` is its run folder
+    (summary.json) or a shipped card (``policies/checkpoints/sac_paper.json``: the counters at
+    the shipped checkpoint), for when the run folder is gone."""
+    ref = _read_json(reference if reference.suffix == ".json" else reference / "summary.json")
+    if not all(isinstance(ref.get(k), int | float) and ref[k] > 0 for k in ("steps", "wall_s")):
+        raise ValueError(
+            f"--reference {reference}: needs a run folder with summary.json or a card .json, "
+            "with steps and wall_s > 0"
+        )
+    return {"steps": int(ref["steps"]), "wall_s": float(ref["wall_s"])}
+
+
 def _wall_ratio(run: dict[str, Any], reference: Path) -> dict[str, Any]:
-    """This run's wall time over ``reference``'s (our trainer's summary.json), per env step."""
-    ref = _read_json(reference / "summary.json")
-    if not ref or not run:
-        raise ValueError(f"--reference {reference}: needs summary.json in both run folders")
-    ours_s_per_step = float(ref["wall_s"]) / int(ref["steps"])
+    """This run's wall time over ``reference``'s (``reference_counters``), per env step."""
+    ref = reference_counters(reference)
+    if not run:
+        raise ValueError(f"--reference {reference}: the SB3 run has no summary.json")
+    ours_s_per_step = ref["wall_s"] / ref["steps"]
     sb3_s_per_step = float(run["wall_s"]) / int(run["steps"])
     return {
         "run": str(reference),
-        "steps": int(ref["steps"]),
-        "wall_s": float(ref["wall_s"]),
+        **ref,
         "sb3_over_ours_wall_per_step": sb3_s_per_step / ours_s_per_step,
     }
 
@@ -456,7 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar="RUN",
-        help="with --export: our trainer's run folder, for the wall-time ratio",
+        help="with --export: our trainer's run folder or shipped card (.json), for the "
+        "wall-time ratio",
     )
     p.add_argument("--test-tiny", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -494,8 +507,8 @@ def _check_export_args(args: argparse.Namespace) -> None:
         raise ValueError("--export needs --ship-as PT")
     if not args.export.is_file():
         raise ValueError(f"--export: {args.export} is not a file")
-    if args.reference is not None and not (args.reference / "summary.json").is_file():
-        raise ValueError(f"--reference: {args.reference}/summary.json does not exist")
+    if args.reference is not None:
+        reference_counters(args.reference)
 
 
 def _check_resumable(out: Path, total_steps: int | None) -> None:

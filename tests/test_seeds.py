@@ -120,3 +120,41 @@ def test_missed_transfers_counted_by_their_binding_element(tmp_path: Path) -> No
     _three_seeds(tmp_path / "old")
     report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])
     assert report["groups"]["sac"]["per_seed"]["test"][0]["missed_transfers"] is None
+
+
+def test_include_copies_an_earlier_reports_groups_unchanged(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The earlier report's runs are gone by the time the new group is flown: its rows must come
+    # back exactly as computed, beside the new group, and a mismatched report is refused.
+    _three_seeds(tmp_path)
+    earlier = tmp_path / "earlier.md"
+    assert main(["--root", str(tmp_path), "--group", "sac=s0,s1,s2", "--out", str(earlier)]) == 0
+    for k in range(3):
+        (tmp_path / "test" / f"s{k}" / "metrics.json").unlink()
+        _write(tmp_path, "test", f"b{k}", [i < 5 + k for i in range(20)], [90.0] * 20)
+    out = tmp_path / "both.md"
+    argv = ["--root", str(tmp_path), "--group", "sb3=b0,b1,b2", "--out", str(out)]
+    assert main([*argv, "--include", str(earlier.with_suffix(".json"))]) == 0
+    before = json.loads(earlier.with_suffix(".json").read_text())["groups"]["sac"]
+    both = json.loads(out.with_suffix(".json").read_text())["groups"]
+    assert list(both) == ["sb3", "sac"]
+    assert both["sac"]["across_seeds"] == before["across_seeds"]
+    assert both["sac"]["per_seed"] == before["per_seed"]
+    assert both["sb3"]["across_seeds"]["test"]["success_mean"] == pytest.approx(0.30)
+    assert "earlier.json" in out.read_text()
+    capsys.readouterr()
+    out.unlink()
+    for k in range(3):
+        _write(tmp_path, "new-threat", f"b{k}", [True] * 20, [90.0] * 20)
+    earlier_json = str(earlier.with_suffix(".json"))
+    refused = [
+        ([*argv, "--include", str(tmp_path / "none.json")], "no such file"),
+        ([*argv, "--include", earlier_json, "--scenarios", "test", "new-threat"], "differ from"),
+        ([*argv, "--include", earlier_json, "--group", "sac=b0"], "already in the report"),
+    ]
+    for command, words in refused:
+        assert main(command) == 2
+        err = capsys.readouterr().err
+        assert "--include" in err and words in err
+        assert not out.exists()

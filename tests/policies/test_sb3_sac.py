@@ -234,3 +234,12 @@ def test_wall_ratio_compares_wall_time_per_env_step(tmp_path: Path):
     )
     with pytest.raises(ValueError, match="--reference"):
         train_sb3._wall_ratio({}, ours)
+    # A shipped card carries the counters at its checkpoint: the same ratio from those.
+    card = tmp_path / "sac_paper.json"
+    card.write_text(json.dumps({"policy": "sac", "steps": 400_000, "wall_s": 4000.0}))
+    assert train_sb3._wall_ratio({"steps": 450_000, "wall_s": 9000.0}, card)[
+        "sb3_over_ours_wall_per_step"
+    ] == pytest.approx(2.0)  # (9000 / 450k) / (4000 / 400k)
+    card.write_text(json.dumps({"policy": "sac"}))
+    with pytest.raises(ValueError, match="steps and wall_s"):
+        train_sb3._wall_ratio({"steps": 1, "wall_s": 1.0}, card)

@@ -16,7 +16,8 @@ Configuration = ``TrainConfig`` defaults <- preset <- ``--config FILE.toml`` <- 
 The run folder receives: config.json, episodes.csv (one row per episode), train.csv (losses,
 alpha, steps/s every log_every_steps), eval.csv (curriculum validations), checkpoint.pt (full
 state, for --resume), best.pt (best validated policy), summary.json, eval_test.json (the final
-policy on the scenario set "test") and fig_training.png (figure 4.1).
+weights and best.pt on the scenario set "test", through the training env) and
+fig_training.png (figure 4.1).
 """
 
 from __future__ import annotations
@@ -295,10 +296,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     _report_training(summary, out)
     if cfg.test_eval and args.env == "mission":
         result = evaluate_test_set(trainer, out / "eval_test.json")
-        print(
-            f"test set: success {result['success_rate']:.2f}, dv {result['dv_mean_mps']:.1f} +- "
-            f"{result['dv_std_mps']:.1f} m/s, actor {result['decision_ms_p50']:.2f} ms/step"
-        )
+        for weights in ("final", "best"):
+            ev = result[weights]
+            if ev is not None:
+                print(
+                    f"test set ({weights} weights, through the env): success "
+                    f"{ev['success_rate']:.2f}, dv {ev['dv_mean_mps']:.1f} +- "
+                    f"{ev['dv_std_mps']:.1f} m/s, actor {ev['decision_ms_p50']:.2f} ms/step"
+                )
     if cfg.figure:
         _write_training_figure(out)
     return 0

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from hybridorbit.io import atomic_write_json
 from hybridorbit.train_envs import MissionProvider
 
 
@@ -227,7 +228,23 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
 
 
 def evaluate_test_set(trainer: Any, path: Path, scenario: str = "test") -> dict[str, Any]:
-    """``evaluate_scenario_set`` of the trainer's agent, written as JSON to ``path``."""
-    result = evaluate_scenario_set(trainer.agent, trainer.provider, scenario)
-    path.write_text(json.dumps(result, indent=2))
+    """The end-of-run evaluation on ``scenario`` through the training env (truth observations,
+    the training filter), written as JSON to ``path``: the final weights and, when the run
+    folder has one, best.pt (the checkpoint that is shipped), so the run's printed number is
+    the shipped policy's. Returns ``{"scenario", "final", "best" (None without best.pt),
+    "note"}``."""
+    from policies.sac.trainer import agent_class
+
+    result: dict[str, Any] = {
+        "scenario": scenario,
+        "final": evaluate_scenario_set(trainer.agent, trainer.provider, scenario),
+        "best": None,
+        "note": "through the training env (truth observations, no UKF, the training filter); "
+        "the closed-loop evaluation (UKF + CBF filter) is hybridorbit.run",
+    }
+    best_path = path.parent / "best.pt"
+    if best_path.is_file():
+        best, _ = agent_class(trainer.agent.algo).load(best_path, layout=trainer.provider.layout)
+        result["best"] = evaluate_scenario_set(best, trainer.provider, scenario)
+    atomic_write_json(path, result)
     return result

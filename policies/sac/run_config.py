@@ -98,7 +98,8 @@ class TrainConfig:
     save_replay: bool = True
     """Store the replay buffer in the checkpoint (needed for an exact resume)."""
     test_eval: bool = True
-    """Evaluate the final policy on the scenario set ``test`` and write eval_test.json."""
+    """Evaluate the final weights and best.pt on the scenario set ``test`` through the training
+    env and write eval_test.json."""
     figure: bool = True
     """Write figure 4.1 (fig_training.png) into the run folder at the end."""
     tolerance_scales: tuple[float, ...] = ()

@@ -470,3 +470,41 @@ def test_training_obstacles_have_the_closed_loop_radius() -> None:
     assert out.shape == (2, 3) and np.all(np.isfinite(out)) and np.all(np.abs(out) <= 1.0)
     np.testing.assert_array_equal(out[1], cmd[1])  # no object: the command passes
     assert info["n_active"] in (0, 1)
+
+
+def test_end_of_run_evaluation_flies_best_pt_beside_the_final_weights(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The run prints and stores the number of the checkpoint that is shipped (best.pt), not
+    # only the final weights': the agent evaluated as "best" must carry best.pt's weights,
+    # the one evaluated as "final" the trainer's. (The episodes are stubbed: this is wiring.)
+    from types import SimpleNamespace
+
+    import hybridorbit.train_export as train_export
+    from hybridorbit.train_envs import MissionProvider
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+
+    flown: list[SAC] = []
+
+    def fly(agent: SAC, provider: object, scenario: str) -> dict:
+        flown.append(agent)
+        return {"scenario": scenario, "run": len(flown)}
+
+    monkeypatch.setattr(train_export, "evaluate_scenario_set", fly)
+    provider = MissionProvider(filter_on=True, seed=0, pool_size=8)
+    net = NetworkConfig(d_model=16, n_heads=2, hidden=32, n_res_blocks=1)
+    final = SAC(provider.layout, 3, SACConfig(net=net), seed=0)
+    best = SAC(provider.layout, 3, SACConfig(net=net), seed=1)
+    path = tmp_path / "eval_test.json"
+    trainer = SimpleNamespace(agent=final, provider=provider)
+    result = train_export.evaluate_test_set(trainer, path)
+    assert result["best"] is None and flown == [final]  # no best.pt: the final weights only
+    best.save(tmp_path / "best.pt")
+    result = train_export.evaluate_test_set(trainer, path)
+    assert json.loads(path.read_text()) == result
+    assert result["final"]["run"] == 2 and result["best"]["run"] == 3 and flown[1] is final
+    loaded = flown[2].actor.state_dict()
+    for name, weight in best.actor.state_dict().items():
+        assert torch.equal(loaded[name], weight), name
+    assert any(not torch.equal(loaded[name], w) for name, w in final.actor.state_dict().items())

@@ -1,6 +1,6 @@
 """Training wall time per env step: our SAC trainer against SB3's SAC, on the same env, same run.
 
-    python benchmarks/bench_train_wall.py [--steps 19000] [--rounds 2]
+    python benchmarks/bench_train_wall.py [--steps 16000] [--rounds 2]
 
 Both trainers run the paper preset as shipped (16 sub-envs, the CBF filter, domain
 randomisation, obs-v3, 0.25 updates per transition, batch 256): ``python -m hybridorbit.train
@@ -67,7 +67,7 @@ def run_sb3(out: Path, steps: int) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=19_000, help="env transitions per run (> 15000)")
+    p.add_argument("--steps", type=int, default=16_000, help="env transitions per run (> 15000)")
     p.add_argument("--rounds", type=int, default=2, help="ours/SB3 pairs, alternated")
     args = p.parse_args(argv)
     if args.steps <= LEARNING_STARTS + 5_000 or args.rounds < 1:

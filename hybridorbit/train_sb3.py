@@ -2,11 +2,12 @@
 
 Examples::
 
-    python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0                 # 450k env steps
+    python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0                 # 740k env steps
     python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0 --max-steps-per-stage 100000
     python -m hybridorbit.train_sb3 --seed 0 --out runs/sb3-s0 --resume        # continue
     python -m hybridorbit.train_sb3 --export runs/sb3-s0/best.pt \\
-        --ship-as policies/checkpoints/sb3_sac.pt --reference runs/v6-s0      # ship + card
+        --ship-as policies/checkpoints/sb3_sac.pt \\
+        --reference policies/checkpoints/sac_paper.json                       # ship + card
 
 What it is: SB3's ``SAC("MlpPolicy", ...)``, i.e. what a user would take off the shelf, trained
 on the env our SAC trains on (``hybridorbit.train_envs.MissionProvider`` with the paper preset's
@@ -445,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--obs-version",
         default=None,
         help="observation layout to train on, obs-v1, obs-v2 or obs-v3 (default: the paper "
-        "preset's, obs-v3; the shipped SB3 actor is obs-v2); a resumed run keeps its own",
+        "preset's, obs-v3, as the shipped SB3 actor); a resumed run keeps its own",
     )
     p.add_argument("--resume", action="store_true", help="continue OUT from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")

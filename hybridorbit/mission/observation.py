@@ -52,7 +52,7 @@ Array = NDArray[np.float64]
 
 OBS_VERSION = "obs-v1"
 """The default layout version: the shipped DDPG and the hybrid's planner were trained on it, the
-shipped SB3 baseline on obs-v2 and the shipped SAC (v10) on obs-v3; a checkpoint loaded without a
+shipped SAC (v10) and the shipped SB3 baseline (sb3v10-s2) on obs-v3; a checkpoint loaded without a
 layout encodes with its own version."""
 OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2", "obs-v3")
 

@@ -25,8 +25,12 @@ import tempfile
 import time
 from pathlib import Path
 
-LEARNING_STARTS = 10_000
-"""The paper preset's learning_starts [transitions] (both trainers read it from the preset)."""
+from hybridorbit.train import PRESETS
+
+LEARNING_STARTS = int(PRESETS["paper"]["learning_starts"])
+"""Transitions of random warm-up before the first update (both trainers read the preset)."""
+LOG_EVERY = int(PRESETS["paper"]["log_every_steps"])
+"""Transitions between train.csv rows: the timed span is the first one after the warm-up."""
 
 
 def learning_s_per_step(train_csv: Path) -> float:
@@ -70,8 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=16_000, help="env transitions per run (> 15000)")
     p.add_argument("--rounds", type=int, default=2, help="ours/SB3 pairs, alternated")
     args = p.parse_args(argv)
-    if args.steps <= LEARNING_STARTS + 5_000 or args.rounds < 1:
-        p.error(f"--steps must exceed {LEARNING_STARTS + 5_000} and --rounds must be >= 1")
+    if args.steps <= LEARNING_STARTS + LOG_EVERY or args.rounds < 1:
+        p.error(f"--steps must exceed {LEARNING_STARTS + LOG_EVERY} and --rounds must be >= 1")
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.rounds):

@@ -28,7 +28,7 @@ import math
 import shlex
 import sys
 import zlib
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -189,10 +189,15 @@ def summarise(
     return report
 
 
-def include_groups(report: dict[str, Any], paths: Sequence[Path]) -> None:
-    """Add the groups of the earlier reports ``paths`` (JSON twins) to ``report``, unchanged,
-    each marked with the file and the command that made it. ValueError names the file when it is
-    missing, is not a report, covers other scenario sets or repeats a group's name."""
+def read_included(
+    paths: Sequence[Path], scenarios: Sequence[str], names: Collection[str]
+) -> dict[str, dict[str, Any]]:
+    """The groups of the earlier reports ``paths`` (JSON twins), unchanged, each marked with the
+    file and the command that made it; read before the new groups are summarised, so a bad file
+    is refused before the bootstrap runs. ValueError names the file when it is missing, is not a
+    report, covers other scenario sets than ``scenarios`` or repeats a group's name (one of
+    ``names``, the new groups, or of an earlier file)."""
+    included: dict[str, dict[str, Any]] = {}
     for path in paths:
         if not path.is_file():
             raise ValueError(f"--include {path}: no such file")
@@ -202,19 +207,20 @@ def include_groups(report: dict[str, Any], paths: Sequence[Path]) -> None:
             raise ValueError(f"--include {path}: not JSON ({exc.msg})") from None
         if not isinstance(earlier, dict) or not isinstance(earlier.get("groups"), dict):
             raise ValueError(f"--include {path}: not a seeds report (no groups)")
-        if earlier.get("scenarios") != report["scenarios"]:
+        if earlier.get("scenarios") != list(scenarios):
             raise ValueError(
                 f"--include {path}: its scenarios {earlier.get('scenarios')} differ from "
-                f"--scenarios {report['scenarios']}"
+                f"--scenarios {list(scenarios)}"
             )
         for name, group in earlier["groups"].items():
-            if name in report["groups"]:
+            if name in names or name in included:
                 raise ValueError(f"--include {path}: group {name!r} is already in the report")
-            report["groups"][name] = {
+            included[name] = {
                 **group,
                 "included_from": str(path),
                 "included_command": earlier.get("command", ""),
             }
+    return included
 
 
 def _fmt_ci(ci: Sequence[float], digits: int) -> str:
@@ -326,8 +332,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         groups = dict(_parse_group(g) for g in args.group)
         if "test" not in args.scenarios:
             raise ValueError("--scenarios: must include test (the median seed is chosen on it)")
+        included = read_included(args.include, args.scenarios, groups)
         report = summarise(args.root, groups, args.scenarios, args.train_root)
-        include_groups(report, args.include)
+        report["groups"].update(included)
     except ValueError as exc:
         return fail(str(exc))
     report["command"] = "python -m hybridorbit.seeds " + shlex.join(argv or sys.argv[1:])

@@ -57,6 +57,24 @@ def git_commit() -> str:
     return head + ("-dirty" if dirty else "")
 
 
+def judging_provider(filter_on: bool, dt_s: float, obs_version: str) -> MissionProvider:
+    """The env a checkpoint is judged through outside its run (``--validate``, ``--export``):
+    the training env's filter (on or off, as the run's config says), decision period and
+    observation version, no domain randomisation. So a card's test number and a validation are
+    the ones the run itself measured (eval.csv, eval_test.json), not a filter-off variant."""
+    return MissionProvider(filter_on=filter_on, seed=0, dt_s=dt_s, obs_version=obs_version)
+
+
+def test_env_note(filter_on: bool, closed_loop: str) -> str:
+    """A card's words for where its ``test_env`` number was flown; ``closed_loop`` names the
+    command of the closed-loop evaluation."""
+    flt = "the training safety filter" if filter_on else "no safety filter"
+    return (
+        f"through the env (truth observations, no UKF, {flt}); the closed-loop evaluation "
+        f"(UKF + CBF filter) is {closed_loop}"
+    )
+
+
 def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> dict[str, Any]:
     """The agent's deterministic policy on a scenario set, through the env (no estimator, no
     filter unless the provider has one), plus the actor's decision time per step.
@@ -119,16 +137,15 @@ def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
     """Deterministic policy of ``path`` on stage ``cfg.curriculum.start_stage``'s fixed
     validation missions (``curriculum.eval_episodes`` of them from ``curriculum.eval_seed``): the
     model-selection measure, kept apart from the test set. The transfer tolerances are those of
-    ``cfg.tolerance_scales`` for that stage (true ones by default), as in training."""
+    ``cfg.tolerance_scales`` for that stage (true ones by default) and the filter is
+    ``cfg.filter``'s, as in training."""
     from policies.sac.evaluation import apply_tolerance_scale, run_episodes, summarise
     from policies.sac.trainer import agent_class
     from policies.torch_utils import configure_torch, safe_load
 
     configure_torch(1)
     algo = str(safe_load(path).get("algo", ""))
-    provider = MissionProvider(
-        filter_on=False, seed=0, dt_s=float(cfg.dt_s), obs_version=str(cfg.obs_version)
-    )
+    provider = judging_provider(bool(cfg.filter), float(cfg.dt_s), str(cfg.obs_version))
     agent, _ = agent_class(algo).load(path, layout=provider.layout)
     stage = cfg.curriculum.start_stage
     seeds = cfg.curriculum.validation_seeds(stage)
@@ -148,7 +165,8 @@ def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
 
 
 def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> dict[str, Any]:
-    """Ship a trained checkpoint: evaluate it on the "test" set through the env, drop the
+    """Ship a trained checkpoint: evaluate it on the "test" set through the env (behind the
+    filter it trained behind, ``judging_provider``), drop the
     optimiser moments and replay (a small file), write ``dst`` atomically and its JSON card.
 
     The card holds the training command and commit (from the run's config.json), the step and
@@ -169,11 +187,10 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
     # before its sections. dt_s is a run-level field, at the top in both; the card copies it as
     # stored (``TrainConfig.from_mapping`` reads either).
     tcfg = trainer_state.get("train_config", {})
-    provider = MissionProvider(
-        filter_on=False,
-        seed=0,
-        dt_s=float(tcfg.get("dt_s", 0.0)),
-        obs_version=str(tcfg.get("obs_version", "obs-v1")),
+    provider = judging_provider(
+        bool(tcfg.get("filter", False)),
+        float(tcfg.get("dt_s", 0.0)),
+        str(tcfg.get("obs_version", "obs-v1")),
     )
     agent, _ = agent_class(algo).load(src, layout=provider.layout)
     del raw
@@ -212,8 +229,7 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
         "train_config": tcfg,
         "evaluation": {
             "test_env": {k: v for k, v in evaluation.items()},
-            "note": "through the env (truth observations, no UKF, no safety filter); the "
-            "closed-loop evaluation (UKF + CBF filter) is added by hybridorbit.run",
+            "note": test_env_note(provider.filter_on, "hybridorbit.run"),
         },
     }
     agent.save(dst, extra={"card": {k: card[k] for k in ("steps", "updates", "stage_reached")}})

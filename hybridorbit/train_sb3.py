@@ -320,8 +320,7 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
     """Ship ``src`` (best.pt / final.pt of a run): evaluate it on the "test" set through the
     env as our export does, copy the actor file to ``dst`` and write its card ``dst.json``
     (``shipping_card``; with ``reference``, one of our run folders, the wall-time ratio)."""
-    from hybridorbit.train_envs import MissionProvider
-    from hybridorbit.train_export import evaluate_scenario_set
+    from hybridorbit.train_export import evaluate_scenario_set, judging_provider
     from policies.sac.networks import layout_record
     from policies.sb3_sac import load_actor, save_actor
     from policies.torch_utils import configure_torch, safe_load
@@ -330,10 +329,13 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
     agent, extra = load_actor(src)  # its own layout, checked against its version's sizes
     # The env encodes with the observation version the actor was trained on.
     version = str(layout_record(agent.layout)["version"])
-    provider = MissionProvider(filter_on=False, seed=0, obs_version=version)
+    trained = _read_json(src.parent / "config.json").get("train_config", {})
+    provider = judging_provider(
+        bool(trained.get("filter", False)), float(trained.get("dt_s", 0.0)), version
+    )
     evaluation = evaluate_scenario_set(agent, provider, "test")
     run = _read_json(src.parent / "summary.json")
-    card = shipping_card(src, dst, extra, evaluation, command)
+    card = shipping_card(src, dst, extra, evaluation, command, provider.filter_on)
     if reference is not None:
         card["reference"] = _wall_ratio(run, reference)
     raw = safe_load(src)
@@ -348,12 +350,18 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
 
 
 def shipping_card(
-    src: Path, dst: Path, extra: dict[str, Any], evaluation: dict[str, Any], command: str
+    src: Path,
+    dst: Path,
+    extra: dict[str, Any],
+    evaluation: dict[str, Any],
+    command: str,
+    filter_on: bool,
 ) -> dict[str, Any]:
     """The card of a shipped actor: the best policy's counters (``extra``: steps, updates,
     wall_s at its validation), the whole run's (summary.json), the training command and
-    commit, the validation and the test-set ``evaluation``."""
-    from hybridorbit.train_export import git_commit
+    commit, the validation and the test-set ``evaluation`` (flown behind the training filter
+    when ``filter_on``)."""
+    from hybridorbit.train_export import git_commit, test_env_note
 
     meta = _read_json(src.parent / "config.json")
     run = _read_json(src.parent / "summary.json")
@@ -378,8 +386,7 @@ def shipping_card(
         "run": {k: run.get(k) for k in RUN_SUMMARY_KEYS},
         "evaluation": {
             "test_env": evaluation,
-            "note": "through the env (truth observations, no UKF, no safety filter); the "
-            "closed-loop evaluation (UKF + CBF filter) is hybridorbit.run --policy sb3_sac",
+            "note": test_env_note(filter_on, "hybridorbit.run --policy sb3_sac"),
         },
     }
 

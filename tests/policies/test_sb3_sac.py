@@ -171,6 +171,10 @@ def test_export_ships_a_loadable_policy_with_its_card(tiny_run: Path, tmp_path: 
     assert card["run"]["steps"] == 1200 and card["steps"] == 800  # best: stage 2 at step 800
     assert card["train_command"].startswith("python -m hybridorbit.train_sb3 --test-tiny")
     assert "success_rate" in card["evaluation"]["test_env"]
+    # Judged behind the filter the run trained behind (the paper preset's: on), as its own
+    # validations were.
+    assert json.loads((tiny_run / "config.json").read_text())["train_config"]["filter"] is True
+    assert "the training safety filter" in card["evaluation"]["note"]
     policy = SB3SACPolicy.from_checkpoint(ship)
     assert policy.name == "sb3_sac" and policy.extra["steps"] == card["steps"]
     assert "shipped sb3_sac.pt" in capsys.readouterr().out

@@ -271,6 +271,35 @@ def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
     assert rates == {1.0: 0.0, 100.0: 1.0}
 
 
+def test_validate_measures_what_the_run_measured_behind_its_filter(tmp_path: Path) -> None:
+    """``--validate`` outside the run must give the run's own validation of the same weights
+    (the trainer's eval.csv measure), filter on or off as the run trained; the two filters give
+    different numbers on these missions, so a validation flown behind the wrong one fails."""
+    from hybridorbit.train_envs import make_provider
+    from hybridorbit.train_export import validate_checkpoint
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+    from policies.sac.run_config import TrainConfig
+    from policies.sac.trainer import Trainer
+
+    net = {"d_model": 16, "n_heads": 2, "hidden": 32, "n_res_blocks": 1}
+    path = SAC(
+        make_provider("mission", TrainConfig()).layout, 3, SACConfig(net=NetworkConfig(**net))
+    ).save(tmp_path / "random.pt")
+    results = {}
+    for filter_on in (True, False):
+        cfg = TrainConfig.from_mapping(
+            {"filter": filter_on, "eval_episodes": 2, "start_stage": 3, "init_from": str(path),
+             "n_envs": 2, **net}
+        )  # fmt: skip
+        trainer = Trainer(cfg, make_provider("mission", cfg), tmp_path / f"run-{filter_on}")
+        in_run = trainer.validate(3)
+        outside = validate_checkpoint(path, cfg)
+        assert {k: outside[k] for k in in_run} == in_run
+        results[filter_on] = in_run
+    assert results[True] != results[False]
+
+
 # Values the config must refuse (each names its field); before any file is written.
 BAD_SETTINGS = [
     ("dt_s", "nan"),
@@ -508,3 +537,34 @@ def test_end_of_run_evaluation_flies_best_pt_beside_the_final_weights(
     for name, weight in best.actor.state_dict().items():
         assert torch.equal(loaded[name], weight), name
     assert any(not torch.equal(loaded[name], w) for name, w in final.actor.state_dict().items())
+
+
+@pytest.mark.parametrize("trained_behind_filter", [True, False])
+def test_export_judges_the_test_set_behind_the_filter_it_trained_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, trained_behind_filter: bool
+) -> None:
+    # The card's test number must be the run's own measure (eval_test.json flies the training
+    # env), not a filter-off variant of it. (The episodes are stubbed: this is wiring.)
+    import hybridorbit.train_export as train_export
+    from hybridorbit.mission import ObsLayout
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+
+    seen: list[bool] = []
+
+    def fly(agent: SAC, provider: object, scenario: str) -> dict:
+        seen.append(provider.filter_on)  # type: ignore[attr-defined]
+        return {"scenario": scenario, "success_rate": 0.5}
+
+    monkeypatch.setattr(train_export, "evaluate_scenario_set", fly)
+    net = NetworkConfig(d_model=16, n_heads=2, hidden=32, n_res_blocks=1)
+    tcfg = {"filter": trained_behind_filter, "obs_version": "obs-v1", "dt_s": 0.0}
+    src = SAC(ObsLayout(), 3, SACConfig(net=net)).save(
+        tmp_path / "best.pt", extra={"trainer": {"train_config": tcfg}}
+    )
+    card = train_export.export_policy(src, tmp_path / "shipped.pt")
+    assert seen == [trained_behind_filter]
+    assert card["evaluation"]["test_env"] == {"scenario": "test", "success_rate": 0.5}
+    said = "the training safety filter" if trained_behind_filter else "no safety filter"
+    assert said in card["evaluation"]["note"]
+    assert json.loads((tmp_path / "shipped.json").read_text())["evaluation"] == card["evaluation"]

@@ -13,7 +13,9 @@ seed level alone would give only three distinct means). Each interval draws from
 stream, keyed by the seed, the group's runs, the scenario set and the metric, so a group's
 intervals do not depend on which other groups share the report or on their order. The median
 seed is the one in the middle by (test success, then lower test Delta-v): the checkpoint to
-ship, not the best. Where ``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
+ship, not the best. Where the episodes carry their Delta-v floors, a table sets each seed's
+Delta-v against them: the mean ratio and the spread of the excess, beside the floors' own
+spread. Where ``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
 env steps are listed too. ``--include EARLIER.json`` copies the groups of an earlier report (its
 JSON twin, on the same scenario sets) into this one as they were computed, so that a new group
 sits beside runs whose checkpoints or episode files are no longer at hand; the table says which
@@ -55,6 +57,9 @@ class SeedResult:
     missed_transfers: list[dict[str, Any]] | None = None
     """``transfer_closest`` of every transfer not reached (`hybridorbit.loop`), or None where the
     results predate that record."""
+    dv_floor_m_s: np.ndarray | None = None
+    """Each episode's own Delta-v lower bound [m/s] (``dv_lower_bound_m_s``), or None where a
+    record lacks it."""
 
 
 def _reached(closest: dict[str, Any], transfer_done: bool) -> bool:
@@ -75,6 +80,9 @@ def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
         success = np.array([bool(e["success"]) for e in per_episode])
         dv = np.array([float(e["dv_total_m_s"]) for e in per_episode])
         missed = None
+        floor = None
+        if per_episode and all("dv_lower_bound_m_s" in e for e in per_episode):
+            floor = np.array([float(e["dv_lower_bound_m_s"]) for e in per_episode])
         if per_episode and all("transfer_closest" in e for e in per_episode):
             missed = [
                 closest
@@ -86,7 +94,7 @@ def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
         raise ValueError(f"{path}: not a readable run result ({exc})") from None
     if success.size == 0:
         raise ValueError(f"{path}: no episodes")
-    return SeedResult(run, success, dv, missed)
+    return SeedResult(run, success, dv, missed, floor)
 
 
 def missed_transfer_summary(missed: list[dict[str, Any]] | None) -> dict[str, Any] | None:
@@ -100,6 +108,21 @@ def missed_transfer_summary(missed: list[dict[str, Any]] | None) -> dict[str, An
         "missed": len(missed),
         "median_worst_ratio": float(np.median(worst)) if worst else float("nan"),
         "binding": binding,
+    }
+
+
+def floor_summary(result: SeedResult) -> dict[str, float] | None:
+    """Delta-v against each episode's own floor: the mean ratio, the standard deviation of the
+    excess (Delta-v - floor) and of the floors themselves [m/s]. A set whose floors spread by
+    sigma_f caps how small the Delta-v spread can be; the excess's spread is the controller's
+    own. None without the floors."""
+    floor = result.dv_floor_m_s
+    if floor is None or floor.size < 2 or not np.all(floor > 0):
+        return None
+    return {
+        "dv_ratio_mean": float(np.mean(result.dv_m_s / floor)),
+        "dv_excess_std_m_s": float(np.std(result.dv_m_s - floor, ddof=1)),
+        "floor_std_m_s": float(np.std(floor, ddof=1)),
     }
 
 
@@ -168,6 +191,7 @@ def summarise(
                     "dv_mean_m_s": float(r.dv_m_s.mean()),
                     "dv_std_m_s": float(np.std(r.dv_m_s, ddof=1)) if r.dv_m_s.size > 1 else 0.0,
                     "missed_transfers": missed_transfer_summary(r.missed_transfers),
+                    "dv_against_floor": floor_summary(r),
                 }
                 for r in results
             ]
@@ -257,6 +281,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         lines += ["", "Rows copied unchanged from earlier reports:", ""]
         lines += [f"- {n}: `{g['included_from']}` (`{g['included_command']}`)" for n, g in included]
     lines += _missed_transfer_lines(report)
+    lines += _floor_lines(report)
     training = [
         (name, run, t)
         for name, group in report["groups"].items()
@@ -300,6 +325,35 @@ def _missed_transfer_lines(report: dict[str, Any]) -> list[str]:
         "| controller | seed | set | transfers missed | median worst error [x tol] "
         "| binding a / e / i |",
         "|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def _floor_lines(report: dict[str, Any]) -> list[str]:
+    """Per seed and set: Delta-v against each episode's own floor (rows from reports made before
+    the floors were read are left out)."""
+    rows = []
+    for name, group in report["groups"].items():
+        for s in report["scenarios"]:
+            for row in group["per_seed"][s]:
+                f = row.get("dv_against_floor")
+                if f:
+                    rows.append(
+                        f"| {name} | {row['run']} | {s} | {f['dv_ratio_mean']:.2f} | "
+                        f"{row['dv_std_m_s']:.1f} | {f['dv_excess_std_m_s']:.1f} | "
+                        f"{f['floor_std_m_s']:.1f} |"
+                    )
+    if not rows:
+        return []
+    return [
+        "",
+        "Delta-v against each sequence's own floor (impulsive optimal-split transfer + drag "
+        "make-up + smallest avoidance impulse): the mean ratio, the spread of Delta-v, of its "
+        "excess over the floor, and of the floors themselves (the set's own spread).",
+        "",
+        "| controller | seed | set | Delta-v / floor, mean | Delta-v std [m/s] "
+        "| excess std [m/s] | floor std [m/s] |",
+        "|---|---|---|---|---|---|---|",
         *rows,
     ]
 

@@ -158,3 +158,26 @@ def test_include_copies_an_earlier_reports_groups_unchanged(
         err = capsys.readouterr().err
         assert "--include" in err and words in err
         assert not out.exists()
+
+
+def test_delta_v_against_each_episodes_floor(tmp_path: Path) -> None:
+    # Delta-v = 1.5 x floor on every episode: the ratio is 1.5 and the excess's spread is half
+    # the floors' spread, whatever the floors; the Delta-v spread is 1.5 times theirs.
+    folder = tmp_path / "test" / "s0"
+    folder.mkdir(parents=True)
+    floors = [50.0, 60.0, 80.0, 70.0]
+    episodes = [{"success": True, "dv_total_m_s": 1.5 * f, "dv_lower_bound_m_s": f} for f in floors]
+    (folder / "metrics.json").write_text(json.dumps({"per_episode": episodes}))
+    out = tmp_path / "seeds.md"
+    assert main(["--root", str(tmp_path), "--group", "sac=s0", "--out", str(out)]) == 0
+    row = json.loads(out.with_suffix(".json").read_text())["groups"]["sac"]["per_seed"]["test"][0]
+    sigma_f = float(np.std(floors, ddof=1))  # 12.91
+    assert row["dv_against_floor"] == pytest.approx(
+        {"dv_ratio_mean": 1.5, "dv_excess_std_m_s": 0.5 * sigma_f, "floor_std_m_s": sigma_f}
+    )
+    assert row["dv_std_m_s"] == pytest.approx(1.5 * sigma_f)
+    assert "| sac | s0 | test | 1.50 | 19.4 | 6.5 | 12.9 |" in out.read_text()
+    # Episodes without their floor (older results): no row rather than a guess.
+    _three_seeds(tmp_path / "old")
+    report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])
+    assert report["groups"]["sac"]["per_seed"]["test"][0]["dv_against_floor"] is None

@@ -1,7 +1,7 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
-The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v5: test
-mission 0, filter on, noise x1, seed 0); the SAC pin is the shipped checkpoint's. One more
+The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v6: test
+mission 0, filter on, noise x1, seed 0); the SAC and hybrid pins are the shipped checkpoints'. One more
 pin flies the coast controller behind the filter's earlier equal deviation weights
 (``--filter-weights 1,1,1``) and must give sweep_v4's number: the weights are the only change
 between the two sweeps. A change that moves them changes every result: rerun the sweeps and
@@ -28,7 +28,7 @@ SET_PINS = {
 # policy: (Delta-v [m/s], strict success, loop steps)
 EPISODE_PINS = {
     "traditional": (56.20350218282108, True, 288),
-    "hybrid": (56.806912393078534, True, 288),
+    "hybrid": (56.877641546852814, True, 480),
     "hybrid_zero": (56.20350218282108, True, 288),
     "traditional_smc": (56.22545671476304, True, 288),
     "smc": (67.94921676099524, True, 522),

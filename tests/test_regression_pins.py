@@ -4,8 +4,9 @@ The numbers are what the tables in docs/RESULTS.md were computed from (runs/swee
 mission 0, filter on, noise x1, seed 0); the SAC and hybrid pins are the shipped checkpoints'.
 One more pin flies the coast controller behind the filter's earlier equal deviation weights
 (``--filter-weights 1,1,1``) and must give sweep_v4's number: the weights are the only change
-between the two sweeps. A change that moves them changes every result: rerun the sweeps and
-update both this file and docs/RESULTS.md, on purpose.
+between sweep_v4 and sweep_v5 (sweep_v6 changed only the shipped hybrid). A change that moves
+them changes every result: rerun the sweeps and update both this file and docs/RESULTS.md, on
+purpose.
 """
 
 from __future__ import annotations

@@ -374,8 +374,11 @@ class Trainer:
             utd_ratio=cfg.loop.utd_ratio,
             reward_scale=cfg.reward_scale,
             intervention_penalty=cfg.intervention_penalty,
-            # Demonstrations (and their pretrained actor) replace the random warm-up.
-            random_warmup=self.demos is None,
+            # Demonstrations (and their pretrained actor) replace the random warm-up, and so do
+            # warm-started networks: uniform actions in the first replay pull a trained critic
+            # off its policy (a probe from sac_paper.pt went from 132 to 247 m/s on the test
+            # env in 2,000 updates).
+            random_warmup=self.demos is None and not cfg.init_from,
         )
 
     def _log_episodes(self, log: RunLog, episodes: list[EpisodeEnd]) -> None:

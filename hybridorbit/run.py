@@ -11,6 +11,7 @@ the comparison method, element errors, distances, navigation errors).
 
 from __future__ import annotations
 
+import argparse
 import logging
 import math
 import sys
@@ -55,6 +56,7 @@ def build_parser() -> OneLineParser:
     p.add_argument("--filter", choices=["on", "off"], default="on", help="CBF safety filter")
     p.add_argument(
         "--filter-weights",
+        type=parse_filter_weights,
         default=None,
         metavar="R,T,N",
         help="the filter's deviation weights on the radial, along-track and normal command, "
@@ -146,10 +148,25 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
     }
 
 
-def filter_weights(args: Any) -> tuple[float, float, float]:
-    """--filter-weights as (R, T, N), or the default when not given.
+def parse_filter_weights(text: str) -> tuple[float, float, float]:
+    """--filter-weights "R,T,N" as three floats (argparse's ``type``: parsed once, at the edge).
 
-    :raises ValueError: not three finite numbers > 0, or given with --filter off.
+    :raises argparse.ArgumentTypeError: not three finite numbers > 0.
+    """
+    allowed = "allowed: three comma-separated numbers > 0, e.g. 1,10,1"
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}; {allowed}") from None
+    if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"got {text!r}; {allowed}")
+    return values[0], values[1], values[2]
+
+
+def filter_weights(args: Any) -> tuple[float, float, float]:
+    """The filter's (R, T, N) deviation weights: --filter-weights, or the default.
+
+    :raises ValueError: --filter-weights given with --filter off.
     """
     from hybridorbit.experiment import AVOIDANCE_WEIGHTS_RTN
 
@@ -157,14 +174,7 @@ def filter_weights(args: Any) -> tuple[float, float, float]:
         return AVOIDANCE_WEIGHTS_RTN
     if args.filter == "off":
         raise ValueError("--filter-weights: must come with --filter on (no filter to weight)")
-    allowed = "allowed: three comma-separated numbers > 0, e.g. 1,10,1"
-    try:
-        values = tuple(float(x) for x in str(args.filter_weights).split(","))
-    except ValueError:
-        raise ValueError(f"--filter-weights: got {args.filter_weights!r}; {allowed}") from None
-    if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
-        raise ValueError(f"--filter-weights: got {args.filter_weights!r}; {allowed}")
-    return values[0], values[1], values[2]
+    return args.filter_weights  # type: ignore[no-any-return]
 
 
 def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:

@@ -156,7 +156,9 @@ def median_seed(test_results: Sequence[SeedResult]) -> str:
     return ranked[(len(ranked) - 1) // 2].run
 
 
-def _training(train_root: Path | None, run: str) -> dict[str, float] | None:
+def training_totals(train_root: Path | None, run: str) -> dict[str, float] | None:
+    """wall_s, steps and updates from ``TRAIN_ROOT/RUN/summary.json`` (the SAC, SB3 and hybrid
+    trainers write it); None without a root or a summary, a key left out where it is null."""
     if train_root is None:
         return None
     path = train_root / run / "summary.json"
@@ -208,7 +210,7 @@ def summarise(
             }
             if scenario == "test":
                 group["median_seed"] = median_seed(results)
-        group["training"] = {run: _training(train_root, run) for run in runs}
+        group["training"] = {run: training_totals(train_root, run) for run in runs}
         report["groups"][name] = group
     return report
 

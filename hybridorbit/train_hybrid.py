@@ -212,6 +212,10 @@ class PlannerTrainer:
         self.replay = ReplayBuffer(cfg.replay_capacity, self.layout.dim, len(ACTION_NAMES))
         self.episode = 0
         self.updates = 0
+        self.env_steps = 0
+        """Closed-loop control steps flown in training episodes (the env steps of the SAC's
+        training table; a planner decision spans several)."""
+        self.decisions = 0
         self.wall_s = 0.0
         self.best: tuple[float, float] = (-1.0, -math.inf)
         self.policy_cls = HybridPolicy
@@ -222,6 +226,8 @@ class PlannerTrainer:
         return {
             "episode": self.episode,
             "updates": self.updates,
+            "env_steps": self.env_steps,
+            "decisions": self.decisions,
             "wall_s": self.wall_s,
             "best_success": self.best[0],
             "best_neg_dv": self.best[1],
@@ -244,6 +250,9 @@ class PlannerTrainer:
         self.replay.load_state_dict(extra["replay"])
         self.episode = int(extra["episode"])
         self.updates = int(extra["updates"])
+        # Checkpoints written before these counters existed resume with them unknown (-1).
+        self.env_steps = int(extra.get("env_steps", -1))
+        self.decisions = int(extra.get("decisions", -1))
         self.wall_s = float(extra["wall_s"])
         self.best = (float(extra["best_success"]), float(extra["best_neg_dv"]))
 
@@ -283,6 +292,9 @@ class PlannerTrainer:
         )
         tr = semi_mdp_transitions(policy.decisions, res.series["reward_total"], cfg.gamma)
         self.replay.add(tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminated, tr.gamma_power)
+        if self.env_steps >= 0:
+            self.env_steps += len(res.series["reward_total"])
+            self.decisions += len(tr.reward)
         losses: dict[str, float] = {}
         if len(self.replay) >= cfg.learning_starts:
             rng = np.random.default_rng([cfg.seed, 4, self.episode])
@@ -333,9 +345,27 @@ class PlannerTrainer:
             if self.episode % cfg.checkpoint_every == 0:
                 self.save("last.pt")
         self.save("last.pt")
+        self.write_summary()
         bar.close()
         episodes_log.close()
         validation_log.close()
+
+    def write_summary(self) -> None:
+        """summary.json: the run's totals, with the keys the SAC trainer's summary uses for them
+        (``python -m hybridorbit.seeds --train-root`` reads wall_s, steps and updates)."""
+        counted = self.env_steps >= 0
+        atomic_write_json(
+            self.out / "summary.json",
+            {
+                "episodes": self.episode,
+                "steps": self.env_steps if counted else None,
+                "decisions": self.decisions if counted else None,
+                "updates": self.updates,
+                "wall_s": round(self.wall_s, 1),
+                "best_validation_success": self.best[0],
+                "best_validation_dv_m_s": -self.best[1],
+            },
+        )
 
     def _validate_and_keep(self, log: Any, start: float) -> None:
         val = self.validate()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from hybridorbit.mission.randomisation import draw_randomisation
+from hybridorbit.seeds import training_totals
 from hybridorbit.train_hybrid import HybridTrainConfig, main
 from policies.hybrid import HybridPolicy
 from tests.cli_helpers import assert_refused, refusals
@@ -60,6 +61,15 @@ def test_short_run_then_resume_continues_the_episode_count(tmp_path: Path) -> No
     assert all(int(r["decisions"]) >= 1 for r in rows)
     with (out / "validation.csv").open() as fh:
         assert [int(r["episode"]) for r in csv.DictReader(fh)] == [0, 2]
+    # The totals survive the resume: decisions are the three logged episodes', and each
+    # decision spans at least one control step.
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 3
+    assert summary["decisions"] == sum(int(r["decisions"]) for r in rows)
+    assert summary["steps"] > summary["decisions"]
+    assert summary["updates"] == int(rows[-1]["updates"])
+    training = training_totals(tmp_path, "run")
+    assert training is not None and training["steps"] == summary["steps"]
     # Shipping: the copy loads as the hybrid policy and its card names its source and hash.
     ship = tmp_path / "hybrid.pt"
     assert main(["--export", str(out / "best.pt"), "--ship-as", str(ship)]) == 0

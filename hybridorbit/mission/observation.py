@@ -611,6 +611,7 @@ def encode_observation(
     layout: ObsLayout = DEFAULT_LAYOUT,
     table: MissionTable | None = None,
     orbit_average: tuple[float, float] | None = None,
+    mean: Array | None = None,
 ) -> NDArray[np.float32]:
     """Flat obs (dim,) float32 from a navigation estimate: the closed loop's entry point.
 
@@ -618,10 +619,13 @@ def encode_observation(
     visible while appear_s <= t < depart_s and tracked. Pass a precompiled ``table``
     (`compile_missions([mission])`) to skip recompiling the mission each call; obs-v3 needs
     ``orbit_average`` = (a_orbit [m], fill) of the estimate's history (`OrbitAverage`).
+    ``mean`` (1, 6): `mean_elements_fast` of ``estimate.state`` where the caller has it already
+    (obs-v3's caller needs it for the orbit average); computed here when None.
     """
     tbl = table if table is not None else compile_missions([mission], layout.n_debris_max)
     state = np.asarray(estimate.state, dtype=np.float64)[None, :]
-    mean = mean_elements_fast(state)
+    if mean is None:
+        mean = mean_elements_fast(state)
     k_n = layout.n_debris_max
     rel_pos = np.zeros((1, k_n, 3))
     rel_vel = np.zeros((1, k_n, 3))

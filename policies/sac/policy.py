@@ -125,29 +125,32 @@ class LearnedPolicy:
 
     def encode(self, estimate: NavigationEstimate) -> NDArray[np.float32]:
         """The flat observation (layout.dim,) for ``estimate`` (the env's encoder)."""
+        from hybridorbit.mission.env_kernels import mean_elements_fast
         from hybridorbit.mission.observation import encode_observation
 
         if self._mission is None:
             raise ValueError("mission=None: call reset(mission) before act(estimate)")
+        # One mean-element conversion per decision, shared by the orbit average and the encoder.
+        mean = mean_elements_fast(np.asarray(estimate.state, dtype=np.float64)[None, :])
         flat = encode_observation(
             estimate,
             self._mission,
             self._prev,
             layout=self.agent.layout,  # type: ignore[arg-type]
             table=self._table,
-            orbit_average=self._orbit_feature(estimate),
+            orbit_average=self._orbit_feature(float(estimate.t_s), float(mean[0, 0])),
+            mean=mean,
         )
         return np.asarray(flat, dtype=np.float32)
 
-    def _orbit_feature(self, estimate: NavigationEstimate) -> tuple[float, float] | None:
+    def _orbit_feature(self, t_s: float, a_mean_m: float) -> tuple[float, float] | None:
         """obs-v3's (period-averaged mean a [m], fill) of the estimates seen this episode, one
-        sample per decision time, as the env keeps it; None for the other layouts."""
+        sample (time [s], mean a [m]) per decision time, as the env keeps it; None for the other
+        layouts."""
         if self._orbit_average is None:
             return None
-        from hybridorbit.mission.env_kernels import mean_elements_fast
-
-        t = np.array([float(estimate.t_s)])
-        a = mean_elements_fast(np.asarray(estimate.state, dtype=np.float64)[None, :])[:, 0]
+        t = np.array([t_s])
+        a = np.array([a_mean_m])
         if self._orbit_t_s is None:
             self._orbit_average.reset(slice(None), t, a)
         elif t[0] > self._orbit_t_s:

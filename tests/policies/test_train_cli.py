@@ -568,3 +568,37 @@ def test_export_judges_the_test_set_behind_the_filter_it_trained_behind(
     said = "the training safety filter" if trained_behind_filter else "no safety filter"
     assert said in card["evaluation"]["note"]
     assert json.loads((tmp_path / "shipped.json").read_text())["evaluation"] == card["evaluation"]
+
+
+def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path) -> None:
+    """A warm start (init_from) must act with the loaded actor before learning starts, not with
+    uniform random actions, which would pull its trained critic off its policy. The actor here
+    is built to command +1 on every axis (a saturated mean head), so its samples all lie near
+    +1 whereas uniform warm-up actions would be negative half the time."""
+    import torch
+
+    from hybridorbit.train_envs import make_provider
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+    from policies.sac.run_config import TrainConfig
+    from policies.sac.trainer import Trainer
+
+    net = {"d_model": 16, "n_heads": 2, "hidden": 32, "n_res_blocks": 1}
+    layout = make_provider("mission", TrainConfig()).layout
+    agent = SAC(layout, 3, SACConfig(net=NetworkConfig(**net), init_alpha=1e-3))
+    with torch.no_grad():
+        head = agent.actor.head.out
+        head.weight.zero_()
+        head.bias.zero_()
+        head.bias[..., :3] = 4.0  # mean: tanh(4) = 0.9993
+        head.bias[..., 3:] = -10.0  # log std at its floor: samples stay at the mean
+    path = agent.save(tmp_path / "saturated.pt")
+    cfg = TrainConfig.from_mapping(
+        {"init_from": str(path), "n_envs": 2, "total_steps": 40, "learning_starts": 1_000,
+         "test_eval": False, "figure": False, "eval_every_steps": 10_000, **net}
+    )  # fmt: skip
+    trainer = Trainer(cfg, make_provider("mission", cfg), tmp_path / "run")
+    trainer.train()
+    stored = trainer.replay.action[: trainer.replay.size]
+    assert trainer.replay.size >= 40 and trainer.counters.updates == 0
+    assert np.all(stored > 0.9), stored.min()

@@ -375,9 +375,8 @@ class Trainer:
             reward_scale=cfg.reward_scale,
             intervention_penalty=cfg.intervention_penalty,
             # Demonstrations (and their pretrained actor) replace the random warm-up, and so do
-            # warm-started networks: uniform actions in the first replay pull a trained critic
-            # off its policy (a probe from sac_paper.pt went from 132 to 247 m/s on the test
-            # env in 2,000 updates).
+            # warm-started networks: the replay they first learn from is then their own policy's,
+            # not uniform actions the trained critic has never valued.
             random_warmup=self.demos is None and not cfg.init_from,
         )
 

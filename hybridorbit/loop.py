@@ -487,6 +487,15 @@ def transfer_closest(transfer: Transfer, t_s: Array, mean: Array) -> dict[str, A
     }
 
 
+def commanded_dv_rtn(cmd: Array, mass_kg: Array, f_max_n: float, dt_s: float) -> Array:
+    """Delta-v commanded along each RTN axis [m/s] (3,): sum over decisions of |u_i| F_max / m dt
+    for normalised commands ``cmd`` (n, 3) held dt_s each, with the mass ``mass_kg`` (n,) [kg]
+    sampled with them. Where the fuel goes: the episode's Delta-v (the norm of each burn) is at
+    most the sum of the three and at least the largest."""
+    accel = f_max_n / np.asarray(mass_kg, dtype=np.float64)
+    return np.sum(np.abs(np.asarray(cmd, dtype=np.float64)) * accel[:, None], axis=0) * dt_s
+
+
 def episode_metrics(
     mission: Mission,
     series: dict[str, np.ndarray],
@@ -533,6 +542,17 @@ def episode_metrics(
         for k in range(dist.shape[1])
     ]
     dec_pct = percentiles(decision * 1e3)
+    mass = series["truth_state"][:, 6]
+    in_transfer = np.zeros(len(series["t_s"]), dtype=bool)
+    for name, start, end in zip(
+        series["task_names"], series["task_start_s"], series["task_end_s"], strict=True
+    ):
+        if name == "Transfer":
+            in_transfer |= (series["t_s"] >= start) & (series["t_s"] < end)
+    dv_rtn = commanded_dv_rtn(series["cmd_filtered"], mass, sc.f_max_n, env_cfg.dt_s)
+    dv_rtn_transfer = commanded_dv_rtn(
+        series["cmd_filtered"][in_transfer], mass[in_transfer], sc.f_max_n, env_cfg.dt_s
+    )
     est_pct = percentiles(series["time_estimator_s"] * 1e3)
     pos_err = np.linalg.norm(series["truth_state"][:, :3] - series["est_state"][:, :3], axis=1)
     return {
@@ -548,6 +568,8 @@ def episode_metrics(
         "dv_lower_bound_m_s": bound["total"],
         "dv_lower_bound_parts": bound,
         "dv_ratio_to_bound": dv_total / bound["total"] if bound["total"] > 0 else float("nan"),
+        "dv_commanded_rtn_m_s": dv_rtn.tolist(),
+        "dv_commanded_rtn_transfer_m_s": dv_rtn_transfer.tolist(),
         "e_pos_m": e_pos,
         "e_vel_m_s": e_vel,
         "transfer_closest": [

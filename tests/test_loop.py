@@ -144,3 +144,24 @@ def test_transfer_done_needs_every_transfer_of_the_mission():
     assert not sim.episode_info(slice(0, 1))["transfer_done"][0]
     sim.done_task[0, slots[1]] = True
     assert sim.episode_info(slice(0, 1))["transfer_done"][0]
+
+
+def test_commanded_dv_per_axis_follows_the_rocket_equation():
+    """A constant burn of 0.5 F_max, split 0.3 radial and -0.4 normal, flown through the
+    propagator: the rocket equation on the mass it burned gives the burn's Delta-v, and each
+    axis carries its share of it (0.6 and 0.8, none along-track)."""
+    from hybridorbit.astro.constants import G0
+    from hybridorbit.astro.dynamics import Spacecraft
+    from hybridorbit.loop import commanded_dv_rtn
+    from tests.policies._closed_loop import mean_state, run
+
+    sc = Spacecraft()
+    cmd = np.array([0.3, 0.0, -0.4])
+    state = mean_state(6_878_137.0, 97.4)
+    flown = run(lambda est: cmd, state, duration_s=3000.0, dt_s=30.0, spacecraft=sc)
+    mass_before = np.concatenate([[state[6]], flown["state"][:-1, 6]])
+    per_axis = commanded_dv_rtn(np.tile(cmd, (len(mass_before), 1)), mass_before, sc.f_max_n, 30.0)
+    rocket = sc.isp_s * G0 * np.log(state[6] / flown["state"][-1, 6])
+    # The sum takes each hold's starting mass: it is low by half a hold's mass loss over the
+    # mass, 0.14 kg / 2 / 500 kg = 1.4e-4 here.
+    np.testing.assert_allclose(per_axis, [0.6 * rocket, 0.0, 0.8 * rocket], rtol=2e-4)

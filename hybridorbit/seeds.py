@@ -15,7 +15,9 @@ intervals do not depend on which other groups share the report or on their order
 seed is the one in the middle by (test success, then lower test Delta-v): the checkpoint to
 ship, not the best. Where the episodes carry their Delta-v floors, a table sets each seed's
 Delta-v against them: the mean ratio and the spread of the excess, beside the floors' own
-spread. Where ``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
+spread. Where they carry the Delta-v commanded per thrust axis, a table gives its mean per
+sequence along R, T and N, over the sequence and in its transfer windows. Where
+``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
 env steps are listed too. ``--include EARLIER.json`` copies the groups of an earlier report (its
 JSON twin, on the same scenario sets) into this one as they were computed, so that a new group
 sits beside runs whose checkpoints or episode files are no longer at hand; the table says which
@@ -60,6 +62,10 @@ class SeedResult:
     dv_floor_m_s: np.ndarray | None = None
     """Each episode's own Delta-v lower bound [m/s] (``dv_lower_bound_m_s``), or None where a
     record lacks it."""
+    dv_rtn_m_s: np.ndarray | None = None
+    """(episodes, 2, 3): Delta-v commanded along R, T, N over the episode (row 0) and in its
+    transfer windows (row 1) [m/s] (``dv_commanded_rtn_m_s``, ``..._transfer_m_s``), or None
+    where a record lacks them."""
 
 
 def _reached(closest: dict[str, Any], transfer_done: bool) -> bool:
@@ -83,6 +89,10 @@ def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
         floor = None
         if per_episode and all("dv_lower_bound_m_s" in e for e in per_episode):
             floor = np.array([float(e["dv_lower_bound_m_s"]) for e in per_episode])
+        rtn = None
+        keys = ("dv_commanded_rtn_m_s", "dv_commanded_rtn_transfer_m_s")
+        if per_episode and all(k in e for e in per_episode for k in keys):
+            rtn = np.array([[e[k] for k in keys] for e in per_episode], dtype=np.float64)
         if per_episode and all("transfer_closest" in e for e in per_episode):
             missed = [
                 closest
@@ -94,7 +104,7 @@ def read_seed(root: Path, scenario: str, run: str) -> SeedResult:
         raise ValueError(f"{path}: not a readable run result ({exc})") from None
     if success.size == 0:
         raise ValueError(f"{path}: no episodes")
-    return SeedResult(run, success, dv, missed, floor)
+    return SeedResult(run, success, dv, missed, floor, rtn)
 
 
 def missed_transfer_summary(missed: list[dict[str, Any]] | None) -> dict[str, Any] | None:
@@ -124,6 +134,15 @@ def floor_summary(result: SeedResult) -> dict[str, float] | None:
         "dv_excess_std_m_s": float(np.std(result.dv_m_s - floor, ddof=1)),
         "floor_std_m_s": float(np.std(floor, ddof=1)),
     }
+
+
+def axis_summary(result: SeedResult) -> dict[str, list[float]] | None:
+    """Mean Delta-v commanded along R, T, N per episode, over the episode and in its transfer
+    windows [m/s]; None without the records."""
+    if result.dv_rtn_m_s is None:
+        return None
+    mean = result.dv_rtn_m_s.mean(axis=0)
+    return {"episode": mean[0].tolist(), "transfer": mean[1].tolist()}
 
 
 def hierarchical_bootstrap(
@@ -194,6 +213,7 @@ def summarise(
                     "dv_std_m_s": float(np.std(r.dv_m_s, ddof=1)) if r.dv_m_s.size > 1 else 0.0,
                     "missed_transfers": missed_transfer_summary(r.missed_transfers),
                     "dv_against_floor": floor_summary(r),
+                    "dv_commanded_rtn": axis_summary(r),
                 }
                 for r in results
             ]
@@ -284,6 +304,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         lines += [f"- {n}: `{g['included_from']}` (`{g['included_command']}`)" for n, g in included]
     lines += _missed_transfer_lines(report)
     lines += _floor_lines(report)
+    lines += _axis_lines(report)
     training = [
         (name, run, t)
         for name, group in report["groups"].items()
@@ -356,6 +377,34 @@ def _floor_lines(report: dict[str, Any]) -> list[str]:
         "| controller | seed | set | Delta-v / floor, mean | Delta-v std [m/s] "
         "| excess std [m/s] | floor std [m/s] |",
         "|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def _axis_lines(report: dict[str, Any]) -> list[str]:
+    """Per seed and set: where the Delta-v goes, by thrust axis (rows from reports made before
+    the records are left out)."""
+    rows = []
+    for name, group in report["groups"].items():
+        for s in report["scenarios"]:
+            for row in group["per_seed"][s]:
+                axes = row.get("dv_commanded_rtn")
+                if axes:
+                    cells = [
+                        " / ".join(f"{v:.1f}" for v in axes[k]) for k in ("episode", "transfer")
+                    ]
+                    rows.append(f"| {name} | {row['run']} | {s} | {cells[0]} | {cells[1]} |")
+    if not rows:
+        return []
+    return [
+        "",
+        "Delta-v commanded along each thrust axis, mean per sequence (sum of |u_i| F_max / m dt; "
+        "a burn's Delta-v is the norm, so the three add up to more than the total): over the "
+        "sequence and in its transfer windows. Radial thrust barely changes a or i and changes "
+        "e at half the along-track rate: an efficient transfer has little of it.",
+        "",
+        "| controller | seed | set | R / T / N [m/s] | in transfers R / T / N [m/s] |",
+        "|---|---|---|---|---|",
         *rows,
     ]
 

@@ -181,3 +181,22 @@ def test_delta_v_against_each_episodes_floor(tmp_path: Path) -> None:
     _three_seeds(tmp_path / "old")
     report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])
     assert report["groups"]["sac"]["per_seed"]["test"][0]["dv_against_floor"] is None
+
+
+def test_delta_v_by_thrust_axis_is_the_mean_per_sequence(tmp_path: Path) -> None:
+    folder = tmp_path / "test" / "s0"
+    folder.mkdir(parents=True)
+    episodes = [
+        {"success": True, "dv_total_m_s": 60.0, "dv_commanded_rtn_m_s": [2.0, 40.0, 20.0],
+         "dv_commanded_rtn_transfer_m_s": [1.0, 30.0, 20.0]},
+        {"success": False, "dv_total_m_s": 90.0, "dv_commanded_rtn_m_s": [40.0, 50.0, 30.0],
+         "dv_commanded_rtn_transfer_m_s": [35.0, 40.0, 30.0]},
+    ]  # fmt: skip
+    (folder / "metrics.json").write_text(json.dumps({"per_episode": episodes}))
+    out = tmp_path / "seeds.md"
+    assert main(["--root", str(tmp_path), "--group", "sac=s0", "--out", str(out)]) == 0
+    assert "| sac | s0 | test | 21.0 / 45.0 / 25.0 | 18.0 / 35.0 / 25.0 |" in out.read_text()
+    # Episodes without the record (older results): no row.
+    _three_seeds(tmp_path / "old")
+    report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])
+    assert report["groups"]["sac"]["per_seed"]["test"][0]["dv_commanded_rtn"] is None

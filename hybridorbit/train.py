@@ -369,6 +369,10 @@ def _run_config_and_folder(args: argparse.Namespace) -> tuple[Any, Path]:
             raise CliError(f"--resume cannot change {', '.join(changed)} (trajectory fields)")
     else:
         cfg, _ = resolve_config(args)
+        try:
+            cfg.check_init_from()
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     preset = args.preset or "custom"
     out: Path = args.out or Path("runs") / f"{preset}-{cfg.algo}-s{cfg.seed}"
     try:

@@ -1,10 +1,11 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
-The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v6: test
+The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v7: test
 mission 0, filter on, noise x1, seed 0); the SAC and hybrid pins are the shipped checkpoints'.
 One more pin flies the coast controller behind the filter's earlier equal deviation weights
 (``--filter-weights 1,1,1``) and must give sweep_v4's number: the weights are the only change
-between sweep_v4 and sweep_v5 (sweep_v6 changed only the shipped hybrid). A change that moves
+between sweep_v4 and sweep_v5 (sweep_v6 changed only the shipped hybrid, sweep_v7 only the
+shipped SAC). A change that moves
 them changes every result: rerun the sweeps and update both this file and docs/RESULTS.md, on
 purpose.
 """
@@ -33,7 +34,7 @@ EPISODE_PINS = {
     "hybrid_zero": (56.20350218282108, True, 288),
     "traditional_smc": (56.22545671476304, True, 288),
     "smc": (67.94921676099524, True, 522),
-    "sac": (105.11336620358703, False, 375),
+    "sac": (89.22682759397301, True, 350),
     "coast": (1.3374722010259215, False, 822),
     "lqr": (60.21724198602863, True, 484),
 }

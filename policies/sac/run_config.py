@@ -80,8 +80,8 @@ class TrainConfig:
     reward_scale: float = 1.0
     """Factor on every reward before it is stored (SAC's Q scale vs the entropy term)."""
     init_from: str = ""
-    """Start the networks from this checkpoint's weights (a warm start, not a resume); the file
-    must exist when the config is made."""
+    """Start the networks from this checkpoint's weights (a warm start, not a resume); a new run
+    checks that the file exists (``check_init_from``) before it writes anything."""
     filter: bool = False
     """Train behind the safety filter (the filtered action is stored in the replay)."""
     domain_randomisation: bool = False
@@ -175,9 +175,6 @@ class TrainConfig:
             raise ValueError(
                 f"exploration_noise={self.exploration_noise!r} must lie in [{lo_n:g}, {hi_n:g}]"
             )
-        if self.init_from and not Path(self.init_from).is_file():
-            # Checked here, not when the trainer starts: by then the run folder is written.
-            raise ValueError(f"init_from={self.init_from!r}: no such checkpoint file")
         if self.demo.enabled and self.algo != "sac":
             raise ValueError(
                 f"demo.demo_steps={self.demo.demo_steps}: demonstrations need algo='sac' "
@@ -237,6 +234,17 @@ class TrainConfig:
                 exploration_noise=self.exploration_noise,
             )
         return self.agent
+
+    def check_init_from(self) -> None:
+        """A new run's warm start must exist: checked by the CLI before the run folder is
+        written. Not in ``__post_init__``: a config read back from a card or a run folder
+        records where its weights came from, and that file need not be on this machine (the
+        shipped ``sac_paper.json`` names its parent's path on the machine that trained it).
+
+        :raises ValueError: naming init_from.
+        """
+        if self.init_from and not Path(self.init_from).is_file():
+            raise ValueError(f"init_from={self.init_from!r}: no such checkpoint file")
 
     def curriculum_config(self) -> CurriculumConfig:
         """The curriculum the trainer runs: ``curriculum``, or its start stage alone when

@@ -339,7 +339,14 @@ def test_bad_set_values_exit_2_before_writing(
 def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
     from policies.sac.run_config import TrainConfig
 
-    value = raw if name == "init_from" else (int(raw) if "seed" in name else float(raw))
+    if name == "init_from":
+        # A config that names a missing parent still reads (a card names its parent's path on
+        # the machine that trained it); a new run starting from it is refused.
+        cfg = TrainConfig.from_mapping({name: raw})
+        with pytest.raises(ValueError, match=name):
+            cfg.check_init_from()
+        return
+    value = int(raw) if "seed" in name else float(raw)
     with pytest.raises(ValueError, match=name):
         TrainConfig.from_mapping({name: value})
 

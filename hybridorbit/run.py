@@ -174,7 +174,7 @@ def filter_weights(args: Any) -> tuple[float, float, float]:
         return AVOIDANCE_WEIGHTS_RTN
     if args.filter == "off":
         raise ValueError("--filter-weights: must come with --filter on (no filter to weight)")
-    return args.filter_weights  # type: ignore[no-any-return]
+    return args.filter_weights
 
 
 def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:

@@ -323,20 +323,27 @@ def to_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _per_seed_records(
+    report: dict[str, Any], key: str
+) -> list[tuple[str, dict[str, Any], str, Any]]:
+    """(group name, per-seed row, set, row[key]) for every per-seed row that holds ``key`` (rows
+    from reports made before a record existed hold None or lack it, and are left out)."""
+    return [
+        (name, row, s, row[key])
+        for name, group in report["groups"].items()
+        for s in report["scenarios"]
+        for row in group["per_seed"][s]
+        if row.get(key) is not None
+    ]
+
+
 def _missed_transfer_lines(report: dict[str, Any]) -> list[str]:
     """Per seed and set: the transfers missed, how near they came and what held them back."""
     rows = []
-    for name, group in report["groups"].items():
-        for s in report["scenarios"]:
-            for row in group["per_seed"][s]:
-                m = row.get("missed_transfers")
-                if m is None:
-                    continue
-                binding = " / ".join(str(m["binding"][k]) for k in TRANSFER_ELEMENTS)
-                worst = f"{m['median_worst_ratio']:.1f}" if m["missed"] else "-"
-                rows.append(
-                    f"| {name} | {row['run']} | {s} | {m['missed']} | {worst} | {binding} |"
-                )
+    for name, row, s, m in _per_seed_records(report, "missed_transfers"):
+        binding = " / ".join(str(m["binding"][k]) for k in TRANSFER_ELEMENTS)
+        worst = f"{m['median_worst_ratio']:.1f}" if m["missed"] else "-"
+        rows.append(f"| {name} | {row['run']} | {s} | {m['missed']} | {worst} | {binding} |")
     if not rows:
         return []
     return [
@@ -355,17 +362,11 @@ def _missed_transfer_lines(report: dict[str, Any]) -> list[str]:
 def _floor_lines(report: dict[str, Any]) -> list[str]:
     """Per seed and set: Delta-v against each episode's own floor (rows from reports made before
     the floors were read are left out)."""
-    rows = []
-    for name, group in report["groups"].items():
-        for s in report["scenarios"]:
-            for row in group["per_seed"][s]:
-                f = row.get("dv_against_floor")
-                if f:
-                    rows.append(
-                        f"| {name} | {row['run']} | {s} | {f['dv_ratio_mean']:.2f} | "
-                        f"{row['dv_std_m_s']:.1f} | {f['dv_excess_std_m_s']:.1f} | "
-                        f"{f['floor_std_m_s']:.1f} |"
-                    )
+    rows = [
+        f"| {name} | {row['run']} | {s} | {f['dv_ratio_mean']:.2f} | {row['dv_std_m_s']:.1f} | "
+        f"{f['dv_excess_std_m_s']:.1f} | {f['floor_std_m_s']:.1f} |"
+        for name, row, s, f in _per_seed_records(report, "dv_against_floor")
+    ]
     if not rows:
         return []
     return [
@@ -385,15 +386,9 @@ def _axis_lines(report: dict[str, Any]) -> list[str]:
     """Per seed and set: where the Delta-v goes, by thrust axis (rows from reports made before
     the records are left out)."""
     rows = []
-    for name, group in report["groups"].items():
-        for s in report["scenarios"]:
-            for row in group["per_seed"][s]:
-                axes = row.get("dv_commanded_rtn")
-                if axes:
-                    cells = [
-                        " / ".join(f"{v:.1f}" for v in axes[k]) for k in ("episode", "transfer")
-                    ]
-                    rows.append(f"| {name} | {row['run']} | {s} | {cells[0]} | {cells[1]} |")
+    for name, row, s, axes in _per_seed_records(report, "dv_commanded_rtn"):
+        cells = [" / ".join(f"{v:.1f}" for v in axes[k]) for k in ("episode", "transfer")]
+        rows.append(f"| {name} | {row['run']} | {s} | {cells[0]} | {cells[1]} |")
     if not rows:
         return []
     return [

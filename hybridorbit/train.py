@@ -395,7 +395,7 @@ def _make_trainer(args: argparse.Namespace, cfg: Any, out: Path) -> Any:
     created = not out.exists()
     provider = make_provider(args.env, cfg)
     try:
-        trainer = Trainer(cfg, provider, out)
+        trainer = Trainer(cfg, provider, out, warm_start=not args.resume)
         if args.resume:
             trainer.load_checkpoint(out / "checkpoint.pt")
     except (ValueError, FileNotFoundError):

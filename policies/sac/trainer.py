@@ -122,14 +122,17 @@ class Trainer:
         cfg: TrainConfig,
         provider: EnvProvider,
         run_dir: str | os.PathLike[str],
+        warm_start: bool = True,
     ) -> None:
+        """``warm_start=False`` leaves ``cfg.init_from`` unread: a run about to resume from its
+        own checkpoint needs neither the parent's weights nor its file."""
         self.cfg = cfg
         self.provider = provider
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         configure_torch(cfg.loop.num_threads, flush_denormal=cfg.loop.flush_denormal)
         self.agent = build_agent(cfg, provider.layout)
-        if cfg.init_from:
+        if cfg.init_from and warm_start:
             warm, _ = agent_class(cfg.algo).load(cfg.init_from, layout=provider.layout)
             self.agent.load_state_dict(warm.state_dict())
             logger.info("networks initialised from %s", cfg.init_from)

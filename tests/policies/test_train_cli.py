@@ -609,3 +609,23 @@ def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path)
     stored = trainer.replay.action[: trainer.replay.size]
     assert trainer.replay.size >= 40 and trainer.counters.updates == 0
     assert np.all(stored > 0.9), stored.min()
+
+
+def test_a_warm_started_run_resumes_without_its_parent_file(tmp_path: Path) -> None:
+    """The resumed weights are the run's own checkpoint's; the parent it started from may be
+    gone (another machine, a cleaned folder)."""
+    from hybridorbit.train_envs import make_provider
+    from policies.sac.agent import SAC
+    from policies.sac.config import NetworkConfig, SACConfig
+    from policies.sac.run_config import TrainConfig
+
+    net = NetworkConfig(d_model=16, n_heads=2, hidden=64, n_res_blocks=1)  # the smoke sizes
+    parent = SAC(make_provider("mission", TrainConfig()).layout, 3, SACConfig(net=net))
+    parent_path = parent.save(tmp_path / "parent.pt")
+    out = tmp_path / "run"
+    first = ["--preset", "smoke", "--set", f"init_from={parent_path}", "--set", "total_steps=200"]
+    assert main([*first, "--set", "learning_starts=100", "--out", str(out), "--no-progress"]) == 0
+    parent_path.unlink()
+    assert main(["--out", str(out), "--resume", "--total-steps", "300", "--no-progress"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] >= 300

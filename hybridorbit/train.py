@@ -313,13 +313,33 @@ def _validate_command(args: argparse.Namespace) -> int:
     """``--validate CKPT``: the checkpoint on a stage's fixed validation missions, as JSON."""
     if not args.validate.is_file():
         raise CliError(f"--validate {args.validate}: no such checkpoint")
-    vcfg, _ = resolve_config(args)
+    vcfg, _ = resolve_config(args, base=None if args.preset else _stored_config(args.validate))
     try:
         report = validate_checkpoint(args.validate, vcfg)
     except ValueError as exc:  # a foreign, mismatched or non-finite checkpoint
         raise CliError(f"--validate {args.validate}: {exc}") from None
     print(json.dumps(report, indent=2))
     return 0
+
+
+def _stored_config(path: Path) -> dict[str, Any] | None:
+    """The config a checkpoint was trained with, as resolved {path: value}, so that
+    ``--validate`` judges it on its own observation layout, filter and tolerances (a --preset
+    replaces it; --set and the flags go on top): a run's checkpoint holds it, a shipped file's
+    card (PATH with .json) copies it. None where neither does (a bare agent)."""
+    from policies.sac.run_config import TrainConfig, resolve_mapping
+    from policies.torch_utils import safe_load
+
+    try:
+        stored = safe_load(path).get("extra", {}).get("trainer", {}).get("train_config")
+        card = path.with_suffix(".json")
+        if not stored and card.is_file():
+            stored = json.loads(card.read_text()).get("train_config")
+        if not stored:
+            return None
+        return resolve_mapping(dataclasses.asdict(TrainConfig.from_mapping(stored)))
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise CliError(f"--validate {path}: {' '.join(str(exc).split())}") from None
 
 
 def _export_command(args: argparse.Namespace, argv: Sequence[str] | None) -> int:

@@ -629,3 +629,13 @@ def test_a_warm_started_run_resumes_without_its_parent_file(tmp_path: Path) -> N
     assert main(["--out", str(out), "--resume", "--total-steps", "300", "--no-progress"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] >= 300
+
+
+def test_validate_judges_a_checkpoint_on_its_own_config(capsys: pytest.CaptureFixture[str]) -> None:
+    """The shipped SAC trained on obs-v3 behind the filter, fine-tuned at stage 3: --validate
+    with no preset must fly it on that layout and stage (the CLI's defaults are obs-v1, stage
+    1, and refuse its layout)."""
+    shipped = ROOT / "policies" / "checkpoints" / "sac_paper.pt"
+    assert main(["--validate", str(shipped), "--set", "eval_episodes=1"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["stage"] == 3 and report["episodes"] == 1

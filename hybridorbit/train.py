@@ -311,27 +311,34 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _validate_command(args: argparse.Namespace) -> int:
     """``--validate CKPT``: the checkpoint on a stage's fixed validation missions, as JSON."""
-    if not args.validate.is_file():
-        raise CliError(f"--validate {args.validate}: no such checkpoint")
-    vcfg, _ = resolve_config(args, base=None if args.preset else _stored_config(args.validate))
+    from policies.torch_utils import safe_load
+
+    path = args.validate
+    if not path.is_file():
+        raise CliError(f"--validate {path}: no such checkpoint")
     try:
-        report = validate_checkpoint(args.validate, vcfg)
+        ckpt = safe_load(path)  # read once: a run's checkpoint.pt with its replay is 100+ MB
+    except ValueError as exc:
+        raise CliError(f"--validate {exc}") from None
+    vcfg, _ = resolve_config(args, base=None if args.preset else _stored_config(path, ckpt))
+    try:
+        report = validate_checkpoint(path, vcfg, ckpt=ckpt)
     except ValueError as exc:  # a foreign, mismatched or non-finite checkpoint
-        raise CliError(f"--validate {args.validate}: {exc}") from None
+        raise CliError(f"--validate {path}: {exc}") from None
     print(json.dumps(report, indent=2))
     return 0
 
 
-def _stored_config(path: Path) -> dict[str, Any] | None:
-    """The config a checkpoint was trained with, as resolved {path: value}, so that
-    ``--validate`` judges it on its own observation layout, filter and tolerances (a --preset
-    replaces it; --set and the flags go on top): a run's checkpoint holds it, a shipped file's
-    card (PATH with .json) copies it. None where neither does (a bare agent)."""
+def _stored_config(path: Path, ckpt: Any) -> dict[str, Any] | None:
+    """The config the checkpoint ``ckpt`` (read from ``path``) was trained with, as resolved
+    {path: value}, so that ``--validate`` judges it on its own observation layout, filter and
+    tolerances (a --preset replaces it; --set and the flags go on top): a run's checkpoint holds
+    it, a shipped file's card (PATH with .json) copies it. None where neither does (a bare
+    agent)."""
     from policies.sac.run_config import TrainConfig, resolve_mapping
-    from policies.torch_utils import safe_load
 
     try:
-        stored = safe_load(path).get("extra", {}).get("trainer", {}).get("train_config")
+        stored = ckpt.get("extra", {}).get("trainer", {}).get("train_config")
         card = path.with_suffix(".json")
         if not stored and card.is_file():
             stored = json.loads(card.read_text()).get("train_config")

@@ -133,20 +133,23 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
     return result
 
 
-def validate_checkpoint(path: Path, cfg: Any) -> dict[str, Any]:
+def validate_checkpoint(path: Path, cfg: Any, ckpt: Any = None) -> dict[str, Any]:
     """Deterministic policy of ``path`` on stage ``cfg.curriculum.start_stage``'s fixed
     validation missions (``curriculum.eval_episodes`` of them from ``curriculum.eval_seed``): the
     model-selection measure, kept apart from the test set. The transfer tolerances are those of
     ``cfg.tolerance_scales`` for that stage (true ones by default) and the filter is
-    ``cfg.filter``'s, as in training."""
+    ``cfg.filter``'s, as in training. ``ckpt``: the file as ``safe_load`` read it, if the caller
+    has it (None reads it)."""
     from policies.sac.evaluation import apply_tolerance_scale, run_episodes, summarise
     from policies.sac.trainer import agent_class
     from policies.torch_utils import configure_torch, safe_load
 
     configure_torch(1)
-    algo = str(safe_load(path).get("algo", ""))
+    raw = safe_load(path) if ckpt is None else ckpt
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path}: holds a {type(raw).__name__}, not an agent checkpoint")
     provider = judging_provider(bool(cfg.filter), float(cfg.dt_s), str(cfg.obs_version))
-    agent, _ = agent_class(algo).load(path, layout=provider.layout)
+    agent, _ = agent_class(str(raw.get("algo", ""))).from_checkpoint(raw, path, provider.layout)
     stage = cfg.curriculum.start_stage
     seeds = cfg.curriculum.validation_seeds(stage)
     env = provider.make_validation_env(stage, seeds)
@@ -192,7 +195,7 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
         float(tcfg.get("dt_s", 0.0)),
         str(tcfg.get("obs_version", "obs-v1")),
     )
-    agent, _ = agent_class(algo).load(src, layout=provider.layout)
+    agent, _ = agent_class(algo).from_checkpoint(raw, src, provider.layout)
     del raw
     evaluation = evaluate_scenario_set(agent, provider, "test")
     for name in ("actor_opt", "critic_opt", "alpha_opt"):

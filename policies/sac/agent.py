@@ -300,7 +300,14 @@ class OffPolicyAgent:
         :raises ValueError: naming the file: unreadable, another format or algorithm, another
             layout, or a tensor with NaN/inf values (named too).
         """
-        ckpt = safe_load(path)
+        return cls.from_checkpoint(safe_load(path), path, layout)
+
+    @classmethod
+    def from_checkpoint(
+        cls, ckpt: Any, path: str | os.PathLike[str], layout: LayoutLike | None = None
+    ) -> tuple[Self, dict[str, Any]]:
+        """``load`` on a checkpoint already read with ``safe_load`` (a caller that also reads
+        its ``algo`` or ``extra`` reads a run's 100+ MB file once); ``path`` names it in errors."""
         if not isinstance(ckpt, dict):
             raise ValueError(f"{path}: holds a {type(ckpt).__name__}, not an agent checkpoint")
         if ckpt.get("format") != CHECKPOINT_FORMAT or ckpt.get("algo") != cls.algo:

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from hybridorbit.train import main
+from policies.sac.agent import SAC
 from tests.policies.flat_configs import OLD_FLAT_RUN_CONFIG
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -25,6 +26,9 @@ TINY = [
     "--set", "checkpoint_every_steps=200", "--set", "log_every_steps=100",
     "--set", "min_steps_per_stage=100", "--set", "eval_episodes=2",
 ]  # fmt: skip
+
+TINY_NET = {"d_model": 16, "n_heads": 2, "n_res_blocks": 1}
+"""Attention and residual sizes of the tests' small agents (hidden is each test's)."""
 
 
 def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
@@ -40,6 +44,15 @@ def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]
 def _rows(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+def _tiny_sac(seed: int = 0, hidden: int = 32, **sac_options: float) -> SAC:
+    """A small SAC agent on the mission env's default layout (obs-v1), fast to build and fly."""
+    from hybridorbit.mission import ObsLayout
+    from policies.sac.config import NetworkConfig, SACConfig
+
+    net = NetworkConfig(**TINY_NET, hidden=hidden)
+    return SAC(ObsLayout(), 3, SACConfig(net=net, **sac_options), seed=seed)
 
 
 def test_smoke_run_writes_config_log_checkpoint_and_resumes(tmp_path: Path) -> None:
@@ -249,13 +262,10 @@ def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
 def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
     """A coasting policy (actor output 0) never meets a stage-2 transfer target with the true
     tolerances; with every tolerance x100 the targets lie inside them from the start."""
-    from hybridorbit.mission import ObsLayout
     from hybridorbit.train_export import validate_checkpoint
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
     from policies.sac.run_config import TrainConfig
 
-    agent = SAC(ObsLayout(), 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)))
+    agent = _tiny_sac()
     with torch.no_grad():
         agent.actor.head.out.weight.zero_()
         agent.actor.head.out.bias.zero_()
@@ -277,15 +287,11 @@ def test_validate_measures_what_the_run_measured_behind_its_filter(tmp_path: Pat
     different numbers on these missions, so a validation flown behind the wrong one fails."""
     from hybridorbit.train_envs import make_provider
     from hybridorbit.train_export import validate_checkpoint
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
     from policies.sac.run_config import TrainConfig
     from policies.sac.trainer import Trainer
 
-    net = {"d_model": 16, "n_heads": 2, "hidden": 32, "n_res_blocks": 1}
-    path = SAC(
-        make_provider("mission", TrainConfig()).layout, 3, SACConfig(net=NetworkConfig(**net))
-    ).save(tmp_path / "random.pt")
+    net = {**TINY_NET, "hidden": 32}
+    path = _tiny_sac().save(tmp_path / "random.pt")
     results = {}
     for filter_on in (True, False):
         cfg = TrainConfig.from_mapping(
@@ -380,15 +386,10 @@ def _nan_checkpoint(path: Path, algo: str = "sac") -> Path:
     """A small agent on the env's layout whose actor output layer is NaN."""
     from hybridorbit.mission import ObsLayout
     from policies.ddpg import DDPG
-    from policies.sac.agent import SAC
-    from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig
+    from policies.sac.config import DDPGConfig, NetworkConfig
 
-    net = NetworkConfig(d_model=16, n_heads=2, hidden=32)
-    agent = (
-        SAC(ObsLayout(), 3, SACConfig(net=net))
-        if algo == "sac"
-        else DDPG(ObsLayout(), 3, DDPGConfig(net=net))
-    )
+    net = NetworkConfig(**TINY_NET, hidden=32)
+    agent = _tiny_sac() if algo == "sac" else DDPG(ObsLayout(), 3, DDPGConfig(net=net))
     with torch.no_grad():
         agent.actor.head.out.weight[0, 0] = float("nan")
     return agent.save(path)
@@ -410,19 +411,13 @@ def test_checkpoint_with_nan_weights_is_refused_naming_file_and_tensor(
 
 
 def test_finite_checkpoint_still_loads(tmp_path: Path) -> None:
-    from hybridorbit.mission import ObsLayout
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
-
-    agent = SAC(ObsLayout(), 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)))
+    agent = _tiny_sac()
     loaded, _ = SAC.load(agent.save(tmp_path / "ok.pt"))
     for name, w in agent.actor.state_dict().items():
         assert torch.equal(w, loaded.actor.state_dict()[name]), name
 
 
 def test_garbage_checkpoint_is_a_value_error_naming_the_file(tmp_path: Path) -> None:
-    from policies.sac.agent import SAC
-
     bad = tmp_path / "garbage.pt"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match=r"garbage\.pt"):
@@ -518,8 +513,6 @@ def test_end_of_run_evaluation_flies_best_pt_beside_the_final_weights(
 
     import hybridorbit.train_export as train_export
     from hybridorbit.train_envs import MissionProvider
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
 
     flown: list[SAC] = []
 
@@ -529,9 +522,7 @@ def test_end_of_run_evaluation_flies_best_pt_beside_the_final_weights(
 
     monkeypatch.setattr(train_export, "evaluate_scenario_set", fly)
     provider = MissionProvider(filter_on=True, seed=0, pool_size=8)
-    net = NetworkConfig(d_model=16, n_heads=2, hidden=32, n_res_blocks=1)
-    final = SAC(provider.layout, 3, SACConfig(net=net), seed=0)
-    best = SAC(provider.layout, 3, SACConfig(net=net), seed=1)
+    final, best = _tiny_sac(seed=0), _tiny_sac(seed=1)
     path = tmp_path / "eval_test.json"
     trainer = SimpleNamespace(agent=final, provider=provider)
     result = train_export.evaluate_test_set(trainer, path)
@@ -553,9 +544,6 @@ def test_export_judges_the_test_set_behind_the_filter_it_trained_behind(
     # The card's test number must be the run's own measure (eval_test.json flies the training
     # env), not a filter-off variant of it. (The episodes are stubbed: this is wiring.)
     import hybridorbit.train_export as train_export
-    from hybridorbit.mission import ObsLayout
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
 
     seen: list[bool] = []
 
@@ -564,11 +552,8 @@ def test_export_judges_the_test_set_behind_the_filter_it_trained_behind(
         return {"scenario": scenario, "success_rate": 0.5}
 
     monkeypatch.setattr(train_export, "evaluate_scenario_set", fly)
-    net = NetworkConfig(d_model=16, n_heads=2, hidden=32, n_res_blocks=1)
     tcfg = {"filter": trained_behind_filter, "obs_version": "obs-v1", "dt_s": 0.0}
-    src = SAC(ObsLayout(), 3, SACConfig(net=net)).save(
-        tmp_path / "best.pt", extra={"trainer": {"train_config": tcfg}}
-    )
+    src = _tiny_sac().save(tmp_path / "best.pt", extra={"trainer": {"train_config": tcfg}})
     card = train_export.export_policy(src, tmp_path / "shipped.pt")
     assert seen == [trained_behind_filter]
     assert card["evaluation"]["test_env"] == {"scenario": "test", "success_rate": 0.5}
@@ -582,17 +567,12 @@ def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path)
     uniform random actions, which would pull its trained critic off its policy. The actor here
     is built to command +1 on every axis (a saturated mean head), so its samples all lie near
     +1 whereas uniform warm-up actions would be negative half the time."""
-    import torch
-
     from hybridorbit.train_envs import make_provider
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
     from policies.sac.run_config import TrainConfig
     from policies.sac.trainer import Trainer
 
-    net = {"d_model": 16, "n_heads": 2, "hidden": 32, "n_res_blocks": 1}
-    layout = make_provider("mission", TrainConfig()).layout
-    agent = SAC(layout, 3, SACConfig(net=NetworkConfig(**net), init_alpha=1e-3))
+    net = {**TINY_NET, "hidden": 32}
+    agent = _tiny_sac(init_alpha=1e-3)
     with torch.no_grad():
         head = agent.actor.head.out
         head.weight.zero_()
@@ -614,14 +594,7 @@ def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path)
 def test_a_warm_started_run_resumes_without_its_parent_file(tmp_path: Path) -> None:
     """The resumed weights are the run's own checkpoint's; the parent it started from may be
     gone (another machine, a cleaned folder)."""
-    from hybridorbit.train_envs import make_provider
-    from policies.sac.agent import SAC
-    from policies.sac.config import NetworkConfig, SACConfig
-    from policies.sac.run_config import TrainConfig
-
-    net = NetworkConfig(d_model=16, n_heads=2, hidden=64, n_res_blocks=1)  # the smoke sizes
-    parent = SAC(make_provider("mission", TrainConfig()).layout, 3, SACConfig(net=net))
-    parent_path = parent.save(tmp_path / "parent.pt")
+    parent_path = _tiny_sac(hidden=64).save(tmp_path / "parent.pt")  # the smoke preset's sizes
     out = tmp_path / "run"
     first = ["--preset", "smoke", "--set", f"init_from={parent_path}", "--set", "total_steps=200"]
     assert main([*first, "--set", "learning_starts=100", "--out", str(out), "--no-progress"]) == 0
@@ -631,11 +604,26 @@ def test_a_warm_started_run_resumes_without_its_parent_file(tmp_path: Path) -> N
     assert summary["steps"] >= 300
 
 
-def test_validate_judges_a_checkpoint_on_its_own_config(capsys: pytest.CaptureFixture[str]) -> None:
+def test_validate_judges_a_checkpoint_on_its_own_config(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The shipped SAC trained on obs-v3 behind the filter, fine-tuned at stage 3: --validate
     with no preset must fly it on that layout and stage (the CLI's defaults are obs-v1, stage
-    1, and refuse its layout)."""
+    1, and refuse its layout). It reads the file once (a run's checkpoint.pt is 100+ MB)."""
+    import policies.sac.agent
+    import policies.torch_utils
+
+    reads: list[Path] = []
+    real_load = policies.torch_utils.safe_load
+
+    def counted(path: Path) -> object:
+        reads.append(Path(path))
+        return real_load(path)
+
+    monkeypatch.setattr(policies.torch_utils, "safe_load", counted)
+    monkeypatch.setattr(policies.sac.agent, "safe_load", counted)
     shipped = ROOT / "policies" / "checkpoints" / "sac_paper.pt"
     assert main(["--validate", str(shipped), "--set", "eval_episodes=1"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["stage"] == 3 and report["episodes"] == 1
+    assert reads == [shipped]

@@ -320,6 +320,8 @@ def _validate_command(args: argparse.Namespace) -> int:
         ckpt = safe_load(path)  # read once: a run's checkpoint.pt with its replay is 100+ MB
     except ValueError as exc:
         raise CliError(f"--validate {exc}") from None
+    if not isinstance(ckpt, dict):
+        raise CliError(f"--validate {path}: holds a {type(ckpt).__name__}, not an agent checkpoint")
     vcfg, _ = resolve_config(args, base=None if args.preset else _stored_config(path, ckpt))
     try:
         report = validate_checkpoint(path, vcfg, ckpt=ckpt)

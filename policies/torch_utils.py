@@ -61,7 +61,10 @@ def safe_load(path: str | os.PathLike[str]) -> Any:
     except (FileNotFoundError, IsADirectoryError):
         raise
     except Exception as exc:  # UnpicklingError, RuntimeError, EOFError, ...: torch varies
-        raise ValueError(f"{path}: not a loadable checkpoint: {exc}") from exc
+        # torch's weights-only refusal runs to a page of advice; keep one line that names the file
+        text = str(exc).strip()
+        why = text if text and "\n" not in text else type(exc).__name__
+        raise ValueError(f"{path}: not a loadable checkpoint ({why})") from exc
 
 
 def first_non_finite(state: Any, prefix: str = "") -> tuple[str, int, int] | None:

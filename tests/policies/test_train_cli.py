@@ -424,6 +424,27 @@ def test_garbage_checkpoint_is_a_value_error_naming_the_file(tmp_path: Path) -> 
         SAC.load(bad)
 
 
+@pytest.mark.parametrize(
+    ("name", "content", "said"),
+    [
+        ("garbage.pt", b"not a checkpoint", "not a loadable checkpoint"),
+        ("list.pt", None, "holds a list, not an agent checkpoint"),
+    ],
+)
+def test_validate_refuses_a_non_checkpoint_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, content: bytes | None, said: str
+) -> None:
+    # torch's own refusal of a non-weights file is a page of advice on weights_only
+    path = tmp_path / name
+    if content is None:
+        torch.save([1, 2], path)
+    else:
+        path.write_bytes(content)
+    assert main(["--validate", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and name in err and said in err, err
+
+
 def test_train_refuses_nan_checkpoints_with_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -17,11 +17,11 @@ ship, not the best. Where the episodes carry their Delta-v floors, a table sets 
 Delta-v against them: the mean ratio and the spread of the excess, beside the floors' own
 spread. Where they carry the Delta-v commanded per thrust axis, a table gives its mean per
 sequence along R, T and N, over the sequence and in its transfer windows. Where
-``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and
-env steps are listed too. ``--include EARLIER.json`` copies the groups of an earlier report (its
-JSON twin, on the same scenario sets) into this one as they were computed, so that a new group
-sits beside runs whose checkpoints or episode files are no longer at hand; the table says which
-rows were copied and from where.
+``TRAIN_ROOT/RUN/summary.json`` exists, its training wall time and env steps are listed too,
+and when best.pt was taken where the summary says. ``--include EARLIER.json`` copies the
+groups of an earlier report (its JSON twin, on the same scenario sets) into this one as they
+were computed, so that a new group sits beside runs whose checkpoints or episode files are no
+longer at hand; the table says which rows were copied and from where.
 The markdown and a JSON twin (``--out`` with ``.json``) are written atomically.
 """
 
@@ -177,7 +177,9 @@ def median_seed(test_results: Sequence[SeedResult]) -> str:
 
 def training_totals(train_root: Path | None, run: str) -> dict[str, float] | None:
     """wall_s, steps and updates from ``TRAIN_ROOT/RUN/summary.json`` (the SAC, SB3 and hybrid
-    trainers write it); None without a root or a summary, a key left out where it is null."""
+    trainers write it), and best_steps / best_updates, when best.pt was taken, where the summary
+    says (the SAC trainer's, since v13); None without a root or a summary, a key left out where
+    it is null."""
     if train_root is None:
         return None
     path = train_root / run / "summary.json"
@@ -185,7 +187,12 @@ def training_totals(train_root: Path | None, run: str) -> dict[str, float] | Non
         return None
     summary = json.loads(path.read_text())
     keys = ("wall_s", "steps", "updates")
-    return {k: float(summary[k]) for k in keys if isinstance(summary.get(k), int | float)}
+    totals = {k: float(summary[k]) for k in keys if isinstance(summary.get(k), int | float)}
+    best = summary.get("best") or {}
+    for key, name in (("step", "best_steps"), ("updates", "best_updates")):
+        if isinstance(best.get(key), int | float):
+            totals[name] = float(best[key])
+    return totals
 
 
 def summarise(
@@ -312,13 +319,24 @@ def to_markdown(report: dict[str, Any]) -> str:
         if t
     ]
     if training:
-        lines += ["", "| controller | seed | training wall time [s] | env steps | updates |"]
-        lines.append("|---|---|---|---|---|")
+        # best.pt's own counters: in a warm start the first validation scores the parent, so
+        # a best.pt taken after a handful of updates is the parent, not the fine-tune.
+        lines += [
+            "",
+            "| controller | seed | training wall time [s] | env steps | updates "
+            "| best.pt at: env steps / updates |",
+        ]
+        lines.append("|---|---|---|---|---|---|")
         for name, run, t in training:
-            steps = f"{t['steps']:,.0f}" if "steps" in t else "-"
-            updates = f"{t['updates']:,.0f}" if "updates" in t else "-"
+            steps, updates = (f"{t[k]:,.0f}" if k in t else "-" for k in ("steps", "updates"))
+            best = (
+                f"{t['best_steps']:,.0f} / {t['best_updates']:,.0f}"
+                if "best_steps" in t and "best_updates" in t
+                else "-"
+            )
             lines.append(
-                f"| {name} | {run} | {t.get('wall_s', math.nan):,.0f} | {steps} | {updates} |"
+                f"| {name} | {run} | {t.get('wall_s', math.nan):,.0f} | {steps} | {updates} "
+                f"| {best} |"
             )
     return "\n".join(lines) + "\n"
 

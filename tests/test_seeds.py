@@ -200,3 +200,23 @@ def test_delta_v_by_thrust_axis_is_the_mean_per_sequence(tmp_path: Path) -> None
     _three_seeds(tmp_path / "old")
     report = summarise(tmp_path / "old", {"sac": ["s0"]}, ["test"])
     assert report["groups"]["sac"]["per_seed"]["test"][0]["dv_commanded_rtn"] is None
+
+
+def test_training_table_says_when_best_pt_was_taken(tmp_path: Path) -> None:
+    # A fine-tune whose first validation (the parent's weights, 4 updates in) was never beaten:
+    # the table must show it, where a summary without "best" (older runs, SB3) shows "-".
+    _three_seeds(tmp_path)
+    train = tmp_path / "train"
+    for run, best in (("s0", {"step": 20000.0, "updates": 4.0}), ("s1", None), ("s2", {})):
+        (train / run).mkdir(parents=True)
+        summary = {"wall_s": 1500.0, "steps": 160000, "updates": 35000}
+        if best is not None:
+            summary["best"] = best
+        (train / run / "summary.json").write_text(json.dumps(summary))
+    out = tmp_path / "seeds.md"
+    argv = ["--root", str(tmp_path), "--train-root", str(train), "--group", "sac=s0,s1,s2"]
+    assert main([*argv, "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    rows = {line.split(" | ")[1]: line for line in lines if "160,000" in line}
+    assert rows["s0"].endswith("| 20,000 / 4 |"), rows["s0"]
+    assert rows["s1"].endswith("| - |") and rows["s2"].endswith("| - |")

@@ -107,6 +107,9 @@ class TrainSummary:
     stopped: str
     validation: dict[str, float] = field(default_factory=dict)
     history: list[dict[str, Any]] = field(default_factory=list)
+    best: dict[str, float] = field(default_factory=dict)
+    """best.pt's validation and when it was taken (steps, updates): in a warm start the first
+    validation scores the parent's weights, so a best.pt with few updates is the parent."""
 
 
 class Trainer:
@@ -146,6 +149,7 @@ class Trainer:
         self.segment = 0
         self.wall_s = 0.0
         self.best_score: float = -math.inf
+        self.best_validation: dict[str, float] = {}
         self.last_validation: dict[str, float] = {}
         self._stop_requested = False
         self._rollout: VectorRollout | None = None
@@ -162,6 +166,7 @@ class Trainer:
             "budget": self.counters.budget,
             "wall_s": self.wall_s,
             "best_score": self.best_score,
+            "best_validation": dict(self.best_validation),
             "numpy_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "curriculum": self.curriculum.state_dict(),
@@ -199,6 +204,7 @@ class Trainer:
         self.segment = int(state["segment"])
         self.wall_s = float(state["wall_s"])
         self.best_score = float(state["best_score"])
+        self.best_validation = dict(state.get("best_validation", {}))
         self.last_validation = dict(state.get("last_validation", {}))
         self.rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
@@ -434,6 +440,7 @@ class Trainer:
             stopped=stopped,
             validation=dict(self.last_validation),
             history=[dataclasses.asdict(d) for d in self.curriculum.history],
+            best=dict(self.best_validation),
         )
         (self.run_dir / "summary.json").write_text(
             json.dumps(dataclasses.asdict(summary), indent=2)
@@ -470,6 +477,7 @@ class Trainer:
         score = 1000.0 * stage + 100.0 * stats["success_rate"] - 1e-3 * stats["dv_mean_mps"]
         if score > self.best_score:
             self.best_score = score
+            self.best_validation = {**self.last_validation, "updates": float(self.counters.updates)}
             self.save_policy(self.run_dir / "best.pt")
         return decision.promoted
 

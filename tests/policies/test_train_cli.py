@@ -90,6 +90,19 @@ def test_smoke_run_writes_config_log_checkpoint_and_resumes(tmp_path: Path) -> N
     for name, wa in a["agent"]["actor"].items():
         assert torch.equal(wa, b["agent"]["actor"][name]), name
     assert torch.equal(a["agent"]["log_alpha"], b["agent"]["log_alpha"])
+    # The summary says when best.pt was taken, through the resume: the counters best.pt itself
+    # stored, at the validation eval.csv ranks first (stage, success, then lower Delta-v).
+    best = json.loads((out / "summary.json").read_text())["best"]
+    best_pt = torch.load(out / "best.pt", map_location="cpu", weights_only=True)
+    assert (best["step"], best["updates"]) == (
+        best_pt["extra"]["trainer"]["steps"],
+        best_pt["extra"]["trainer"]["updates"],
+    )
+    evals = _rows(out / "eval.csv")
+    assert len(evals) >= 2
+    rank = lambda r: (int(r["stage"]), float(r["success_rate"]), -float(r["dv_mean"]))  # noqa: E731
+    top = max(evals, key=rank)
+    assert int(top["step"]) == best["step"]
 
 
 @pytest.mark.parametrize(

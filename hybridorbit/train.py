@@ -311,17 +311,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _validate_command(args: argparse.Namespace) -> int:
     """``--validate CKPT``: the checkpoint on a stage's fixed validation missions, as JSON."""
-    from policies.torch_utils import safe_load
+    from policies.torch_utils import checkpoint_dict, safe_load
 
     path = args.validate
     if not path.is_file():
         raise CliError(f"--validate {path}: no such checkpoint")
     try:
-        ckpt = safe_load(path)  # read once: a run's checkpoint.pt with its replay is 100+ MB
+        # read once: a run's checkpoint.pt with its replay is 100+ MB
+        ckpt = checkpoint_dict(safe_load(path), path)
     except ValueError as exc:
         raise CliError(f"--validate {exc}") from None
-    if not isinstance(ckpt, dict):
-        raise CliError(f"--validate {path}: holds a {type(ckpt).__name__}, not an agent checkpoint")
     vcfg, _ = resolve_config(args, base=None if args.preset else _stored_config(path, ckpt))
     try:
         report = validate_checkpoint(path, vcfg, ckpt=ckpt)

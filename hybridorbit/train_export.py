@@ -142,12 +142,10 @@ def validate_checkpoint(path: Path, cfg: Any, ckpt: Any = None) -> dict[str, Any
     has it (None reads it)."""
     from policies.sac.evaluation import apply_tolerance_scale, run_episodes, summarise
     from policies.sac.trainer import agent_class
-    from policies.torch_utils import configure_torch, safe_load
+    from policies.torch_utils import checkpoint_dict, configure_torch, safe_load
 
     configure_torch(1)
-    raw = safe_load(path) if ckpt is None else ckpt
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: holds a {type(raw).__name__}, not an agent checkpoint")
+    raw = checkpoint_dict(safe_load(path) if ckpt is None else ckpt, path)
     provider = judging_provider(bool(cfg.filter), float(cfg.dt_s), str(cfg.obs_version))
     agent, _ = agent_class(str(raw.get("algo", ""))).from_checkpoint(raw, path, provider.layout)
     stage = cfg.curriculum.start_stage

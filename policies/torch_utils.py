@@ -67,6 +67,16 @@ def safe_load(path: str | os.PathLike[str]) -> Any:
         raise ValueError(f"{path}: not a loadable checkpoint ({why})") from exc
 
 
+def checkpoint_dict(ckpt: Any, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """``ckpt`` (what ``safe_load`` read from ``path``) as the dict every checkpoint here is.
+
+    :raises ValueError: naming the file and what it holds instead (a list, a tensor, ...).
+    """
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{path}: holds a {type(ckpt).__name__}, not an agent checkpoint")
+    return ckpt
+
+
 def first_non_finite(state: Any, prefix: str = "") -> tuple[str, int, int] | None:
     """(dotted name, non-finite count, size) of the first floating tensor in ``state`` (nested
     dicts, lists and tuples, in their order) that holds NaN or inf; None when all are finite."""

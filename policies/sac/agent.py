@@ -48,6 +48,7 @@ from policies.sac.replay import ReplayBatch
 from policies.torch_utils import (
     atomic_save,
     check_finite_state,
+    checkpoint_dict,
     freeze,
     polyak_update,
     safe_load,
@@ -308,8 +309,7 @@ class OffPolicyAgent:
     ) -> tuple[Self, dict[str, Any]]:
         """``load`` on a checkpoint already read with ``safe_load`` (a caller that also reads
         its ``algo`` or ``extra`` reads a run's 100+ MB file once); ``path`` names it in errors."""
-        if not isinstance(ckpt, dict):
-            raise ValueError(f"{path}: holds a {type(ckpt).__name__}, not an agent checkpoint")
+        ckpt = checkpoint_dict(ckpt, path)
         if ckpt.get("format") != CHECKPOINT_FORMAT or ckpt.get("algo") != cls.algo:
             raise ValueError(
                 f"{path}: format={ckpt.get('format')!r} algo={ckpt.get('algo')!r}, "

@@ -27,8 +27,9 @@ TINY = [
     "--set", "min_steps_per_stage=100", "--set", "eval_episodes=2",
 ]  # fmt: skip
 
-TINY_NET = {"d_model": 16, "n_heads": 2, "n_res_blocks": 1}
-"""Attention and residual sizes of the tests' small agents (hidden is each test's)."""
+TINY_NET = {"d_model": 16, "n_heads": 2, "n_res_blocks": 1, "hidden": 32}
+"""Network sizes of the tests' small agents (``_tiny_sac``; a config that builds the same agent
+takes them as its fields)."""
 
 
 def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
@@ -46,12 +47,12 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _tiny_sac(seed: int = 0, hidden: int = 32, **sac_options: float) -> SAC:
+def _tiny_sac(seed: int = 0, hidden: int = TINY_NET["hidden"], **sac_options: float) -> SAC:
     """A small SAC agent on the mission env's default layout (obs-v1), fast to build and fly."""
     from hybridorbit.mission import ObsLayout
     from policies.sac.config import NetworkConfig, SACConfig
 
-    net = NetworkConfig(**TINY_NET, hidden=hidden)
+    net = NetworkConfig(**{**TINY_NET, "hidden": hidden})
     return SAC(ObsLayout(), 3, SACConfig(net=net, **sac_options), seed=seed)
 
 
@@ -303,7 +304,7 @@ def test_validate_measures_what_the_run_measured_behind_its_filter(tmp_path: Pat
     from policies.sac.run_config import TrainConfig
     from policies.sac.trainer import Trainer
 
-    net = {**TINY_NET, "hidden": 32}
+    net = TINY_NET
     path = _tiny_sac().save(tmp_path / "random.pt")
     results = {}
     for filter_on in (True, False):
@@ -401,7 +402,7 @@ def _nan_checkpoint(path: Path, algo: str = "sac") -> Path:
     from policies.ddpg import DDPG
     from policies.sac.config import DDPGConfig, NetworkConfig
 
-    net = NetworkConfig(**TINY_NET, hidden=32)
+    net = NetworkConfig(**TINY_NET)
     agent = _tiny_sac() if algo == "sac" else DDPG(ObsLayout(), 3, DDPGConfig(net=net))
     with torch.no_grad():
         agent.actor.head.out.weight[0, 0] = float("nan")
@@ -605,7 +606,7 @@ def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path)
     from policies.sac.run_config import TrainConfig
     from policies.sac.trainer import Trainer
 
-    net = {**TINY_NET, "hidden": 32}
+    net = TINY_NET
     agent = _tiny_sac(init_alpha=1e-3)
     with torch.no_grad():
         head = agent.actor.head.out

@@ -225,7 +225,8 @@ class DemoConfig:
     """Expert controller whose transitions seed the demonstration buffer ("" = none; one of
     ``DEMO_POLICIES``)."""
     demo_steps: int = 0
-    """Demonstration transitions to collect before training (cycling through every stage)."""
+    """Demonstration transitions to collect before training, cycling through the stages the
+    run trains on (start_stage onwards; start_stage alone when use_curriculum is False)."""
     demo_fraction: float = 0.25
     """Share of each update batch drawn from the demonstrations, in (0, 1)."""
     bc_weight: float = 0.0

@@ -246,7 +246,8 @@ class Trainer:
 
     # -- demonstrations -------------------------------------------------------------------------
     def _prepare_demonstrations(self) -> None:
-        """Collect the expert buffer (deterministic in the seed) and pretrain the actor on it.
+        """Collect the expert buffer (deterministic in the seed) on the stages this run trains
+        on (a stage-3 fine-tune gets stage-3 missions only) and pretrain the actor on it.
 
         On a resume from a checkpoint with a replay the buffer comes from the checkpoint; the
         pretraining runs only in a fresh run (no update yet).
@@ -263,10 +264,11 @@ class Trainer:
             expert = getattr(self.provider, "demo_policy", None)
             if expert is None:
                 raise ValueError("demo_steps: the env provider cannot build an expert policy")
+            stages = self.curriculum.config  # resolved: use_curriculum=False keeps one stage
             self.demos, self.demo_summary = collect_demonstrations(
                 expert(demo.demo_policy),
                 demo.demo_steps,
-                stages=list(range(1, cfg.curriculum.n_stages + 1)),
+                stages=list(range(stages.start_stage, stages.n_stages + 1)),
                 seed=cfg.seed,
                 env_config=env_config,
                 progress=cfg.loop.progress,

@@ -205,3 +205,34 @@ def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> N
     env = trainer.provider.make_validation_env(1, [0])
     with pytest.raises(ValueError, match="set_tolerance_scale"):
         trainer._apply_tolerance(env, 1)
+
+
+@pytest.mark.parametrize(
+    ("start_stage", "use_curriculum", "trained"),
+    [(3, False, [3]), (1, False, [1]), (2, True, [2, 3]), (1, True, [1, 2, 3])],
+)
+def test_demonstrations_come_from_the_stages_the_run_trains_on(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    start_stage: int,
+    use_curriculum: bool,
+    trained: list[int],
+) -> None:
+    # A stage-3 fine-tune flew stage-1 and stage-2 demonstrations it never trains on.
+    import policies.sac.demonstrations as demonstrations
+    from policies.sac.replay import ReplayBuffer
+    from policies.sac.trainer import Trainer
+
+    asked: list[list[int]] = []
+
+    def fake_collect(policy, n_steps, stages, **kwargs):  # type: ignore[no-untyped-def]
+        asked.append(list(stages))
+        return ReplayBuffer(1, 4, 3), {}
+
+    monkeypatch.setattr(demonstrations, "collect_demonstrations", fake_collect)
+    settings = {"start_stage": start_stage, "use_curriculum": use_curriculum, "n_envs": 2,
+                "total_steps": 10, "demo_policy": "lqr", "demo_steps": 10}  # fmt: skip
+    cfg = TrainConfig.from_mapping(settings)
+    trainer = Trainer(cfg, MissionProvider(filter_on=False, seed=0), tmp_path)
+    trainer._prepare_demonstrations()
+    assert asked == [trained]

@@ -21,6 +21,13 @@ Transfers: the reference r_k is not the target itself but a target that shifts l
 the error at the transfer command to zero at ``deadline - margin`` ("the reference shifts"), so
 the optimiser spreads the work over the allowed time instead of spiralling at full thrust.
 
+Model error: the mean elements come from the nominal-J2 theory, which under a different truth
+J2 (x 1.2 in the high-perturbation set) leaves a +-1.9 km ripple in the mean a, more than the
+corridor. Averaging it away lags this loop by half an orbit, so instead the MPC fits the J2
+scale from the ripple's known shape (`policies.j2_ripple`) and keeps on the corrected elements;
+it holds (drag feed-forward only) for the quarter orbit before the first fit, and hands the
+corrected mean a to the avoidance planner's corridor check.
+
 The problem is built once with cvxpy Parameters (x0, the reference trajectory, u_max) and is
 DPP-compliant, so each decision only updates parameter values and re-solves (OSQP, warm
 started). Solve times are recorded (``solve_times_s``).
@@ -31,7 +38,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
@@ -42,6 +49,7 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.mission.estimate import NavigationEstimate
 from policies.avoidance import AvoidanceConfig, AvoidancePlanner
+from policies.j2_ripple import J2RippleConfig, J2RippleCorrector
 from policies.lqr import (
     DecisionClock,
     LQRConfig,
@@ -97,6 +105,10 @@ class MPCConfig:
     loop this fast)."""
     thrust_margin: float = 0.98
     """Fraction of the per-axis limit the plan may use (room for the feed-forward)."""
+    j2_ripple: J2RippleConfig | None = field(default_factory=J2RippleConfig)
+    """Fit of the truth's J2 scale that removes the model-error ripple from the mean elements
+    (`policies.j2_ripple`; None: the nominal mean elements, which under J2 x 1.2 ripple by
+    +-1.9 km and which the MPC, fast and unaveraged, chases out of the corridor)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.step_s) and self.step_s > 0):
@@ -205,6 +217,7 @@ class MPCPolicy:
         """Start an episode with ``mission``'s timeline (None: keep the initial orbit)."""
         self._mission = mission
         self._filter = MeanElementFilter(0.0)
+        self._ripple = J2RippleCorrector(self.config.j2_ripple) if self.config.j2_ripple else None
         self._fixed_ref: tuple[float, float] | None = None
         self.solve_times_s = []
         self.last_status = ""
@@ -232,6 +245,7 @@ class MPCPolicy:
         cfg = self.config
         state = checked_state(estimate)
         t = float(estimate.t_s)
+        mean_now = self._mean_elements(t, state)  # every decision feeds the J2 fit
         active = self._mission.active_task(t) if self._mission is not None else None  # type: ignore[attr-defined]
         if (active is not None and hasattr(active, "debris")) or self.avoider.busy:
             orbit = self._mission.orbit_task(t)  # type: ignore[attr-defined]
@@ -240,14 +254,18 @@ class MPCPolicy:
                 getattr(active, "d_safe_m", None),
                 getattr(orbit, "a_ref_m", None),
                 getattr(active, "end_s", None),
+                a_now=float(mean_now[0]),  # the corridor check on the ripple-corrected mean a
             )
             if accel is not None:
                 return accel
         if t < self.avoider.hold_until_s + 60.0:
             # Between an avoidance impulse and its TCA, correcting the orbit would undo it.
             return self._ff.drag_feedforward(state)
-        mean_now = mean_elements(state[:3], state[3:6])
         a_ref, inc_ref, task = self._reference(t, mean_now)
+        if task is None and self._ripple is not None and self._ripple.fits == 0:
+            # Until the J2 scale is fitted the mean a may be off by the whole ripple: keeping
+            # on it would chase the ripple (a transfer's error dwarfs it and goes ahead).
+            return self._ff.drag_feedforward(state)
         period = 2 * math.pi / mean_motion(a_ref)
         self._filter.window_s = cfg.average_window_orbits * period
         big = max(abs(mean_now[0] - a_ref), a_ref * abs(mean_now[3] - inc_ref))
@@ -287,6 +305,12 @@ class MPCPolicy:
             return self._ff.drag_feedforward(state)
         accel = np.asarray(u.value[:, 0]) * u_unit
         return accel + self._ff.drag_feedforward(state)
+
+    def _mean_elements(self, t: float, state: Array) -> Array:
+        """Mean elements (6,) of the estimate: J2-ripple corrected when the fit is on."""
+        if self._ripple is not None:
+            return self._ripple.update(t, state[:3], state[3:6])
+        return mean_elements(state[:3], state[3:6])
 
     def _reference(self, t: float, mean: Array) -> tuple[float, float, object]:
         """(a_ref, inc_ref, transfer task or None) in force at t."""

@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from hybridorbit.astro.constants import J2_EARTH
+from hybridorbit.astro.dynamics import ForceModel
+from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.maneuvers import combined_transfer_dv, edelbaum_dv
 from hybridorbit.mission.tasks import Mission, Transfer
 from policies.base import Policy
@@ -45,7 +48,10 @@ def test_keeping_removes_an_offset_at_about_the_ideal_dv():
     # and plane change v di, vector sum (the deadbands leave a little undone).
     ideal = math.hypot(da * V0 / (2 * A0), V0 * di)
     assert ideal * 0.85 < out["dv"][-1] < 1.5 * ideal
-    assert len(pol.solve_times_s) == len(out["t"])
+    # One solve per decision once the J2-scale fit has a quarter orbit (it holds before).
+    quarter_orbit_s = 0.25 * 2 * math.pi * math.sqrt(A0**3 / 3.986004418e14)
+    decision_t_s = np.asarray(out["t"]) - 60.0  # out["t"] is the end of each step
+    assert len(pol.solve_times_s) == int(np.sum(decision_t_s >= quarter_orbit_s))
     assert np.median(pol.solve_times_s) < 0.25
     assert pol.last_status == "optimal"
 
@@ -85,3 +91,26 @@ def test_bad_config_errors():
         MPCConfig(solver="SCS")
     with pytest.raises(ValueError, match="step_s"):
         MPCConfig(step_s=-5.0)
+
+
+@pytest.mark.parametrize("fit_j2", [True, False])
+def test_keeping_under_a_larger_j2_stays_in_the_corridor_only_with_the_j2_fit(fit_j2):
+    # Truth J2 x 1.2 (the high-perturbation set): the nominal mean a ripples by +-1.9 km, and
+    # the unfitted MPC chases it out of the 1 km corridor at ~30x the fuel. Judged on the mean a
+    # of the truth's own J2. Start at u = 45 deg, where the short-period a term is zero, so both
+    # models agree on the initial mean a.
+    cfg = MPCConfig() if fit_j2 else MPCConfig(j2_ripple=None)
+    pol = MPCPolicy(cfg)
+    pol.reset(None)
+    pol.set_reference(A0, I0 * DEG)
+    truth = ForceModel(j2_scale=1.2)
+    s0 = mean_state(A0, I0, u=math.pi / 4)
+    out = run(pol.act, s0, 3 * 5677.0, dt_s=60.0, substeps=6, force_model=truth)
+    states = out["state"]
+    true_mean_a = mean_elements(states[:, :3], states[:, 3:6], j2=1.2 * J2_EARTH)[:, 0]
+    worst_m = float(np.max(np.abs(true_mean_a - A0)))
+    if fit_j2:
+        assert worst_m < 0.5e3 and out["dv"][-1] < 3.0
+        assert pol._ripple is not None and pol._ripple.scale_error == pytest.approx(0.2, abs=0.01)
+    else:
+        assert worst_m > 1e3 and out["dv"][-1] > 20.0

@@ -1,0 +1,120 @@
+"""Mean elements corrected for an unknown J2 scale: the keeper's defence against model error.
+
+A keeper's mean elements come from the first-order J2 theory with the nominal J2
+(`hybridorbit.astro.elements.mean_elements`): mean = osculating - J2 f(osculating). When the
+truth's J2 is s x nominal (the high-perturbation set has s = 1.2), the subtracted short-period
+term is wrong by (s - 1) J2 f, and the "mean" a ripples at twice the orbital rate: +-1.9 km at
+s = 1.2 on the 500 km orbit, twice the 1 km corridor half-width. A controller that tracks it
+spends fuel chasing a ripple and walks the true orbit out of the corridor.
+
+The shape of the error is known; only its size is not. The theory is linear in J2, so
+
+    d(t)            = osculating - mean_nominal          (the nominal short-period term, known)
+    mean_nominal(t) = mean_true(t) + c d(t),     c = s - 1
+
+and c follows from a least-squares fit of the nominal mean a over the last orbit against
+[1, t, d_a(t)]: the constant and the trend take the slowly moving true mean a (drag, gentle
+thrust), and d_a, which oscillates at 2u, is orthogonal to both over a whole orbit. Every
+element's short-period term scales with the same J2, so one c corrects them all:
+
+    mean_corrected = mean_nominal - c d.
+
+The estimate c is a property of the world, not of the orbit, so it is kept through burns and
+only re-fitted from windows the model explains (fit residual below ``max_residual_m``): a
+transfer burn inside the window is not a straight line in t and is not allowed to bias it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hybridorbit.astro.elements import mean_elements
+from hybridorbit.mission.orbit_average import orbital_period_s
+
+Array = NDArray[np.float64]
+
+__all__ = ["J2RippleConfig", "J2RippleCorrector"]
+
+
+@dataclass(frozen=True)
+class J2RippleConfig:
+    """Window and acceptance of the J2-scale fit."""
+
+    window_orbits: float = 1.0
+    """Fit window, in orbital periods (one orbit makes d_a orthogonal to the trend)."""
+    min_span_orbits: float = 0.25
+    """No fit from a window spanning less than this (half a cycle of the 2u ripple; at 5 m of
+    navigation noise a quarter orbit gives c within 0.005). Until the first fit c = 0."""
+    max_residual_m: float = 150.0
+    """RMS fit residual [m] above which the window is not trusted (a burn inside it)."""
+    max_scale_error: float = 0.5
+    """|c| = |s - 1| is clipped to this (the truth's J2 is nominal within +-50 %)."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "window_orbits": (self.window_orbits, 0.25, 5.0),
+            "min_span_orbits": (self.min_span_orbits, 0.1, self.window_orbits),
+            "max_residual_m": (self.max_residual_m, 1.0, 1e4),
+            "max_scale_error": (self.max_scale_error, 0.0, 1.0),
+        }
+        for name, (value, lo, hi) in checks.items():
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"J2RippleConfig.{name}: must lie in [{lo}, {hi}], got {value}")
+
+
+class J2RippleCorrector:
+    """Per-episode fit of c = J2_truth / J2_nominal - 1 and the mean elements it corrects
+    (module docstring). One sample per decision through `update`."""
+
+    def __init__(self, config: J2RippleConfig | None = None) -> None:
+        self.config = config or J2RippleConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        """Start an episode: no samples, c = 0 (the nominal model)."""
+        self.scale_error = 0.0
+        """Latest accepted c = J2_truth / J2_nominal - 1 (0 until a window is accepted)."""
+        self.fits = 0
+        """Windows accepted this episode."""
+        self._t: deque[float] = deque()
+        self._a: deque[float] = deque()
+        self._d: deque[float] = deque()
+
+    def update(self, t_s: float, r_m: Array, v_m_s: Array) -> Array:
+        """Add the state at t_s (one orbital period of samples is kept); return its corrected
+        mean elements (6,) (as `mean_elements`: a [m], ex, ey, inc, raan [rad], u [rad]).
+
+        :param r_m: position (3,) [m], inertial.
+        :param v_m_s: velocity (3,) [m/s].
+        """
+        cfg = self.config
+        mean = mean_elements(r_m, v_m_s)
+        short_period = mean_elements(r_m, v_m_s, j2=0.0) - mean  # d: osculating - nominal mean
+        short_period[5] = 0.0  # u is a phase, not corrected
+        period_s = float(orbital_period_s(mean[:1])[0])
+        self._t.append(float(t_s))
+        self._a.append(float(mean[0]))
+        self._d.append(float(short_period[0]))
+        while self._t and self._t[0] < t_s - cfg.window_orbits * period_s + 1e-9:
+            self._t.popleft()
+            self._a.popleft()
+            self._d.popleft()
+        if self._t[-1] - self._t[0] >= cfg.min_span_orbits * period_s:
+            self._fit()
+        return mean - self.scale_error * short_period
+
+    def _fit(self) -> None:
+        t = np.asarray(self._t) - self._t[-1]
+        a = np.asarray(self._a)
+        regressors = np.column_stack([np.ones_like(t), t, np.asarray(self._d)])
+        coef, *_ = np.linalg.lstsq(regressors, a, rcond=None)
+        rms_m = float(np.sqrt(np.mean((a - regressors @ coef) ** 2)))
+        if rms_m <= self.config.max_residual_m:
+            bound = self.config.max_scale_error
+            self.scale_error = float(np.clip(coef[2], -bound, bound))
+            self.fits += 1

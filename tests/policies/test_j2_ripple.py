@@ -1,0 +1,105 @@
+"""The J2-scale fit against the truth it was flown in: a coasting spacecraft under J2 x s."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hybridorbit.astro.constants import J2_EARTH, MU_EARTH
+from hybridorbit.mission import EnvConfig
+from hybridorbit.mission.env import OrbitControlEnv
+from hybridorbit.mission.env_kernels import mean_elements_fast
+from hybridorbit.mission.orbit_average import orbital_period_s
+from hybridorbit.mission.perturbations import Perturbation
+from hybridorbit.mission.scenarios import get_scenario_set
+from policies.j2_ripple import J2RippleConfig, J2RippleCorrector
+
+
+def _coasted_states(j2_scale: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Truth states (n+1, 7) and times (n+1,) of the typical mission's orbit, coasted."""
+    mission = get_scenario_set("typical")[0]
+    mission = replace(mission, perturbation=Perturbation(j2_scale=j2_scale), debris=(),
+                      tasks=mission.tasks[:1], no_thrust_windows=())  # fmt: skip
+    env = OrbitControlEnv(config=EnvConfig())
+    env.reset(seed=0, options={"mission": mission})
+    states, times = [env.sim.state[0].copy()], [0.0]
+    for _ in range(n_steps):
+        env.step(np.zeros(3, np.float32))
+        states.append(env.sim.state[0].copy())
+        times.append(float(env.sim.t[0]))
+    return np.array(states), np.array(times)
+
+
+@pytest.fixture(scope="module")
+def coasted() -> dict[float, tuple[np.ndarray, np.ndarray]]:
+    return {s: _coasted_states(s, 300) for s in (1.0, 1.2, 0.9)}
+
+
+def _corrected(states, times, noise_m: float = 0.0, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    fit = J2RippleCorrector()
+    period = float(orbital_period_s(mean_elements_fast(states[:1])[:, 0])[0])
+    out = []
+    for t, x in zip(times, states, strict=True):
+        r = x[:3] + rng.normal(0.0, noise_m, 3)
+        v = x[3:6] + rng.normal(0.0, noise_m * 1e-3, 3)
+        out.append(fit.update(float(t), r, v))
+    return fit, np.array(out), period
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.2, 0.9])
+def test_fit_recovers_the_truths_j2_scale(coasted, scale: float) -> None:
+    states, times = coasted[scale]
+    fit, _, _ = _corrected(states, times)
+    assert fit.fits > 0
+    assert fit.scale_error == pytest.approx(scale - 1.0, abs=0.01)
+
+
+def test_corrected_mean_a_is_the_truth_models_mean_a(coasted) -> None:
+    # The truth-J2 mean a barely moves while coasting; the nominal one ripples by > 2 km.
+    states, times = coasted[1.2]
+    _, corrected, period = _corrected(states, times)
+    nominal = mean_elements_fast(states)[:, 0]
+    truth = mean_elements_fast(states, MU_EARTH, 1.2 * J2_EARTH)[:, 0]
+    settled = times >= period
+    assert np.ptp(nominal[settled]) > 2e3
+    assert np.max(np.abs(corrected[settled, 0] - truth[settled])) < 0.1e3
+    # Before a quarter orbit is seen the nominal model is kept (c = 0).
+    early = times < 0.2 * period
+    np.testing.assert_allclose(corrected[early, 0], nominal[early], atol=1e-6)
+
+
+def test_fit_tolerates_navigation_noise(coasted) -> None:
+    states, times = coasted[1.2]
+    fit, _, _ = _corrected(states, times, noise_m=30.0)
+    assert fit.scale_error == pytest.approx(0.2, abs=0.02)
+
+
+def test_a_burn_inside_the_window_keeps_the_last_scale(coasted) -> None:
+    # A 2 km step in a (a transfer burn) is not a straight line in t: from the first windows
+    # that hold it, the fit is refused and c stays what the coast gave.
+    states, times = coasted[1.2]
+    fit, _, _ = _corrected(states, times)
+    v_hat = states[:, 3:6] / np.linalg.norm(states[:, 3:6], axis=1, keepdims=True)
+    t0 = times[-1] + times[1]
+    for k, (t, x) in enumerate(zip(times + t0, states, strict=True)):
+        dv_m_s = 1.1 if k > 40 else 0.0  # along-track: ~2 km higher orbit from sample 41 on
+        fit.update(float(t), x[:3], x[3:6] + dv_m_s * v_hat[k])
+        if k == 42:
+            fits, kept = fit.fits, fit.scale_error
+        if k == 80:
+            break
+    assert kept == pytest.approx(0.2, abs=0.01)
+    assert (fit.fits, fit.scale_error) == (fits, kept)
+
+
+BAD_SETTINGS = [("window_orbits", 0.0), ("min_span_orbits", 2.0),
+                ("max_residual_m", float("nan")), ("max_scale_error", 1.5)]  # fmt: skip
+
+
+@pytest.mark.parametrize(("field", "value"), BAD_SETTINGS)
+def test_bad_settings_name_the_field(field: str, value: float) -> None:
+    with pytest.raises(ValueError, match=field):
+        J2RippleConfig(**{field: value})

@@ -19,9 +19,12 @@ element's short-period term scales with the same J2, so one c corrects them all:
 
     mean_corrected = mean_nominal - c d.
 
-The estimate c is a property of the world, not of the orbit, so it is kept through burns and
-only re-fitted from windows the model explains (fit residual below ``max_residual_m``): a
-transfer burn inside the window is not a straight line in t and is not allowed to bias it.
+The controller's own along-track thrust moves a by 2 dv_T / n (circular Gauss equation); the
+caller reports it (``dv_along_m_s``) and the fit sees a with that part taken out, so a window
+holding an avoidance impulse still fits. What the caller cannot report (a transfer's larger
+burns, thrust error, the safety filter's pushes) shows in the residual: c is a property of the
+world, not of the orbit, so it is kept and only re-fitted from windows the model explains (RMS
+residual below ``max_residual_m``).
 """
 
 from __future__ import annotations
@@ -84,21 +87,25 @@ class J2RippleCorrector:
         self._t: deque[float] = deque()
         self._a: deque[float] = deque()
         self._d: deque[float] = deque()
+        self._own_da_m = 0.0  # sum of 2 dv_T / n reported so far
 
-    def update(self, t_s: float, r_m: Array, v_m_s: Array) -> Array:
+    def update(self, t_s: float, r_m: Array, v_m_s: Array, dv_along_m_s: float = 0.0) -> Array:
         """Add the state at t_s (one orbital period of samples is kept); return its corrected
         mean elements (6,) (as `mean_elements`: a [m], ex, ey, inc, raan [rad], u [rad]).
 
         :param r_m: position (3,) [m], inertial.
         :param v_m_s: velocity (3,) [m/s].
+        :param dv_along_m_s: along-track Delta-v the controller commanded since the previous
+            sample [m/s] (signed).
         """
         cfg = self.config
         mean = mean_elements(r_m, v_m_s)
         short_period = mean_elements(r_m, v_m_s, j2=0.0) - mean  # d: osculating - nominal mean
         short_period[5] = 0.0  # u is a phase, not corrected
         period_s = float(orbital_period_s(mean[:1])[0])
+        self._own_da_m += 2.0 * float(dv_along_m_s) * period_s / (2.0 * math.pi)  # 2 dv / n
         self._t.append(float(t_s))
-        self._a.append(float(mean[0]))
+        self._a.append(float(mean[0]) - self._own_da_m)
         self._d.append(float(short_period[0]))
         while self._t and self._t[0] < t_s - cfg.window_orbits * period_s + 1e-9:
             self._t.popleft()

@@ -224,6 +224,7 @@ class MPCPolicy:
         self._ff.reset(mission, seed)
         self.avoider.reset()
         self._clock = DecisionClock()
+        self._last_along: tuple[float, float] | None = None  # (t [s], along-track accel [m/s^2])
 
     @property
     def last_trigger_pc(self) -> float:
@@ -236,9 +237,12 @@ class MPCPolicy:
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]; records the solve time."""
-        return clocked_command(
+        command = clocked_command(
             estimate, self._clock, self.accel_command, self.spacecraft.f_max_n, self._mission
         )
+        along_m_s2 = float(command[1]) * self.spacecraft.f_max_n / float(estimate.state[6])
+        self._last_along = (float(estimate.t_s), along_m_s2)
+        return command
 
     def accel_command(self, estimate: NavigationEstimate) -> Array:
         """RTN acceleration (3,) [m/s^2]: the first MPC input plus the drag feed-forward."""
@@ -308,9 +312,12 @@ class MPCPolicy:
 
     def _mean_elements(self, t: float, state: Array) -> Array:
         """Mean elements (6,) of the estimate: J2-ripple corrected when the fit is on."""
-        if self._ripple is not None:
-            return self._ripple.update(t, state[:3], state[3:6])
-        return mean_elements(state[:3], state[3:6])
+        if self._ripple is None:
+            return mean_elements(state[:3], state[3:6])
+        dv_along = 0.0
+        if self._last_along is not None and t > self._last_along[0]:
+            dv_along = self._last_along[1] * (t - self._last_along[0])  # held since then
+        return self._ripple.update(t, state[:3], state[3:6], dv_along)
 
     def _reference(self, t: float, mean: Array) -> tuple[float, float, object]:
         """(a_ref, inc_ref, transfer task or None) in force at t."""

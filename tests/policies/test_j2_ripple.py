@@ -77,22 +77,28 @@ def test_fit_tolerates_navigation_noise(coasted) -> None:
     assert fit.scale_error == pytest.approx(0.2, abs=0.02)
 
 
-def test_a_burn_inside_the_window_keeps_the_last_scale(coasted) -> None:
-    # A 2 km step in a (a transfer burn) is not a straight line in t: from the first windows
-    # that hold it, the fit is refused and c stays what the coast gave.
+@pytest.mark.parametrize("reported", [False, True])
+def test_a_burn_inside_the_window(coasted, reported: bool) -> None:
+    # A 1.1 m/s along-track impulse (a ~2 km step in a) is not a straight line in t. Not
+    # reported, the windows that hold it are refused and c stays what the coast gave; reported
+    # (dv_along_m_s), its 2 dv / n is taken out and the fit goes on.
     states, times = coasted[1.2]
     fit, _, _ = _corrected(states, times)
     v_hat = states[:, 3:6] / np.linalg.norm(states[:, 3:6], axis=1, keepdims=True)
     t0 = times[-1] + times[1]
     for k, (t, x) in enumerate(zip(times + t0, states, strict=True)):
-        dv_m_s = 1.1 if k > 40 else 0.0  # along-track: ~2 km higher orbit from sample 41 on
-        fit.update(float(t), x[:3], x[3:6] + dv_m_s * v_hat[k])
+        dv_m_s = 1.1 if k > 40 else 0.0
+        told_m_s = 1.1 if (reported and k == 41) else 0.0
+        fit.update(float(t), x[:3], x[3:6] + dv_m_s * v_hat[k], dv_along_m_s=told_m_s)
         if k == 42:
             fits, kept = fit.fits, fit.scale_error
         if k == 80:
             break
     assert kept == pytest.approx(0.2, abs=0.01)
-    assert (fit.fits, fit.scale_error) == (fits, kept)
+    if reported:
+        assert fit.fits == fits + 38 and fit.scale_error == pytest.approx(0.2, abs=0.01)
+    else:
+        assert (fit.fits, fit.scale_error) == (fits, kept)
 
 
 BAD_SETTINGS = [("window_orbits", 0.0), ("min_span_orbits", 2.0),

@@ -6,7 +6,8 @@ Each baseline ("lqr", "traditional", "classic", "mpc") flies the mission through
 `hybridorbit.loop.run_episode` with perfect navigation and no safety filter, so the time per
 `act()` is the policy's own. Printed: p50 / p99 / max decision time, the ratio of each p50 to
 the LQR p50 measured in the same run (the reference), the one-off planning costs (Lambert
-transfer plan, avoidance plan), the MPC's solve time alone, and the mission outcome (Delta-v,
+transfer plan, avoidance plan), the MPC's solve time alone and its J2-scale fit's update
+(against the solve), and the mission outcome (Delta-v,
 ratio to the impulsive bound, success) so that speed is never read without quality.
 """
 
@@ -22,8 +23,10 @@ import numpy as np
 from estimation.navigator import PerfectNavigator
 from estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
 from hybridorbit.loop import LoopConfig, run_episode
+from hybridorbit.mission.orbit_average import orbital_period_s
 from hybridorbit.mission.scenarios import get_scenario_set
 from policies.classic import OptimisedClassicPolicy, TraditionalPulsePolicy
+from policies.j2_ripple import J2RippleCorrector
 from policies.lqr import LQRStationKeeper
 from policies.mpc import MPCPolicy
 from policies.transfer_planner import plan_transfer
@@ -84,6 +87,20 @@ def main(argv: list[str] | None = None) -> int:
     st = np.asarray(mpc.solve_times_s) * 1e3
     print(f"\nMPC solve alone (Clarabel, {mpc.config.horizon} steps x {mpc.config.step_s:.0f} s): "
           f"p50 {np.percentile(st, 50):.1f} ms, p99 {np.percentile(st, 99):.1f} ms")  # fmt: skip
+
+    # The MPC's J2-scale fit, per decision, against one MPC solve of the same run.
+    fit = J2RippleCorrector()
+    s_fit = mission.initial_state
+    period_s = float(orbital_period_s(np.array([np.linalg.norm(s_fit[:3])]))[0])
+    for k in range(round(period_s / 30.0)):  # a full window
+        fit.update(30.0 * k, s_fit[:3], s_fit[3:6])
+    reps = 500
+    t0 = time.perf_counter()
+    for k in range(reps):
+        fit.update(period_s + 30.0 * k, s_fit[:3], s_fit[3:6])
+    fit_ms = (time.perf_counter() - t0) / reps * 1e3
+    print(f"MPC J2-scale fit update (one orbit of samples): {fit_ms:.2f} ms, "
+          f"{fit_ms / np.percentile(st, 50):.3f} x the solve's p50")  # fmt: skip
 
     # One-off planning costs.
     s0 = mission.initial_state

@@ -1,8 +1,9 @@
 """Mean elements corrected for an unknown J2 scale: the keeper's defence against model error.
 
 A keeper's mean elements come from the first-order J2 theory with the nominal J2
-(`hybridorbit.astro.elements.mean_elements`): mean = osculating - J2 f(osculating). When the
-truth's J2 is s x nominal (the high-perturbation set has s = 1.2), the subtracted short-period
+(`hybridorbit.astro.elements.mean_elements`; here its batched twin `mean_elements_fast`, equal
+to 1e-16 and 5x faster on one state): mean = osculating - J2 f(osculating). When the truth's
+J2 is s x nominal (the high-perturbation set has s = 1.2), the subtracted short-period
 term is wrong by (s - 1) J2 f, and the "mean" a ripples at twice the orbital rate: +-1.9 km at
 s = 1.2 on the 500 km orbit, twice the 1 km corridor half-width. A controller that tracks it
 spends fuel chasing a ripple and walks the true orbit out of the corridor.
@@ -36,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hybridorbit.astro.elements import mean_elements
+from hybridorbit.astro.constants import MU_EARTH
+from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.orbit_average import orbital_period_s
 
 Array = NDArray[np.float64]
@@ -99,8 +101,9 @@ class J2RippleCorrector:
             sample [m/s] (signed).
         """
         cfg = self.config
-        mean = mean_elements(r_m, v_m_s)
-        short_period = mean_elements(r_m, v_m_s, j2=0.0) - mean  # d: osculating - nominal mean
+        rv = np.concatenate([r_m, v_m_s])[None]
+        mean = mean_elements_fast(rv)[0]
+        short_period = mean_elements_fast(rv, MU_EARTH, 0.0)[0] - mean  # d: osculating - mean
         short_period[5] = 0.0  # u is a phase, not corrected
         period_s = float(orbital_period_s(mean[:1])[0])
         self._own_da_m += 2.0 * float(dv_along_m_s) * period_s / (2.0 * math.pi)  # 2 dv / n

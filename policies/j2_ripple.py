@@ -104,6 +104,7 @@ class J2RippleCorrector:
         rv = np.concatenate([r_m, v_m_s])[None]
         mean = mean_elements_fast(rv)[0]
         short_period = mean_elements_fast(rv, MU_EARTH, 0.0)[0] - mean  # d: osculating - mean
+        short_period[4] = math.remainder(short_period[4], 2.0 * math.pi)  # raan across 0 / 2 pi
         short_period[5] = 0.0  # u is a phase, not corrected
         period_s = float(orbital_period_s(mean[:1])[0])
         self._own_da_m += 2.0 * float(dv_along_m_s) * period_s / (2.0 * math.pi)  # 2 dv / n

@@ -109,3 +109,20 @@ BAD_SETTINGS = [("window_orbits", 0.0), ("min_span_orbits", 2.0),
 def test_bad_settings_name_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):
         J2RippleConfig(**{field: value})
+
+
+def test_raan_correction_is_small_across_zero() -> None:
+    # The short-period raan term is ~1e-4 rad; across raan = 0 the osculating and nominal mean
+    # values sit on either side of 2 pi, and their raw difference would be ~2 pi.
+    from tests.policies._closed_loop import mean_state
+
+    fit = J2RippleCorrector()
+    fit.scale_error = 0.2
+    worst = 0.0
+    for u in np.linspace(0.0, 2 * np.pi, 13):
+        for raan in (1e-6, 2 * np.pi - 1e-6):
+            s = mean_state(6878e3, 98.0, raan=raan, u=float(u))
+            corrected = fit.update(float(u), s[:3], s[3:6])
+            nominal = mean_elements_fast(s[None, :6])[0]
+            worst = max(worst, abs(np.angle(np.exp(1j * (corrected[4] - nominal[4])))))
+    assert worst < 1e-4

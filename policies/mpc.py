@@ -121,6 +121,10 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{name}: must be finite and > 0, got {v}")
         if self.solver not in ("OSQP", "CLARABEL"):
             raise ValueError(f"MPCConfig.solver: allowed OSQP, CLARABEL, got {self.solver!r}")
+        if not (self.j2_ripple is None or isinstance(self.j2_ripple, J2RippleConfig)):
+            raise ValueError(
+                f"MPCConfig.j2_ripple: a J2RippleConfig or None, got {self.j2_ripple!r}"
+            )
         if not 0 < self.thrust_margin <= 1:
             raise ValueError(
                 f"MPCConfig.thrust_margin: must be in (0, 1], got {self.thrust_margin}"

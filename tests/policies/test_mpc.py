@@ -91,6 +91,8 @@ def test_bad_config_errors():
         MPCConfig(solver="SCS")
     with pytest.raises(ValueError, match="step_s"):
         MPCConfig(step_s=-5.0)
+    with pytest.raises(ValueError, match="j2_ripple"):
+        MPCConfig(j2_ripple=True)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("fit_j2", [True, False])

@@ -101,7 +101,11 @@ class J2RippleCorrector:
             sample [m/s] (signed).
         """
         cfg = self.config
-        rv = np.concatenate([r_m, v_m_s])[None]
+        rv = np.concatenate([np.ravel(r_m), np.ravel(v_m_s)]).astype(np.float64)[None]
+        if rv.shape != (1, 6) or not np.all(np.isfinite(rv)):
+            raise ValueError(f"r_m, v_m_s: expected finite (3,) vectors, got {r_m!r}, {v_m_s!r}")
+        if not math.isfinite(dv_along_m_s):
+            raise ValueError(f"dv_along_m_s: must be finite, got {dv_along_m_s!r}")
         mean = mean_elements_fast(rv)[0]
         short_period = mean_elements_fast(rv, MU_EARTH, 0.0)[0] - mean  # d: osculating - mean
         short_period[4] = math.remainder(short_period[4], 2.0 * math.pi)  # raan across 0 / 2 pi

@@ -126,3 +126,16 @@ def test_raan_correction_is_small_across_zero() -> None:
             nominal = mean_elements_fast(s[None, :6])[0]
             worst = max(worst, abs(np.angle(np.exp(1j * (corrected[4] - nominal[4])))))
     assert worst < 1e-4
+
+
+BAD_SAMPLES = [((7e6, 0.0, float("nan")), (0.0, 7.5e3, 0.0), 0.0, "r_m"),
+               ((7e6, 0.0), (0.0, 7.5e3, 0.0), 0.0, "r_m"),
+               ((7e6, 0.0, 0.0), (0.0, 7.5e3, 0.0), float("inf"), "dv_along_m_s")]  # fmt: skip
+
+
+@pytest.mark.parametrize(("r", "v", "dv", "needle"), BAD_SAMPLES)
+def test_bad_samples_name_the_field(r, v, dv, needle: str) -> None:
+    fit = J2RippleCorrector()
+    with pytest.raises(ValueError, match=needle):
+        fit.update(0.0, np.array(r), np.array(v), dv)
+    assert fit.fits == 0 and fit.scale_error == 0.0

@@ -53,3 +53,27 @@ def encounter_mission(
     tasks.sort(key=lambda t: t.start_s)
     end = duration or max(d.depart_s for d in debris) + 300.0
     return Mission("enc", tuple(tasks), end, s, debris=debris, perturbation=p)
+
+
+def coasting(j2_scale: float, n_steps: int, obs_version: str | None = None):  # type: ignore[no-untyped-def]
+    """The typical mission's orbit with truth J2 x j2_scale, coasted ``n_steps`` decisions (no
+    debris, no later tasks): (env, mission, obs (n+1, D), truth states (n+1, 7), times (n+1,))."""
+    from dataclasses import replace
+
+    from hybridorbit.mission import EnvConfig
+    from hybridorbit.mission.env import OrbitControlEnv
+    from hybridorbit.mission.scenarios import get_scenario_set
+
+    mission = get_scenario_set("typical")[0]
+    mission = replace(mission, perturbation=Perturbation(j2_scale=j2_scale), debris=(),
+                      tasks=mission.tasks[:1], no_thrust_windows=())  # fmt: skip
+    config = EnvConfig(obs_version=obs_version) if obs_version else EnvConfig()
+    env = OrbitControlEnv(config=config)
+    obs, _ = env.reset(seed=0, options={"mission": mission})
+    out, states, times = [obs], [env.sim.state[0].copy()], [0.0]
+    for _ in range(n_steps):
+        obs, *_ = env.step(np.zeros(3, np.float32))
+        out.append(obs)
+        states.append(env.sim.state[0].copy())
+        times.append(float(env.sim.t[0]))
+    return env, mission, np.array(out), np.array(states), np.array(times)

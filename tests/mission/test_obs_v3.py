@@ -13,36 +13,22 @@ import numpy as np
 import pytest
 
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH
-from hybridorbit.mission import EnvConfig, ObsLayout
-from hybridorbit.mission.env import OrbitControlEnv
+from hybridorbit.mission import ObsLayout
 from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.orbit_average import OrbitAverage, orbital_period_s
-from hybridorbit.mission.perturbations import Perturbation
 from hybridorbit.mission.scenarios import get_scenario_set
 from policies.sac.agent import SAC
 from policies.sac.config import NetworkConfig, SACConfig
 from policies.sac.policy import SACPolicy
+from tests.mission.helpers import coasting
 
 V3 = ObsLayout(version="obs-v3")
 
 
 def _coasting(j2_scale: float, n_steps: int):
     """The typical mission with truth J2 x j2_scale, coasted: (env, obs list, truth states)."""
-    from dataclasses import replace
-
-    mission = get_scenario_set("typical")[0]
-    mission = replace(mission, perturbation=Perturbation(j2_scale=j2_scale), debris=(),
-                      tasks=mission.tasks[:1], no_thrust_windows=())  # fmt: skip
-    env = OrbitControlEnv(config=EnvConfig(obs_version="obs-v3"))
-    obs, _ = env.reset(seed=0, options={"mission": mission})
-    out, states, times = [obs], [env.sim.state[0].copy()], [0.0]
-    for _ in range(n_steps):
-        obs, *_ = env.step(np.zeros(3, np.float32))
-        out.append(obs)
-        states.append(env.sim.state[0].copy())
-        times.append(float(env.sim.t[0]))
-    return env, mission, np.array(out), np.array(states), np.array(times)
+    return coasting(j2_scale, n_steps, obs_version="obs-v3")
 
 
 def test_period_average_removes_the_j2_model_error_ripple() -> None:

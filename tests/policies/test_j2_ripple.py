@@ -2,34 +2,20 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH
-from hybridorbit.mission import EnvConfig
-from hybridorbit.mission.env import OrbitControlEnv
 from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.orbit_average import orbital_period_s
-from hybridorbit.mission.perturbations import Perturbation
-from hybridorbit.mission.scenarios import get_scenario_set
 from policies.j2_ripple import J2RippleConfig, J2RippleCorrector
+from tests.mission.helpers import coasting
 
 
 def _coasted_states(j2_scale: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Truth states (n+1, 7) and times (n+1,) of the typical mission's orbit, coasted."""
-    mission = get_scenario_set("typical")[0]
-    mission = replace(mission, perturbation=Perturbation(j2_scale=j2_scale), debris=(),
-                      tasks=mission.tasks[:1], no_thrust_windows=())  # fmt: skip
-    env = OrbitControlEnv(config=EnvConfig())
-    env.reset(seed=0, options={"mission": mission})
-    states, times = [env.sim.state[0].copy()], [0.0]
-    for _ in range(n_steps):
-        env.step(np.zeros(3, np.float32))
-        states.append(env.sim.state[0].copy())
-        times.append(float(env.sim.t[0]))
-    return np.array(states), np.array(times)
+    _, _, _, states, times = coasting(j2_scale, n_steps)
+    return states, times
 
 
 @pytest.fixture(scope="module")

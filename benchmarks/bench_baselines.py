@@ -90,20 +90,19 @@ def main(argv: list[str] | None = None) -> int:
 
     # The MPC's J2-scale fit, per decision, against one MPC solve of the same run.
     fit = J2RippleCorrector()
-    s_fit = mission.initial_state
-    period_s = float(orbital_period_s(np.array([np.linalg.norm(s_fit[:3])]))[0])
+    s0 = mission.initial_state
+    period_s = float(orbital_period_s(np.array([np.linalg.norm(s0[:3])]))[0])
     for k in range(round(period_s / 30.0)):  # a full window
-        fit.update(30.0 * k, s_fit[:3], s_fit[3:6])
+        fit.update(30.0 * k, s0[:3], s0[3:6])
     reps = 500
     t0 = time.perf_counter()
     for k in range(reps):
-        fit.update(period_s + 30.0 * k, s_fit[:3], s_fit[3:6])
+        fit.update(period_s + 30.0 * k, s0[:3], s0[3:6])
     fit_ms = (time.perf_counter() - t0) / reps * 1e3
     print(f"MPC J2-scale fit update (one orbit of samples): {fit_ms:.2f} ms, "
           f"{fit_ms / np.percentile(st, 50):.3f} x the solve's p50")  # fmt: skip
 
     # One-off planning costs.
-    s0 = mission.initial_state
     task = next((t for t in mission.tasks if hasattr(t, "a_target_m")), None)
     if task is not None:
         reps = 3

@@ -264,11 +264,11 @@ class Trainer:
             expert = getattr(self.provider, "demo_policy", None)
             if expert is None:
                 raise ValueError("demo_steps: the env provider cannot build an expert policy")
-            stages = self.curriculum.config  # resolved: use_curriculum=False keeps one stage
+            trained = self.curriculum.config  # resolved: use_curriculum=False keeps one stage
             self.demos, self.demo_summary = collect_demonstrations(
                 expert(demo.demo_policy),
                 demo.demo_steps,
-                stages=list(range(stages.start_stage, stages.n_stages + 1)),
+                stages=list(range(trained.start_stage, trained.n_stages + 1)),
                 seed=cfg.seed,
                 env_config=env_config,
                 progress=cfg.loop.progress,

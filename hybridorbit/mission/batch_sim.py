@@ -376,6 +376,8 @@ class TaskProgress(NamedTuple):
     """Mode of the current task (0 none, 1 maintain, 2 avoid, 3 transfer)."""
     keep_err2: Array
     """Normalised squared keeping error of a maintain orbit task (0 otherwise) [-]."""
+    corridor_use: Array
+    """max(|da| / corridor_a, |di| / corridor_i) of a maintain orbit task (0 otherwise) [-]."""
     outside: NDArray[np.bool_]
     """Outside the maintain corridor."""
     corridor_exits: NDArray[np.bool_]
@@ -399,18 +401,20 @@ def corridor_keeping(
     de: Array,
     tol_a_m: Array,
     tol_i_rad: Array,
-) -> tuple[Array, NDArray[np.bool_]]:
-    """Normalised squared keeping error (N,) [-] and outside-the-corridor flag (N,) of members
-    whose orbit task is a maintain (0 / False elsewhere), from the mean-minus-reference
-    errors and the corridor half-widths; e is judged against 1e-3 and not part of the
-    corridor. Each normalised error is capped at 3."""
+) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Normalised squared keeping error (N,) [-], corridor use max(|da| / tol_a, |di| / tol_i)
+    (N,) [-] and outside-the-corridor flag (N,) of members whose orbit task is a maintain
+    (0 / False elsewhere), from the mean-minus-reference errors and the corridor
+    half-widths; e is judged against 1e-3 and not part of the corridor. Each normalised
+    error in the keeping error is capped at 3."""
     err2 = (
         np.clip(da_m / tol_a_m, -3, 3) ** 2
         + np.clip(di_rad / tol_i_rad, -3, 3) ** 2
         + 0.5 * np.clip(de / 1e-3, -3, 3) ** 2
     )
+    use = np.maximum(np.abs(da_m) / tol_a_m, np.abs(di_rad) / tol_i_rad)
     outside = is_maintain & ((np.abs(da_m) > tol_a_m) | (np.abs(di_rad) > tol_i_rad))
-    return np.where(is_maintain, err2, 0.0), outside
+    return np.where(is_maintain, err2, 0.0), np.where(is_maintain, use, 0.0), outside
 
 
 def task_progress(
@@ -433,7 +437,7 @@ def task_progress(
     a_t, i_t, e_t = table.a[rows, oi], table.inc[rows, oi], table.ecc[rows, oi]
     tol_a, tol_i, tol_e = table.tol_a[rows, oi], table.tol_inc[rows, oi], table.tol_ecc[rows, oi]
     da, di, de = a - a_t, inc - i_t, ecc - e_t
-    keep_err2, outside = corridor_keeping(orbit_mode == 1, da, di, de, tol_a, tol_i)
+    keep_err2, use, outside = corridor_keeping(orbit_mode == 1, da, di, de, tol_a, tol_i)
     open_transfer = (orbit_mode == 3) & ~done_task[rows, oi]
     reached = (
         open_transfer
@@ -447,6 +451,7 @@ def task_progress(
         indices=(orbit, current, nxt),
         current_mode=np.where(current >= 0, table.mode[rows, np.maximum(current, 0)], 0),
         keep_err2=keep_err2,
+        corridor_use=use,
         outside=outside,
         corridor_exits=outside & ~was_outside,
         d_new=np.where(open_transfer, dv_distance(a, ecc, inc, a_t, e_t, i_t), 0.0),
@@ -528,6 +533,7 @@ def step_reward(
         dt_s,
         weights,
         progress.keep_err2,
+        progress.corridor_use,
         progress.outside,
         progress.corridor_exits.astype(np.float64),
         events.n_enter.astype(np.float64),

@@ -50,6 +50,7 @@ TERMS: tuple[str, ...] = (
     "pen_limit",
     "pen_no_thrust",
     "pen_corridor",
+    "pen_margin",
     "terminal",
 )
 """Names of the reward terms, in info order."""
@@ -78,6 +79,17 @@ class RewardConfig:
     policy (v4e) left the corridor in all 24, each time in an avoidance window, and the
     shipped v4 in 17 (12 in avoidance windows), which fails the strict success at a cost of
     0.3-3 reward. 25 puts an exit on a par with entering an object's d_safe (10 (1 + 2 risk))."""
+    corridor_margin_kappa: float = 0.0
+    """Corridor margin: -kappa * (max(u - corridor_margin_start, 0) / (1 - corridor_margin_start))^2
+    per 1000 s while the orbit task is a maintain, u = max(|da| / corridor_a, |di| / corridor_i)
+    (u capped at 1: outside, the corridor terms above take over). Not scaled by w_keep, like
+    the corridor terms: a barrier that pulls the orbit off the corridor's edge before and
+    through an avoidance window, where w_keep is near 0. The v14 policy's 20 new-threat
+    failures were all corridor exits next to an Avoid window, 11 on inclination within 8 %
+    of the edge, where neither the keeping term (weighted out) nor the exit penalty (not yet
+    due) gave a gradient. 0 (off) by default; the v16 fine-tune used 5."""
+    corridor_margin_start: float = 0.6
+    """Corridor use u at which the margin penalty starts, in [0, 1)."""
     collision_beta: float = 10.0
     """Collision: -beta * w_coll per entry into an object's d_safe, and per 100 s inside."""
     pass_bonus: float = 10.0
@@ -112,6 +124,11 @@ class RewardConfig:
         for name, value in self.__dict__.items():
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"RewardConfig.{name}: got {value}, allowed finite >= 0")
+        if not self.corridor_margin_start < 1.0:
+            raise ValueError(
+                f"RewardConfig.corridor_margin_start: got {self.corridor_margin_start}, "
+                "allowed [0, 1)"
+            )
 
 
 MODE_KEEP_WEIGHT = np.array([0.0, 1.0, 0.5, 0.0])
@@ -146,11 +163,19 @@ def adaptive_weights(
     }
 
 
+def corridor_margin2(cfg: RewardConfig, corridor_use: Array) -> Array:
+    """Squared normalised intrusion (N,) in [0, 1] of the corridor use u (N,) past
+    ``corridor_margin_start`` (0 below it, 1 at and beyond the corridor's edge)."""
+    start = cfg.corridor_margin_start
+    return (np.clip(corridor_use - start, 0.0, 1.0 - start) / (1.0 - start)) ** 2
+
+
 def reward_terms(
     cfg: RewardConfig,
     dt: float,
     weights: dict[str, Array],
     keep_err2: Array,
+    corridor_use: Array,
     outside_corridor: NDArray[np.bool_],
     n_corridor_exits: Array,
     n_enter: Array,
@@ -180,6 +205,7 @@ def reward_terms(
         "pen_no_thrust": -cfg.no_thrust_kappa * no_thrust_time_x_cmd / 100.0,
         "pen_corridor": -cfg.corridor_kappa * outside_corridor * rate
         - cfg.corridor_exit_penalty * n_corridor_exits,
+        "pen_margin": -cfg.corridor_margin_kappa * corridor_margin2(cfg, corridor_use) * rate,
         "terminal": -terminal_penalty,
     }
 

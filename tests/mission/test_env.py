@@ -323,3 +323,37 @@ def test_corridor_exit_penalty_counts_each_exit_once():
     assert outside_s == 90.0
     rate_part = rc.corridor_kappa * outside_s / 1000.0
     assert pen == pytest.approx(-(rate_part + 2 * rc.corridor_exit_penalty))
+
+
+def test_corridor_margin_penalty_grows_from_its_start_to_the_corridor_edge():
+    # Tangential steps walk the mean a out through the corridor: ~2.2 km per full 30 s step
+    # (2a/v * dv), so 0.15-steps move it ~330 m. The margin term is 0 while |da| < 600 m
+    # (start 0.6 of the 1 km corridor), kappa * ((u - 0.6) / 0.4)^2 per 1000 s between, and
+    # kappa per 1000 s at and beyond the edge; the default config (kappa 0) never charges it.
+    from hybridorbit.mission.reward import RewardConfig
+
+    kappa = 5.0
+    cfg = EnvConfig(reward=RewardConfig(corridor_margin_kappa=kappa, corridor_margin_start=0.6))
+    charged = OrbitControlEnv(missions=[maintain_only(3000.0)], config=cfg)
+    default = OrbitControlEnv(missions=[maintain_only(3000.0)])
+    charged.reset(seed=0)
+    default.reset(seed=0)
+    seen_u = []
+    for thrust in (0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 0.0):
+        action = np.array([0.0, thrust, 0.0], np.float32)
+        _, _, _, _, info = charged.step(action)
+        _, _, _, _, info_default = default.step(action)
+        u = abs(info["mean_elements"][0] - A0) / 1000.0
+        seen_u.append(u)
+        intrusion = min(max(u - 0.6, 0.0), 0.4) / 0.4
+        expected = -kappa * intrusion**2 * 30.0 / 1000.0
+        assert info["reward_terms"]["pen_margin"] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+        assert info_default["reward_terms"]["pen_margin"] == 0.0
+    assert min(seen_u) < 0.6 and any(0.6 < u < 1.0 for u in seen_u) and max(seen_u) > 1.0
+
+
+def test_corridor_margin_start_must_leave_a_margin():
+    from hybridorbit.mission.reward import RewardConfig
+
+    with pytest.raises(ValueError, match=r"corridor_margin_start.*\[0, 1\)"):
+        RewardConfig(corridor_margin_start=1.0)

@@ -116,3 +116,21 @@ def test_crossing_breach_penalty_does_not_depend_on_step_boundaries(dt):
         return total
 
     assert collision_sum(dt) == pytest.approx(collision_sum(30.0), rel=0.03)
+
+
+def test_corridor_use_is_the_larger_axis_and_agrees_with_the_exit_flag():
+    from hybridorbit.mission.batch_sim import corridor_keeping
+
+    rng = np.random.default_rng(3)
+    n = 2000
+    da = rng.uniform(-1500.0, 1500.0, n)
+    di = rng.uniform(-0.015, 0.015, n) * DEG
+    maintain = rng.random(n) < 0.8
+    _, use, outside = corridor_keeping(maintain, da, di, np.zeros(n), 1000.0, 0.01 * DEG)
+    # di in degrees x 1e5 puts the 0.01 deg half-width on the 1 km scale of a
+    di_on_a_scale_m = np.abs(di) / DEG * 1e5
+    expected = np.maximum(np.abs(da), di_on_a_scale_m) / 1000.0
+    np.testing.assert_allclose(use[maintain], expected[maintain])
+    assert np.all(use[~maintain] == 0.0)
+    np.testing.assert_array_equal(outside, maintain & (use > 1.0))
+    assert np.any(maintain & (np.abs(di) / DEG > 0.01) & (np.abs(da) < 1000.0) & outside)

@@ -413,7 +413,7 @@ def corridor_keeping(
         + 0.5 * np.clip(de / 1e-3, -3, 3) ** 2
     )
     use = np.maximum(np.abs(da_m) / tol_a_m, np.abs(di_rad) / tol_i_rad)
-    outside = is_maintain & ((np.abs(da_m) > tol_a_m) | (np.abs(di_rad) > tol_i_rad))
+    outside = is_maintain & (use > 1.0)
     return np.where(is_maintain, err2, 0.0), np.where(is_maintain, use, 0.0), outside
 
 

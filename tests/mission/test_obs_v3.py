@@ -26,13 +26,8 @@ from tests.mission.helpers import coasting
 V3 = ObsLayout(version="obs-v3")
 
 
-def _coasting(j2_scale: float, n_steps: int):
-    """The typical mission with truth J2 x j2_scale, coasted: (env, obs list, truth states)."""
-    return coasting(j2_scale, n_steps, obs_version="obs-v3")
-
-
 def test_period_average_removes_the_j2_model_error_ripple() -> None:
-    env, _, _, states, _ = _coasting(1.2, 400)
+    env, _, _, states, _ = coasting(1.2, 400, obs_version="obs-v3")
     nominal = mean_elements_fast(states)[:, 0]
     truth = mean_elements_fast(states, MU_EARTH, 1.2 * J2_EARTH)[:, 0]
     assert np.ptp(nominal) > 2e3  # the ripple the corridor check would see
@@ -43,7 +38,7 @@ def test_period_average_removes_the_j2_model_error_ripple() -> None:
 
 
 def test_env_feature_is_the_period_average_of_the_nominal_mean_a() -> None:
-    _, mission, obs, states, times = _coasting(1.2, 300)
+    _, mission, obs, states, times = coasting(1.2, 300, obs_version="obs-v3")
     a_t = mission.tasks[0].a_ref_m
     nominal = mean_elements_fast(states)[:, 0]
     period = orbital_period_s(nominal)
@@ -57,7 +52,7 @@ def test_env_feature_is_the_period_average_of_the_nominal_mean_a() -> None:
 
 
 def test_closed_loop_policy_encodes_what_the_env_showed() -> None:
-    _, mission, obs, states, times = _coasting(1.2, 250)
+    _, mission, obs, states, times = coasting(1.2, 250, obs_version="obs-v3")
     agent = SAC(V3, 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)), seed=0)
     policy = SACPolicy(agent)
     policy.reset(mission)
@@ -70,7 +65,7 @@ def test_closed_loop_policy_encodes_what_the_env_showed() -> None:
 
 
 def test_observation_uses_the_nominal_model_not_the_truth_j2() -> None:
-    _, mission, obs, states, _ = _coasting(1.2, 60)
+    _, mission, obs, states, _ = coasting(1.2, 60, obs_version="obs-v3")
     nominal_da = np.tanh((mean_elements_fast(states)[:, 0] - mission.tasks[0].a_ref_m) / 1e3)
     np.testing.assert_allclose(obs[:, 1], nominal_da, atol=2e-6)
 

@@ -10,8 +10,21 @@ The QP, in the normalised RTN command a (F_rtn = f_max a) and one slack s_i >= 0
 with a_nom the nominal clipped to the box (keeps the multipliers, hence the slack penalty, O(1)).
 The barrier rows are built in ECI newtons (g . F >= b) and mapped to a with the RTN basis
 (F_eci = f_max C^T a); each row is scaled to unit norm so that tolerances mean the same
-for every row. The linear slack penalty is exact (Nocedal & Wright, Numerical Optimization,
-sec. 17.2): when the barriers can all hold, the slacks are zero.
+for every row.
+
+Relax only when nothing is feasible: a two-phase solve. A fixed slack penalty is not enough on
+its own: the l1 exact-penalty theorem (Nocedal & Wright, Numerical Optimization, thm. 17.3)
+gives zero slacks only while rho1 exceeds the largest Lagrange multiplier of the barrier rows,
+and that multiplier grows with the deviation weights and with how far the nominal lies from
+the safe set (weights (1, 10, 1) and a full-thrust nominal at an object already need more than
+the default 10). Rather than a bound on rho1 (it would have to cover every weight and every
+nominal, and large penalties wreck ADMM's scaling), the slack QP is kept as the fast path and
+checked: when its command breaks a row by more than ``relax_tol``, a phase-1 LP (HiGHS)
+maximises the common margin t of all rows over the box; t >= 0 means a command keeps every
+barrier, and the QP is solved again with the slacks held at zero (warm from the LP's command,
+then moved along the segment to it until every row holds exactly). Only t < 0 leaves the slack
+QP's least violation in place, reported 'relaxed'. The extra work is paid only on calls that
+would otherwise have relaxed.
 
 Keep-out over the whole period. The barriers are conditions at the control instants; an object
 can cross the sphere between two of them (400 m ahead closing at 30 m/s crosses all of it in a
@@ -57,6 +70,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.optimize import linprog
 
 from . import _scalar as _sc
 from .barriers import (
@@ -1040,17 +1054,95 @@ class CBFSafetyFilter(_FilterVerbs):
                 a = self._best_push(a_clip) if breach else a_clip
                 return self._finish(a, a_nom, a_clip, finite, "solved", 0, t0, n_prox, n_cross)
 
-        x, how, iters = self._solve_checked(a_clip)
-        a = np.minimum(np.maximum(x[:3], -1.0), 1.0)
+        a, how, iters = self._solve_two_phase(a_clip)
         if self._sweep is not None and self._relinearise_keep_out(a):
             # The first placement of a keep-out row was not where this command comes closest.
-            x2, how2, iters2 = self._solve_checked(a_clip)
+            a2, how2, iters2 = self._solve_two_phase(a_clip)
             iters += iters2
             if how2 != "fallback":
-                a, how = np.minimum(np.maximum(x2[:3], -1.0), 1.0), how2
+                a, how = a2, how2
         if self._sweep is not None and (self._keep_out_deficit(a)[0] > _KEEP_TOL_M).any():
             a = self._best_push(a)  # no command keeps every sphere clear: the best there is
         return self._finish(a, a_nom, a_clip, finite, how, iters, t0, n_prox, n_cross)
+
+    def _solve_two_phase(self, a_clip: FloatArray) -> tuple[FloatArray, str, int]:
+        """The command (3,) in the box, how it was found, OSQP iterations: the slack QP, and
+        when it used slack, the hard phase (module docstring, "Relax only when nothing is
+        feasible")."""
+        x, how, iters = self._solve_checked(a_clip)
+        a = np.minimum(np.maximum(x[:3], -1.0), 1.0)
+        if self._worst_violation(a) <= self.config.relax_tol:
+            return a, how, iters
+        # The slack QP gave a barrier up: is there a command in the box that keeps them all?
+        a_in = self._most_feasible()
+        if a_in is None:
+            return a, how, iters  # nothing feasible: the slack QP's least violation stands
+        a_hard, iters_hard = self._solve_hard(a_in)
+        return self._towards_feasible(a_hard, a_in), "solved", iters + iters_hard
+
+    def _worst_violation(self, a: FloatArray) -> float:
+        """Largest violation b - g . a of the rows in force (normalised units; <= 0: all
+        hold)."""
+        viol = self._b - self._G @ a  # inactive rows: b = -inf
+        return float(np.max(viol, initial=-_INF))
+
+    def _most_feasible(self) -> FloatArray | None:
+        """Phase 1, the LP  max t  s.t.  g_i . a - t >= b_i, a in the box (and the norm
+        polytope), t <= 1 (HiGHS, exact simplex): the command that keeps every row in force
+        with the largest common margin t, or None when t < 0 (no command keeps them all; -t
+        is then the least worst violation)."""
+        act = np.flatnonzero(self._act)
+        g = self._G[act]
+        a_ub = np.hstack((-g, np.ones((act.size, 1))))
+        b_ub = -self._b[act]
+        if self._nf:
+            a_ub = np.vstack((a_ub, np.hstack((self._norm_dirs, np.zeros((self._nf, 1))))))
+            b_ub = np.concatenate((b_ub, np.full(self._nf, self._norm_bound)))
+        bounds = [(-1.0, 1.0)] * 3 + [(None, 1.0)]
+        res = linprog(
+            np.array([0.0, 0.0, 0.0, -1.0]), A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs"
+        )
+        if res.status != 0 or -res.fun < -0.5 * self.config.relax_tol:
+            return None
+        return np.minimum(np.maximum(np.asarray(res.x[:3], dtype=np.float64), -1.0), 1.0)
+
+    def _solve_hard(self, a_in: FloatArray) -> tuple[FloatArray, int]:
+        """Phase 2, the QP with every slack held at zero (hard barriers), warm started at the
+        phase-1 command ``a_in``; returns (command (3,) in the box, iterations), ``a_in``
+        itself when the solver fails."""
+        if self._qpsolver is not None:
+            x_ext, _, iters_ext = self._solve_qpsolvers(hard=True)
+            return (a_in if x_ext is None else x_ext[:3]), iters_ext
+        nb = self._nb
+        slack_rows = slice(3 + nb, 3 + 2 * nb)
+        x: FloatArray | None = None
+        iters = 0
+        try:
+            self._u[slack_rows] = 0.0
+            self._osqp_update_u()
+            self._solver.warm_start(x=np.concatenate((a_in, np.zeros(nb))), y=np.zeros(self._m))
+            x, _, iters, _ = self._osqp_once(update=False)
+        except Exception as exc:  # a solver error must not take the spacecraft down
+            _LOG.warning("safety: OSQP raised %r in the hard phase", exc)
+        finally:
+            self._u[slack_rows] = _INF
+            self._osqp_update_u()
+        if x is None:
+            return a_in, iters
+        return np.minimum(np.maximum(x[:3], -1.0), 1.0), iters
+
+    def _towards_feasible(self, a_hard: FloatArray, a_in: FloatArray) -> FloatArray:
+        """The point of the segment from ``a_hard`` to the feasible ``a_in`` nearest
+        ``a_hard`` that keeps every row in force (both ends lie in the box and the norm
+        polytope, so the whole segment does): OSQP's hard solution is exact to its
+        tolerance, this makes it exact."""
+        viol_h = self._b - self._G @ a_hard
+        bad = viol_h > 0.0
+        if not bad.any():
+            return a_hard
+        viol_in = (self._b - self._G @ a_in)[bad]
+        lam = float(np.max(viol_h[bad] / np.maximum(viol_h[bad] - viol_in, 1e-300)))
+        return a_hard + min(lam, 1.0) * (a_in - a_hard)
 
     def _solve_checked(self, a_clip: FloatArray) -> tuple[FloatArray, str, int]:
         """Warm solve, checked; a failed check is re-solved cold, then replaced by the
@@ -1106,10 +1198,13 @@ class CBFSafetyFilter(_FilterVerbs):
         return not (self._nf and (self._norm_dirs @ a > self._norm_bound + tol).any())
 
     def _nominal_safe(self, a: FloatArray) -> bool:
-        """Exact check (no tolerance) that the box-clipped nominal satisfies every row."""
-        if (self._G @ a < self._b).any():
+        """Check that the box-clipped nominal satisfies every row to ``relax_tol``, the
+        tolerance below which a slack is not a relaxation: so a command this filter returned
+        unrelaxed is, filtered again, 'nominal_safe' (idempotence)."""
+        tol = self.config.relax_tol
+        if (self._G @ a < self._b - tol).any():
             return False
-        return not (self._nf and (self._norm_dirs @ a > self._norm_bound).any())
+        return not (self._nf and (self._norm_dirs @ a > self._norm_bound + tol).any())
 
     def _solve(self, warm: bool) -> tuple[FloatArray | None, str, int]:
         """Warm solve (the fast path), or a cold one at 1000x tighter tolerances (the retry
@@ -1143,6 +1238,13 @@ class CBFSafetyFilter(_FilterVerbs):
             return None, "error", 0
         return x, status, iters
 
+    def _osqp_update_u(self) -> None:
+        """Hand OSQP the current upper bounds ``self._u`` (the hard phase's slack caps)."""
+        if self._ext is not None:
+            self._ext.update_data_vec(q=None, l=None, u=self._u)
+        else:
+            self._solver.update(u=self._u)
+
     def _osqp_once(self, update: bool = True) -> tuple[FloatArray | None, str, int, bool]:
         s = self._solver
         if self._ext is not None:
@@ -1166,8 +1268,9 @@ class CBFSafetyFilter(_FilterVerbs):
             return None, status, iters, polished
         return x, status, iters, polished
 
-    def _solve_qpsolvers(self) -> tuple[FloatArray | None, str, int]:
-        """The same QP through qpsolvers (lazy import): inactive rows dropped."""
+    def _solve_qpsolvers(self, hard: bool = False) -> tuple[FloatArray | None, str, int]:
+        """The same QP through qpsolvers (lazy import): inactive rows dropped; ``hard`` holds
+        every slack at zero (the hard phase)."""
         import qpsolvers
 
         cfg = self.config
@@ -1184,7 +1287,7 @@ class CBFSafetyFilter(_FilterVerbs):
         g_mat = sp.csc_matrix(np.vstack(rows)) if rows[0].size or self._nf else None
         h_vec = np.concatenate(h) if g_mat is not None else None
         lb = np.concatenate((-np.ones(3), np.zeros(na)))
-        ub = np.concatenate((np.ones(3), np.full(na, np.inf)))
+        ub = np.concatenate((np.ones(3), np.zeros(na) if hard else np.full(na, np.inf)))
         assert self._qpsolver is not None
         try:
             x = qpsolvers.solve_qp(p, q, g_mat, h_vec, lb=lb, ub=ub, solver=self._qpsolver)

@@ -27,16 +27,26 @@ directions around the surrogate's best and a coarse full circle. The burn is the
 true propagation (closest approach re-found, covariances at TCA kept), scaled up slightly if
 nonlinearity left Pc above pc_max.
 
-Output (``--json``): a list, one object per CDM, with ``message_id``, ``tca_utc``,
-``miss_distance_m``, ``relative_speed_m_s``, ``hbr_m``, ``pc``, ``pc_cdm``, ``pc_method_valid``,
-``validity`` and ``maneuver`` (``dv_rtn_m_s``, ``dv_m_s``, ``burn_time_utc``, ``pc_after``,
-``miss_after_m``, ...; null when Pc <= pc_max).
+Sanity: the lead time is at least ``LEAD_ORBITS_RANGE[0]`` orbits (shorter leads ask for
+burns that no longer perturb the orbit slightly); a burn above ``MAX_DV_M_S`` is still
+reported, but never as converged, with the reason in ``Maneuver.warning``.
+
+Output (``--json``): an object with ``results``, a list, one object per CDM read, with
+``message_id``, ``tca_utc``, ``miss_distance_m``, ``relative_speed_m_s``, ``hbr_m``, ``pc``,
+``pc_cdm``, ``pc_method_valid``, ``validity``, ``notes`` (values read although physically odd)
+and ``maneuver`` (``dv_rtn_m_s``, ``dv_m_s``, ``burn_time_utc``, ``pc_after``,
+``miss_after_m``, ``converged``, ``warning``, ...; null when Pc <= pc_max); and ``errors``, one
+object per unreadable file (``file``, ``line``, ``keyword``, ``error``).
+
+Exit codes: 0 every CDM assessed; 2 a bad flag, or no CDM could be read; 3 some files could not
+be read (one stderr line each, then a summary line), every other one was assessed.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -55,14 +65,17 @@ from hybridorbit.astro.conjunction import (
 from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, state_derivative
 from hybridorbit.astro.frames import rtn_basis
-from hybridorbit.cdm import CDMError, Conjunction, read_cdms
+from hybridorbit.cdm import HBR_RANGE_M, CDMError, Conjunction, collect_cdms
 from hybridorbit.cli_common import OneLineParser, fail
 
 Array = NDArray[np.float64]
 
 __all__ = [
     "DURATION_K_SIGMA",
+    "EXIT_SOME_UNREADABLE",
+    "LEAD_ORBITS_RANGE",
     "MAX_DURATION_FRACTION",
+    "MAX_DV_M_S",
     "MAX_VREL_UNCERTAINTY_RATIO",
     "MIN_RELATIVE_SPEED_M_S",
     "Assessment",
@@ -81,6 +94,15 @@ PC_MAX_DEFAULT: float = 1e-4
 LEAD_ORBITS_DEFAULT: float = 0.5
 """Default burn time before TCA in primary orbits: half an orbit is where an along-track
 impulse gives the largest radial offset at TCA per m/s."""
+LEAD_ORBITS_RANGE: tuple[float, float] = (0.01, 10.0)
+"""Allowed lead [orbits], inclusive. The burn grows as 1/lead: at 0.01 orbit (about a minute
+in LEO) NASA CARA's 27 public events need at most 0.7 m/s, at 1e-9 orbit about 1000 km/s."""
+MAX_DV_M_S: float = 10.0
+"""Sanity limit of a recommended burn [m/s]: ten times the largest LEO avoidance burns flown
+(ISS ~1 m/s); past it the burn reshapes the orbit (~20 km in semi-major axis) and the small-
+perturbation plan is no longer what it claims. Such a burn is reported, never converged."""
+EXIT_SOME_UNREADABLE: int = 3
+"""Exit code when some CDM files could not be read and every other one was assessed."""
 STEP_S: float = 10.0
 """Largest RK4 step [s] (the env's substep: ~2 cm per orbit at 500 km)."""
 FD_DV_M_S: float = 1e-2
@@ -152,7 +174,10 @@ class Maneuver:
     dv_linear_m_s: float
     """|dv| the linear (sensitivity) model asked for, before verification [m/s]."""
     converged: bool
-    """False when even 2x the linear solution left Pc above pc_max (strong nonlinearity)."""
+    """False when even 2x the linear solution left Pc above pc_max (strong nonlinearity), or
+    when the burn exceeds MAX_DV_M_S."""
+    warning: str | None = None
+    """Why the burn should not be flown as is (None when converged)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,6 +213,7 @@ class Assessment:
                 "miss_after_m": m.miss_after_m,
                 "tca_shift_s": m.tca_shift_s,
                 "converged": m.converged,
+                "warning": m.warning,
             }
         return {
             "message_id": r.message_id,
@@ -210,6 +236,7 @@ class Assessment:
                 "vrel_uncertainty_ratio": _finite(v.vrel_uncertainty_ratio),
             },
             "covariance_repairs": list(r.repairs),
+            "notes": list(r.notes),
             "maneuver": man,
         }
 
@@ -538,8 +565,9 @@ def plan_avoidance(
         return []
     if not 0.0 < pc_max < 1.0:
         raise ValueError(f"pc_max: {pc_max} (allowed: 0 < pc_max < 1)")
-    if not 0.0 < lead_orbits <= 10.0:
-        raise ValueError(f"lead_orbits: {lead_orbits} (allowed: 0 < lead_orbits <= 10)")
+    lo, hi = LEAD_ORBITS_RANGE
+    if not lo <= lead_orbits <= hi:
+        raise ValueError(f"lead_orbits: {lead_orbits} (allowed: [{lo:g}, {hi:g}] orbits)")
     k = len(records)
     ev = _Events.stack(records, lead_orbits)
     back = propagate_coast(
@@ -557,10 +585,19 @@ def plan_avoidance(
     for i in range(k):
         ok = np.nonzero(pc[i * n_sc : (i + 1) * n_sc] < pc_max)[0]
         idx = i * n_sc + (int(ok[0]) if ok.size else n_sc - 1)
+        dv = float(np.linalg.norm(dv_all[idx]))
+        warning = None
+        if not ok.size:
+            warning = f"Pc {float(pc[idx]):.3g} still above {pc_max:g} after 2x the linear dv"
+        if dv > MAX_DV_M_S:
+            warning = (
+                f"|dv| {dv:.4g} m/s exceeds the {MAX_DV_M_S:g} m/s sanity limit of an avoidance "
+                f"burn (lead {lead_orbits:g} orbit(s) too short, or no small burn exists)"
+            )
         results.append(
             Maneuver(
                 dv_rtn_m_s=dv_all[idx].copy(),
-                dv_m_s=float(np.linalg.norm(dv_all[idx])),
+                dv_m_s=dv,
                 burn_time_utc=records[i].tca_utc - timedelta(seconds=float(ev.lead_s[i])),
                 lead_orbits=lead_orbits,
                 lead_s=float(ev.lead_s[i]),
@@ -568,7 +605,8 @@ def plan_avoidance(
                 miss_after_m=float(miss[idx]),
                 tca_shift_s=float(shift[idx]),
                 dv_linear_m_s=float(np.linalg.norm(dv_lin[i])),
-                converged=bool(ok.size),
+                converged=warning is None,
+                warning=warning,
             )
         )
     return results
@@ -634,15 +672,26 @@ def _parser() -> OneLineParser:
     p = OneLineParser(
         prog="python -m hybridorbit.assess",
         description="Pc, 2D-method validity and the smallest avoidance burn for CCSDS CDMs.",
+        epilog=(
+            "Exit codes: 0 every CDM assessed; 2 a bad flag, or no CDM could be read; "
+            f"{EXIT_SOME_UNREADABLE} some files unreadable (one stderr line each), every other "
+            "one assessed."
+        ),
     )
     p.add_argument("paths", nargs="+", help="CDM files (KVN) or directories of *.cdm")
-    p.add_argument("--json", action="store_true", help="JSON list on stdout")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="JSON on stdout: {results: [one per CDM], errors: [one per unreadable file]}",
+    )
+    hbr_lo, hbr_hi = HBR_RANGE_M
     p.add_argument(
         "--hbr",
-        type=_ranged("--hbr", 0.0, 1000.0, True, False),
+        type=_ranged("--hbr", hbr_lo, hbr_hi, True, False),
         default=None,
         metavar="M",
-        help="hard-body radius override [m], (0, 1000] (default: COMMENT HBR of each CDM)",
+        help=f"hard-body radius override [m], ({hbr_lo:g}, {hbr_hi:g}] (default: COMMENT HBR "
+        "of each CDM, same range)",
     )
     p.add_argument(
         "--pc-max",
@@ -650,12 +699,14 @@ def _parser() -> OneLineParser:
         default=PC_MAX_DEFAULT,
         help=f"maneuver threshold, (0, 1) (default {PC_MAX_DEFAULT:g})",
     )
+    lead_lo, lead_hi = LEAD_ORBITS_RANGE
     p.add_argument(
         "--lead-orbits",
-        type=_ranged("--lead-orbits", 0.0, 10.0, True, False),
+        type=_ranged("--lead-orbits", lead_lo, lead_hi, False, False),
         default=LEAD_ORBITS_DEFAULT,
         metavar="N",
-        help=f"burn N primary orbits before TCA, (0, 10] (default {LEAD_ORBITS_DEFAULT:g})",
+        help=f"burn N primary orbits before TCA, [{lead_lo:g}, {lead_hi:g}] (default "
+        f"{LEAD_ORBITS_DEFAULT:g}); burns above {MAX_DV_M_S:g} m/s are flagged, not converged",
     )
     return p
 
@@ -687,29 +738,54 @@ def _table(results: list[Assessment], lead_orbits: float) -> str:
     lines.append("")
     lines.append(
         f"{len(results)} CDM(s); {n_man} with Pc > {results[0].pc_max:g} get a burn "
-        f"{lead_orbits:g} orbit(s) before TCA ('!': Pc still above after 2x the linear dv)"
+        f"{lead_orbits:g} orbit(s) before TCA ('!': not converged, see below)"
     )
     for a in results:
+        mid = a.record.message_id
+        if a.maneuver is not None and a.maneuver.warning is not None:
+            lines.append(f"burn not converged: {mid}: {a.maneuver.warning}")
         if not a.validity.valid:
-            lines.append(f"2D not valid: {a.record.message_id}: {'; '.join(a.validity.reasons)}")
+            lines.append(f"2D not valid: {mid}: {'; '.join(a.validity.reasons)}")
         for rep in a.record.repairs:
-            lines.append(f"covariance repaired: {a.record.message_id}: {rep}")
+            lines.append(f"covariance repaired: {mid}: {rep}")
+        for note in a.record.notes:
+            lines.append(f"read as written: {mid}: {note}")
     return "\n".join(lines)
 
 
+def _error_json(exc: CDMError) -> dict[str, object]:
+    return {"file": exc.path, "line": exc.line, "keyword": exc.keyword, "error": str(exc)}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit code (0 ok, 2 bad flag or bad input)."""
+    """Entry point; returns the exit code (0 every CDM assessed; 2 bad flag or nothing
+    readable; EXIT_SOME_UNREADABLE some files unreadable, the others assessed)."""
     args = _parser().parse_args(argv)
+    # The reader logs values it reads although odd: one stderr line each, nothing more.
+    logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
+    records, errors = collect_cdms(list(args.paths), hbr_m=args.hbr)
+    for exc in errors:
+        fail(str(exc))
     try:
-        records = read_cdms(list(args.paths), hbr_m=args.hbr)
         results = assess(records, pc_max=args.pc_max, lead_orbits=args.lead_orbits)
-    except (CDMError, ValueError) as exc:
-        return fail(" ".join(str(exc).split()))
+    except ValueError as exc:
+        return fail(str(exc))
     if args.json:
-        text = json.dumps([a.to_json() for a in results], indent=1)
-    else:
-        text = _table(results, args.lead_orbits)
-    sys.stdout.write(text + "\n")
+        doc = {
+            "results": [a.to_json() for a in results],
+            "errors": [_error_json(e) for e in errors],
+        }
+        sys.stdout.write(json.dumps(doc, indent=1) + "\n")
+    elif results:
+        sys.stdout.write(_table(results, args.lead_orbits) + "\n")
+    if not results:
+        return 2
+    if errors:
+        fail(
+            f"{len(errors)} of {len(errors) + len(results)} input(s) unreadable (listed above); "
+            f"the other {len(results)} assessed; exit code {EXIT_SOME_UNREADABLE}"
+        )
+        return EXIT_SOME_UNREADABLE
     return 0
 
 

@@ -16,6 +16,16 @@ section; obligatory keywords must be present; a unit, when given, must be the st
 numbers must be finite. Anything else raises :class:`CDMError` naming the file, the keyword and
 the line number.
 
+Plausibility: what the standard allows and operational data carries is read, what no real
+message can hold is refused before any arithmetic can overflow. Read, with a warning (logged
+once and kept in ``Conjunction.notes``): negative CD_AREA_OVER_MASS or CR_AREA_OVER_MASS
+(orbit determination estimates these and real solutions go negative). Refused: times outside
+``YEAR_RANGE``; a hard-body radius outside ``HBR_RANGE_M``; negative MISS_DISTANCE or
+RELATIVE_SPEED; state components beyond ``POSITION_MAX_KM`` / ``VELOCITY_MAX_KM_S``, a state
+inside the Earth or not on a bound orbit; covariance terms beyond ``COV_ABS_MAX``, negative
+variances; objects whose relative velocity is below ``MIN_RELATIVE_SPEED_M_S`` (identical or
+co-moving states define no encounter plane).
+
 Conversions: positions km -> m and velocities km/s -> m/s at this edge; covariances are already
 SI (m**2, m**2/s, m**2/s**2). Each object's RTN covariance is rotated to ECI with that object's
 own state (``hybridorbit.astro.frames.rtn_basis``): C_eci = R^T C_rtn R with R = blockdiag(Q, Q)
@@ -28,6 +38,7 @@ section; ``hbr_m=`` overrides it.
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from dataclasses import dataclass
@@ -38,9 +49,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hybridorbit.astro.conjunction import remediate_covariance
+from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.frames import rtn_basis
 
 Array = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 __all__ = [
     "INERTIAL_FRAMES",
@@ -48,6 +61,7 @@ __all__ = [
     "CDMObject",
     "CDMRecord",
     "Conjunction",
+    "collect_cdms",
     "parse_cdm",
     "read_cdm",
     "read_cdms",
@@ -56,6 +70,24 @@ __all__ = [
 INERTIAL_FRAMES: tuple[str, ...] = ("EME2000", "GCRF")
 """REF_FRAME values accepted (CCSDS 508.0-B-1 table 3-3 also allows ITRF, which would need
 Earth-orientation data to rotate; the mas-level EME2000/GCRF frame bias is negligible here)."""
+
+# Plausibility bounds. Each is far outside real data and far inside float64 overflow.
+YEAR_RANGE: tuple[int, int] = (1957, 2200)
+"""Allowed years of TCA and CREATION_DATE: from the first satellite to far past any operational
+message; near years 1 and 9999 a burn time (TCA - lead) or a leap second leaves datetime."""
+HBR_RANGE_M: tuple[float, float] = (0.0, 1000.0)
+"""Hard-body radius (lo, hi] [m], of ``COMMENT HBR`` and of the override (assess's ``--hbr``)."""
+POSITION_MAX_KM: float = 1.0e6
+"""Largest |X|, |Y|, |Z| [km] (2.6 lunar distances; km -> m stays finite)."""
+VELOCITY_MAX_KM_S: float = 100.0
+"""Largest |X_DOT|, |Y_DOT|, |Z_DOT| [km/s] (escape speed at the surface is 11.2 km/s)."""
+COV_ABS_MAX: float = 1.0e20
+"""Largest |covariance term| (SI): a 1e10 m sigma; products in Pc stay far below overflow."""
+AREA_OVER_MASS_MAX: float = 1.0e3
+"""Largest |CD_AREA_OVER_MASS|, |CR_AREA_OVER_MASS| [m^2/kg] (thin foil debris is ~100)."""
+MIN_RELATIVE_SPEED_M_S: float = 1e-6
+"""Smallest |v2 - v1| [m/s]: the resolution of a km/s velocity written to 9 decimals; below
+it the states are identical or co-moving and there is no encounter plane."""
 
 # ---------------------------------------------------------------------------------------------
 # Keyword tables (CCSDS 508.0-B-1 tables 3-1 to 3-4). Value: the standard's unit, "" for none.
@@ -189,6 +221,7 @@ for _i, _rk in enumerate(_COV_KEY_ROW):
         _COV_UNITS[_key] = _PAIR_UNIT[(_KIND[_i], _KIND[_j])]
         _COV_INDEX[_key] = (_i, _j)
 _COV6_KEYS = tuple(k for k, (i, _) in _COV_INDEX.items() if i < 6)
+_COV_DIAGONAL_KEYS = tuple(k for k, (i, j) in _COV_INDEX.items() if i == j)
 _OBJ_DATA.update(_COV_UNITS)
 
 _LINE_RE = re.compile(r"^([A-Z][A-Z0-9_]*)\s*=\s*(.*?)\s*$")
@@ -198,7 +231,22 @@ _NUM_RE = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eEdD][+-]?\d+)?$")
 
 
 class CDMError(ValueError):
-    """A malformed or unsupported CDM; the message names file, keyword and line number."""
+    """A malformed or unsupported CDM; the message names file, keyword and line number.
+
+    ``path``, ``line`` and ``keyword`` hold the same facts for programs (None when unknown).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        path: str | None = None,
+        line: int | None = None,
+        keyword: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.path = path
+        self.line = line
+        self.keyword = keyword
 
 
 @dataclass(frozen=True)
@@ -273,6 +321,8 @@ class Conjunction:
     """CREATION_DATE as written."""
     originator: str
     """ORIGINATOR."""
+    notes: tuple[str, ...] = ()
+    """Values read although physically odd, one "line N: KEYWORD: why" each (also logged)."""
 
     @property
     def repairs(self) -> tuple[str, ...]:
@@ -309,18 +359,23 @@ CDMRecord = Conjunction
 
 
 class _Ctx:
-    """File name and error formatting."""
+    """File name, error formatting and the notes on odd but valid values."""
 
     def __init__(self, path: str, n_lines: int, ends_with_newline: bool = True) -> None:
         self.path = path
         self.n_lines = n_lines
         self.ends_with_newline = ends_with_newline
+        self.notes: list[str] = []
 
     def error(self, keyword: str, line: int, what: str) -> CDMError:
         if line == self.n_lines and not self.ends_with_newline and "truncated" not in what:
             # Why: a file cut mid-line usually fails on its last line; say so.
             what += " (last line has no end of line: truncated file?)"
-        return CDMError(f"{self.path}: line {line}: {keyword}: {what}")
+        return CDMError(f"{self.path}: line {line}: {keyword}: {what}", self.path, line, keyword)
+
+    def note(self, keyword: str, line: int, what: str) -> None:
+        self.notes.append(f"line {line}: {keyword}: {what}")
+        log.warning("%s: line %d: %s: %s", self.path, line, keyword, what)
 
 
 def _split_sections(
@@ -372,12 +427,19 @@ def _split_sections(
     return top, comments, objects
 
 
-def _number(ctx: _Ctx, key: str, e: _Entry) -> float:
+def _number(
+    ctx: _Ctx, key: str, e: _Entry, lo: float = -math.inf, hi: float = math.inf, unit: str = ""
+) -> float:
+    """The entry's finite value, refused (naming [lo, hi] and the unit) outside [lo, hi]."""
     if not _NUM_RE.match(e.value):
         raise ctx.error(key, e.line, f"value {e.value!r} is not a number")
     x = float(e.value.replace("d", "e").replace("D", "e"))
     if not math.isfinite(x):
         raise ctx.error(key, e.line, f"value {e.value!r} is not finite")
+    if not lo <= x <= hi:
+        u = f" {unit}" if unit else ""
+        allowed = f">= {lo:g}" if math.isinf(hi) else f"[{lo:g}, {hi:g}]"
+        raise ctx.error(key, e.line, f"value {e.value} (allowed: {allowed}{u})")
     return x
 
 
@@ -401,6 +463,9 @@ def _time(ctx: _Ctx, key: str, e: _Entry) -> datetime:
     if m is None:
         raise ctx.error(key, e.line, f"time {e.value!r} (allowed: YYYY-MM-DDThh:mm:ss[.ddd])")
     year, month, day, doy, hh, mm, ss = m.groups()
+    y_lo, y_hi = YEAR_RANGE
+    if not y_lo <= int(year) <= y_hi:
+        raise ctx.error(key, e.line, f"time {e.value!r}: year (allowed: {y_lo} to {y_hi})")
     try:
         if doy is not None:
             base = datetime(int(year), 1, 1, tzinfo=UTC) + timedelta(days=int(doy) - 1)
@@ -425,8 +490,9 @@ def _hbr_from_comments(ctx: _Ctx, comments: list[tuple[str, int]]) -> tuple[floa
         if e.unit is not None and e.unit != "m":
             raise ctx.error("COMMENT HBR", n, f"unit [{e.unit}] (allowed: [m])")
         hbr = _number(ctx, "COMMENT HBR", e)
-        if not hbr > 0:
-            raise ctx.error("COMMENT HBR", n, f"value {hbr} m (allowed: > 0 m)")
+        lo, hi = HBR_RANGE_M
+        if not lo < hbr <= hi:
+            raise ctx.error("COMMENT HBR", n, f"value {e.value} m (allowed: ({lo:g}, {hi:g}] m)")
         return hbr, n
     return None
 
@@ -434,10 +500,13 @@ def _hbr_from_comments(ctx: _Ctx, comments: list[tuple[str, int]]) -> tuple[floa
 def _covariance_rtn(ctx: _Ctx, d: dict[str, _Entry], label: str) -> tuple[Array, str | None]:
     """The object's 6x6 RTN covariance [m, m/s] with its position block remediated, and what
     the repair did (None when nothing was clipped)."""
+    for k in _COV_DIAGONAL_KEYS:
+        if k in d:  # a variance is never negative, not even by round-off (unlike eigenvalues)
+            _number(ctx, k, d[k], 0.0, COV_ABS_MAX, _COV_UNITS[k])
     cov = np.zeros((6, 6))
     for k in _COV6_KEYS:
         i, j = _COV_INDEX[k]
-        cov[i, j] = cov[j, i] = _number(ctx, k, d[k])
+        cov[i, j] = cov[j, i] = _number(ctx, k, d[k], -COV_ABS_MAX, COV_ABS_MAX, _COV_UNITS[k])
     # Why only the position block is checked and repaired: Pc (Foster 1992) uses only it, and
     # CARA remediates that block (Hall et al. 2017), leaving the velocity terms as written.
     try:
@@ -471,6 +540,63 @@ def _rtn_to_eci(cov_rtn: Array, r: Array, v: Array) -> Array:
     return 0.5 * (cov_eci + cov_eci.T)
 
 
+def _state(ctx: _Ctx, d: dict[str, _Entry], label: str) -> tuple[Array, Array]:
+    """Position [m] and velocity [m/s]: components bounded before km -> m can overflow, the
+    position outside the Earth, the orbit bound (a CDM object orbits the Earth)."""
+    pos = [_number(ctx, k, d[k], -POSITION_MAX_KM, POSITION_MAX_KM, "km") for k in "XYZ"]
+    vel = [
+        _number(ctx, k, d[k], -VELOCITY_MAX_KM_S, VELOCITY_MAX_KM_S, "km/s")
+        for k in _STATE_KEYS[3:]
+    ]
+    r, v = np.array(pos) * 1e3, np.array(vel) * 1e3
+    r_norm, v_norm = float(np.linalg.norm(r)), float(np.linalg.norm(v))
+    if not r_norm > 6.0e6:
+        raise ctx.error("X", d["X"].line, f"{label} |r| = {r_norm:.6g} m (allowed: > 6e6 m)")
+    v_escape = math.sqrt(2.0 * MU_EARTH / r_norm)
+    if not v_norm < v_escape:
+        raise ctx.error(
+            "X_DOT",
+            d["X_DOT"].line,
+            f"{label} |v| = {v_norm:.6g} m/s at |r| = {r_norm:.6g} m is not a bound Earth "
+            f"orbit (allowed: |v| < escape speed {v_escape:.6g} m/s)",
+        )
+    return r, v
+
+
+def _area_over_mass(ctx: _Ctx, d: dict[str, _Entry], key: str, label: str) -> float | None:
+    """CD_ or CR_AREA_OVER_MASS [m^2/kg] (None when absent); a negative value is read with a
+    note: it is an estimated OD parameter, and real solutions go negative."""
+    e = d.get(key)
+    if e is None:
+        return None
+    x = _number(ctx, key, e, -AREA_OVER_MASS_MAX, AREA_OVER_MASS_MAX, "m**2/kg")
+    if x < 0:
+        ctx.note(
+            key,
+            e.line,
+            f"{label} value {e.value} m**2/kg is negative (an OD estimate, physically odd); "
+            "used as written",
+        )
+    return x
+
+
+def _check_relative_speed(
+    ctx: _Ctx, objects: list[dict[str, _Entry]], primary: CDMObject, secondary: CDMObject
+) -> None:
+    """Both objects' states must define an encounter plane (the 2D Pc's, and a flown
+    mission's closest approach)."""
+    speed = float(np.linalg.norm(secondary.v_m_s - primary.v_m_s))
+    if not speed >= MIN_RELATIVE_SPEED_M_S:
+        same = np.array_equal(primary.r_m, secondary.r_m)
+        what = "identical states" if same else "co-moving objects"
+        raise ctx.error(
+            "X_DOT",
+            objects[1]["X_DOT"].line,
+            f"OBJECT2 relative velocity |v2 - v1| = {speed:.3g} m/s ({what}: no encounter "
+            f"plane; allowed: >= {MIN_RELATIVE_SPEED_M_S:g} m/s)",
+        )
+
+
 def _object(ctx: _Ctx, d: dict[str, _Entry], label: str) -> CDMObject:
     where = f"{label}"
     _require(ctx, d, _OBJ_REQUIRED_META, where)
@@ -486,18 +612,11 @@ def _object(ctx: _Ctx, d: dict[str, _Entry], label: str) -> CDMObject:
         raise ctx.error("ORBIT_CENTER", center.line, f"{center.value!r} (allowed: EARTH)")
     _require(ctx, d, _STATE_KEYS, where)
     _require(ctx, d, _COV6_KEYS, where)
-    state = np.array([_number(ctx, k, d[k]) for k in _STATE_KEYS]) * 1e3  # km -> m
-    r, v = state[:3], state[3:]
-    if not np.linalg.norm(r) > 6.0e6:
-        raise ctx.error("X", d["X"].line, f"|r| = {np.linalg.norm(r):.6g} m (allowed: > 6e6 m)")
+    r, v = _state(ctx, d, label)
     cov, repair = _covariance_rtn(ctx, d, label)
     cov_eci = _rtn_to_eci(cov, r, v)
-    cd_am = d.get("CD_AREA_OVER_MASS")
-    cd = None
-    if cd_am is not None:
-        cd = _number(ctx, "CD_AREA_OVER_MASS", cd_am)
-        if cd < 0:
-            raise ctx.error("CD_AREA_OVER_MASS", cd_am.line, f"value {cd} (allowed: >= 0 m**2/kg)")
+    cd = _area_over_mass(ctx, d, "CD_AREA_OVER_MASS", label)
+    _area_over_mass(ctx, d, "CR_AREA_OVER_MASS", label)
     for a in (r, v, cov, cov_eci):
         a.setflags(write=False)
     return CDMObject(
@@ -540,6 +659,9 @@ def _hard_body_radius(
 ) -> tuple[float, str]:
     """(HBR [m], where it came from): the override when given, else the COMMENT HBR line."""
     if hbr_m is not None:
+        lo, hi = HBR_RANGE_M
+        if not (math.isfinite(hbr_m) and lo < hbr_m <= hi):
+            raise CDMError(f"{ctx.path}: hbr_m: {hbr_m} (allowed: ({lo:g}, {hi:g}] m)", ctx.path)
         return float(hbr_m), "override"
     found = _hbr_from_comments(ctx, comments)
     if found is None:
@@ -556,15 +678,15 @@ def parse_cdm(text: str, path: str = "<string>", hbr_m: float | None = None) -> 
     """Parse one KVN CDM (CCSDS 508.0-B-1) from ``text``.
 
     :param path: name used in error messages and stored in the record.
-    :param hbr_m: hard-body radius override [m] (> 0); default: the ``COMMENT HBR`` line.
+    :param hbr_m: hard-body radius override [m], in ``HBR_RANGE_M``; default: the
+        ``COMMENT HBR`` line.
     :raises CDMError: malformed message (syntax, unknown or duplicate keyword, wrong unit,
         missing obligatory keyword or covariance, truncated file, unsupported REF_FRAME,
-        covariance not positive definite beyond round-off, missing HBR without override).
+        covariance not positive definite beyond round-off, missing HBR without override) or
+        an implausible value (the bounds in the module docstring).
     """
     n_lines = max(len(text.splitlines()), 1)
     ctx = _Ctx(path, n_lines, text.endswith(("\n", "\r")))
-    if hbr_m is not None and not (math.isfinite(hbr_m) and hbr_m > 0):
-        raise CDMError(f"{path}: hbr_m: {hbr_m} (allowed: finite, > 0 m)")
     top, comments, objects = _split_sections(text, ctx)
     if "CCSDS_CDM_VERS" in top and top["CCSDS_CDM_VERS"].value not in ("1.0", "1"):
         e = top["CCSDS_CDM_VERS"]
@@ -574,9 +696,11 @@ def parse_cdm(text: str, path: str = "<string>", hbr_m: float | None = None) -> 
     _check_object_sections(ctx, objects)
     tca = _time(ctx, "TCA", top["TCA"])
     _time(ctx, "CREATION_DATE", top["CREATION_DATE"])
-    miss = _number(ctx, "MISS_DISTANCE", top["MISS_DISTANCE"])
+    miss = _number(ctx, "MISS_DISTANCE", top["MISS_DISTANCE"], 0.0, math.inf, "m")
     speed = (
-        _number(ctx, "RELATIVE_SPEED", top["RELATIVE_SPEED"]) if "RELATIVE_SPEED" in top else None
+        _number(ctx, "RELATIVE_SPEED", top["RELATIVE_SPEED"], 0.0, math.inf, "m/s")
+        if "RELATIVE_SPEED" in top
+        else None
     )
     pc = _probability(ctx, top["COLLISION_PROBABILITY"]) if "COLLISION_PROBABILITY" in top else None
     pm = top.get("COLLISION_PROBABILITY_METHOD")
@@ -584,6 +708,7 @@ def parse_cdm(text: str, path: str = "<string>", hbr_m: float | None = None) -> 
     hbr, source = _hard_body_radius(ctx, comments, hbr_m)
     primary = _object(ctx, objects[0], "OBJECT1")
     secondary = _object(ctx, objects[1], "OBJECT2")
+    _check_relative_speed(ctx, objects, primary, secondary)
     return Conjunction(
         path=path,
         message_id=top["MESSAGE_ID"].value,
@@ -599,6 +724,7 @@ def parse_cdm(text: str, path: str = "<string>", hbr_m: float | None = None) -> 
         relative_speed_cdm_m_s=speed,
         creation_date=top["CREATION_DATE"].value,
         originator=top["ORIGINATOR"].value,
+        notes=tuple(ctx.notes),
     )
 
 
@@ -609,23 +735,42 @@ def read_cdm(path: str | Path, hbr_m: float | None = None) -> Conjunction:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise CDMError(
-            f"{p}: line 0: <file>: cannot read ({exc.__class__.__name__}: {exc})"
+            f"{p}: line 0: <file>: cannot read ({exc.__class__.__name__}: {exc})", str(p), 0
         ) from None
     if not text.strip():
-        raise CDMError(f"{p}: line 1: CCSDS_CDM_VERS: empty file (truncated?)")
+        raise CDMError(
+            f"{p}: line 1: CCSDS_CDM_VERS: empty file (truncated?)", str(p), 1, "CCSDS_CDM_VERS"
+        )
     return parse_cdm(text, str(p), hbr_m)
 
 
-def read_cdms(paths: list[str | Path], hbr_m: float | None = None) -> list[Conjunction]:
-    """Read files and directories (every ``*.cdm`` in a directory, sorted by name)."""
-    files: list[Path] = []
+def collect_cdms(
+    paths: list[str | Path], hbr_m: float | None = None
+) -> tuple[list[Conjunction], list[CDMError]]:
+    """Read files and directories (every ``*.cdm`` in a directory, sorted by name), going on
+    past unreadable ones: (every record read, every file's or directory's error), in order."""
+    records: list[Conjunction] = []
+    errors: list[CDMError] = []
     for item in paths:
         p = Path(item)
-        if p.is_dir():
-            found = sorted(p.glob("*.cdm"))
-            if not found:
-                raise CDMError(f"{p}: line 0: <directory>: no *.cdm files")
-            files.extend(found)
-        else:
-            files.append(p)
-    return [read_cdm(f, hbr_m) for f in files]
+        files = sorted(p.glob("*.cdm")) if p.is_dir() else [p]
+        if not files:
+            errors.append(CDMError(f"{p}: line 0: <directory>: no *.cdm files", str(p), 0))
+        for f in files:
+            try:
+                records.append(read_cdm(f, hbr_m))
+            except CDMError as exc:
+                errors.append(exc)
+    return records, errors
+
+
+def read_cdms(paths: list[str | Path], hbr_m: float | None = None) -> list[Conjunction]:
+    """Read files and directories (every ``*.cdm`` in a directory, sorted by name).
+
+    :raises CDMError: the first unreadable file or empty directory (see :func:`collect_cdms`
+        to read the others anyway).
+    """
+    records, errors = collect_cdms(paths, hbr_m)
+    if errors:
+        raise errors[0]
+    return records

@@ -319,11 +319,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     compare = None if args.compare in ("none", args.policy) else args.compare
     scenario = args.scenario if args.cdm is None else f"cdm-{args.cdm.stem}"
     out = args.out or experiment.default_out_dir(args.policy, scenario, args.seed)
+    # Before the checks: the CDM reader logs values it reads although odd (one line each).
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         record, cdm_mission = _check_flags(args, compare, out)
     except (ValueError, FileNotFoundError, ImportError) as exc:
         return fail(str(exc))
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
     setup, compare_setup = _episode_setups(args, compare)
     n_total = 1 if cdm_mission is not None else experiment.scenario_size(args.scenario, args.seed)

@@ -12,8 +12,11 @@ episode recomputed. Episodes run in local processes by default, or on Ray with
 Flags are checked before anything is written (one line on stderr, exit code 2): noise scales in
 [0, 100], seed in [0, 2**32 - 1], ``--max-episodes`` >= 1, ``--workers`` in [1, MAX_WORKERS]
 (and never more processes than episodes left to run), every ``--knobs`` value within the
-`Perturbation` range on every mission it will be applied to. Local workers end within
-``PARENT_POLL_S`` seconds when the sweep's main process dies, even by SIGKILL.
+`Perturbation` range on every mission it will be applied to, and ``--backend ray`` only with
+Ray installed. A value repeated in ``--methods``, ``--scenarios``, ``--noise``, ``--knobs`` or
+``--filter`` runs once (each episode is one result file and counts once in the tables). Local
+workers end within ``PARENT_POLL_S`` seconds when the sweep's main process dies, even by
+SIGKILL.
 """
 
 from __future__ import annotations
@@ -116,8 +119,9 @@ class SweepConfig:
 
 
 def enumerate_jobs(config: SweepConfig, set_sizes: Callable[[str], int]) -> list[EpisodeJob]:
-    """Every episode of the sweep, in a fixed order (the order does not affect the results)."""
-    jobs = []
+    """Every episode of the sweep once, in a fixed order (the order does not affect the
+    results); a value repeated in the config adds no job (its result file is the same one)."""
+    jobs: dict[str, EpisodeJob] = {}
     for method, scenario, noise, knobs, flt in itertools.product(
         config.methods, config.scenarios, config.noise_scales, config.knob_sets, config.filter_modes
     ):
@@ -125,8 +129,9 @@ def enumerate_jobs(config: SweepConfig, set_sizes: Callable[[str], int]) -> list
         if config.max_episodes is not None:
             n = min(n, config.max_episodes)
         for index in range(n):
-            jobs.append(EpisodeJob(method, scenario, index, flt, noise, knobs, config.seed))
-    return jobs
+            job = EpisodeJob(method, scenario, index, flt, noise, knobs, config.seed)
+            jobs.setdefault(job.key, job)
+    return list(jobs.values())
 
 
 def result_path(out: Path, job: EpisodeJob) -> Path:
@@ -204,13 +209,23 @@ def _local_results(jobs: Sequence[EpisodeJob], out: Path, workers: int) -> Itera
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _ray_results(jobs: Sequence[EpisodeJob], out: Path, address: str | None) -> Iterator[str]:
+def check_backend(backend: str) -> None:
+    """ImportError naming ``--backend`` unless the backend can run here (Ray is an extra)."""
+    if backend != "ray":
+        return
     try:
-        import ray
-    except ImportError as exc:  # pragma: no cover - depends on the optional extra
-        raise SystemExit(
-            "error: --backend ray needs the extra: pip install 'hybridorbit[ray]'"
-        ) from exc
+        import ray  # noqa: F401
+    except ImportError:
+        raise ImportError(
+            "--backend ray: Ray is not installed (pip install 'hybridorbit[ray]', or use "
+            "--backend local)"
+        ) from None
+
+
+def _ray_results(jobs: Sequence[EpisodeJob], out: Path, address: str | None) -> Iterator[str]:
+    check_backend("ray")
+    import ray
+
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     remote = ray.remote(_run_and_store)
     pending = [remote.remote(job, out) for job in jobs]
@@ -331,10 +346,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _unique(values: Sequence) -> tuple:
+    """The values once each, first occurrence order (a repeated flag value adds nothing)."""
+    return tuple(dict.fromkeys(values))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_backend(args.backend)
         for noise in args.noise:
             check_noise_scale("--noise", noise)
         check_seed("--seed", args.seed)
@@ -346,11 +367,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         check_out_dir("--out", args.out)
         config = SweepConfig(
-            methods=tuple(args.methods),
-            scenarios=tuple(args.scenarios),
-            noise_scales=tuple(args.noise),
-            knob_sets=tuple(_parse_knob_set(k) for k in args.knobs),
-            filter_modes=tuple(f == "on" for f in args.filter),
+            methods=_unique(args.methods),
+            scenarios=_unique(args.scenarios),
+            noise_scales=_unique(args.noise),
+            knob_sets=_unique([_parse_knob_set(k) for k in args.knobs]),
+            filter_modes=_unique([f == "on" for f in args.filter]),
             seed=args.seed,
             max_episodes=args.max_episodes,
             out=args.out,

@@ -204,6 +204,12 @@ def _paper_rows() -> list[dict]:
     ]
 
 
+def _n_text(rows: Sequence[dict]) -> str:
+    """The episodes per row as a heading states them: "n = 8" or "n = 3 to 20"."""
+    ns = sorted({int(r["n"]) for r in rows})
+    return f"n = {ns[0]}" if len(ns) == 1 else f"n = {ns[0]} to {ns[-1]}"
+
+
 def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[str]:
     """Table 1 (nominal test set, with the paper's row), table 2 (generalisation sets), every
     other group, and the paired t-tests; a section without rows is left out."""
@@ -214,9 +220,16 @@ def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[st
     other = [r for r in rows if r not in test_rows and r not in gen_rows]
     # Paired against every other method: the learned controllers' Delta-v claims.
     tests = [t for ref in PAIRED_REFERENCES for t in paired_tests(records, reference=ref)]
+    # The headings state this sweep's own n (a quick look runs fewer than the sets' 20).
+    table1 = "Table 1: test set"
+    if test_rows:
+        table1 += f" ({_n_text(test_rows)} episodes per row; the paper's row: its 20 sequences)"
+    table2 = "Table 2: generalisation sets"
+    if gen_rows:
+        table2 += f" ({_n_text(gen_rows)} episodes per row)"
     sections = [
-        ("Table 1: test set (20 sequences)", test_rows, test_rows + _paper_rows(), _TABLE1_COLUMNS),
-        ("Table 2: generalisation sets", gen_rows, gen_rows, _TABLE2_COLUMNS),
+        (table1, test_rows, test_rows + _paper_rows(), _TABLE1_COLUMNS),
+        (table2, gen_rows, gen_rows, _TABLE2_COLUMNS),
         ("Other groups (noise and knob sweeps, filter ablations)", other, other, _OTHER_COLUMNS),
         (
             "Paired one-tailed t-tests of Delta-v (H1: a uses less than b)",

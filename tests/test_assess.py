@@ -219,7 +219,9 @@ def test_validity_agrees_with_cara_classification_on_most_shared_cases() -> None
 
 def test_json_contract_local(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([str(LOCAL), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc) == {"results", "errors"} and doc["errors"] == []
+    out = doc["results"]
     assert isinstance(out, list) and len(out) == 3
     for item in out:
         assert KEYS <= set(item)
@@ -241,14 +243,14 @@ def test_table_and_overrides(capsys: pytest.CaptureFixture[str]) -> None:
     text = capsys.readouterr().out
     assert "HST" in text and "DELTA 2" in text and "Pc after" in text
     assert main([str(HST), "--json", "--pc-max", "1e-3"]) == 0
-    assert json.loads(capsys.readouterr().out)[0]["maneuver"] is None  # 6.1e-4 < 1e-3
+    assert json.loads(capsys.readouterr().out)["results"][0]["maneuver"] is None  # 6.1e-4 < 1e-3
 
 
 def test_cli_on_shared_set_fast_and_exit_0() -> None:
     folder = SHARED or LOCAL
     res, wall, cpu = _cli(str(folder), "--json")
     assert res.returncode == 0, res.stderr
-    out = json.loads(res.stdout)
+    out = json.loads(res.stdout)["results"]
     assert len(out) == len(list(folder.glob("*.cdm")))
     # Budget 10 s including start-up. CPU time is the load-independent measure on this shared
     # machine (wall time also counts waiting for the other processes' cores).
@@ -268,6 +270,7 @@ BAD_FLAGS = """
     --pc-max 2
     --pc-max 0
     --lead-orbits 0
+    --lead-orbits 1e-9
     --lead-orbits 11
     --hbr -1
     --hbr abc
@@ -284,12 +287,18 @@ def test_cli_bad_flag_exit_2_one_line(args: list[str], flag: str) -> None:
         assert "(" in line or "[" in line  # the allowed range is named
 
 
-def test_cli_bad_file_exit_2_one_line_nothing_written(tmp_path: Path) -> None:
+def test_cli_bad_file_is_its_own_line_the_good_one_still_assessed(tmp_path: Path) -> None:
     bad = tmp_path / "bad.cdm"
     bad.write_text(HST.read_text().replace("[m**2]", "[km**2]", 1))
     res, _, _ = _cli(str(HST), str(bad), "--json")
-    assert res.returncode == 2 and res.stdout == ""
+    assert res.returncode == 3, res.stderr
+    doc = json.loads(res.stdout)
+    assert [r["message_id"] for r in doc["results"]] == [HST.stem]
+    (err,) = doc["errors"]
+    assert (err["file"], err["keyword"]) == (str(bad), "CR_R")
     lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and "bad.cdm" in lines[0] and "CR_R" in lines[0] and "line " in lines[0]
+    assert len(lines) == 2 and "Traceback" not in res.stderr
+    assert "bad.cdm" in lines[0] and "CR_R" in lines[0] and "line " in lines[0]
+    assert "1 of 2" in lines[1]
     res, _, _ = _cli(str(tmp_path / "missing.cdm"))
     assert res.returncode == 2 and res.stdout == "" and len(res.stderr.strip().splitlines()) == 1

@@ -178,3 +178,43 @@ def test_sweep_config_json_is_valid_json(tmp_path: Path, monkeypatch: pytest.Mon
     code = sweep.main(["--methods", "coast", "--scenarios", "typical", "--out", str(out)])
     assert code == 0 and calls
     json.loads((out / "sweep_config.json").read_text(), parse_constant=pytest.fail)
+
+
+def test_ray_backend_without_ray_is_refused_before_the_out_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError: not installed
+    out = tmp_path / "s"
+    argv = ["--backend", "ray", "--methods", "coast", "--scenarios", "typical", "--out", str(out)]
+    assert sweep.main(argv) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "--backend" in line and "ray" in line
+    assert not out.exists()
+
+
+def test_repeated_flag_values_run_and_count_each_episode_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hybridorbit.experiment import scenario_size
+
+    calls: list[str] = []
+    seen: list[list[dict]] = []
+    monkeypatch.setattr(sweep, "_run_and_store", _fake_run_and_store(calls))
+    monkeypatch.setattr(sweep, "write_tables", lambda records, out: seen.append(records) or "")
+    out = tmp_path / "s"
+    argv = ["--methods", "coast", "coast", "--scenarios", "typical", "typical", "--noise", "1",
+            "1.0", "--filter", "on", "on", "--workers", "1", "--out", str(out)]  # fmt: skip
+    assert sweep.main(argv) == 0
+    n = scenario_size("typical")
+    assert len(calls) == n and len(set(calls)) == n
+    (records,) = seen
+    assert len(records) == n  # the tables see each episode once: n is the set's size
+    config = json.loads((out / "sweep_config.json").read_text())
+    assert config["methods"] == ["coast"] and config["scenarios"] == ["typical"]
+    assert config["noise_scales"] == [1.0] and config["filter_modes"] == [True]
+
+
+def test_enumerate_jobs_has_no_duplicate_result_files() -> None:
+    config = sweep.SweepConfig(methods=("coast", "coast"), noise_scales=(1.0, 1))
+    jobs = sweep.enumerate_jobs(config, lambda name: 2)
+    assert len(jobs) == 2 == len({sweep.result_path(Path("x"), j) for j in jobs})

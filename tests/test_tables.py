@@ -69,3 +69,24 @@ def test_tables_over_a_folder_with_paired_tests_for_the_hybrid(tmp_path: Path) -
 def test_empty_folder_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main([str(tmp_path)]) == 2
     assert "episodes" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("n_a", "n_b", "stated"), [(3, 3, "n = 3 "), (2, 5, "n = 2 to 5 ")])
+def test_table_headings_state_the_real_number_of_episodes(
+    tmp_path: Path, n_a: int, n_b: int, stated: str
+) -> None:
+    recs = [_record("traditional", i, 70.0 + i, True) for i in range(n_a)]
+    recs += [_record("hybrid", i, 60.0 + 0.5 * i * i, True) for i in range(n_b)]
+    gen = [dict(r, job=dict(r["job"], scenario="new-threat")) for r in recs]
+    _write(tmp_path, recs)
+    for rec in gen:
+        path = tmp_path / "episodes" / "gen" / rec["job"]["method"] / f"{rec['job']['index']}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(rec))
+    assert main([str(tmp_path)]) == 0
+    headings = [x for x in (tmp_path / "tables.md").read_text().splitlines() if x.startswith("#")]
+    table1 = next(h for h in headings if h.startswith("## Table 1"))
+    table2 = next(h for h in headings if h.startswith("## Table 2"))
+    assert stated in table1 and stated in table2, headings
+    # The paper's own 20 sequences are named only as the paper's row.
+    assert "(20 sequences)" not in table1 and "paper" in table1

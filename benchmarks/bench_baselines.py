@@ -3,7 +3,8 @@
     python benchmarks/bench_baselines.py [--scenario typical] [--index 0] [--repeats 1]
 
 Each baseline ("lqr", "traditional", "classic", "mpc") flies the mission through
-`hybridorbit.loop.run_episode` with perfect navigation and no safety filter, so the time per
+`hybridorbit.closedloop.loop.run_episode` with perfect navigation and no safety filter, so the time
+per
 `act()` is the policy's own. Printed: p50 / p99 / max decision time, the ratio of each p50 to
 the LQR p50 measured in the same run (the reference), the one-off planning costs (Lambert
 transfer plan, avoidance plan), the MPC's solve time alone and its J2-scale fit's update
@@ -20,16 +21,16 @@ import time
 
 import numpy as np
 
-from estimation.navigator import PerfectNavigator
-from estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
-from hybridorbit.loop import LoopConfig, run_episode
+from hybridorbit.closedloop.loop import LoopConfig, run_episode
+from hybridorbit.estimation.navigator import PerfectNavigator
+from hybridorbit.estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
 from hybridorbit.mission.orbit_average import orbital_period_s
 from hybridorbit.mission.scenarios import get_scenario_set
-from policies.classic import OptimisedClassicPolicy, TraditionalPulsePolicy
-from policies.j2_ripple import J2RippleCorrector
-from policies.lqr import LQRStationKeeper
-from policies.mpc import MPCPolicy
-from policies.transfer_planner import plan_transfer
+from hybridorbit.policies.classic.j2_ripple import J2RippleCorrector
+from hybridorbit.policies.classic.lqr import LQRStationKeeper
+from hybridorbit.policies.classic.mpc import MPCPolicy
+from hybridorbit.policies.classic.pulse import OptimisedClassicPolicy, TraditionalPulsePolicy
+from hybridorbit.policies.classic.transfer_planner import plan_transfer
 
 METHODS = {
     "lqr": LQRStationKeeper,

@@ -14,7 +14,8 @@ so under load the CPU time is the steadier figure; rows run interleaved, best of
 Force model, predict and update columns are wall time inside those calls.
 
 The process model takes one RK4 step per 30 s period by default (UKFConfig.max_substep_s; see
-estimation/ukf.py for why); the 3-substep variants are shown too, each compared with the stock
+hybridorbit/estimation/ukf.py for why); the 3-substep variants are shown too, each compared with
+the stock
 filter at the same substeps. The force model's share is the time inside the dynamics call.
 
     python benchmarks/bench_estimation.py            # 200 steps per filter, best of 9 interleaved
@@ -32,10 +33,10 @@ import time
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from estimation import OrbitUKF, SensorConfig, UKFConfig
-from estimation.ukf import DU_M, VU_MPS
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 from hybridorbit.astro.elements import mean_to_rv
+from hybridorbit.estimation import OrbitUKF, SensorConfig, UKFConfig
+from hybridorbit.estimation.ukf import DU_M, VU_MPS
 
 DT_S = 30.0
 SCALE = np.array([DU_M] * 3 + [VU_MPS] * 3)
@@ -82,7 +83,7 @@ def _run_orbit_ukf(cfg: UKFConfig, truth: np.ndarray, z: np.ndarray) -> dict[str
 
 def _run_navigator(truth: np.ndarray, z: np.ndarray, k_debris: int) -> dict[str, float]:
     """The whole Navigator.step (UKF + k_debris tracks + the estimate record)."""
-    from estimation import DebrisMeasurement, Navigator
+    from hybridorbit.estimation import DebrisMeasurement, Navigator
 
     nav = Navigator()
     nav.reset(truth[0], P0)
@@ -159,7 +160,7 @@ def _consistency() -> None:
     from scipy.stats import chi2
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests package
-    from estimation import NavigatorConfig
+    from hybridorbit.estimation import NavigatorConfig
     from tests.estimation.harness import ORBIT_S, run_monte_carlo
 
     steps = int(2 * ORBIT_S / DT_S)

@@ -18,11 +18,11 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from policies.sac.agent import SAC
-from policies.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
-from policies.sac.loop import train_off_policy
-from policies.sac.networks import TokenLayout
-from policies.sac.replay import ReplayBuffer
+from hybridorbit.policies.learned.sac.agent import SAC
+from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
+from hybridorbit.policies.learned.sac.loop import train_off_policy
+from hybridorbit.policies.learned.sac.networks import TokenLayout
+from hybridorbit.policies.learned.sac.replay import ReplayBuffer
 
 # Stand-in for hybridorbit.mission's ObsLayout (the sizes).
 LAYOUT = TokenLayout(

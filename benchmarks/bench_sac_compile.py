@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from bench_sac import LAYOUT, filled_replay, updates_per_s
 
-from policies.sac.agent import SAC
-from policies.sac.config import NetworkConfig, SACConfig
+from hybridorbit.policies.learned.sac.agent import SAC
+from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
 
 
 def main() -> int:

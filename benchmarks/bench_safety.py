@@ -22,7 +22,7 @@ import warnings
 
 import numpy as np
 
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
 
 R0 = np.array([6878.0e3, 0.0, 0.0])
 V0 = np.array([0.0, 7612.6, 0.0])

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from policies.smc import SMCConfig, sliding_mode_accel
+from hybridorbit.policies.classic.smc import SMCConfig, sliding_mode_accel
 
 DEG = math.pi / 180.0
 

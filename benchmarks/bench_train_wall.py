@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hybridorbit.train import PRESETS
+from hybridorbit.cli.train import PRESETS
 
 LEARNING_STARTS = int(PRESETS["paper"]["learning_starts"])
 """Transitions of random warm-up before the first update (both trainers read the preset)."""
@@ -44,7 +44,7 @@ def learning_s_per_step(train_csv: Path) -> float:
 
 
 def run_ours(out: Path, steps: int) -> float:
-    from hybridorbit.train import main as train
+    from hybridorbit.cli.train import main as train
 
     argv = ["--preset", "paper", "--seed", "0", "--out", str(out), "--no-progress"]
     for key, value in (
@@ -60,7 +60,7 @@ def run_ours(out: Path, steps: int) -> float:
 
 
 def run_sb3(out: Path, steps: int) -> float:
-    from hybridorbit.train_sb3 import main as train_sb3
+    from hybridorbit.cli.train_sb3 import main as train_sb3
 
     argv = ["--seed", "0", "--out", str(out), "--total-steps", str(steps), "--no-progress"]
     argv += ["--checkpoint-every", str(10 * steps)]

@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybridorbit.assess import Assessment, assess, main, method_validity, propagate_coast
-from hybridorbit.astro.conjunction import collision_probability
 from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step
 from hybridorbit.astro.frames import rtn_basis
-from hybridorbit.cdm import Conjunction, read_cdm, read_cdms
+from hybridorbit.cli.assess import main
+from hybridorbit.conjunction.cdm import Conjunction, read_cdm, read_cdms
+from hybridorbit.conjunction.probability import collision_probability
+from hybridorbit.experiments.assess import Assessment, assess, method_validity, propagate_coast
 from tests.cdm_data import shared_cdm_dir
 from tests.cli_helpers import REPO, assert_refused, refusals, run_module
 
@@ -260,7 +261,7 @@ def test_cli_on_shared_set_fast_and_exit_0() -> None:
 
 def test_cli_does_not_import_torch() -> None:
     code = (
-        "import sys, hybridorbit.assess, hybridorbit.cdm; "
+        "import sys, hybridorbit.cli.assess, hybridorbit.conjunction.cdm; "
         "sys.exit(1 if 'torch' in sys.modules else 0)"
     )
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO, timeout=120).returncode == 0

@@ -11,9 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybridorbit.astro.conjunction import collision_probability
 from hybridorbit.astro.frames import relative_state_rtn, rtn_basis
-from hybridorbit.cdm import CDMError, CDMRecord, Conjunction, parse_cdm, read_cdm, read_cdms
+from hybridorbit.conjunction.cdm import (
+    CDMError,
+    CDMRecord,
+    Conjunction,
+    parse_cdm,
+    read_cdm,
+    read_cdms,
+)
+from hybridorbit.conjunction.probability import collision_probability
 from tests.cdm_data import shared_cdm_dir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -311,8 +318,8 @@ def test_low_speed_file_parses() -> None:
 
 def test_mission_from_cdm_reproduces_the_conjunction() -> None:
     from hybridorbit.astro.dynamics import ForceModel, Spacecraft
-    from hybridorbit.cdm_mission import mission_from_cdm
     from hybridorbit.mission.encounters import GEN_STEP_S, propagate_rows
+    from hybridorbit.mission.from_cdm import mission_from_cdm
     from hybridorbit.mission.tasks import Avoid, Maintain
 
     rec = read_cdm(HST)
@@ -335,7 +342,7 @@ def test_mission_from_cdm_reproduces_the_conjunction() -> None:
 
 
 def test_mission_from_cdm_low_speed_is_proximity_and_checks_args() -> None:
-    from hybridorbit.cdm_mission import mission_from_cdm
+    from hybridorbit.mission.from_cdm import mission_from_cdm
 
     mission = mission_from_cdm(read_cdm(TROPICS), lead_orbits=0.5)
     assert mission.debris[0].kind == "proximity"

@@ -12,7 +12,7 @@ import pytest
 
 from tests.cli_helpers import REPO, assert_refused, refusals, run_module
 
-# Figures of what every run writes (see TIMESERIES_CONTRACT / hybridorbit.figures).
+# Figures of what every run writes (see TIMESERIES_CONTRACT / hybridorbit.experiments.figures).
 FIGURES = ("trajectory_3d.png", "thrust_rtn.png", "element_errors.png", "distances.png")
 TIMING = ("decision_p50_ms", "decision_p99_ms", "estimator_p50_ms", "estimator_p99_ms")
 
@@ -192,7 +192,7 @@ def test_sweep_rejects_bad_values_before_writing(tmp_path, args, flag):
 
 def test_run_write_failure_after_the_checks_is_one_line(tmp_path, monkeypatch, capsys):
     # What no pre-check sees (a read-only mount, a full disk): still one line and exit 2.
-    from hybridorbit import run
+    from hybridorbit.cli import run
 
     def refuse(path, data):
         raise PermissionError(13, "Permission denied", str(path))

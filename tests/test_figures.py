@@ -14,8 +14,8 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from hybridorbit import figures
 from hybridorbit.astro.constants import MU_EARTH, R_EARTH
+from hybridorbit.experiments import figures
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 DPI = 60  # small images keep the suite fast; the layout is the same

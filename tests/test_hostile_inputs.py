@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from hybridorbit.assess import assess, plan_avoidance
-from hybridorbit.astro.conjunction import collision_probability
-from hybridorbit.cdm import CDMError, Conjunction, parse_cdm, read_cdm
+from hybridorbit.conjunction.cdm import CDMError, Conjunction, parse_cdm, read_cdm
+from hybridorbit.conjunction.probability import collision_probability
+from hybridorbit.experiments.assess import assess, plan_avoidance
 from tests.cdm_data import LOCAL_CDM_DIR, shared_cdm_dir
 from tests.cli_helpers import run_module
 
@@ -146,13 +146,13 @@ def test_negative_area_to_mass_terms_are_read_with_one_warning(
 ) -> None:
     text, line = _set(key, CARA_NEGATIVE_CD, nth)()
     f = _write(tmp_path, "negative", text)
-    with caplog.at_level(logging.WARNING, logger="hybridorbit.cdm"):
+    with caplog.at_level(logging.WARNING, logger="hybridorbit.conjunction.cdm"):
         rec = read_cdm(f)
     if key == "CD_AREA_OVER_MASS":
         assert rec.primary.cd_area_over_mass_m2_kg == float(CARA_NEGATIVE_CD)
     (note,) = rec.notes
     assert note.startswith(f"line {line}: {key}:") and "negative" in note
-    (logged,) = [r for r in caplog.records if r.name == "hybridorbit.cdm"]
+    (logged,) = [r for r in caplog.records if r.name == "hybridorbit.conjunction.cdm"]
     assert str(f) in logged.getMessage() and key in logged.getMessage()
     assert _pc(rec) == pytest.approx(_pc(read_cdm(HST)), rel=1e-12)  # Pc uses no drag term
     assert not read_cdm(HST).notes
@@ -222,7 +222,7 @@ def test_assess_folder_assesses_every_readable_file_and_lists_the_errors(tmp_pat
 def test_assess_table_of_a_batch_and_help_states_the_exit_codes(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from hybridorbit.assess import main
+    from hybridorbit.cli.assess import main
 
     folder, good, bad = _batch(tmp_path)
     assert main([str(folder)]) == 3
@@ -293,7 +293,7 @@ def test_a_burn_past_the_sanity_limit_is_reported_never_converged() -> None:
 def test_run_cdm_hostile_file_exits_2_before_writing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str
 ) -> None:
-    from hybridorbit.run import main
+    from hybridorbit.cli.run import main
 
     f = _write(tmp_path, name, HOSTILE[name][0]()[0])
     out = tmp_path / "run"

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hybridorbit.experiment import EpisodeSetup, apply_knobs, run_named_episode, scenario_size
-from hybridorbit.loop import dv_lower_bound, transfer_closest
+from hybridorbit.closedloop.loop import dv_lower_bound, transfer_closest
+from hybridorbit.closedloop.parts import EpisodeSetup, apply_knobs, run_named_episode, scenario_size
 from hybridorbit.mission import BatchSim, EnvConfig, MissionPool
 from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.mission.tasks import Transfer
@@ -152,7 +152,7 @@ def test_commanded_dv_per_axis_follows_the_rocket_equation():
     axis carries its share of it (0.6 and 0.8, none along-track)."""
     from hybridorbit.astro.constants import G0
     from hybridorbit.astro.dynamics import Spacecraft
-    from hybridorbit.loop import commanded_dv_rtn
+    from hybridorbit.closedloop.loop import commanded_dv_rtn
     from tests.policies._closed_loop import mean_state, run
 
     sc = Spacecraft()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hybridorbit.metrics import (
+from hybridorbit.closedloop.metrics import (
     paired_one_tailed_t,
     percentiles,
     success_interval,

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hybridorbit.experiment import EpisodeSetup, run_named_episode
+from hybridorbit.closedloop.parts import EpisodeSetup, run_named_episode
 from hybridorbit.mission.scenarios import get_scenario_set
 
 # set: (missions, sum of initial positions [m], sum of planned misses [m], sum of TCAs [s],

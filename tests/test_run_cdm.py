@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hybridorbit.run import main
+from hybridorbit.cli.run import main
 from tests.cdm_data import LOCAL_CDM_DIR
 
 HST = LOCAL_CDM_DIR / "000020580_conj_000022015_20210315_212955_20210313_065123.cdm"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hybridorbit.seeds import hierarchical_bootstrap, main, median_seed, read_seed, summarise
+from hybridorbit.cli.seeds import main
+from hybridorbit.experiments.seeds import hierarchical_bootstrap, median_seed, read_seed, summarise
 
 
 def _write(root: Path, scenario: str, run: str, success: list[bool], dv: list[float]) -> None:

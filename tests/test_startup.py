@@ -34,7 +34,9 @@ def test_run_help_imports_no_heavy_module():
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "usage" in proc.stdout
     imported = _imported(proc.stderr)
-    assert "hybridorbit.metrics" in imported  # the output was read (run itself is __main__)
+    assert (
+        "hybridorbit.closedloop.metrics" in imported
+    )  # the output was read (run itself is __main__)
     assert not {name for name in imported if name.split(".")[0] == "torch"}
     assert "scipy.stats" not in imported
 
@@ -43,8 +45,8 @@ def test_run_parser_and_metrics_leave_heavy_modules_unloaded():
     proc = _python(
         "-c",
         "import json, sys\n"
-        "import hybridorbit.metrics, hybridorbit.tables, hybridorbit.io\n"
-        "from hybridorbit.run import build_parser\n"
+        "import hybridorbit.closedloop.metrics, hybridorbit.cli.tables, hybridorbit.io\n"
+        "from hybridorbit.cli.run import build_parser\n"
         "build_parser().format_help()\n"
         f"heavy = {HEAVY!r}\n"
         "print(json.dumps(sorted(m for m in sys.modules if m in heavy)))\n",
@@ -56,7 +58,8 @@ def test_run_parser_and_metrics_leave_heavy_modules_unloaded():
 def test_metrics_still_compute_with_the_lazy_import():
     proc = _python(
         "-c",
-        "from hybridorbit.metrics import paired_one_tailed_t, success_interval, summarize\n"
+        "from hybridorbit.closedloop.metrics import paired_one_tailed_t, success_interval\n"
+        "from hybridorbit.closedloop.metrics import summarize\n"
         "lo, hi = success_interval([True] * 17 + [False] * 3)\n"
         "s = summarize([1.0, 2.0, 3.0])\n"
         "t, p = paired_one_tailed_t([1.0, 2.0, 3.5], [2.0, 3.0, 4.0])\n"

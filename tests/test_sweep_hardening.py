@@ -17,7 +17,8 @@ from typing import ClassVar
 
 import pytest
 
-from hybridorbit import sweep
+from hybridorbit.cli import sweep as sweep_cli
+from hybridorbit.experiments import sweep
 from hybridorbit.io import atomic_write_json
 
 REPO = Path(__file__).resolve().parents[1]
@@ -101,7 +102,7 @@ def test_resume_recomputes_a_truncated_result_and_names_it(
     bad = sweep.result_path(tmp_path, job)
     bad.write_text(content)
     calls.clear()
-    with caplog.at_level(logging.WARNING, logger="hybridorbit.sweep"):
+    with caplog.at_level(logging.WARNING, logger="hybridorbit.experiments.sweep"):
         again = sweep.run_sweep(config, set_sizes=lambda name: 3)
     assert calls == [job.key]  # only the bad episode runs again
     assert again == first
@@ -173,9 +174,9 @@ def test_end_with_parent_is_a_picklable_initializer() -> None:
 def test_sweep_config_json_is_valid_json(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[str] = []
     monkeypatch.setattr(sweep, "_run_and_store", _fake_run_and_store(calls))
-    monkeypatch.setattr(sweep, "write_tables", lambda records, out: "tables")
+    monkeypatch.setattr(sweep_cli, "write_tables", lambda records, out: "tables")
     out = tmp_path / "s"
-    code = sweep.main(["--methods", "coast", "--scenarios", "typical", "--out", str(out)])
+    code = sweep_cli.main(["--methods", "coast", "--scenarios", "typical", "--out", str(out)])
     assert code == 0 and calls
     json.loads((out / "sweep_config.json").read_text(), parse_constant=pytest.fail)
 
@@ -186,7 +187,7 @@ def test_ray_backend_without_ray_is_refused_before_the_out_folder(
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError: not installed
     out = tmp_path / "s"
     argv = ["--backend", "ray", "--methods", "coast", "--scenarios", "typical", "--out", str(out)]
-    assert sweep.main(argv) == 2
+    assert sweep_cli.main(argv) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "--backend" in line and "ray" in line
     assert not out.exists()
@@ -195,16 +196,16 @@ def test_ray_backend_without_ray_is_refused_before_the_out_folder(
 def test_repeated_flag_values_run_and_count_each_episode_once(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from hybridorbit.experiment import scenario_size
+    from hybridorbit.closedloop.parts import scenario_size
 
     calls: list[str] = []
     seen: list[list[dict]] = []
     monkeypatch.setattr(sweep, "_run_and_store", _fake_run_and_store(calls))
-    monkeypatch.setattr(sweep, "write_tables", lambda records, out: seen.append(records) or "")
+    monkeypatch.setattr(sweep_cli, "write_tables", lambda records, out: seen.append(records) or "")
     out = tmp_path / "s"
     argv = ["--methods", "coast", "coast", "--scenarios", "typical", "typical", "--noise", "1",
             "1.0", "--filter", "on", "on", "--workers", "1", "--out", str(out)]  # fmt: skip
-    assert sweep.main(argv) == 0
+    assert sweep_cli.main(argv) == 0
     n = scenario_size("typical")
     assert len(calls) == n and len(set(calls)) == n
     (records,) = seen

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from hybridorbit.sweep import SweepConfig, run_sweep
+from hybridorbit.experiments.sweep import SweepConfig, run_sweep
 
 TIMING = ("decision_p50_ms", "decision_p99_ms", "estimator_p50_ms", "estimator_p99_ms")
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hybridorbit.tables import main, paired_tests, read_records
+from hybridorbit.cli.tables import main
+from hybridorbit.experiments.tables import paired_tests, read_records
 
 
 def _record(method: str, index: int, dv: float, success: bool) -> dict:

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hybridorbit.cli.train_hybrid import main
+from hybridorbit.experiments.seeds import training_totals
 from hybridorbit.mission.randomisation import draw_randomisation
-from hybridorbit.seeds import training_totals
-from hybridorbit.train_hybrid import HybridTrainConfig, main
-from policies.hybrid import HybridPolicy
+from hybridorbit.policies.hybrid import HybridPolicy
+from hybridorbit.training.hybrid import HybridTrainConfig
 from tests.cli_helpers import assert_refused, refusals
 
 BAD_FLAGS = """

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from hybridorbit.astro.constants import R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step, state_derivative
 from hybridorbit.astro.frames import rtn_basis
+from hybridorbit.mission.distances import D_SAFE_CROSSING_M
 
 Array = NDArray[np.float64]
 
@@ -67,8 +68,9 @@ class EncounterSpec:
     """Proximity: direction of v_rel in the spacecraft RTN frame (normalised here)."""
     ballistic_m2_kg: float = 0.01
     """Object's Cd*A/m [m^2/kg]."""
-    d_safe_m: float = 1000.0
-    """Safety distance [m] (> 0)."""
+    d_safe_m: float = D_SAFE_CROSSING_M
+    """Safety distance [m] (> 0); the scenario sets give proximity objects
+    ``D_SAFE_PROXIMITY_M``."""
 
     def __post_init__(self) -> None:
         if self.kind not in ("crossing", "proximity"):

@@ -32,19 +32,10 @@ from numpy.typing import NDArray
 from hybridorbit.astro.constants import MU_EARTH, R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft
 from hybridorbit.astro.elements import mean_to_rv
+from hybridorbit.mission.distances import D_SAFE_CROSSING_M, D_SAFE_PROXIMITY_M
 from hybridorbit.mission.encounters import GEN_STEP_S, EncounterSpec, generate_debris
 from hybridorbit.mission.perturbations import Perturbation
-from hybridorbit.mission.tasks import (
-    D_SAFE_CROSSING_M,
-    D_SAFE_PROXIMITY_M,
-    DEG,
-    Avoid,
-    Debris,
-    Maintain,
-    Mission,
-    Task,
-    Transfer,
-)
+from hybridorbit.mission.tasks import DEG, Avoid, Debris, Maintain, Mission, Task, Transfer
 
 Array = NDArray[np.float64]
 

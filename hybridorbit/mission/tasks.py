@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft
+from hybridorbit.mission.distances import D_SAFE_CROSSING_M
 from hybridorbit.mission.perturbations import (
     Perturbation,
     truth_force_model,
@@ -22,11 +23,6 @@ from hybridorbit.mission.perturbations import (
 )
 
 Array = NDArray[np.float64]
-
-D_SAFE_CROSSING_M: float = 1000.0
-"""Safety distance for crossing conjunctions [m] (the paper's threat: approach under 1 km)."""
-D_SAFE_PROXIMITY_M: float = 200.0
-"""Keep-out radius for proximity objects [m]."""
 
 
 def _check(name: str, value: float, ok: bool, allowed: str) -> None:

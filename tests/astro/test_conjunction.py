@@ -1,4 +1,4 @@
-"""Tests for hybridorbit.astro.conjunction (closest approach, encounter plane, Pc).
+"""Tests for hybridorbit.conjunction.probability (closest approach, encounter plane, Pc).
 
 Truths from outside the code:
 - Published 2D test cases: Chan (2008), "Spacecraft Collision Probability", test cases 1-12,
@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from hybridorbit.astro.conjunction import (
+from hybridorbit.conjunction.probability import (
     closest_approach,
     collision_probability,
     collision_probability_2d,

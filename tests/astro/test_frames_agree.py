@@ -1,4 +1,4 @@
-"""safety.barriers keeps its own RTN basis (the safety package stands alone, without
+"""hybridorbit.safety.barriers keeps its own RTN basis (the safety package stands alone, without
 hybridorbit): it must be the frame of ``hybridorbit.astro.frames.rtn_basis``."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 
 from hybridorbit.astro.constants import R_EARTH
 from hybridorbit.astro.frames import rtn_basis
-from safety.barriers import rtn_basis as safety_rtn_basis
+from hybridorbit.safety.barriers import rtn_basis as safety_rtn_basis
 
 
 def test_safety_rtn_basis_equals_astro_rtn_basis() -> None:

@@ -1,4 +1,5 @@
-"""safety.barriers keeps its own small point-mass + J2 RK4 (the safety package stands alone,
+"""hybridorbit.safety.barriers keeps its own small point-mass + J2 RK4 (the safety package stands
+alone,
 without hybridorbit): its closest-approach search must agree with astro's propagator."""
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ import pytest
 
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH, R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate, state_derivative
-from safety.barriers import _accel_j2, propagated_closest_approach
+from hybridorbit.safety.barriers import _accel_j2, propagated_closest_approach
 
 GRAVITY_ONLY = ForceModel(drag=False)
 

@@ -8,9 +8,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from estimation import GnssSensor, Navigator, NavigatorConfig, OwnMeasurement, SensorConfig
 from hybridorbit.astro.dynamics import ForceModel, propagate
 from hybridorbit.astro.elements import mean_to_rv
+from hybridorbit.estimation import (
+    GnssSensor,
+    Navigator,
+    NavigatorConfig,
+    OwnMeasurement,
+    SensorConfig,
+)
 
 Array = NDArray[np.float64]
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from estimation import DebrisTrackConfig, DebrisTracker, DebrisTracks, SensorConfig
-from estimation.sensors import DebrisMeasurement
-from estimation.ukf import MEAS_POSITION_SIGMA_FLOOR_M, MEAS_VELOCITY_SIGMA_FLOOR_MPS
 from hybridorbit.astro.dynamics import ForceModel, propagate
+from hybridorbit.estimation import DebrisTrackConfig, DebrisTracker, DebrisTracks, SensorConfig
+from hybridorbit.estimation.sensors import DebrisMeasurement
+from hybridorbit.estimation.ukf import MEAS_POSITION_SIGMA_FLOOR_M, MEAS_VELOCITY_SIGMA_FLOOR_MPS
 from tests.estimation.harness import initial_truth
 
 FM = ForceModel(drag=False)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimation import (
+from hybridorbit.astro.dynamics import propagate
+from hybridorbit.estimation import (
     DebrisMeasurement,
     DebrisTracker,
     GnssSensor,
@@ -15,7 +16,6 @@ from estimation import (
     SensorConfig,
     build_navigator,
 )
-from hybridorbit.astro.dynamics import propagate
 from hybridorbit.mission.estimate import NavigationEstimate
 from tests.estimation.harness import P0, initial_truth
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimation import (
+from hybridorbit.astro.dynamics import propagate
+from hybridorbit.estimation import (
     DebrisMeasurement,
     DebrisTracker,
     GnssSensor,
@@ -19,12 +20,11 @@ from estimation import (
     SensorConfig,
     UKFConfig,
 )
-from estimation.ukf import (
+from hybridorbit.estimation.ukf import (
     MEAS_POSITION_SIGMA_FLOOR_M,
     MEAS_VELOCITY_SIGMA_FLOOR_MPS,
     plausible_orbit_state,
 )
-from hybridorbit.astro.dynamics import propagate
 from tests.estimation.harness import P0, initial_truth
 
 COV = SensorConfig().own_covariance

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimation import DebrisTracker, GnssSensor, SensorConfig
+from hybridorbit.estimation import DebrisTracker, GnssSensor, SensorConfig
 
 TRUTH = np.array([6878e3, 0.0, 0.0, 0.0, -1064.0, 7537.0, 500.0])
 

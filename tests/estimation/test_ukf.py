@@ -16,7 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
 
-from estimation import (
+from hybridorbit.astro.dynamics import ForceModel, propagate
+from hybridorbit.estimation import (
     Navigator,
     NavigatorConfig,
     OrbitUKF,
@@ -24,7 +25,6 @@ from estimation import (
     SensorConfig,
     UKFConfig,
 )
-from hybridorbit.astro.dynamics import ForceModel, propagate
 from tests.estimation.harness import ORBIT_S, P0, initial_truth, run_monte_carlo
 
 TWO_ORBITS = int(2 * ORBIT_S / 30.0)

@@ -18,9 +18,9 @@ from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.orbit_average import OrbitAverage, orbital_period_s
 from hybridorbit.mission.scenarios import get_scenario_set
-from policies.sac.agent import SAC
-from policies.sac.config import NetworkConfig, SACConfig
-from policies.sac.policy import SACPolicy
+from hybridorbit.policies.learned.sac.agent import SAC
+from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
+from hybridorbit.policies.learned.sac.policy import SACPolicy
 from tests.mission.helpers import coasting
 
 V3 = ObsLayout(version="obs-v3")
@@ -96,8 +96,8 @@ def test_v3_needs_the_average() -> None:
 
 
 def test_export_evaluates_an_obs_v3_agent_through_env_and_wrapper() -> None:
-    from hybridorbit.train_envs import MissionProvider
-    from hybridorbit.train_export import evaluate_scenario_set
+    from hybridorbit.training.envs import MissionProvider
+    from hybridorbit.training.export import evaluate_scenario_set
 
     agent = SAC(V3, 3, SACConfig(net=NetworkConfig(d_model=16, n_heads=2, hidden=32)), seed=0)
     provider = MissionProvider(filter_on=False, seed=0, obs_version="obs-v3")

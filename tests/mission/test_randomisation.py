@@ -71,7 +71,7 @@ def test_width_is_checked() -> None:
 
 
 def test_the_paper_preset_trains_randomised_behind_the_filter() -> None:
-    from hybridorbit.train import PRESETS
+    from hybridorbit.training.presets import PRESETS
 
     assert PRESETS["paper"]["domain_randomisation"] is True
     assert PRESETS["paper"]["filter"] is True

@@ -1,6 +1,7 @@
 """Training configs as files written before ``TrainConfig`` had sections held them (flat)."""
 
-# policies/checkpoints/sac_paper.json's train_config, as its card holds it: flat, with the
+# hybridorbit/policies/checkpoints/sac_paper.json's train_config, as its card holds it: flat, with
+# the
 # string forms of tolerance_scales and reward of that time.
 OLD_FLAT = {
     "algo": "sac", "seed": 0, "total_steps": 1200000, "max_wall_s": 6300.0, "n_envs": 16,

@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from hybridorbit.astro.conjunction import closest_approach, collision_probability
 from hybridorbit.astro.dynamics import propagate
 from hybridorbit.astro.maneuvers import avoidance_dv_lower_bound
+from hybridorbit.conjunction.probability import closest_approach, collision_probability
 from hybridorbit.mission.encounters import debris_spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.scenarios import get_scenario_set
-from policies.avoidance import AvoidanceConfig, AvoidancePlanner, assess
-from policies.lqr import LQRStationKeeper
+from hybridorbit.policies.classic.avoidance import AvoidanceConfig, AvoidancePlanner, assess
+from hybridorbit.policies.classic.lqr import LQRStationKeeper
 
 COV = np.diag([200.0**2] * 3 + [0.02**2] * 3)
 

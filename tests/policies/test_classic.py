@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimation.navigator import PerfectNavigator
-from estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
-from hybridorbit.experiment import build_policy
-from hybridorbit.loop import LoopConfig, run_episode
+from hybridorbit.closedloop.loop import LoopConfig, run_episode
+from hybridorbit.closedloop.registry import build_policy
+from hybridorbit.estimation.navigator import PerfectNavigator
+from hybridorbit.estimation.sensors import DebrisTracker, GnssSensor, SensorConfig
 from hybridorbit.mission.scenarios import get_scenario_set
-from policies.base import Policy
-from policies.classic import OptimisedClassicPolicy, TraditionalPulsePolicy
+from hybridorbit.policies.base import Policy
+from hybridorbit.policies.classic.pulse import OptimisedClassicPolicy, TraditionalPulsePolicy
 
 
 class _PassThrough:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hybridorbit.figures_training import fit_dv_decay
-from policies.sac.curriculum import Curriculum, CurriculumConfig
+from hybridorbit.policies.learned.sac.curriculum import Curriculum, CurriculumConfig
+from hybridorbit.training.figures import fit_dv_decay
 
 
 def _cfg(**kw: object) -> CurriculumConfig:

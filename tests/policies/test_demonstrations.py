@@ -1,4 +1,5 @@
-"""Action deadband, expert demonstrations and behaviour cloning (policies.sac)."""
+"""Action deadband, expert demonstrations and behaviour cloning
+(hybridorbit.policies.learned.sac)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,11 @@ import pytest
 import torch
 
 from hybridorbit.mission import ObsLayout
-from hybridorbit.train_envs import MissionProvider
-from policies.sac.agent import SAC, deadband, inverse_deadband
-from policies.sac.config import NetworkConfig, SACConfig
-from policies.sac.demonstrations import bc_weight_at, collect_demonstrations
-from policies.sac.run_config import TrainConfig
+from hybridorbit.policies.learned.sac.agent import SAC, deadband, inverse_deadband
+from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
+from hybridorbit.policies.learned.sac.demonstrations import bc_weight_at, collect_demonstrations
+from hybridorbit.policies.learned.sac.run_config import TrainConfig
+from hybridorbit.training.envs import MissionProvider
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = NetworkConfig(d_model=16, n_heads=2, hidden=64, n_res_blocks=1)
@@ -68,7 +69,7 @@ def test_behaviour_cloning_pretraining_fits_expert_commands() -> None:
 def test_bc_term_enters_the_actor_loss_only_with_demo_rows() -> None:
     layout = ObsLayout()
     rng = np.random.default_rng(1)
-    from policies.sac.replay import ReplayBatch
+    from hybridorbit.policies.learned.sac.replay import ReplayBatch
 
     b = 32
     batch = ReplayBatch(
@@ -164,15 +165,15 @@ def test_train_cli_with_demonstrations_stores_them_and_logs_bc(tmp_path: Path) -
     "scales", [(0.5,), (1.0, 200.0), (float("nan"),), (1.0, 1.0, 1.0, 1.0), "3,2,1", (3,)]
 )
 def test_bad_tolerance_scales_name_the_field(scales: object) -> None:
-    # A comma string and ints are the CLI's to convert (hybridorbit.train), not the config's.
+    # A comma string and ints are the CLI's to convert (hybridorbit.cli.train), not the config's.
     with pytest.raises(ValueError, match="tolerance_scales"):
         TrainConfig(tolerance_scales=scales)  # type: ignore[arg-type]
 
 
 def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> None:
     from hybridorbit.mission.vector_env import OrbitControlVectorEnv
-    from hybridorbit.train_envs import MissionProvider
-    from policies.sac.trainer import Trainer
+    from hybridorbit.policies.learned.sac.trainer import Trainer
+    from hybridorbit.training.envs import MissionProvider
     from tests.mission.helpers import transfer_mission
 
     cfg = TrainConfig.from_mapping(
@@ -197,8 +198,8 @@ def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> No
 
 
 def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> None:
-    from hybridorbit.train_envs import PendulumProvider
-    from policies.sac.trainer import Trainer
+    from hybridorbit.policies.learned.sac.trainer import Trainer
+    from hybridorbit.training.envs import PendulumProvider
 
     cfg = TrainConfig.from_mapping({"tolerance_scales": (3.0,), "network": "mlp"})
     trainer = Trainer(cfg, PendulumProvider(), tmp_path)
@@ -219,9 +220,9 @@ def test_demonstrations_come_from_the_stages_the_run_trains_on(
     trained: list[int],
 ) -> None:
     # A stage-3 fine-tune flew stage-1 and stage-2 demonstrations it never trains on.
-    import policies.sac.demonstrations as demonstrations
-    from policies.sac.replay import ReplayBuffer
-    from policies.sac.trainer import Trainer
+    import hybridorbit.policies.learned.sac.demonstrations as demonstrations
+    from hybridorbit.policies.learned.sac.replay import ReplayBuffer
+    from hybridorbit.policies.learned.sac.trainer import Trainer
 
     asked: list[list[int]] = []
 

@@ -3,22 +3,23 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from hybridorbit.mission.observation import ObsLayout
-from policies.hybrid import (
+from hybridorbit.policies.hybrid import (
     ACTION_NAMES,
     HybridConfig,
     HybridPolicy,
     PlannerDecision,
     semi_mdp_transitions,
 )
-from policies.sac.agent import SAC, batch_to_tensors
-from policies.sac.config import NetworkConfig, SACConfig
-from policies.sac.replay import ReplayBatch, ReplayBuffer
+from hybridorbit.policies.learned.sac.agent import SAC, batch_to_tensors
+from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
+from hybridorbit.policies.learned.sac.replay import ReplayBatch, ReplayBuffer
 
 
 def _decision(step: int, value: float) -> PlannerDecision:
@@ -96,19 +97,18 @@ def test_config_rejects_bad_values() -> None:
 
 
 def _closed_loop(policy, index: int = 0):  # type: ignore[no-untyped-def]
-    from hybridorbit.experiment import EpisodeSetup, build_parts, run_named_episode
-    from hybridorbit.experiment import _scenario as scenario
+    from hybridorbit.closedloop.parts import EpisodeSetup, build_parts, run_named_episode
+    from hybridorbit.closedloop.parts import _scenario as scenario
 
     setup = EpisodeSetup(method="coast")
-    parts = build_parts(setup, scenario("test", 0)[index])
-    parts["policy"] = policy
+    parts = replace(build_parts(setup, scenario("test", 0)[index]), policy=policy)
     return run_named_episode(setup, "test", index, parts=parts)
 
 
 def test_zero_planner_flies_the_traditional_plan() -> None:
     """With the LQR tracker and a zero action the hybrid is the traditional method: same
     commands on the same sensor noise (test mission 0: maintain, avoid, transfer)."""
-    from policies.classic import TraditionalPulsePolicy
+    from hybridorbit.policies.classic.pulse import TraditionalPulsePolicy
 
     hybrid = _closed_loop(HybridPolicy(None, HybridConfig(tracker="lqr")))
     classic = _closed_loop(TraditionalPulsePolicy())
@@ -126,7 +126,7 @@ def test_zero_planner_flies_the_traditional_plan() -> None:
 
 
 def _mission_tasks(index: int):  # type: ignore[no-untyped-def]
-    from hybridorbit.experiment import _scenario as scenario
+    from hybridorbit.closedloop.parts import _scenario as scenario
 
     return scenario("test", 0)[index].tasks
 
@@ -174,18 +174,17 @@ def _reference_at_end(policy: HybridPolicy, first_task) -> float:  # type: ignor
 
 def test_shipped_planner_and_its_zero_ablation() -> None:
     """The shipped checkpoint loads as the hybrid with its card's tracker; ``hybrid_zero`` is
-    the same controller with the planner off; every registered name is sweepable."""
+    the same controller with the planner off."""
     import json
 
-    from hybridorbit import experiment, sweep
-    from policies.sac.policy import PACKAGE_CHECKPOINTS
+    from hybridorbit.closedloop.registry import build_policy
+    from hybridorbit.policies.learned.sac.policy import PACKAGE_CHECKPOINTS
 
     card = json.loads((PACKAGE_CHECKPOINTS / "hybrid.json").read_text())
-    shipped = experiment.build_policy("hybrid")
-    zero = experiment.build_policy("hybrid_zero")
+    shipped = build_policy("hybrid")
+    zero = build_policy("hybrid_zero")
     assert shipped.config.tracker == card["train_config"]["tracker"] == zero.config.tracker
     assert shipped.planner is not None and zero.planner is None
     obs = np.zeros(ObsLayout().dim, dtype=np.float32)
     action = shipped.planner(obs)
     assert action.shape == (len(ACTION_NAMES),) and np.all(np.abs(action) <= 1.0)
-    assert set(sweep.METHODS) == set(experiment.POLICY_FACTORIES)

@@ -8,7 +8,7 @@ import pytest
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH
 from hybridorbit.mission.env_kernels import mean_elements_fast
 from hybridorbit.mission.orbit_average import orbital_period_s
-from policies.j2_ripple import J2RippleConfig, J2RippleCorrector
+from hybridorbit.policies.classic.j2_ripple import J2RippleConfig, J2RippleCorrector
 from tests.mission.helpers import coasting
 
 

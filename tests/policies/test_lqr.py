@@ -9,10 +9,10 @@ import pytest
 
 from hybridorbit.astro.maneuvers import drag_makeup_dv
 from hybridorbit.mission.estimate import NavigationEstimate
-from policies.base import Policy
-from policies.lqr import LQRConfig, LQRStationKeeper, lqr_gain
-from policies.relative_motion import discretise, mean_motion, roe_model
-from policies.smc import SlidingModeKeeper
+from hybridorbit.policies.base import Policy
+from hybridorbit.policies.classic.lqr import LQRConfig, LQRStationKeeper, lqr_gain
+from hybridorbit.policies.classic.relative_motion import discretise, mean_motion, roe_model
+from hybridorbit.policies.classic.smc import SlidingModeKeeper
 from tests.policies._closed_loop import DEG, mean_state, run
 
 A0 = 6878e3
@@ -87,13 +87,14 @@ def test_output_is_clipped_for_a_huge_error():
     assert cmd.shape == (3,) and np.all(np.abs(cmd) <= 1.0) and np.max(np.abs(cmd)) == 1.0
 
 
-# -- the linear models the LQR and MPC stand on (policies.relative_motion) ----------------------
+# -- the linear models the LQR and MPC stand on (hybridorbit.policies.classic.relative_motion)
+# ----------------------
 
 
 def test_cw_closed_form_stm_equals_matrix_exponential():
     from scipy.linalg import expm
 
-    from policies.relative_motion import cw_matrices, cw_stm
+    from hybridorbit.policies.classic.relative_motion import cw_matrices, cw_stm
 
     n = mean_motion(A0)
     a, _ = cw_matrices(n)
@@ -102,7 +103,7 @@ def test_cw_closed_form_stm_equals_matrix_exponential():
 
 
 def test_schweighart_sedwick_reduces_to_cw_without_j2():
-    from policies.relative_motion import cw_matrices, ss_matrices
+    from hybridorbit.policies.classic.relative_motion import cw_matrices, ss_matrices
 
     a_ss, b_ss = ss_matrices(A0, I0 * DEG, j2=0.0)
     a_cw, b_cw = cw_matrices(mean_motion(A0))
@@ -119,7 +120,7 @@ def test_roe_input_matrix_matches_two_body_impulse_response(u):
     # independent path) against X = B dv of the rotated mean-ROE model (Gauss's equations).
     from hybridorbit.astro.elements import coe_to_rv, rv_to_coe
     from hybridorbit.astro.frames import rtn_basis
-    from policies.relative_motion import roe_error
+    from hybridorbit.policies.classic.relative_motion import roe_error
 
     n = mean_motion(A0)
     _, b = roe_model(n)
@@ -139,7 +140,7 @@ def test_roe_input_matrix_matches_two_body_impulse_response(u):
 
 
 def test_discretise_matches_euler_for_small_steps_and_rejects_bad_input():
-    from policies.relative_motion import cw_matrices
+    from hybridorbit.policies.classic.relative_motion import cw_matrices
 
     a, b = cw_matrices(mean_motion(A0))
     ad, bd = discretise(a, b, 1e-3)

@@ -12,8 +12,8 @@ from hybridorbit.astro.dynamics import ForceModel
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.maneuvers import combined_transfer_dv, edelbaum_dv
 from hybridorbit.mission.tasks import Mission, Transfer
-from policies.base import Policy
-from policies.mpc import MPCConfig, MPCPolicy
+from hybridorbit.policies.base import Policy
+from hybridorbit.policies.classic.mpc import MPCConfig, MPCPolicy
 from tests.policies._closed_loop import DEG, mean_state, run
 
 A0, I0 = 6878e3, 98.0

@@ -8,10 +8,16 @@ from pathlib import Path
 
 import pytest
 
-from policies.sac import run_config
-from policies.sac.config import DDPGConfig, DemoConfig, NetworkConfig, SACConfig, TrainLoopConfig
-from policies.sac.curriculum import CurriculumConfig
-from policies.sac.run_config import TrainConfig, resolve_key
+from hybridorbit.policies.learned.sac import run_config
+from hybridorbit.policies.learned.sac.config import (
+    DDPGConfig,
+    DemoConfig,
+    NetworkConfig,
+    SACConfig,
+    TrainLoopConfig,
+)
+from hybridorbit.policies.learned.sac.curriculum import CurriculumConfig
+from hybridorbit.policies.learned.sac.run_config import TrainConfig, resolve_key
 from tests.policies.flat_configs import OLD_FLAT
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,7 +54,7 @@ def test_old_flat_config_loads_to_the_nested_one() -> None:
 
 @pytest.mark.parametrize("card", ["sac_paper.json", "ddpg_paper.json"])
 def test_shipped_cards_train_configs_load(card: str) -> None:
-    data = json.loads((ROOT / "policies" / "checkpoints" / card).read_text())
+    data = json.loads((ROOT / "hybridorbit" / "policies" / "checkpoints" / card).read_text())
     cfg = TrainConfig.from_mapping(data["train_config"])
     assert cfg.algo == data["policy"]
     assert isinstance(cfg.agent_config(), DDPGConfig if cfg.algo == "ddpg" else SACConfig)

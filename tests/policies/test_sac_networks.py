@@ -7,8 +7,8 @@ import pytest
 import torch
 from scipy import integrate, stats
 
-from policies.sac.config import NetworkConfig
-from policies.sac.networks import (
+from hybridorbit.policies.learned.sac.config import NetworkConfig
+from hybridorbit.policies.learned.sac.networks import (
     Actor,
     Critic,
     TokenEncoder,

@@ -11,11 +11,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from policies.sac.agent import SAC
-from policies.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
-from policies.sac.loop import evaluate, train_off_policy
-from policies.sac.networks import TokenLayout
-from policies.sac.replay import ReplayBuffer
+from hybridorbit.policies.learned.sac.agent import SAC
+from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
+from hybridorbit.policies.learned.sac.loop import evaluate, train_off_policy
+from hybridorbit.policies.learned.sac.networks import TokenLayout
+from hybridorbit.policies.learned.sac.replay import ReplayBuffer
 
 PENDULUM_SAC = SACConfig(
     net=NetworkConfig(network="mlp", hidden=256, n_res_blocks=1),

@@ -13,12 +13,12 @@ import torch
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.observation import OBS_VERSIONS, ObsLayout, encode_observation
 from hybridorbit.mission.scenarios import get_scenario_set
-from policies.base import Policy
-from policies.ddpg import DDPG
-from policies.sac.agent import SAC
-from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig
-from policies.sac.networks import TokenLayout
-from policies.sac.policy import DDPGPolicy, SACPolicy
+from hybridorbit.policies.base import Policy
+from hybridorbit.policies.learned.ddpg import DDPG
+from hybridorbit.policies.learned.sac.agent import SAC
+from hybridorbit.policies.learned.sac.config import DDPGConfig, NetworkConfig, SACConfig
+from hybridorbit.policies.learned.sac.networks import TokenLayout
+from hybridorbit.policies.learned.sac.policy import DDPGPolicy, SACPolicy
 
 SMALL = NetworkConfig(d_model=16, n_heads=2, hidden=32, n_res_blocks=1)
 
@@ -111,7 +111,13 @@ def test_wrong_algorithm_and_foreign_pickles_are_refused(tmp_path: Path) -> None
 @pytest.mark.parametrize(("cls", "name"), [(SACPolicy, "sac_paper"), (DDPGPolicy, "ddpg_paper")])
 def test_shipped_policy_loads_with_this_code(cls: type, name: str, typical: object) -> None:
     # Guards the shipped files against changes of the networks' parameter names or the layout.
-    ckpt = Path(__file__).resolve().parents[2] / "policies" / "checkpoints" / f"{name}.pt"
+    ckpt = (
+        Path(__file__).resolve().parents[2]
+        / "hybridorbit"
+        / "policies"
+        / "checkpoints"
+        / f"{name}.pt"
+    )
     if not ckpt.exists():
         pytest.skip(f"{ckpt.name} not shipped")
     assert ckpt.stat().st_size < 5_000_000

@@ -12,18 +12,20 @@ import torch
 
 pytest.importorskip("stable_baselines3")
 
-from hybridorbit import sb3_parts, train_sb3
+from hybridorbit.cli import train_sb3
 from hybridorbit.mission import NavigationEstimate, sample_training_missions
 from hybridorbit.mission.observation import ObsLayout
-from policies.sac.agent import deadband, inverse_deadband
-from policies.sb3_sac import SB3Actor, SB3SACPolicy, load_actor, save_actor
+from hybridorbit.policies.learned.sac.agent import deadband, inverse_deadband
+from hybridorbit.policies.learned.sb3_sac import SB3Actor, SB3SACPolicy, load_actor, save_actor
+from hybridorbit.training import sb3 as sb3_engine
+from hybridorbit.training import sb3_parts
 
 N_ENVS = 4
 DEADBAND = 0.25
 
 
 def _provider(filter_on: bool = True):
-    from hybridorbit.train_envs import MissionProvider
+    from hybridorbit.training.envs import MissionProvider
 
     return MissionProvider(filter_on=filter_on, seed=3, pool_size=8, randomise=True)
 
@@ -77,7 +79,7 @@ def test_rebuilt_actor_equals_sb3_predict(tmp_path: Path):
     env.seed(5)
     obs = np.concatenate([env.reset() for _ in range(4)])
     path = tmp_path / "actor.pt"
-    sb3_parts.save_actor_of(model, path, train_sb3.paper_config(0, 1000), provider.layout, {})
+    sb3_parts.save_actor_of(model, path, sb3_engine.paper_config(0, 1000), provider.layout, {})
     agent, _ = load_actor(path, provider.layout)
     expected, _ = model.predict(obs, deterministic=True)
     np.testing.assert_allclose(agent.act(obs, raw=True), expected, atol=1e-6)
@@ -98,7 +100,7 @@ def test_an_obs_v2_run_trains_and_ships_on_obs_v2(tmp_path: Path):
     args = train_sb3.build_parser().parse_args(["--obs-version", "obs-v2", "--out", "x"])
     settings = train_sb3.run_settings(args)
     assert settings.cfg.obs_version == "obs-v2"
-    assert train_sb3.make_provider(settings.cfg, tiny=True).layout == ObsLayout(version="obs-v2")
+    assert sb3_engine.make_provider(settings.cfg, tiny=True).layout == ObsLayout(version="obs-v2")
     # An actor file trained on obs-v2 is flown with obs-v2 features, and refused by a v1 encoder.
     v2 = ObsLayout(version="obs-v2")
     actor = SB3Actor(v2.dim, [8, 8], 3)
@@ -109,10 +111,10 @@ def test_an_obs_v2_run_trains_and_ships_on_obs_v2(tmp_path: Path):
 
 
 def test_sb3_settings_match_our_paper_run():
-    from hybridorbit.train import PRESETS
+    from hybridorbit.training.presets import PRESETS
 
-    cfg = train_sb3.paper_config(seed=2, total_steps=450_000)
-    kwargs = train_sb3.sb3_kwargs(cfg, train_sb3.SB3_DEFAULT_NET_ARCH)
+    cfg = sb3_engine.paper_config(seed=2, total_steps=450_000)
+    kwargs = sb3_engine.sb3_kwargs(cfg, sb3_engine.SB3_DEFAULT_NET_ARCH)
     paper = PRESETS["paper"]
     assert cfg.n_envs == paper["n_envs"] == 16
     assert kwargs["gradient_steps"] * kwargs["train_freq"] / cfg.n_envs == paper["utd_ratio"]
@@ -181,10 +183,9 @@ def test_export_ships_a_loadable_policy_with_its_card(tiny_run: Path, tmp_path: 
 
 
 def test_the_registered_policy_loads_the_shipped_file():
-    from hybridorbit.experiment import CHECKPOINT_METHODS, build_policy
-    from hybridorbit.sweep import METHODS
+    from hybridorbit.closedloop.registry import METHODS, build_policy
 
-    assert "sb3_sac" in METHODS and "sb3_sac" in CHECKPOINT_METHODS
+    assert METHODS["sb3_sac"].needs_checkpoint
     policy = build_policy("sb3_sac")
     assert isinstance(policy, SB3SACPolicy)
     assert Path(policy.source).name == "sb3_sac.pt"
@@ -232,18 +233,18 @@ def test_wall_ratio_compares_wall_time_per_env_step(tmp_path: Path):
     ours = tmp_path / "ours"
     ours.mkdir()
     (ours / "summary.json").write_text(json.dumps({"steps": 400_000, "wall_s": 4000.0}))
-    ratio = train_sb3._wall_ratio({"steps": 450_000, "wall_s": 9000.0}, ours)
+    ratio = sb3_engine._wall_ratio({"steps": 450_000, "wall_s": 9000.0}, ours)
     assert ratio["sb3_over_ours_wall_per_step"] == pytest.approx(
         (9000 / 450_000) / (4000 / 400_000)
     )
     with pytest.raises(ValueError, match="--reference"):
-        train_sb3._wall_ratio({}, ours)
+        sb3_engine._wall_ratio({}, ours)
     # A shipped card carries the counters at its checkpoint: the same ratio from those.
     card = tmp_path / "sac_paper.json"
     card.write_text(json.dumps({"policy": "sac", "steps": 400_000, "wall_s": 4000.0}))
-    assert train_sb3._wall_ratio({"steps": 450_000, "wall_s": 9000.0}, card)[
+    assert sb3_engine._wall_ratio({"steps": 450_000, "wall_s": 9000.0}, card)[
         "sb3_over_ours_wall_per_step"
     ] == pytest.approx(2.0)  # (9000 / 450k) / (4000 / 400k)
     card.write_text(json.dumps({"policy": "sac"}))
     with pytest.raises(ValueError, match="steps and wall_s"):
-        train_sb3._wall_ratio({"steps": 1, "wall_s": 1.0}, card)
+        sb3_engine._wall_ratio({"steps": 1, "wall_s": 1.0}, card)

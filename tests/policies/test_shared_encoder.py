@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from policies.ddpg import DDPG
-from policies.sac.agent import SAC, batch_to_tensors
-from policies.sac.config import DDPGConfig, NetworkConfig, SACConfig
-from policies.sac.networks import TokenEncoder
-from policies.sac.replay import ReplayBuffer
+from hybridorbit.policies.learned.ddpg import DDPG
+from hybridorbit.policies.learned.sac.agent import SAC, batch_to_tensors
+from hybridorbit.policies.learned.sac.config import DDPGConfig, NetworkConfig, SACConfig
+from hybridorbit.policies.learned.sac.networks import TokenEncoder
+from hybridorbit.policies.learned.sac.replay import ReplayBuffer
 from tests.policies.test_sac_agent import LAYOUT, random_batch
 
 SHARED = NetworkConfig(d_model=16, n_heads=2, n_res_blocks=1, hidden=32, share_encoder=True)

@@ -15,8 +15,8 @@ from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 from hybridorbit.astro.elements import mean_elements, mean_to_rv
 from hybridorbit.astro.maneuvers import drag_makeup_dv
 from hybridorbit.mission.estimate import NavigationEstimate
-from policies.base import Policy
-from policies.smc import (
+from hybridorbit.policies.base import Policy
+from hybridorbit.policies.classic.smc import (
     BoxcarAverager,
     SlidingModeBatch,
     SlidingModeKeeper,

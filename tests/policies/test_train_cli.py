@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from hybridorbit.train import main
-from policies.sac.agent import SAC
+from hybridorbit.cli.train import main
+from hybridorbit.policies.learned.sac.agent import SAC
 from tests.policies.flat_configs import OLD_FLAT_RUN_CONFIG
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -50,7 +50,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 def _tiny_sac(seed: int = 0, hidden: int = TINY_NET["hidden"], **sac_options: float) -> SAC:
     """A small SAC agent on the mission env's default layout (obs-v1), fast to build and fly."""
     from hybridorbit.mission import ObsLayout
-    from policies.sac.config import NetworkConfig, SACConfig
+    from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
 
     net = NetworkConfig(**{**TINY_NET, "hidden": hidden})
     return SAC(ObsLayout(), 3, SACConfig(net=net, **sac_options), seed=seed)
@@ -127,7 +127,7 @@ def test_bad_flags_exit_2_with_one_line(
 
 def test_typed_fields_from_set_and_toml(tmp_path: Path) -> None:
     """--set keeps the comma syntax ("3,2,1", "name=value,..."); TOML gives a list / table."""
-    from hybridorbit.train import build_parser, resolve_config
+    from hybridorbit.cli.train import build_parser, resolve_config
 
     args = build_parser().parse_args(
         ["--set", "tolerance_scales=3,2,1", "--set", "reward=fuel_eta=0.4, transfer_bonus=20"]
@@ -168,8 +168,8 @@ def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> N
     """Run folders written before the typed fields hold "3,2,1" and "name=value" strings."""
     import dataclasses
 
-    from hybridorbit.train import _run_config_and_folder, build_parser
-    from policies.sac.run_config import TrainConfig
+    from hybridorbit.cli.train import _run_config_and_folder, build_parser
+    from hybridorbit.policies.learned.sac.run_config import TrainConfig
 
     out = tmp_path / "run"
     out.mkdir()
@@ -186,7 +186,7 @@ def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> N
     cfg, _ = _run_config_and_folder(args)
     assert cfg.tolerance_scales == (3.0, 2.0, 1.0) and cfg.reward == {"fuel_eta": 0.25}
     assert cfg.loop.total_steps == 300
-    from hybridorbit.train import CliError
+    from hybridorbit.cli.train import CliError
 
     with pytest.raises(CliError, match="tolerance_scales"):
         _run_config_and_folder(build_parser().parse_args([*argv, "--set", "tolerance_scales=2"]))
@@ -194,7 +194,7 @@ def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> N
 
 def test_resume_reads_an_old_flat_config_json(tmp_path: Path) -> None:
     """Run folders made before the sections hold a flat config (``curriculum`` a bool)."""
-    from hybridorbit.train import CliError, _run_config_and_folder, build_parser
+    from hybridorbit.cli.train import CliError, _run_config_and_folder, build_parser
 
     out = tmp_path / "run"
     out.mkdir()
@@ -224,7 +224,7 @@ def test_resume_reads_an_old_flat_config_json(tmp_path: Path) -> None:
 def test_set_takes_dotted_paths_and_bare_names_and_names_bad_keys(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from hybridorbit.train import build_parser, resolve_config
+    from hybridorbit.cli.train import build_parser, resolve_config
 
     cfg, explicit = resolve_config(build_parser().parse_args(
         ["--preset", "smoke", "--set", "agent.gamma=0.99", "--set", "net.hidden=32",
@@ -246,7 +246,7 @@ def test_set_takes_dotted_paths_and_bare_names_and_names_bad_keys(
 
 
 def test_toml_config_takes_tables_of_sections(tmp_path: Path) -> None:
-    from hybridorbit.train import build_parser, resolve_config
+    from hybridorbit.cli.train import build_parser, resolve_config
 
     toml = tmp_path / "run.toml"
     toml.write_text(
@@ -276,8 +276,8 @@ def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
 def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
     """A coasting policy (actor output 0) never meets a stage-2 transfer target with the true
     tolerances; with every tolerance x100 the targets lie inside them from the start."""
-    from hybridorbit.train_export import validate_checkpoint
-    from policies.sac.run_config import TrainConfig
+    from hybridorbit.policies.learned.sac.run_config import TrainConfig
+    from hybridorbit.training.export import validate_checkpoint
 
     agent = _tiny_sac()
     with torch.no_grad():
@@ -299,10 +299,10 @@ def test_validate_measures_what_the_run_measured_behind_its_filter(tmp_path: Pat
     """``--validate`` outside the run must give the run's own validation of the same weights
     (the trainer's eval.csv measure), filter on or off as the run trained; the two filters give
     different numbers on these missions, so a validation flown behind the wrong one fails."""
-    from hybridorbit.train_envs import make_provider
-    from hybridorbit.train_export import validate_checkpoint
-    from policies.sac.run_config import TrainConfig
-    from policies.sac.trainer import Trainer
+    from hybridorbit.policies.learned.sac.run_config import TrainConfig
+    from hybridorbit.policies.learned.sac.trainer import Trainer
+    from hybridorbit.training.envs import make_provider
+    from hybridorbit.training.export import validate_checkpoint
 
     net = TINY_NET
     path = _tiny_sac().save(tmp_path / "random.pt")
@@ -357,7 +357,7 @@ def test_bad_set_values_exit_2_before_writing(
 
 @pytest.mark.parametrize(("name", "raw"), BAD_SETTINGS)
 def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
-    from policies.sac.run_config import TrainConfig
+    from hybridorbit.policies.learned.sac.run_config import TrainConfig
 
     if name == "init_from":
         # A config that names a missing parent still reads (a card names its parent's path on
@@ -373,7 +373,7 @@ def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
 
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])
 def test_nested_agent_configs_refuse_non_finite_values(algo: str) -> None:
-    from policies.sac.config import DDPGConfig, SACConfig
+    from hybridorbit.policies.learned.sac.config import DDPGConfig, SACConfig
 
     cls = SACConfig if algo == "sac" else DDPGConfig
     for name in ("actor_lr", "critic_lr", "gamma", "tau"):
@@ -399,8 +399,8 @@ def test_out_that_is_a_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixtur
 def _nan_checkpoint(path: Path, algo: str = "sac") -> Path:
     """A small agent on the env's layout whose actor output layer is NaN."""
     from hybridorbit.mission import ObsLayout
-    from policies.ddpg import DDPG
-    from policies.sac.config import DDPGConfig, NetworkConfig
+    from hybridorbit.policies.learned.ddpg import DDPG
+    from hybridorbit.policies.learned.sac.config import DDPGConfig, NetworkConfig
 
     net = NetworkConfig(**TINY_NET)
     agent = _tiny_sac() if algo == "sac" else DDPG(ObsLayout(), 3, DDPGConfig(net=net))
@@ -413,8 +413,8 @@ def _nan_checkpoint(path: Path, algo: str = "sac") -> Path:
 def test_checkpoint_with_nan_weights_is_refused_naming_file_and_tensor(
     tmp_path: Path, algo: str
 ) -> None:
-    from policies.sac.policy import DDPGPolicy, SACPolicy
-    from policies.sac.trainer import agent_class
+    from hybridorbit.policies.learned.sac.policy import DDPGPolicy, SACPolicy
+    from hybridorbit.policies.learned.sac.trainer import agent_class
 
     path = _nan_checkpoint(tmp_path / "nan.pt", algo)
     with pytest.raises(ValueError, match=r"nan\.pt.*actor\.head\.out\.weight"):
@@ -489,12 +489,12 @@ def test_run_cli_refuses_nan_checkpoint_with_exit_2(tmp_path: Path) -> None:
 
 def test_training_and_closed_loop_use_the_same_safety_filter() -> None:
     """Issue 14: a policy is trained and judged behind the same filter configuration."""
-    from hybridorbit.experiment import EpisodeSetup, build_parts, make_safety_filter
+    from hybridorbit.closedloop.parts import EpisodeSetup, build_parts, make_safety_filter
     from hybridorbit.mission import get_scenario_set
-    from hybridorbit.train_envs import MissionProvider, make_batch_filter
+    from hybridorbit.training.envs import MissionProvider, make_batch_filter
 
     mission = get_scenario_set("typical")[0]
-    loop_filter = build_parts(EpisodeSetup(method="coast"), mission)["safety_filter"]
+    loop_filter = build_parts(EpisodeSetup(method="coast"), mission).safety_filter
     train_hook = make_batch_filter(30.0)
     assert train_hook.safety_filter.config == loop_filter.config
     assert train_hook.safety_filter.config == make_safety_filter(30.0).config
@@ -505,12 +505,13 @@ def test_training_and_closed_loop_use_the_same_safety_filter() -> None:
 
 
 def test_training_obstacles_have_the_closed_loop_radius() -> None:
-    """The batch hook builds its obstacles like the loop (hybridorbit.loop._obstacles_from)."""
+    """The batch hook builds its obstacles like the loop
+    (hybridorbit.closedloop.loop._obstacles_from)."""
     from types import SimpleNamespace
 
-    from hybridorbit.experiment import OBSTACLE_RADIUS_M
-    from hybridorbit.loop import _obstacles_from
-    from hybridorbit.train_envs import make_batch_filter
+    from hybridorbit.closedloop.loop import _obstacles_from
+    from hybridorbit.closedloop.parts import OBSTACLE_RADIUS_M
+    from hybridorbit.training.envs import make_batch_filter
 
     seen = {}
     estimate = SimpleNamespace(
@@ -546,8 +547,8 @@ def test_end_of_run_evaluation_flies_best_pt_beside_the_final_weights(
     # the one evaluated as "final" the trainer's. (The episodes are stubbed: this is wiring.)
     from types import SimpleNamespace
 
-    import hybridorbit.train_export as train_export
-    from hybridorbit.train_envs import MissionProvider
+    import hybridorbit.training.export as train_export
+    from hybridorbit.training.envs import MissionProvider
 
     flown: list[SAC] = []
 
@@ -578,7 +579,7 @@ def test_export_judges_the_test_set_behind_the_filter_it_trained_behind(
 ) -> None:
     # The card's test number must be the run's own measure (eval_test.json flies the training
     # env), not a filter-off variant of it. (The episodes are stubbed: this is wiring.)
-    import hybridorbit.train_export as train_export
+    import hybridorbit.training.export as train_export
 
     seen: list[bool] = []
 
@@ -602,9 +603,9 @@ def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path)
     uniform random actions, which would pull its trained critic off its policy. The actor here
     is built to command +1 on every axis (a saturated mean head), so its samples all lie near
     +1 whereas uniform warm-up actions would be negative half the time."""
-    from hybridorbit.train_envs import make_provider
-    from policies.sac.run_config import TrainConfig
-    from policies.sac.trainer import Trainer
+    from hybridorbit.policies.learned.sac.run_config import TrainConfig
+    from hybridorbit.policies.learned.sac.trainer import Trainer
+    from hybridorbit.training.envs import make_provider
 
     net = TINY_NET
     agent = _tiny_sac(init_alpha=1e-3)
@@ -645,19 +646,19 @@ def test_validate_judges_a_checkpoint_on_its_own_config(
     """The shipped SAC trained on obs-v3 behind the filter, fine-tuned at stage 3: --validate
     with no preset must fly it on that layout and stage (the CLI's defaults are obs-v1, stage
     1, and refuse its layout). It reads the file once (a run's checkpoint.pt is 100+ MB)."""
-    import policies.sac.agent
-    import policies.torch_utils
+    import hybridorbit.policies.learned.sac.agent
+    import hybridorbit.policies.learned.torch_utils
 
     reads: list[Path] = []
-    real_load = policies.torch_utils.safe_load
+    real_load = hybridorbit.policies.learned.torch_utils.safe_load
 
     def counted(path: Path) -> object:
         reads.append(Path(path))
         return real_load(path)
 
-    monkeypatch.setattr(policies.torch_utils, "safe_load", counted)
-    monkeypatch.setattr(policies.sac.agent, "safe_load", counted)
-    shipped = ROOT / "policies" / "checkpoints" / "sac_paper.pt"
+    monkeypatch.setattr(hybridorbit.policies.learned.torch_utils, "safe_load", counted)
+    monkeypatch.setattr(hybridorbit.policies.learned.sac.agent, "safe_load", counted)
+    shipped = ROOT / "hybridorbit" / "policies" / "checkpoints" / "sac_paper.pt"
     assert main(["--validate", str(shipped), "--set", "eval_episodes=1"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["stage"] == 3 and report["episodes"] == 1

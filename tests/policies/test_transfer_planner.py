@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from hybridorbit.astro.maneuvers import combined_transfer_dv, edelbaum_dv, hohmann_dv
-from policies.base import Policy
-from policies.lqr import LQRStationKeeper
-from policies.transfer_planner import (
+from hybridorbit.policies.base import Policy
+from hybridorbit.policies.classic.lqr import LQRStationKeeper
+from hybridorbit.policies.classic.transfer_planner import (
     LambertTransferPolicy,
     TransferExecutor,
     TransferPlannerConfig,

@@ -1,6 +1,6 @@
 import numpy as np
 
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig, SafetyCounters
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig, SafetyCounters
 
 flt = CBFSafetyFilter(SafetyConfig(dt_s=30.0))  # 20 N per RTN axis; 1 km / 200 m distances
 r = np.array([6878e3, 0.0, 0.0])  # spacecraft ECI position [m]

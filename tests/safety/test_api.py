@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from safety import (
+from hybridorbit.safety import (
     CBFSafetyFilter,
     Obstacles,
     PassThroughFilter,

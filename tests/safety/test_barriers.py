@@ -4,8 +4,8 @@ the geometry the derivations say (signs, lever arm, discrete CBF exactness on a 
 import numpy as np
 import pytest
 
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig
-from safety.barriers import (
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from hybridorbit.safety.barriers import (
     braking_barrier,
     braking_rows,
     crossing_rows,
@@ -162,7 +162,7 @@ def test_propagated_closest_approach_matches_dop853():
     mass + J2): the filter's RK4 search finds the same time and miss vector."""
     from scipy.integrate import solve_ivp
 
-    from safety.barriers import propagated_closest_approach
+    from hybridorbit.safety.barriers import propagated_closest_approach
 
     mu = 3.986004418e14
     r_tca = np.array([6878e3, 0.0, 0.0])

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig, SafetyCounters
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig, SafetyCounters
 
 F_MAX = 20.0
 D_SAFE = 200.0

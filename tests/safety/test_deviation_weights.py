@@ -10,8 +10,8 @@ miss requirement, half an orbit to a few minutes ahead, the shipped weights (1, 
 import numpy as np
 import pytest
 
-from hybridorbit.experiment import AVOIDANCE_WEIGHTS_RTN
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from hybridorbit.closedloop.parts import AVOIDANCE_WEIGHTS_RTN
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
 
 MU = 3.986004418e14
 R_ORBIT_M = 6378137.0 + 500e3

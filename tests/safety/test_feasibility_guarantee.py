@@ -22,8 +22,8 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig
-from safety.barriers import rtn_basis
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from hybridorbit.safety.barriers import rtn_basis
 
 MU = 3.986004418e14
 A_REF = 6878.0e3

@@ -1,33 +1,33 @@
-"""The safety package stands alone: numpy, scipy, osqp only (issue 4)."""
+"""The safety filter stands alone: numpy, scipy, osqp only, and nothing else of ours."""
 
 import os
 import subprocess
 import sys
 from pathlib import Path
 
-import safety
+import hybridorbit.safety
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_safety_is_ours_not_the_pypi_package():
-    # A PyPI distribution named "safety" exists; ours must be the one imported.
-    assert Path(safety.__file__).resolve().is_relative_to(REPO)
-    assert hasattr(safety, "CBFSafetyFilter")
+def test_safety_is_ours():
+    assert Path(hybridorbit.safety.__file__).resolve().is_relative_to(REPO)
+    assert hasattr(hybridorbit.safety, "CBFSafetyFilter")
 
 
-def test_import_pulls_no_torch_and_nothing_of_hybridorbit():
+def test_import_pulls_no_torch_and_no_other_subpackage():
     code = (
-        "import safety, sys; "
-        "assert 'torch' not in sys.modules; "
-        "assert not any(m.startswith('hybridorbit') for m in sys.modules); "
-        "assert not any(m.split('.')[0] in ('cvxpy', 'qpsolvers', 'policies', 'estimation') "
-        "for m in sys.modules); "
-        "print(safety.__file__)"
+        "import sys, json; from hybridorbit.safety import CBFSafetyFilter; "
+        "print(json.dumps(sorted(sys.modules)))"
     )
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=60
     )
     assert out.returncode == 0, out.stderr
-    assert Path(out.stdout.strip()).resolve().is_relative_to(REPO)
+    import json
+
+    loaded = json.loads(out.stdout)
+    ours = {m for m in loaded if m.startswith("hybridorbit.")}
+    assert ours and all(m.startswith("hybridorbit.safety") for m in ours), sorted(ours)
+    assert not {m for m in loaded if m.split(".")[0] in ("torch", "cvxpy", "qpsolvers", "filterpy")}

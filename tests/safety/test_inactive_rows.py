@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
 from tests.safety.qp_reference import INF, solve_with_clarabel
 
 cp = pytest.importorskip("cvxpy")

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-import safety.filter
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig
-from safety.records import STATUSES
+import hybridorbit.safety.filter
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
+from hybridorbit.safety.records import STATUSES
 
 R0 = np.array([6878.0e3, 0.0, 0.0])
 V0 = np.array([0.0, 7612.6, 0.0])
@@ -137,7 +137,7 @@ def test_unrecoverable_states_say_relaxed_consistently(obs, mass):
 
 def test_status_vocabulary_is_documented():
     for status in STATUSES:
-        assert f"'{status}'" in safety.filter.__doc__, status
+        assert f"'{status}'" in hybridorbit.safety.filter.__doc__, status
     with open("docs/ARCHITECTURE.md", encoding="utf-8") as fh:
         doc = fh.read()
     assert all(f"| `{s}` |" in doc for s in STATUSES)
@@ -146,7 +146,7 @@ def test_status_vocabulary_is_documented():
 def test_closed_loop_passes_the_measured_kind():
     """The loop hands the filter 'auto' (classification by measured speed), not the mission's
     label: a mission 'proximity' object closing at 30 m/s is a crossing to the filter."""
-    from hybridorbit.loop import _obstacles_from
+    from hybridorbit.closedloop.loop import _obstacles_from
 
     class _Deb:
         kind = "proximity"

@@ -10,7 +10,7 @@ and the command must satisfy every hard constraint (box, norm) recomputed here f
 import numpy as np
 import pytest
 
-from safety import CBFSafetyFilter, Obstacles, SafetyConfig, rtn_basis
+from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig, rtn_basis
 from tests.safety.qp_reference import INF, solve_with_clarabel
 
 cp = pytest.importorskip("cvxpy")

@@ -1,0 +1,1 @@
+"""hybridorbit/policies/classic."""

@@ -1,0 +1,513 @@
+"""Pc-triggered collision avoidance: the smallest along-track or radial impulse that restores
+both the miss distance and the collision probability, then back to the reference.
+
+Per decision, for every tracked object (`NavigationEstimate.debris_*`):
+
+1. Prediction. Own state and object (own + relative state) are propagated together with
+   two-body + J2 (`astro.dynamics.propagate`, no drag: neither the object's ballistic
+   coefficient nor a 1 h drag drift of metres matters here) on the decision grid up to the end
+   of the track; the grid minimum of the distance is refined with the rectilinear closest
+   approach (`astro.conjunction.closest_approach`), exact enough for crossing speeds.
+2. Risk. Pc = `astro.conjunction.collision_probability` (Foster) with the track's relative
+   position covariance grown rectilinearly to TCA, P_rr + dt (P_rv + P_vr) + dt^2 P_vv (an
+   upper bound on growth for the ~hour horizons here), hard-body radius 10 m. A manoeuvre is
+   triggered when Pc > ``pc_threshold`` (1e-4) or the predicted miss < d_safe; ``last_trigger_pc``
+   records the Pc that triggered it.
+3. Plan. Candidates: impulse directions +-T and +-R of the own RTN frame, at every decision
+   time from now until ``min_lead_s`` before TCA. An impulse dv at lead time L displaces the
+   spacecraft at TCA by Phi_rv(L) dv (Clohessy-Wiltshire, `relative_motion.cw_stm`, in the
+   RTN frame of the unperturbed orbit at TCA); the new miss is the old one minus that, projected
+   on the encounter plane. For each candidate the smallest magnitude that restores miss >=
+   margin * d_safe and Pc <= pc_margin * threshold for ALL tracked objects is found on a
+   geometric grid (batched Pc), and the cheapest candidate wins. Along-track impulses change
+   the mean a by 2 dv / n (1.8 km per m/s at 500 km), so candidates that would push a out of
+   ``corridor_m`` are used only if nothing else works.
+4. Execute as a finite burn starting at the chosen time, then return control (None) once the
+   impulse is delivered; the caller's keeper (LQR) restores the reference after TCA.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
+from hybridorbit.astro.elements import mean_elements
+from hybridorbit.astro.frames import rtn_basis
+from hybridorbit.conjunction.probability import (
+    closest_approach,
+    collision_probability,
+    collision_probability_2d,
+    encounter_frame,
+    remediate_covariance,
+)
+from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.policies.classic.relative_motion import cw_stm, mean_motion
+
+Array = NDArray[np.float64]
+
+_log = logging.getLogger(__name__)
+
+__all__ = ["AvoidanceConfig", "AvoidancePlan", "AvoidancePlanner", "Conjunction", "assess"]
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """Trigger thresholds and planning settings of the avoidance planner."""
+
+    pc_threshold: float = 1e-4
+    """Pc above which a manoeuvre is triggered (docs/ARCHITECTURE.md, mission defaults)."""
+    hard_body_m: float = 10.0
+    """Combined hard-body radius [m]."""
+    d_safe_m: float = 1000.0
+    """Default safety distance [m] when the mission gives none."""
+    miss_margin: float = 1.15
+    """Plan for this multiple of d_safe (prediction error margin)."""
+    pc_margin: float = 0.3
+    """Plan for this fraction of the Pc threshold."""
+    min_lead_s: float = 120.0
+    """Latest manoeuvre time before TCA [s] (the burn must end before TCA)."""
+    max_horizon_s: float = 6000.0
+    """Longest look-ahead of the prediction [s] (about one orbit)."""
+    corridor_m: float = 800.0
+    """Along-track candidates must keep |mean a - a_ref| below this, if any candidate does [m].
+    200 m inside the 1 km corridor: finite-burn execution and the UKF's error overshoot the
+    planned da by up to ~120 m (900 m left the corridor on 3 of 20 test missions, 800 m on 1)."""
+    directions: tuple[str, ...] = ("+T", "-T", "+R", "-R")
+    """Candidate impulse directions in the own RTN frame."""
+    n_magnitudes: int = 160
+    """Points of the geometric magnitude grid."""
+    n_burn_times: int = 40
+    """Candidate burn times, spread evenly from now to min_lead_s before the first TCA."""
+    dv_max_m_s: float = 10.0
+    """Largest avoidance impulse considered [m/s]."""
+    sigma_floor_m: float = 1.0
+    """Floor added to the track's position sigma per axis [m] (perfect-knowledge tracks)."""
+    predict_step_s: float = 60.0
+    """RK4 step of the conjunction prediction [s] (relative errors cancel between the two)."""
+    reassess_every: int = 4
+    """Re-predict every this many decisions while nothing is planned (every decision after a
+    burn or when a new object appears)."""
+
+    def __post_init__(self) -> None:
+        for name in ("pc_threshold", "hard_body_m", "d_safe_m", "miss_margin", "pc_margin"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"AvoidanceConfig.{name}: must be finite and > 0, got {v}")
+        if not self.pc_threshold < 1:
+            raise ValueError(f"AvoidanceConfig.pc_threshold: must be < 1, got {self.pc_threshold}")
+        bad = set(self.directions) - {"+T", "-T", "+R", "-R", "+N", "-N"}
+        if bad or not self.directions:
+            raise ValueError(
+                f"AvoidanceConfig.directions: allowed +-T, +-R, +-N, got {self.directions}"
+            )
+
+
+_DIR = {
+    "+R": np.array([1.0, 0.0, 0.0]),
+    "-R": np.array([-1.0, 0.0, 0.0]),
+    "+T": np.array([0.0, 1.0, 0.0]),
+    "-T": np.array([0.0, -1.0, 0.0]),
+    "+N": np.array([0.0, 0.0, 1.0]),
+    "-N": np.array([0.0, 0.0, -1.0]),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Conjunction:
+    """Predicted encounters of the tracked objects (K,) from one estimate."""
+
+    t_ca: Array
+    """Times of closest approach (K,) [s, mission time]."""
+    miss: Array
+    """Miss vectors (K, 3), object minus own, ECI [m]."""
+    v_rel: Array
+    """Relative velocities at TCA (K, 3) [m/s]."""
+    cov: Array
+    """Relative position covariances at TCA (K, 3, 3) [m^2]."""
+    pc: Array
+    """Collision probabilities (K,)."""
+    own_at_tca: Array
+    """Own predicted state (K, 6) at each TCA (for the RTN frame there)."""
+
+    @property
+    def distance(self) -> Array:
+        """Miss distances (K,) [m]."""
+        return np.linalg.norm(self.miss, axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class AvoidancePlan:
+    """The chosen impulse."""
+
+    t_burn_s: float
+    """Start of the burn [s]."""
+    dv_rtn: Array
+    """Impulse (3,) in the own RTN frame [m/s]."""
+    trigger_pc: float
+    """Largest Pc among the objects when it was planned."""
+    trigger_miss_m: float
+    """Smallest predicted miss when it was planned [m]."""
+    planned_miss_m: float
+    """Smallest predicted miss after the impulse [m]."""
+    planned_pc: float
+    """Largest predicted Pc after the impulse."""
+    t_ca_s: float
+    """TCA of the most critical object [s]."""
+    candidates: dict[str, float] = field(default_factory=dict)
+    """Cheapest magnitude per direction [m/s] (inf where none restores safety)."""
+
+
+def assess(
+    estimate: NavigationEstimate,
+    horizon_end_s: float,
+    dt_s: float = 30.0,
+    hard_body_m: float = 10.0,
+    sigma_floor_m: float = 1.0,
+) -> Conjunction:
+    """Predict TCA, miss, covariance and Pc of every tracked object (see module docstring)."""
+    k = estimate.n_debris
+    if k == 0:
+        z = np.zeros((0, 3))
+        return Conjunction(np.zeros(0), z, z, np.zeros((0, 3, 3)), np.zeros(0), np.zeros((0, 6)))
+    own = np.asarray(estimate.state, dtype=np.float64)
+    rel_r = np.asarray(estimate.debris_rel_position, dtype=np.float64)
+    rel_v = np.asarray(estimate.debris_rel_velocity, dtype=np.float64)
+    if not (np.all(np.isfinite(rel_r)) and np.all(np.isfinite(rel_v))):
+        raise ValueError("estimate.debris_rel_position/velocity: must be finite")
+    states = np.zeros((k + 1, 7))
+    states[0] = own
+    states[1:, :3] = own[:3] + rel_r
+    states[1:, 3:6] = own[3:6] + rel_v
+    states[1:, 6] = 1.0
+    fm = ForceModel(drag=False)
+    steps = max(1, math.ceil((horizon_end_s - estimate.t_s) / dt_s))
+    traj = np.zeros((steps + 1, k + 1, 6))
+    traj[0] = states[:, :6]
+    s = states
+    for i in range(steps):
+        s = propagate(s, None, dt_s, 1, fm, check=False)
+        traj[i + 1] = s[:, :6]
+    d = traj[:, 1:, :3] - traj[:, :1, :3]
+    dv = traj[:, 1:, 3:] - traj[:, :1, 3:]
+    # Rectilinear refinement around every grid point (a crossing object moves ~400 km per
+    # 60 s step, so the grid distance alone would pick the wrong pass), then the best one.
+    dt_all, _, _ = closest_approach(d, dv)
+    dt_all = np.clip(dt_all, -0.5 * dt_s, 0.5 * dt_s)
+    dist_all = np.linalg.norm(d + dt_all[..., None] * dv, axis=2)
+    idx = np.argmin(dist_all, axis=0)
+    cols = np.arange(k)
+    r_rel = d[idx, cols]
+    v_rel = dv[idx, cols]
+    dt_ca = dt_all[idx, cols]
+    miss = r_rel + dt_ca[:, None] * v_rel
+    t_ca = estimate.t_s + idx * dt_s + dt_ca
+    own_tca = traj[idx, 0].copy()
+    own_tca[:, :3] += dt_ca[:, None] * own_tca[:, 3:]
+    c6 = np.asarray(estimate.debris_covariance, dtype=np.float64)
+    tau = (t_ca - estimate.t_s)[:, None, None]
+    cov = c6[:, :3, :3] + tau * (c6[:, :3, 3:] + c6[:, 3:, :3]) + tau**2 * c6[:, 3:, 3:]
+    # A perfect-knowledge track has zero covariance; a floor keeps the Gaussian proper.
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2)) + sigma_floor_m**2 * np.eye(3)
+    pc = np.atleast_1d(collision_probability(miss, v_rel, cov, hard_body_m))
+    return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca)
+
+
+def _encounter_miss_after_impulse(
+    conj: Conjunction, n: float, burn_times: Array, dirs: Array, mags: Array
+) -> tuple[Array, Array]:
+    """Encounter-plane miss (B, D, S, K, 2) [m] after an impulse of each magnitude (S,) along
+    each RTN direction (D, 3) at each burn time (B,), and the plane's covariances (K, 2, 2)."""
+    # Displacement at each TCA (K objects) per unit impulse: (B, D, K, 3) ECI.
+    lead = conj.t_ca[None, :] - burn_times[:, None]  # (B, K)
+    phi = cw_stm(n, np.maximum(lead, 0.0))[..., 0:3, 3:6]  # (B, K, 3, 3)
+    rtn_tca = rtn_basis(conj.own_at_tca[:, :3], conj.own_at_tca[:, 3:])  # (K, 3, 3)
+    disp_rtn = np.einsum("bkij,dj->bdki", phi, dirs)
+    disp = np.einsum("kji,bdkj->bdki", rtn_tca, disp_rtn)
+    disp = np.where((lead > 0)[:, None, :, None], disp, 0.0)
+    frame = encounter_frame(conj.miss, conj.v_rel)  # (K, 2, 3)
+    m0 = np.einsum("kij,kj->ki", frame, conj.miss)  # (K, 2)
+    w = np.einsum("kij,bdkj->bdki", frame, disp)  # (B, D, K, 2)
+    # New miss (object minus own) after an impulse of magnitude s: m0 - s w.
+    miss2 = m0[None, None, None] - mags[None, None, :, None, None] * w[:, :, None]
+    cov2 = np.einsum("kij,kjl,kml->kim", frame, remediate_covariance(conj.cov), frame)
+    return miss2, cov2
+
+
+def _screening_pc(miss2: Array, cov2: Array, hard_body_m: float) -> Array:
+    """Small-disc Pc (density at the miss times the disc area, Chan 2008 eq. 4.13's leading
+    term): cheap on the whole grid; the winner is checked with Foster."""
+    cinv = np.linalg.inv(cov2)
+    maha = np.einsum("...i,...ij,...j->...", miss2, cinv, miss2)
+    dens = 1.0 / (2.0 * np.pi * np.sqrt(np.linalg.det(cov2)))
+    return np.minimum(math.pi * hard_body_m**2 * dens * np.exp(-0.5 * maha), 1.0)
+
+
+def _impulse_costs(
+    first: NDArray[np.int64], ok: NDArray[np.bool_], in_corr: NDArray[np.bool_], mags: Array
+) -> Array:
+    """Cheapest restoring magnitude (B, D) [m/s] (inf where none restores safety), among those
+    that stay in the corridor when any does."""
+    cost = np.where(first >= 0, mags[np.maximum(first, 0)], np.inf)
+    corr_ok = np.take_along_axis(
+        np.broadcast_to(in_corr, ok.shape), np.maximum(first, 0)[..., None], axis=2
+    )[..., 0]
+    cost_corr = np.where(corr_ok, cost, np.inf)
+    result: Array = cost_corr if np.isfinite(cost_corr).any() else cost
+    return result
+
+
+def _cheapest(
+    use: Array, names: list[str], prefer: str | None, prefer_ratio: float
+) -> tuple[int, int]:
+    """(burn time, direction) indices of the cheapest impulse, or of the preferred direction's
+    cheapest when it costs at most ``prefer_ratio`` times that."""
+    b_idx, d_idx = np.unravel_index(int(np.argmin(use)), use.shape)
+    b, d = int(b_idx), int(d_idx)
+    if prefer is not None and prefer in names:
+        dp = names.index(prefer)
+        bp = int(np.argmin(use[:, dp]))
+        if use[bp, dp] <= prefer_ratio * use[b, d]:
+            b, d = bp, dp
+    return b, d
+
+
+class AvoidancePlanner:
+    """Pc-triggered smallest-impulse avoidance (module docstring).
+
+    ``step(estimate, d_safe_m, a_ref)`` returns the RTN acceleration [m/s^2] while an
+    avoidance burn is due or running, else None (the caller keeps its reference).
+    ``last_trigger_pc`` is the Pc that triggered the latest manoeuvre (NaN before any),
+    ``plans`` every plan made this episode.
+    """
+
+    def __init__(self, config: AvoidanceConfig | None = None, spacecraft: Spacecraft | None = None):
+        self.config = config or AvoidanceConfig()
+        self.spacecraft = spacecraft or Spacecraft()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget plans and the trigger record."""
+        self.last_trigger_pc = math.nan
+        self.last_conjunction: Conjunction | None = None
+        self.plans: list[AvoidancePlan] = []
+        self._active: AvoidancePlan | None = None
+        self._delivered = 0.0
+        self._done_ids: set[int] = set()
+        self._dt = 30.0
+        self._last_t: float | None = None
+        self._rejected_until = -math.inf
+        self._ids: tuple[int, ...] = ()
+        self._since_assess = 0
+
+    @property
+    def hold_until_s(self) -> float:
+        """Latest TCA among this episode's manoeuvres: keeping that would pull the orbit back
+        towards the reference waits until then ("then return to the reference")."""
+        return max((p.t_ca_s for p in self.plans), default=-math.inf)
+
+    @property
+    def busy(self) -> bool:
+        """True while a planned burn has not been fully delivered."""
+        return self._active is not None
+
+    def step(
+        self,
+        estimate: NavigationEstimate,
+        d_safe_m: float | None = None,
+        a_ref: float | None = None,
+        horizon_end_s: float | None = None,
+        prefer: str | None = None,
+        prefer_ratio: float = 1.1,
+        a_now: float | None = None,
+    ) -> Array | None:
+        """RTN acceleration for this decision, or None when no avoidance thrust is needed.
+
+        :param d_safe_m: safety distance [m] (default from the config).
+        :param a_ref: reference mean a [m] for the corridor check (default: current mean a;
+            ``math.inf`` disables the corridor check).
+        :param horizon_end_s: end of the prediction (e.g. the Avoid window's end) [s].
+        :param prefer: a direction ("+T", ...) to take when it costs at most ``prefer_ratio``
+            times the cheapest one.
+        :param a_now: the caller's (orbit-averaged) mean a [m] for the corridor check (default:
+            the instantaneous mean a, which carries J2 residuals when the truth J2 differs).
+        """
+        t = float(estimate.t_s)
+        if self._last_t is not None and t > self._last_t:
+            self._dt = t - self._last_t
+        self._last_t = t
+        if self._active is None:
+            if estimate.n_debris == 0:
+                return None
+            d_safe = float(d_safe_m if d_safe_m is not None else self.config.d_safe_m)
+            conj = self._risky_conjunction(estimate, t, d_safe, horizon_end_s)
+            if conj is None:
+                return None
+            plan = self.plan(estimate, conj, d_safe, a_ref, prefer, prefer_ratio, a_now)
+            if plan is None:
+                # Nothing restores safety: retry later rather than every step.
+                self._rejected_until = t + 10 * self._dt
+                return None
+            self._start(plan)
+        return self._burn_accel(estimate, t)
+
+    def _risky_conjunction(
+        self,
+        estimate: NavigationEstimate,
+        t: float,
+        d_safe: float,
+        horizon_end_s: float | None,
+    ) -> Conjunction | None:
+        """A fresh prediction of the tracked objects when one is due and some future encounter
+        breaks the Pc or the miss threshold (and no rejected plan waits out its retry); else
+        None."""
+        cfg = self.config
+        end = horizon_end_s if horizon_end_s is not None else t + cfg.max_horizon_s
+        end = min(end, t + cfg.max_horizon_s)
+        if end <= t + self._dt:
+            return None
+        ids = tuple(int(i) for i in estimate.debris_ids)
+        stale = (
+            self.last_conjunction is None
+            or ids != self._ids
+            or self._since_assess >= cfg.reassess_every - 1
+        )
+        if not stale:
+            self._since_assess += 1
+            return None
+        conj = assess(estimate, end, cfg.predict_step_s, cfg.hard_body_m, cfg.sigma_floor_m)
+        self.last_conjunction = conj
+        self._ids = ids
+        self._since_assess = 0
+        future = conj.t_ca > t + cfg.min_lead_s
+        risky = future & ((conj.pc > cfg.pc_threshold) | (conj.distance < d_safe))
+        if not np.any(risky) or t < self._rejected_until:
+            return None
+        return conj
+
+    def _start(self, plan: AvoidancePlan) -> None:
+        """Record a new plan and make it the one being executed."""
+        self.plans.append(plan)
+        self.last_trigger_pc = plan.trigger_pc
+        self._active = plan
+        self._delivered = 0.0
+        _log.info(
+            "avoidance: Pc %.2e miss %.0f m -> dv %s m/s at t=%.0f s",
+            plan.trigger_pc, plan.trigger_miss_m, plan.dv_rtn, plan.t_burn_s,
+        )  # fmt: skip
+
+    def _burn_accel(self, estimate: NavigationEstimate, t: float) -> Array:
+        """RTN acceleration [m/s^2] of the active plan's finite burn at time t: zero before it
+        starts, full thrust along the impulse, the remainder in the last period."""
+        plan = self._active
+        assert plan is not None
+        if t + 1e-9 < plan.t_burn_s:
+            return np.zeros(3)
+        total = float(np.linalg.norm(plan.dv_rtn))
+        remaining = total - self._delivered
+        a_axis = self.spacecraft.f_max_n / float(estimate.state[6])
+        direction = plan.dv_rtn / total
+        a_dir = a_axis / float(np.max(np.abs(direction)))
+        frac = min(1.0, remaining / (a_dir * self._dt))
+        accel = direction * a_dir * frac
+        self._delivered += a_dir * frac * self._dt
+        if self._delivered >= total - 1e-9:
+            self._active = None
+            self.last_conjunction = None  # re-predict at the next decision
+        return accel
+
+    def plan(
+        self,
+        estimate: NavigationEstimate,
+        conj: Conjunction,
+        d_safe: float,
+        a_ref: float | None = None,
+        prefer: str | None = None,
+        prefer_ratio: float = 1.1,
+        a_now: float | None = None,
+    ) -> AvoidancePlan | None:
+        """Cheapest single impulse restoring miss and Pc for all objects (None if none does)."""
+        cfg = self.config
+        t = float(estimate.t_s)
+        own = np.asarray(estimate.state, dtype=np.float64)
+        mean = mean_elements(own[:3], own[3:6])
+        n = mean_motion(float(mean[0]))
+        future = conj.t_ca > t + cfg.min_lead_s
+        burn_times = self._burn_times(t, conj, future)
+        names = list(cfg.directions)
+        dirs = np.stack([_DIR[d] for d in names])  # (D, 3)
+        mags = np.geomspace(1e-3, cfg.dv_max_m_s, cfg.n_magnitudes)  # (S,)
+        miss2, cov2 = _encounter_miss_after_impulse(conj, n, burn_times, dirs, mags)
+        pc = _screening_pc(miss2, cov2, cfg.hard_body_m)
+        dist = np.linalg.norm(miss2, axis=-1)
+        relevant = future[None, None, None, :]
+        ok_k = (dist >= cfg.miss_margin * d_safe) & (pc <= cfg.pc_margin * cfg.pc_threshold)
+        ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
+        in_corr = self._in_corridor(float(mean[0]), a_ref, a_now, n, dirs, mags)
+        first = np.where(ok.any(axis=2), np.argmax(ok, axis=2), -1)  # (B, D)
+        use = _impulse_costs(first, ok, in_corr, mags)
+        if not np.isfinite(use).any():
+            return None
+        b, d = _cheapest(use, names, prefer, prefer_ratio)
+        s, exact = self._foster_checked(int(first[b, d]), miss2[b, d], cov2, future)
+        if s == len(mags):
+            return None
+        pc[b, d, s] = exact
+        per_dir = {names[j]: float(np.min(use[:, j])) for j in range(len(names))}
+        crit = int(np.argmax(np.where(future, conj.pc + 1.0 / (1.0 + conj.distance), -1)))
+        return AvoidancePlan(
+            t_burn_s=float(burn_times[b]),
+            dv_rtn=mags[s] * dirs[d],
+            trigger_pc=float(np.max(conj.pc[future])),
+            trigger_miss_m=float(np.min(conj.distance[future])),
+            planned_miss_m=float(np.min(np.where(future, dist[b, d, s], np.inf))),
+            planned_pc=float(np.max(np.where(future, pc[b, d, s], 0.0))),
+            t_ca_s=float(conj.t_ca[crit]),
+            candidates=per_dir,
+        )
+
+    def _burn_times(self, t: float, conj: Conjunction, future: NDArray[np.bool_]) -> Array:
+        """Candidate burn times (B,) [s] on the decision grid, from now to ``min_lead_s``
+        before the first future TCA."""
+        cfg = self.config
+        t_first = float(np.min(conj.t_ca[future]))
+        n_steps = max(1, int((t_first - cfg.min_lead_s - t) // self._dt))
+        pick = np.unique(np.linspace(0, n_steps - 1, min(n_steps, cfg.n_burn_times)).astype(int))
+        return t + self._dt * pick
+
+    def _in_corridor(
+        self,
+        a_mean: float,
+        a_ref: float | None,
+        a_now: float | None,
+        n: float,
+        dirs: Array,
+        mags: Array,
+    ) -> NDArray[np.bool_]:
+        """(D, S): the impulse keeps |mean a - a_ref| within the corridor (or no worse than
+        now); all True when ``a_ref`` is inf. An along-track impulse moves a by 2 s d_T / n."""
+        a_ref = a_mean if a_ref is None else float(a_ref)
+        da_ref = a_mean if math.isinf(a_ref) else a_ref
+        da_now = (a_mean if a_now is None else float(a_now)) - da_ref
+        da_new = da_now + 2.0 * mags[None, :] * dirs[:, 1:2] / n  # (D, S)
+        in_corr = np.abs(da_new) <= max(self.config.corridor_m, abs(da_now))
+        if math.isinf(a_ref):
+            in_corr = np.ones_like(in_corr)
+        return in_corr
+
+    def _foster_checked(
+        self, s: int, miss_bd: Array, cov2: Array, future: NDArray[np.bool_]
+    ) -> tuple[int, Array]:
+        """Foster check of the chosen magnitude index s, stepping up the grid while it fails:
+        (first passing index, or the grid size when none passes; its exact Pc (K,))."""
+        cfg = self.config
+        while s < miss_bd.shape[0]:
+            exact = collision_probability_2d(miss_bd[s], cov2, cfg.hard_body_m)
+            if np.all((exact <= cfg.pc_margin * cfg.pc_threshold) | ~future):
+                break
+            s += 1
+        return s, exact

@@ -1,0 +1,347 @@
+"""The hybrid controller: a learned planner over the classic plan, flown by a robust tracker.
+
+    estimate --> planner (SAC actor; every ``period_s`` and at every task change)
+             --> plan parameters, relative to the traditional plan (zero = that plan)
+             --> traditional plan (Lambert transfer, Pc-triggered avoidance impulse)
+                 + tracker (LQR keeping by default, sliding mode as an option), every 30 s
+             --> command --> safety filter (outside this module, as for every controller)
+
+The planner decides *what* to fly; the tracker flies it. The action has four axes in [-1, 1]
+(`ACTION_NAMES`), each a change to one parameter of
+`hybridorbit.policies.classic.pulse.TraditionalPulsePolicy`:
+
+0. ``keep_da``: the mean semi-major axis the tracker keeps, offset from the orbit task's
+   reference by ``keep_da * keep_da_max_m`` (the corridor is +-1 km: a bias is how a keeper
+   buys margin against drag it under-models, or keeps the altitude it will need next);
+1. ``keep_di``: the same for the mean inclination (``keep_di_max_rad``);
+2. ``avoid_margin``: the avoidance planner's miss margin (the factor on the safety distance it
+   plans for) multiplied by ``2 ** (avoid_margin * avoid_log2_range)``: a larger margin costs
+   Delta-v, a smaller one risks the filter's own push and a corridor exit;
+3. ``transfer_delay``: the first transfer burn's earliest centre after the transfer command,
+   ``plan_delay_s + transfer_delay * transfer_delay_range_s`` (>= 0), read when the transfer is
+   planned (Lambert over the window that follows).
+
+Why plan parameters and not waypoints: the classic plan is already close to the Delta-v floor
+(1.05x on the test set) and fails by leaving the corridor under model error and sensor noise;
+a residual over its parameters starts learning from a competent plan (a zero action reproduces
+it exactly), keeps the Lambert plan's fuel economy, and needs a decision every 15 minutes
+instead of every 30 s. The zero-action planner is the ablation (policy name ``hybrid_zero``:
+the shipped hybrid with its planner off), so the learned planner's own share is measurable;
+``traditional_smc`` is the zero planner over the sliding-mode tracker.
+
+Planner decisions form a semi-MDP (Sutton, Precup & Singh 1999): a decision lasts k base
+periods of the loop (30 s), its reward is the discounted sum of the loop's k step rewards,
+and the successor is discounted by gamma^k (`semi_mdp_transitions`). Discounting by elapsed
+time keeps one gamma per 30 s for every decision, whether it lasted 15 minutes or one step
+(an event such as an avoidance window opening ends the current decision early).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hybridorbit.astro.constants import DEG
+from hybridorbit.astro.dynamics import Spacecraft
+from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.policies.classic.pulse import TraditionalPulsePolicy
+
+if TYPE_CHECKING:
+    from hybridorbit.mission.tasks import Mission
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "ACTION_NAMES",
+    "HybridConfig",
+    "HybridPolicy",
+    "PlannerDecision",
+    "sac_planner",
+    "semi_mdp_transitions",
+]
+
+
+ACTION_NAMES: tuple[str, ...] = ("keep_da", "keep_di", "avoid_margin", "transfer_delay")
+"""The planner's action axes, in order (module docstring)."""
+
+Planner = Callable[[NDArray[np.float32]], Array]
+"""Observation (D,) float32 -> action (4,) in [-1, 1]."""
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """How the planner's action maps onto the traditional plan, and when it decides."""
+
+    period_s: float = 900.0
+    """Planner period [s]; a task change (Maintain, Avoid, Transfer) also triggers a decision."""
+    keep_da_max_m: float = 400.0
+    """Largest offset of the kept mean a from the reference [m] (corridor half-width 1 km)."""
+    keep_di_max_rad: float = 0.003 * DEG
+    """Largest offset of the kept mean i [rad] (corridor half-width 0.01 deg)."""
+    avoid_log2_range: float = 1.0
+    """The avoidance miss margin is scaled by 2**(+-this) at the action's extremes."""
+    transfer_delay_range_s: float = 1200.0
+    """Largest change of the first transfer burn's earliest centre [s]."""
+    tracker: str = "lqr"
+    """Keeping tracker: "lqr" (the shipped planner's) or "smc" (sliding mode: ties the LQR on
+    the nominal sets but loses under J2 model error, docs/HYBRID.md)."""
+
+    def __post_init__(self) -> None:
+        for name in ("period_s", "keep_da_max_m", "keep_di_max_rad", "transfer_delay_range_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"HybridConfig.{name}: must be finite and >= 0, got {v}")
+        if not self.period_s > 0:
+            raise ValueError(f"HybridConfig.period_s: must be > 0 s, got {self.period_s}")
+        if not (math.isfinite(self.avoid_log2_range) and 0 <= self.avoid_log2_range <= 3):
+            raise ValueError(
+                f"HybridConfig.avoid_log2_range: must lie in [0, 3], got {self.avoid_log2_range}"
+            )
+        if self.tracker not in ("smc", "lqr"):
+            raise ValueError(f"HybridConfig.tracker: 'smc' or 'lqr', got {self.tracker!r}")
+
+
+@dataclass
+class PlannerDecision:
+    """One planner decision, recorded for training and reports."""
+
+    step: int
+    """Index of the loop step (0-based act call) at which it was taken."""
+    t_s: float
+    """Mission time [s]."""
+    obs: NDArray[np.float32]
+    """Observation the planner saw (D,)."""
+    action: Array
+    """Action it returned (4,) in [-1, 1]."""
+
+
+def _make_keeper(tracker: str, spacecraft: Spacecraft) -> Any:
+    if tracker == "lqr":
+        from hybridorbit.policies.classic.lqr import LQRStationKeeper
+
+        return LQRStationKeeper(None, spacecraft)
+    from hybridorbit.policies.classic.smc import SlidingModeKeeper
+
+    return SlidingModeKeeper(None, spacecraft)
+
+
+class HybridPolicy(TraditionalPulsePolicy):
+    """Policy "hybrid": a learned planner over the traditional plan and a keeping tracker.
+
+    :param planner: observation -> action (4,); None = the zero action (the classic plan).
+    :param config: action scales, planner period and tracker choice.
+    :param layout: observation layout of ``planner`` (`hybridorbit.mission.observation.ObsLayout`).
+    :param spacecraft: nominal spacecraft.
+    :param name: policy name in reports ("hybrid"; "hybrid_zero" / "traditional_smc" for a
+        zero planner).
+    """
+
+    name = "hybrid"
+
+    def __init__(
+        self,
+        planner: Planner | None = None,
+        config: HybridConfig | None = None,
+        layout: Any = None,
+        spacecraft: Spacecraft | None = None,
+        name: str = "hybrid",
+    ) -> None:
+        self.config = config or HybridConfig()
+        self.planner = planner
+        self.layout = layout
+        self.name = name
+        spacecraft = spacecraft or Spacecraft()
+        super().__init__(
+            spacecraft=spacecraft, keeper=_make_keeper(self.config.tracker, spacecraft)
+        )
+        self._base_margin = self.avoider.config.miss_margin
+        self._base_delay_s = self.plan_delay_s
+
+    # -- Policy protocol ---------------------------------------------------------------------
+
+    def reset(self, mission: object, seed: int | None = None) -> None:
+        """Start an episode: clear the decision record and the plan offsets."""
+        super().reset(mission, seed)
+        self.decisions: list[PlannerDecision] = []
+        """Every planner decision of this episode, in order."""
+        self._step = 0
+        self._next_decision_s = -math.inf
+        self._tasks: tuple[int, int] = (-1, -1)
+        self._prev_command = np.zeros(3)
+        self._table: Any = None
+        if mission is not None and self.planner is not None:
+            from hybridorbit.mission.observation import compile_missions
+
+            self._table = compile_missions([mission], int(self.layout.n_debris_max))  # type: ignore[list-item]
+        self.action = np.zeros(len(ACTION_NAMES))
+        """The plan offsets in force (4,)."""
+
+    def observe_applied(self, command: Array) -> None:
+        """The command that reached the thrusters (the observation's previous-command feature)."""
+        self._prev_command = np.clip(np.asarray(command, dtype=np.float64).reshape(3), -1, 1)
+
+    def act(self, estimate: NavigationEstimate) -> Array:
+        """Normalised RTN command (3,) in [-1, 1]; plans first when a decision is due."""
+        t = float(estimate.t_s)
+        if self._decision_due(t):
+            self._decide(estimate)
+        self._step += 1
+        return super().act(estimate)
+
+    # -- planning ------------------------------------------------------------------------------
+
+    def _decision_due(self, t: float) -> bool:
+        mission = self.mission
+        if mission is None:
+            return False
+        tasks = (
+            id(mission.active_task(t)),  # type: ignore[attr-defined]
+            id(mission.orbit_task(t)),  # type: ignore[attr-defined]
+        )
+        if tasks != self._tasks or t >= self._next_decision_s - 1e-6:
+            self._tasks = tasks
+            self._next_decision_s = t + self.config.period_s
+            return True
+        return False
+
+    def encode(self, estimate: NavigationEstimate) -> NDArray[np.float32]:
+        """The planner's observation: the learned policies' encoder (obs-v1, tokens)."""
+        from hybridorbit.mission.observation import encode_observation
+
+        mission = cast("Mission", self.mission)  # set by reset; the protocol types it object
+        flat = encode_observation(
+            estimate, mission, self._prev_command, layout=self.layout, table=self._table
+        )
+        return np.asarray(flat, dtype=np.float32)
+
+    def _decide(self, estimate: NavigationEstimate) -> None:
+        if self.planner is None:
+            action = np.zeros(len(ACTION_NAMES))
+            obs = np.zeros(0, dtype=np.float32)
+        else:
+            obs = self.encode(estimate)
+            action = np.clip(np.asarray(self.planner(obs), dtype=np.float64).reshape(-1), -1, 1)
+            if action.shape != (len(ACTION_NAMES),) or not np.all(np.isfinite(action)):
+                raise ValueError(
+                    f"planner action: expected finite ({len(ACTION_NAMES)},), got {action!r}"
+                )
+        self.decisions.append(PlannerDecision(self._step, float(estimate.t_s), obs, action))
+        self.apply_action(action, float(estimate.t_s))
+
+    def apply_action(self, action: Array, t_s: float) -> None:
+        """Set the plan parameters for ``action`` (4,) (module docstring) at time ``t_s``."""
+        cfg = self.config
+        self.action = np.asarray(action, dtype=np.float64).copy()
+        keep_da, keep_di, margin, delay = self.action
+        orbit = self.mission.orbit_task(t_s) if self.mission is not None else None  # type: ignore[attr-defined]
+        if orbit is not None:
+            if hasattr(orbit, "a_ref_m"):
+                a_ref, i_ref = float(orbit.a_ref_m), float(orbit.inc_ref_rad)
+            else:
+                a_ref, i_ref = float(orbit.a_target_m), float(orbit.inc_target_rad)
+            self.keeper.set_reference(
+                a_ref + keep_da * cfg.keep_da_max_m, i_ref + keep_di * cfg.keep_di_max_rad
+            )
+        self.avoider.config = replace(
+            self.avoider.config,
+            miss_margin=self._base_margin * 2.0 ** (margin * cfg.avoid_log2_range),
+        )
+        self.plan_delay_s = max(0.0, self._base_delay_s + delay * cfg.transfer_delay_range_s)
+
+    # -- loading -------------------------------------------------------------------------------
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike[str] | None = None, layout: Any = None
+    ) -> HybridPolicy:
+        """The planner of a trained checkpoint (SAC, 4 actions), deterministic (tanh(mean)).
+
+        :param path: checkpoint; None = the shipped ``hybridorbit/policies/checkpoints/hybrid.pt``.
+        """
+        from hybridorbit.policies.learned.sac.policy import PACKAGE_CHECKPOINTS, SACPolicy
+
+        # The learned policies' loader: layout check, non-finite weights and foreign files
+        # refused naming the file, actor in eval mode.
+        path = Path(path) if path is not None else PACKAGE_CHECKPOINTS / "hybrid.pt"
+        learned = SACPolicy.from_checkpoint(path, layout)
+        agent = learned.agent
+        if agent.act_dim != len(ACTION_NAMES):
+            raise ValueError(
+                f"{path}: act_dim={agent.act_dim}, a hybrid planner has {len(ACTION_NAMES)}"
+            )
+        config = HybridConfig(**dict(learned.extra.get("hybrid_config", {})))
+        policy = cls(sac_planner(agent), config, agent.layout)
+        policy.source = str(path)  # type: ignore[attr-defined]
+        return policy
+
+
+def sac_planner(agent: Any, deterministic: bool = True) -> Planner:
+    """A planner from a SAC agent: tanh(mean) (``deterministic``) or a sample, no autograd."""
+    import torch
+
+    def planner(obs: NDArray[np.float32]) -> Array:
+        with torch.inference_mode():
+            return np.asarray(agent.act(obs, deterministic=deterministic), dtype=np.float64)
+
+    return planner
+
+
+@dataclass
+class Transitions:
+    """Semi-MDP transitions of one episode. Shapes: (J, D), (J, 4), (J,), (J, D), (J,), (J,)."""
+
+    obs: NDArray[np.float32]
+    action: NDArray[np.float32]
+    reward: NDArray[np.float32]
+    next_obs: NDArray[np.float32]
+    terminated: NDArray[np.float32]
+    gamma_power: NDArray[np.float32]
+
+
+def semi_mdp_transitions(
+    decisions: list[PlannerDecision], step_rewards: Array, gamma: float
+) -> Transitions:
+    """Planner transitions from one finished episode.
+
+    Decision j taken at loop step k_j lasts k = k_{j+1} - k_j steps; its reward is
+    R_j = sum_{m=0}^{k-1} gamma^m r_{k_j + m} and its successor is decision j + 1, discounted by
+    gamma^k. The last decision ends with the mission (terminated: the timeline is over, so
+    nothing is bootstrapped; ``next_obs`` is then its own observation, never read).
+
+    :param step_rewards: the loop's reward per step (T,).
+    :param gamma: discount per loop step.
+    """
+    rewards = np.asarray(step_rewards, dtype=np.float64)
+    if not decisions:
+        dim = 0
+        empty = np.zeros((0, dim), dtype=np.float32)
+        z = np.zeros(0, dtype=np.float32)
+        return Transitions(empty, np.zeros((0, len(ACTION_NAMES)), np.float32), z, empty, z, z)
+    steps = [d.step for d in decisions] + [len(rewards)]
+    obs, act, rew, nxt, term, power = [], [], [], [], [], []
+    for j, d in enumerate(decisions):
+        k0, k1 = steps[j], steps[j + 1]
+        k = max(k1 - k0, 1)
+        seg = rewards[k0:k1]
+        rew.append(float(np.sum(seg * gamma ** np.arange(seg.size))))
+        obs.append(d.obs)
+        act.append(d.action)
+        last = j == len(decisions) - 1
+        nxt.append(d.obs if last else decisions[j + 1].obs)
+        term.append(1.0 if last else 0.0)
+        power.append(float(k))
+    return Transitions(
+        np.asarray(obs, dtype=np.float32),
+        np.asarray(act, dtype=np.float32),
+        np.asarray(rew, dtype=np.float32),
+        np.asarray(nxt, dtype=np.float32),
+        np.asarray(term, dtype=np.float32),
+        np.asarray(power, dtype=np.float32),
+    )

@@ -1,0 +1,423 @@
+"""Training of the hybrid's planner in the closed loop (the engine of `python -m hybridorbit.train
+--preset hybrid`): missions with domain randomisation, the planner's SAC on semi-MDP
+transitions, validation, the best-keeper, export."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, replace
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hybridorbit.io import atomic_write_json
+
+__all__ = ["HybridTrainConfig", "PlannerTrainer", "export_planner", "validation_missions"]
+
+
+@dataclass(frozen=True)
+class HybridTrainConfig:
+    """Settings of one planner training run (one default per knob)."""
+
+    seed: int = 0
+    """Seeds the networks, the missions, the randomisation and the sensor noise."""
+    episodes: int = 3000
+    """Training episodes (closed-loop missions)."""
+    max_wall_s: float = 5400.0
+    """Stop after this much wall time [s] (checked between episodes)."""
+    gamma: float = 0.998
+    """Discount per 30 s loop step (0.94 per 15-minute decision; horizon ~4 h)."""
+    batch_size: int = 128
+    """SAC minibatch."""
+    updates_per_transition: float = 4.0
+    """SAC updates per new planner transition."""
+    learning_starts: int = 256
+    """Transitions stored before the first update."""
+    replay_capacity: int = 200_000
+    """Replay size (transitions)."""
+    lr: float = 3e-4
+    """Actor, critic and temperature learning rate."""
+    init_alpha: float = 0.05
+    """Initial entropy temperature (small: exploration stays near the classic plan)."""
+    target_entropy: float = -6.0
+    """SAC target entropy [nats] (-1.5 per axis: a ~0.1-0.2 spread around the mean)."""
+    d_model: int = 32
+    """Attention width of the token encoder."""
+    hidden: int = 128
+    """Residual MLP width."""
+    p_stage3: float = 0.85
+    """Probability of a stage-3 (maintain + avoid + transfer) mission, else stage 2."""
+    dr_ramp_episodes: int = 400
+    """Episodes over which the randomisation widens from nominal to its full ranges."""
+    validate_every: int = 50
+    """Episodes between validations."""
+    checkpoint_every: int = 10
+    """Episodes between ``last.pt`` writes."""
+    n_validation: int = 12
+    """Validation missions per validation, even, 2-12: half nominal, half hard (the set's
+    first ``n/2`` of each kind; fewer only for quick checks)."""
+    tracker: str = "lqr"
+    """The hybrid's keeping tracker: "smc" or "lqr"
+    (`hybridorbit.policies.hybrid.HybridConfig.tracker`)."""
+
+    def __post_init__(self) -> None:
+        ints = ("episodes", "batch_size", "learning_starts", "replay_capacity", "d_model", "hidden")
+        for name in (*ints, "validate_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"HybridTrainConfig.{name}: must be an int >= 1, got {v!r}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**31):
+            raise ValueError(
+                f"HybridTrainConfig.seed: must be an int in [0, 2^31), got {self.seed}"
+            )
+        if not (isinstance(self.n_validation, int) and self.n_validation in range(2, 13, 2)):
+            raise ValueError(
+                f"HybridTrainConfig.n_validation: must be an even int in [2, 12], "
+                f"got {self.n_validation!r}"
+            )
+        if self.tracker not in ("smc", "lqr"):
+            raise ValueError(f"HybridTrainConfig.tracker: 'smc' or 'lqr', got {self.tracker!r}")
+        if not (isinstance(self.dr_ramp_episodes, int) and self.dr_ramp_episodes >= 0):
+            raise ValueError(
+                "HybridTrainConfig.dr_ramp_episodes: must be an int >= 0, "
+                f"got {self.dr_ramp_episodes}"
+            )
+        checks = {
+            "max_wall_s": (1.0, 1e6),
+            "gamma": (0.5, 0.99999),
+            "updates_per_transition": (0.0, 64.0),
+            "lr": (1e-7, 1e-1),
+            "init_alpha": (1e-6, 10.0),
+            "target_entropy": (-50.0, 10.0),
+            "p_stage3": (0.0, 1.0),
+        }
+        for name, (lo, hi) in checks.items():
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"HybridTrainConfig.{name}: must lie in [{lo}, {hi}], got {v!r}")
+
+
+# Full randomisation ranges (uniform unless noted). The high-perturbation set (density x1.5,
+# J2 x1.2) and the noise sweep (x2, x4, x8) lie inside them; their missions never do.
+def _training_mission(cfg: HybridTrainConfig, episode: int, width: float) -> tuple[Any, float]:
+    from hybridorbit.mission.randomisation import draw_randomisation, perturbation_of
+    from hybridorbit.mission.scenarios import sample_training_mission
+
+    rng = np.random.default_rng([cfg.seed, 1, episode])
+    knobs = draw_randomisation(rng, width)
+    stage = 3 if rng.random() < cfg.p_stage3 else 2
+    # The closed loop scales its own sensors by the noise scale (build_parts).
+    pert = perturbation_of(knobs, observation_noise=False)
+    return sample_training_mission(rng, stage, pert), knobs["noise_scale"]
+
+
+@cache
+def validation_missions(seed: int = 0) -> tuple[tuple[Any, float], ...]:
+    """The fixed validation set: 12 stage-3 missions (mission, noise scale); the last six with
+    density x1.5, J2 x1.2 and noise x4. Drawn from their own seed, never from the test sets.
+    Built once per seed (missions are frozen): every validation of a run flies the same set."""
+    from hybridorbit.mission.perturbations import Perturbation
+    from hybridorbit.mission.scenarios import sample_training_mission
+
+    rng = np.random.default_rng([seed, 99])
+    out = []
+    for k in range(12):
+        hard = k >= 6
+        pert = Perturbation(density_scale=1.5, j2_scale=1.2) if hard else Perturbation()
+        out.append((sample_training_mission(rng, 3, pert), 4.0 if hard else 1.0))
+    return tuple(out)
+
+
+def run_closed_loop(policy: Any, mission: Any, noise_scale: float, rng: np.random.Generator) -> Any:
+    """One closed-loop episode of ``policy`` behind the shared navigator and safety filter."""
+    from hybridorbit.closedloop.parts import EpisodeSetup, build_parts, run_mission
+
+    setup = EpisodeSetup(method="coast", filter_on=True, noise_scale=noise_scale)
+    parts = replace(build_parts(setup, mission), policy=policy)
+    return run_mission(setup, mission, rng, parts)
+
+
+class PlannerTrainer:
+    """State of one training run: agent, replay, counters; ``run()`` trains to the budget."""
+
+    def __init__(self, cfg: HybridTrainConfig, out: Path) -> None:
+        import torch
+
+        from hybridorbit.mission.observation import ObsLayout
+        from hybridorbit.policies.hybrid import ACTION_NAMES, HybridConfig, HybridPolicy
+        from hybridorbit.policies.learned.sac.agent import SAC
+        from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
+        from hybridorbit.policies.learned.sac.replay import ReplayBuffer
+        from hybridorbit.policies.learned.torch_utils import configure_torch
+
+        configure_torch(num_threads=1, flush_denormal=True)
+        self.cfg = cfg
+        self.out = out
+        self.layout = ObsLayout()
+        self.hybrid_config = HybridConfig(tracker=cfg.tracker)
+        net = NetworkConfig(d_model=cfg.d_model, hidden=cfg.hidden, share_encoder=True)
+        sac_cfg = SACConfig(
+            gamma=cfg.gamma,
+            actor_lr=cfg.lr,
+            critic_lr=cfg.lr,
+            alpha_lr=cfg.lr,
+            init_alpha=cfg.init_alpha,
+            target_entropy=cfg.target_entropy,
+            net=net,
+        )
+        self.agent = SAC(self.layout, len(ACTION_NAMES), sac_cfg, seed=cfg.seed)
+        # Zero mean head: the untrained planner's deterministic action is exactly the classic
+        # plan, so learning starts from it (and episode 0's validation measures it).
+        with torch.no_grad():
+            out_layer = self.agent.actor.head.out
+            out_layer.weight[..., : len(ACTION_NAMES)] = 0.0
+            out_layer.bias[..., : len(ACTION_NAMES)] = 0.0
+        self.replay = ReplayBuffer(cfg.replay_capacity, self.layout.dim, len(ACTION_NAMES))
+        self.episode = 0
+        self.updates = 0
+        self.env_steps = 0
+        """Closed-loop control steps flown in training episodes (the env steps of the SAC's
+        training table; a planner decision spans several)."""
+        self.decisions = 0
+        self.wall_s = 0.0
+        self.best: tuple[float, float] = (-1.0, -math.inf)
+        self.policy_cls = HybridPolicy
+
+    # -- persistence -----------------------------------------------------------------------------
+
+    def _extra(self) -> dict[str, Any]:
+        return {
+            "episode": self.episode,
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "decisions": self.decisions,
+            "wall_s": self.wall_s,
+            "best_success": self.best[0],
+            "best_neg_dv": self.best[1],
+            "replay": self.replay.state_dict(),
+            "hybrid_config": dataclasses.asdict(self.hybrid_config),
+            "train_config": json.dumps(dataclasses.asdict(self.cfg)),
+        }
+
+    def save(self, name: str, with_replay: bool = True) -> Path:
+        extra = self._extra()
+        if not with_replay:
+            extra.pop("replay")
+        return self.agent.save(self.out / name, extra)
+
+    def resume(self, path: Path) -> None:
+        from hybridorbit.policies.learned.sac.agent import SAC
+
+        agent, extra = SAC.load(path, layout=self.layout)
+        self.agent = agent
+        self.replay.load_state_dict(extra["replay"])
+        self.episode = int(extra["episode"])
+        self.updates = int(extra["updates"])
+        # Checkpoints written before these counters existed resume with them unknown (-1).
+        self.env_steps = int(extra.get("env_steps", -1))
+        self.decisions = int(extra.get("decisions", -1))
+        self.wall_s = float(extra["wall_s"])
+        self.best = (float(extra["best_success"]), float(extra["best_neg_dv"]))
+
+    # -- training --------------------------------------------------------------------------------
+
+    def planner(self, deterministic: bool) -> Any:
+        from hybridorbit.policies.hybrid import sac_planner
+
+        return sac_planner(self.agent, deterministic)
+
+    def validate(self) -> dict[str, float]:
+        half = self.cfg.n_validation // 2
+        missions = validation_missions()
+        chosen = [(k, missions[k]) for k in (*range(half), *range(6, 6 + half))]
+        rows = []
+        for k, (mission, noise) in chosen:
+            policy = self.policy_cls(self.planner(True), self.hybrid_config, self.layout)
+            res = run_closed_loop(policy, mission, noise, np.random.default_rng([7, k]))
+            rows.append((float(res.metrics["success"]), float(res.metrics["dv_total_m_s"])))
+        arr = np.asarray(rows)
+        return {
+            "success": float(arr[:, 0].mean()),
+            "success_nominal": float(arr[:half, 0].mean()),
+            "success_hard": float(arr[half:, 0].mean()),
+            "dv_mean_m_s": float(arr[:, 1].mean()),
+        }
+
+    def train_episode(self) -> dict[str, Any]:
+        from hybridorbit.policies.hybrid import semi_mdp_transitions
+
+        cfg = self.cfg
+        width = 1.0 if cfg.dr_ramp_episodes == 0 else min(1.0, self.episode / cfg.dr_ramp_episodes)
+        mission, noise = _training_mission(cfg, self.episode, width)
+        policy = self.policy_cls(self.planner(False), self.hybrid_config, self.layout)
+        res = run_closed_loop(
+            policy, mission, noise, np.random.default_rng([cfg.seed, 2, self.episode])
+        )
+        tr = semi_mdp_transitions(policy.decisions, res.series["reward_total"], cfg.gamma)
+        self.replay.add(tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminated, tr.gamma_power)
+        if self.env_steps >= 0:
+            self.env_steps += len(res.series["reward_total"])
+            self.decisions += len(tr.reward)
+        losses: dict[str, float] = {}
+        if len(self.replay) >= cfg.learning_starts:
+            rng = np.random.default_rng([cfg.seed, 4, self.episode])
+            n_updates = round(cfg.updates_per_transition * len(tr.reward))
+            for _ in range(n_updates):
+                out = self.agent.update(self.replay.sample(cfg.batch_size, rng))
+                self.updates += 1
+            if n_updates:
+                losses = {k: float(v) for k, v in out.items()}
+        return {
+            "episode": self.episode,
+            "mission": mission.name,
+            "noise_scale": round(noise, 3),
+            "dr_width": round(width, 3),
+            "decisions": len(tr.reward),
+            "return": float(np.sum(res.series["reward_total"])),
+            "success": bool(res.metrics["success"]),
+            "dv_m_s": float(res.metrics["dv_total_m_s"]),
+            "reason": str(res.metrics["reason"]),
+            "updates": self.updates,
+            "critic_loss": losses.get("critic_loss", float("nan")),
+            "alpha": losses.get("alpha", float("nan")),
+        }
+
+    def run(self, progress: bool = True) -> None:
+        from tqdm import tqdm
+
+        from hybridorbit.policies.learned.sac.csv_log import CsvLog
+
+        cfg = self.cfg
+        episodes_log = CsvLog(self.out / "episodes.csv", EPISODE_COLUMNS)
+        validation_log = CsvLog(self.out / "validation.csv", VALIDATION_COLUMNS)
+        start = time.perf_counter() - self.wall_s
+        bar = tqdm(total=cfg.episodes, initial=self.episode, disable=not progress, unit="ep")
+        if self.episode == 0:
+            self._validate_and_keep(validation_log, start)
+        while self.episode < cfg.episodes and time.perf_counter() - start < cfg.max_wall_s:
+            row = self.train_episode()
+            self.episode += 1
+            self.wall_s = time.perf_counter() - start
+            row["wall_s"] = round(self.wall_s, 1)
+            episodes_log.write(row)
+            episodes_log.flush()
+            bar.update(1)
+            bar.set_postfix(succ=row["success"], dv=f"{row['dv_m_s']:.0f}", upd=self.updates)
+            if self.episode % cfg.validate_every == 0:
+                self._validate_and_keep(validation_log, start)
+            if self.episode % cfg.checkpoint_every == 0:
+                self.save("last.pt")
+        self.save("last.pt")
+        self.write_summary()
+        bar.close()
+        episodes_log.close()
+        validation_log.close()
+
+    def write_summary(self) -> None:
+        """summary.json: the run's totals, with the keys the SAC trainer's summary uses for them
+        (``python -m hybridorbit.seeds --train-root`` reads wall_s, steps and updates)."""
+        counted = self.env_steps >= 0
+        atomic_write_json(
+            self.out / "summary.json",
+            {
+                "episodes": self.episode,
+                "steps": self.env_steps if counted else None,
+                "decisions": self.decisions if counted else None,
+                "updates": self.updates,
+                "wall_s": round(self.wall_s, 1),
+                "best_validation_success": self.best[0],
+                "best_validation_dv_m_s": -self.best[1],
+            },
+        )
+
+    def _validate_and_keep(self, log: Any, start: float) -> None:
+        val = self.validate()
+        score = (val["success"], -val["dv_mean_m_s"])
+        improved = score > self.best
+        if improved:
+            self.best = score
+            self.save("best.pt", with_replay=False)
+        row = {"episode": self.episode, "updates": self.updates, **val, "best": improved}
+        row["wall_s"] = round(time.perf_counter() - start, 1)
+        log.write(row)
+        log.flush()
+
+
+EPISODE_COLUMNS = (
+    "episode",
+    "mission",
+    "noise_scale",
+    "dr_width",
+    "decisions",
+    "return",
+    "success",
+    "dv_m_s",
+    "reason",
+    "updates",
+    "critic_loss",
+    "alpha",
+    "wall_s",
+)
+"""episodes.csv: one row per training episode (``episode`` = its 0-based index)."""
+
+
+VALIDATION_COLUMNS = (
+    "episode",
+    "updates",
+    "success",
+    "success_nominal",
+    "success_hard",
+    "dv_mean_m_s",
+    "best",
+    "wall_s",
+)
+"""validation.csv: one row per validation (``episode`` = episodes trained before it)."""
+
+
+def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
+    """Ship the planner checkpoint ``src`` (a run's ``best.pt``) as ``dst`` with a JSON card.
+
+    The card records where it came from (run folder, its config, the validation history, the
+    file's sha256); closed-loop numbers are added by whoever evaluates it, with their command.
+    """
+    import hashlib
+    import shutil
+
+    from hybridorbit.policies.hybrid import HybridPolicy
+
+    HybridPolicy.from_checkpoint(src)  # refuses a foreign, mismatched or non-finite file
+    run = src.parent
+    config = (
+        json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    )
+    validation = []
+    if (run / "validation.csv").is_file():
+        with (run / "validation.csv").open(newline="") as fh:
+            validation = list(csv.DictReader(fh))
+    tmp = dst.with_suffix(dst.suffix + ".tmp")
+    shutil.copyfile(src, tmp)
+    tmp.replace(dst)
+    digest = hashlib.sha256(dst.read_bytes()).hexdigest()
+    card = {
+        "policy": "hybrid",
+        "file": dst.name,
+        "trained_from": str(src),
+        "train_config": config.get("train", {}),
+        "train_command": " ".join(config.get("argv", [])),
+        "export_command": command,
+        "validation_history": validation,
+        "size_bytes": dst.stat().st_size,
+        "sha256": digest,
+    }
+    atomic_write_json(dst.with_suffix(".json"), card)
+    return card
+
+
+FLAG_FIELDS = ("seed", "episodes", "max_wall_s", "validate_every", "tracker", "n_validation")
+"""HybridTrainConfig fields set by the flag of the same name (``--max-wall-s`` -> max_wall_s)."""

@@ -89,7 +89,7 @@ def test_typical_traditional_behind_ukf_and_filter_is_safe_and_near_the_floor():
     # 1 km corridor on this one mission by about 120 m (its own along-track avoidance burns
     # take a to -450 m and the filter's radial pushes over the rest of the encounter add the
     # rest); behind equal weights it stays in. On the 60 sequences of the three sets the
-    # weights raise it from 0.95 / 0.80 / 0.80 to 1.00 / 0.85 / 0.90 (docs/RESULTS.md).
+    # weights raise it from 0.95 / 0.80 / 0.80 to 1.00 / 0.85 / 0.90 (docs/HISTORY.md, sweep_v5).
     result = run_named_episode(EpisodeSetup(method="traditional", filter_on=True), "typical", 0)
     m = result.metrics
     assert m["reason"] == "complete" and m["transfer_done"]

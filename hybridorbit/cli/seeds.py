@@ -2,7 +2,7 @@
 
     python -m hybridorbit.seeds --root runs/seedeval --train-root runs \\
         --group "sac=v6-s0,v6-s1,v6-s2" --group "sb3_sac=sb3-s0,sb3-s1,sb3-s2" \\
-        --scenarios test high-perturbation new-threat --out docs/RESULTS_seeds.md
+        --scenarios test high-perturbation new-threat --out docs/data/seeds/RESULTS_seeds.md
 
 Each ``ROOT/SCENARIO/RUN/metrics.json`` is the output of ``python -m hybridorbit.run --out``
 for one seed's checkpoint on one scenario set (closed loop: UKF and CBF filter). The report

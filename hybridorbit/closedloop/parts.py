@@ -84,7 +84,7 @@ per set, UKF + filter: classic test / high-perturbation / new-threat 0.90 / 0.60
 1.00 / 0.65 / 0.95; the shipped v9 SAC (trained behind equal weights) 0.80 / 0.40 / 0.55 ->
 0.90 / 0.40 / 0.60, its 18 corridor exits -> 13, none of them after a filter push. The normal
 axis weighted too, (1, 10, 10), gave classic 0.85 on new-threat; (1, 30, 1) 0.95 as (1, 10,
-1). docs/RESULTS.md, "v10: a filter push that spares the corridor", has every method."""
+1). docs/HISTORY.md (sweep_v5) has every method."""
 
 
 def safety_config(

@@ -5,11 +5,12 @@ with a small command."""
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig, SafetyCounters
+from tests.safety.common import R_REF, V_REF, property_settings
 
 F_MAX = 20.0
 D_SAFE = 200.0
@@ -18,16 +19,7 @@ A_REF = 6878.0e3
 N_MEAN = np.sqrt(MU / A_REF**3)  # mean motion of the 500 km reference orbit [rad/s]
 # The filter only needs r, v for the RTN axes: with r along x and v along y, RTN = xyz,
 # so the local frames below are RTN-aligned (Hill frame for Clohessy-Wiltshire).
-R_REF = np.array([A_REF, 0.0, 0.0])
-V_REF = np.array([0.0, np.sqrt(MU / A_REF), 0.0])
-
-HYP = settings(
-    max_examples=12,
-    deadline=None,
-    derandomize=True,
-    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: it takes minutes
-    suppress_health_check=[HealthCheck.too_slow],
-)
+HYP = property_settings(12)
 
 
 def _unit(x, y, z):

@@ -18,28 +18,19 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 from hybridorbit.safety import CBFSafetyFilter, Obstacles, SafetyConfig
 from hybridorbit.safety.barriers import rtn_basis
+from tests.safety.common import R_REF, V_REF, property_settings
 
-MU = 3.986004418e14
-A_REF = 6878.0e3
-R_REF = np.array([A_REF, 0.0, 0.0])
-V_REF = np.array([0.0, np.sqrt(MU / A_REF), 0.0])
 MASS = 500.0
 RELAX_TOL = SafetyConfig().relax_tol
 GRID = np.stack(np.meshgrid(*[np.linspace(-1.0, 1.0, 21)] * 3, indexing="ij"), -1).reshape(-1, 3)
 
-HYP = settings(
-    max_examples=120,
-    deadline=None,
-    derandomize=True,
-    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: it takes minutes
-    suppress_health_check=[HealthCheck.too_slow],
-)
+HYP = property_settings(120)
 
 
 def _rows_in_force(flt: CBFSafetyFilter) -> tuple[np.ndarray, np.ndarray]:
@@ -97,6 +88,15 @@ def _object(kind: int, dist: float, speed: float, az: float, el: float, miss: fl
     return side + e * 10.0 * dist, nu
 
 
+def _filtered(objs, w, u_nom):  # type: ignore[no-untyped-def]
+    """(filter, obstacles, command, record) of one call on drawn objects, weights, nominal."""
+    pos, vel = zip(*(_object(*o) for o in objs), strict=True)
+    obstacles = Obstacles(np.array(pos), np.array(vel), np.full(len(objs), 5.0))
+    flt = CBFSafetyFilter(SafetyConfig(dt_s=30.0, deviation_weights_rtn=w))
+    a, rec = flt.filter(np.array(u_nom), R_REF, V_REF, MASS, obstacles)
+    return flt, obstacles, a, rec
+
+
 objects = st.tuples(
     st.integers(0, 1),
     st.floats(150.0, 900.0),
@@ -112,10 +112,8 @@ nominals = st.tuples(*[st.floats(-1.5, 1.5)] * 3)
 @HYP
 @given(st.lists(objects, min_size=1, max_size=4), weights, nominals)
 def test_filter_relaxes_only_when_no_command_keeps_every_barrier(objs, w, u_nom) -> None:
-    pos, vel = zip(*(_object(*o) for o in objs), strict=True)
-    obstacles = Obstacles(np.array(pos), np.array(vel), np.full(len(objs), 5.0))
-    flt = CBFSafetyFilter(SafetyConfig(dt_s=30.0, deviation_weights_rtn=w))
-    a, rec = flt.filter(np.array(u_nom), R_REF, V_REF, MASS, obstacles)
+    flt, obstacles, a, rec = _filtered(objs, w, u_nom)
+    pos, vel = obstacles.rel_position, obstacles.rel_velocity
     g, b = _rows_in_force(flt)
     if not _some_command_keeps_all(g, b, obstacles):
         return
@@ -143,10 +141,7 @@ def test_the_reported_case_keeps_the_barrier_whatever_the_weights() -> None:
 @HYP
 @given(st.lists(objects, min_size=1, max_size=4), weights, nominals)
 def test_filtering_the_filtered_command_changes_nothing(objs, w, u_nom) -> None:
-    pos, vel = zip(*(_object(*o) for o in objs), strict=True)
-    obstacles = Obstacles(np.array(pos), np.array(vel), np.full(len(objs), 5.0))
-    flt = CBFSafetyFilter(SafetyConfig(dt_s=30.0, deviation_weights_rtn=w))
-    a, rec = flt.filter(np.array(u_nom), R_REF, V_REF, MASS, obstacles)
+    flt, obstacles, a, rec = _filtered(objs, w, u_nom)
     a2, rec2 = flt.filter(a, R_REF, V_REF, MASS, obstacles)
     if rec.status != "relaxed":
         assert rec2.status == "nominal_safe", (rec.status, rec2.status)

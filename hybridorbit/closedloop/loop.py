@@ -19,9 +19,9 @@ Timing per decision k at time t_k:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -213,15 +213,16 @@ class _TruthSample:
     """(K, 3) object minus spacecraft velocity [m/s]."""
 
     @classmethod
-    def read(cls, sim: BatchSim, n_objects: int) -> _TruthSample:
-        rel_pos = sim.rel_pos[0, :n_objects].copy()
-        rel_vel = sim.rel_vel[0, :n_objects].copy()
+    def read(cls, sim: BatchSim, i: int, n_objects: int) -> _TruthSample:
+        """Member ``i`` of the simulator, its first ``n_objects`` objects (the others pad)."""
+        rel_pos = sim.rel_pos[i, :n_objects].copy()
+        rel_vel = sim.rel_vel[i, :n_objects].copy()
         return cls(
-            t_s=float(sim.t[0]),
-            own_state=sim.state[0].copy(),
-            own_mean=sim.mean[0].copy(),
-            debris_state=sim.state[0, None, :6] + np.concatenate([rel_pos, rel_vel], axis=1),
-            visible=sim.vis[0, :n_objects].copy(),
+            t_s=float(sim.t[i]),
+            own_state=sim.state[i].copy(),
+            own_mean=sim.mean[i].copy(),
+            debris_state=sim.state[i, None, :6] + np.concatenate([rel_pos, rel_vel], axis=1),
+            visible=sim.vis[i, :n_objects].copy(),
             rel_pos=rel_pos,
             rel_vel=rel_vel,
         )
@@ -293,10 +294,11 @@ class _EpisodeLog:
         rows["time_policy_s"].append(times_s[1])
         rows["time_filter_s"].append(times_s[2])
 
-    def add_reward(self, reward: Array, info: dict[str, Any]) -> None:
-        self.rows["reward_total"].append(float(reward[0]))
+    def add_reward(self, reward: Array, info: dict[str, Any], i: int) -> None:
+        """Member ``i``'s reward of the step the simulator just took."""
+        self.rows["reward_total"].append(float(reward[i]))
         for k in TERMS:
-            self.terms[k].append(float(info["reward_terms"][k][0]))
+            self.terms[k].append(float(info["reward_terms"][k][i]))
 
     def series(self, mission: Mission, method: str, end_s: float, dt_s: float) -> dict[str, Array]:
         """The episode's arrays; ``end_s`` closes the task windows, ``dt_s`` the decision period."""
@@ -320,12 +322,13 @@ class _EpisodeLog:
         return series
 
 
-def _single_mission_sim(mission: Mission, env_cfg: EnvConfig) -> BatchSim:
-    """The environment's batched simulator with ``mission`` loaded as its one member."""
-    sim = BatchSim(1, env_cfg)
-    pool = MissionPool.build([mission], env_cfg)
-    sim.load(np.array([0]), pool, np.array([0]))
-    return sim
+def _mission_sim(missions: Sequence[Mission], env_cfg: EnvConfig) -> tuple[BatchSim, MissionPool]:
+    """The environment's batched simulator with mission i loaded as member i, and its pool."""
+    n = len(missions)
+    sim = BatchSim(n, env_cfg)
+    pool = MissionPool.build(list(missions), env_cfg)
+    sim.load(np.arange(n), pool, np.arange(n))
+    return sim, pool
 
 
 def _initial_estimate(
@@ -391,6 +394,173 @@ def _target_now(mission: Mission, t_s: float) -> tuple[float, float]:
     return (np.nan, np.nan) if orbit is None else _goal_elements(orbit)
 
 
+class EpisodePartsLike(Protocol):
+    """One episode's parts, as `hybridorbit.closedloop.parts.Parts` holds them."""
+
+    @property
+    def policy(self) -> PolicyLike: ...
+
+    @property
+    def navigator(self) -> NavigatorLike: ...
+
+    @property
+    def safety_filter(self) -> SafetyFilterLike: ...
+
+    @property
+    def own_sensor(self) -> OwnSensorLike: ...
+
+    @property
+    def debris_sensor(self) -> DebrisSensorLike: ...
+
+    @property
+    def make_obstacles(self) -> ObstacleFactory | None: ...
+
+
+@dataclass(frozen=True)
+class _LoopParts:
+    """`EpisodePartsLike` from loose arguments (`run_episode`)."""
+
+    policy: PolicyLike
+    navigator: NavigatorLike
+    safety_filter: SafetyFilterLike
+    own_sensor: OwnSensorLike
+    debris_sensor: DebrisSensorLike
+    make_obstacles: ObstacleFactory | None
+
+
+class MemberEnd(NamedTuple):
+    """A member's simulator rows read when its episode ended (before its row is reused)."""
+
+    t_s: float
+    """End time [s]."""
+    state: Array
+    """Final truth state (7,)."""
+    episode: dict[str, Any]
+    """`BatchSim.episode_info` of the member (arrays of length 1)."""
+    done_task: NDArray[np.bool_]
+    """(T,) which of the mission's tasks were reached."""
+
+
+class _Member:
+    """What the lockstep loop keeps of one episode between decisions."""
+
+    def __init__(
+        self, i: int, mission: Mission, parts: EpisodePartsLike, rng: np.random.Generator
+    ) -> None:
+        self.i, self.mission, self.parts, self.rng = i, mission, parts, rng
+        self.n_objects = len(mission.debris)
+        self.object_ids = np.arange(self.n_objects)
+        self.log = _EpisodeLog(self.n_objects)
+        self.applied_n = np.zeros(3)
+        # Learned policies feed the applied (filtered) command back as an observation feature.
+        self.observe_applied = getattr(parts.policy, "observe_applied", lambda command: None)
+        self.reason: str | None = None
+        self.end: MemberEnd | None = None
+
+    def decide(self, sim: BatchSim, dt_s: float) -> Array:
+        """Sense, estimate, act and certify at the member's decision time; its command (3,)."""
+        p, mission = self.parts, self.mission
+        now = _TruthSample.read(sim, self.i, self.n_objects)
+        t0 = time.perf_counter()
+        estimate = _estimate(
+            p.navigator, p.own_sensor, p.debris_sensor, now, self.applied_n, self.object_ids,
+            self.rng,
+        )  # fmt: skip
+        t1 = time.perf_counter()
+        u_nom = np.asarray(p.policy.act(estimate), dtype=np.float64).reshape(3)
+        t2 = time.perf_counter()
+        u_safe, record = _certify(
+            p.safety_filter, u_nom, estimate, mission, p.make_obstacles, now.t_s, dt_s
+        )
+        t3 = time.perf_counter()
+        u_safe = np.asarray(u_safe, dtype=np.float64)
+        self.observe_applied(u_safe)
+        target = _target_now(mission, now.t_s)
+        self.log.add_decision(
+            now, target, estimate, u_nom, u_safe, record, (t1 - t0, t2 - t1, t3 - t2)
+        )
+        return u_safe
+
+
+def run_episodes(
+    missions: Sequence[Mission],
+    parts: Sequence[EpisodePartsLike],
+    rngs: Sequence[np.random.Generator],
+    config: LoopConfig | None = None,
+) -> list[EpisodeResult]:
+    """Run N episodes in lockstep: mission i with ``parts[i]``, its sensor noise and initial
+    estimation error from ``rngs[i]`` alone.
+
+    One batched truth simulator steps every member at once; each member's sensors, navigator,
+    policy and filter act on that member only, so a member's result does not depend on N, on
+    its place in the batch or on the others (tests/closedloop/test_lockstep.py). A member whose
+    episode ends leaves the batch: its row is restarted on its own mission and flown with zero
+    thrust, its record closed. N = 1 is `run_episode`.
+
+    Equal to N separate runs up to the float arithmetic of the batch: the dynamics kernel runs
+    on Python floats for one member and on NumPy rows for several (``astro.dynamics._ops``),
+    whose last bits can differ (math.exp against np.exp), so trajectories agree to ~1e-12
+    relative, not bit for bit.
+    """
+    n = len(missions)
+    if not (len(parts) == len(rngs) == n) or n == 0:
+        raise ValueError(
+            f"run_episodes: got {n} missions, {len(parts)} parts, {len(rngs)} generators; "
+            "need one of each per episode, at least one"
+        )
+    cfg = config or LoopConfig()
+    env_cfg = cfg.env
+    sim, pool = _mission_sim(missions, env_cfg)
+    members = [
+        _Member(i, m, p, r) for i, (m, p, r) in enumerate(zip(missions, parts, rngs, strict=True))
+    ]
+    for m in members:
+        m.parts.navigator.reset(
+            *_initial_estimate(m.mission, cfg, env_cfg.spacecraft.wet_mass_kg, m.rng), 0.0
+        )
+        m.parts.policy.reset(m.mission)
+    commands = np.zeros((n, 3))
+    active = list(members)
+    while active:
+        for m in active:
+            commands[m.i] = m.decide(sim, env_cfg.dt_s)
+        reward, terminated, truncated, info = sim.step(commands)
+        ended = []
+        for m in active:
+            m.log.add_reward(reward, info, m.i)
+            # The env's in-box command (batch_sim.clip_to_box), the one clip of the loop's.
+            m.applied_n = info["command"][m.i] * env_cfg.spacecraft.f_max_n
+            if terminated[m.i] or truncated[m.i]:
+                m.reason = str(info["reason"][m.i])
+                row = slice(m.i, m.i + 1)
+                m.end = MemberEnd(
+                    float(sim.t[m.i]),
+                    sim.state[m.i].copy(),
+                    sim.episode_info(row),
+                    sim.done_task[m.i].copy(),
+                )
+                ended.append(m.i)
+        if ended:
+            idx = np.asarray(ended)
+            # Restarted rows coast on their own missions: nothing of theirs is read again.
+            sim.load(idx, pool, idx)
+            commands[idx] = 0.0
+            active = [m for m in active if m.end is None]
+    return [_result(m, env_cfg) for m in members]
+
+
+def _result(m: _Member, env_cfg: EnvConfig) -> EpisodeResult:
+    """The ended member's series (TIMESERIES_CONTRACT) and metrics."""
+    assert m.end is not None and m.reason is not None
+    policy = m.parts.policy
+    method = getattr(policy, "name", type(policy).__name__)
+    series = m.log.series(m.mission, method, m.end.t_s, env_cfg.dt_s)
+    metrics = episode_metrics(m.mission, series, m.end, m.reason, env_cfg)
+    metrics["navigator_counters"] = dict(m.parts.navigator.counters)
+    metrics["trigger_pc"] = getattr(policy, "last_trigger_pc", None)
+    return EpisodeResult(series=series, metrics=metrics)
+
+
 def run_episode(
     mission: Mission,
     policy: PolicyLike,
@@ -402,7 +572,8 @@ def run_episode(
     config: LoopConfig | None = None,
     make_obstacles: ObstacleFactory | None = None,
 ) -> EpisodeResult:
-    """Run ``mission`` to its end with ``policy`` behind ``navigator`` and ``safety_filter``.
+    """Run ``mission`` to its end with ``policy`` behind ``navigator`` and ``safety_filter``
+    (`run_episodes` with one member).
 
     :param own_sensor: has ``measure(true_state, rng) -> measurement | None``.
     :param debris_sensor: has ``measure(own, debris (K,7), visible (K,), rng, object_ids)``.
@@ -410,48 +581,8 @@ def run_episode(
         filter (``hybridorbit.safety.Obstacles``); the loop does not import ``safety`` itself.
     :param rng: the only source of sensor noise and initial estimation error.
     """
-    cfg = config or LoopConfig()
-    env_cfg = cfg.env
-    sim = _single_mission_sim(mission, env_cfg)
-    k_obj = len(mission.debris)
-    navigator.reset(*_initial_estimate(mission, cfg, env_cfg.spacecraft.wet_mass_kg, rng), 0.0)
-    policy.reset(mission)
-    # Learned policies feed the applied (filtered) command back as an observation feature.
-    observe_applied = getattr(policy, "observe_applied", lambda command: None)
-
-    log = _EpisodeLog(k_obj)
-    applied_n = np.zeros(3)
-    ids_all = np.arange(k_obj)
-    while True:
-        now = _TruthSample.read(sim, k_obj)
-        t0 = time.perf_counter()
-        estimate = _estimate(navigator, own_sensor, debris_sensor, now, applied_n, ids_all, rng)
-        t1 = time.perf_counter()
-        u_nom = np.asarray(policy.act(estimate), dtype=np.float64).reshape(3)
-        t2 = time.perf_counter()
-        u_safe, record = _certify(
-            safety_filter, u_nom, estimate, mission, make_obstacles, now.t_s, env_cfg.dt_s
-        )
-        t3 = time.perf_counter()
-        observe_applied(np.asarray(u_safe, dtype=np.float64))
-        target = _target_now(mission, now.t_s)
-        log.add_decision(now, target, estimate, u_nom, u_safe, record, (t1 - t0, t2 - t1, t3 - t2))
-
-        reward, terminated, truncated, info = sim.step(np.asarray(u_safe)[None, :])
-        log.add_reward(reward, info)
-        # The env's in-box command (batch_sim.clip_to_box), the one clip of the loop's command.
-        applied_n = info["command"][0] * env_cfg.spacecraft.f_max_n
-        if terminated[0] or truncated[0]:
-            reason = str(info["reason"][0])
-            break
-
-    method = getattr(policy, "name", type(policy).__name__)
-    series = log.series(mission, method, float(sim.t[0]), env_cfg.dt_s)
-    final_state = sim.state[0].copy()
-    metrics = episode_metrics(mission, series, sim, final_state, reason, env_cfg)
-    metrics["navigator_counters"] = dict(navigator.counters)
-    metrics["trigger_pc"] = getattr(policy, "last_trigger_pc", None)
-    return EpisodeResult(series=series, metrics=metrics)
+    parts = _LoopParts(policy, navigator, safety_filter, own_sensor, debris_sensor, make_obstacles)
+    return run_episodes([mission], [parts], [rng], config)[0]
 
 
 def _min_distance_between_samples(rel_pos: Array, rel_vel: Array, dt: float) -> Array:
@@ -539,8 +670,7 @@ def commanded_dv_rtn(cmd: Array, mass_kg: Array, f_max_n: float, dt_s: float) ->
 def episode_metrics(
     mission: Mission,
     series: dict[str, np.ndarray],
-    sim: BatchSim,
-    final_state: Array,
+    end: MemberEnd,
     reason: str,
     env_cfg: EnvConfig,
 ) -> dict[str, Any]:
@@ -550,9 +680,10 @@ def episode_metrics(
     a transfer; no object inside d_safe; every transfer within tolerance by its deadline; no
     thrust-limit or no-thrust-window penalty; no collision, altitude floor or empty tank). The
     environment's ``success`` flag, which the trainer uses, is the same test minus the thrust
-    limit (a learned policy's tanh output never exceeds it).
+    limit (a learned policy's tanh output never exceeds it). ``end`` holds the
+    simulator's rows of the member when its episode ended.
     """
-    ep = sim.episode_info(slice(0, 1))
+    ep, final_state = end.episode, end.state
     dv_total = float(ep["episode_dv_m_s"][0])
     has_transfer = bool(mission.transfers)
     transfer_done = bool(ep["transfer_done"][0]) if has_transfer else True
@@ -584,11 +715,11 @@ def episode_metrics(
     dec_pct = percentiles(decision * 1e3)
     mass = series["truth_state"][:, 6]
     in_transfer = np.zeros(len(series["t_s"]), dtype=bool)
-    for name, start, end in zip(
+    for name, start, stop in zip(
         series["task_names"], series["task_start_s"], series["task_end_s"], strict=True
     ):
         if name == "Transfer":
-            in_transfer |= (series["t_s"] >= start) & (series["t_s"] < end)
+            in_transfer |= (series["t_s"] >= start) & (series["t_s"] < stop)
     dv_rtn = commanded_dv_rtn(series["cmd_filtered"], mass, sc.f_max_n, env_cfg.dt_s)
     dv_rtn_transfer = commanded_dv_rtn(
         series["cmd_filtered"][in_transfer], mass[in_transfer], sc.f_max_n, env_cfg.dt_s
@@ -615,7 +746,7 @@ def episode_metrics(
         "transfer_closest": [
             {
                 **transfer_closest(task, series["t_s"], series["truth_mean"]),
-                "reached": bool(sim.done_task[0, k]),
+                "reached": bool(end.done_task[k]),
             }
             for k, task in enumerate(mission.tasks)
             if isinstance(task, Transfer)
@@ -634,5 +765,5 @@ def episode_metrics(
         "episode_return": float(ep["episode_return"][0]),
         "episode_reward_terms": {k: float(v[0]) for k, v in ep["episode_reward_terms"].items()},
         "steps": int(ep["episode_steps"][0]),
-        "duration_s": float(sim.t[0]),
+        "duration_s": end.t_s,
     }

@@ -24,6 +24,7 @@ from hybridorbit.closedloop.loop import (
     OwnSensorLike,
     SafetyFilterLike,
     run_episode,
+    run_episodes,
 )
 from hybridorbit.closedloop.registry import build_policy
 from hybridorbit.mission import EnvConfig
@@ -214,6 +215,28 @@ def run_named_episode(
         raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
     mission = apply_knobs(missions[index], knobs)
     return run_mission(setup, mission, episode_seed(setup, scenario, index), parts)
+
+
+def run_named_episodes(
+    setup: EpisodeSetup,
+    scenario: str,
+    indices: Sequence[int],
+    knobs: Sequence[tuple[str, float]] = (),
+) -> list[EpisodeResult]:
+    """Missions ``indices`` of ``scenario`` flown in lockstep (`run_episodes`), each with its
+    own parts and the generator `episode_seed` gives it: the same episodes as
+    `run_named_episode` one index at a time."""
+    missions = _scenario(scenario, setup.seed)
+    for index in indices:
+        if not 0 <= index < len(missions):
+            raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
+    chosen = [apply_knobs(missions[i], knobs) for i in indices]
+    return run_episodes(
+        chosen,
+        [build_parts(setup, m) for m in chosen],
+        [episode_seed(setup, scenario, i) for i in indices],
+        LoopConfig(env=EnvConfig(dt_s=setup.dt_s)),
+    )
 
 
 def run_mission(

@@ -180,6 +180,8 @@ SWEEP_REFUSALS = """
     --max-episodes -1
     --workers 0
     --workers 100000
+    --batch 0
+    --batch 1001
 """
 
 

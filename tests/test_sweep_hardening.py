@@ -77,11 +77,12 @@ def test_workers_end_when_the_sweep_is_killed(tmp_path: Path) -> None:
 
 
 def _fake_run_and_store(calls: list[str]):
-    def run_and_store(job: sweep.EpisodeJob, out: Path) -> str:
-        calls.append(job.key)
-        record = {"success": True, "dv_total_m_s": float(job.index), "job": asdict(job)}
-        atomic_write_json(sweep.result_path(out, job), record)
-        return job.key
+    def run_and_store(jobs: tuple[sweep.EpisodeJob, ...], out: Path) -> list[str]:
+        for job in jobs:
+            calls.append(job.key)
+            record = {"success": True, "dv_total_m_s": float(job.index), "job": asdict(job)}
+            atomic_write_json(sweep.result_path(out, job), record)
+        return [job.key for job in jobs]
 
     return run_and_store
 
@@ -112,11 +113,12 @@ def test_resume_recomputes_a_truncated_result_and_names_it(
 def test_a_result_that_stays_unreadable_raises_naming_the_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    def broken(job: sweep.EpisodeJob, out: Path) -> str:
-        path = sweep.result_path(out, job)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("{")
-        return job.key
+    def broken(jobs: tuple[sweep.EpisodeJob, ...], out: Path) -> list[str]:
+        for job in jobs:
+            path = sweep.result_path(out, job)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text("{")
+        return [job.key for job in jobs]
 
     monkeypatch.setattr(sweep, "_run_and_store", broken)
     config = sweep.SweepConfig(methods=("coast",), out=tmp_path, workers=1)
@@ -219,3 +221,16 @@ def test_enumerate_jobs_has_no_duplicate_result_files() -> None:
     config = sweep.SweepConfig(methods=("coast", "coast"), noise_scales=(1.0, 1))
     jobs = sweep.enumerate_jobs(config, lambda name: 2)
     assert len(jobs) == 2 == len({sweep.result_path(Path("x"), j) for j in jobs})
+
+
+def test_lockstep_units_group_one_setting_and_feed_every_worker() -> None:
+    config = sweep.SweepConfig(methods=("coast", "lqr"), scenarios=("test",), noise_scales=(1, 2))
+    jobs = sweep.enumerate_jobs(config, lambda name: 20)
+    units = sweep.batch_jobs(jobs, batch=8, workers=2)
+    assert sorted(j.key for u in units for j in u) == sorted(j.key for j in jobs)
+    for unit in units:
+        assert len(unit) <= 8
+        assert len({(j.method, j.noise_scale) for j in unit}) == 1
+    # 20 episodes of a group on 2 workers and batch 8: units of 8, 8, 4
+    assert [len(u) for u in units[:3]] == [8, 8, 4]
+    assert [len(u) for u in sweep.batch_jobs(jobs[:3], batch=20, workers=3)] == [1, 1, 1]

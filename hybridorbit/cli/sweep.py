@@ -5,7 +5,9 @@
 
 One JSON result file per episode, written atomically under ``OUT/episodes/``; a restarted sweep
 skips every episode whose file exists, so an interrupted sweep resumes where it stopped and ends
-with the same tables; a result file found empty or truncated is named in a warning and its
+with the same tables; the episodes of one setting are flown in lockstep units of up to
+``--batch`` (default 20) on one batched truth simulator, each with its own generator, so the
+results do not depend on the unit size; a result file found empty or truncated is named in a warning and its
 episode recomputed. Episodes run in local processes by default, or on Ray with
 ``--backend ray [--address ...]`` (optional extra ``hybridorbit[ray]``).
 
@@ -121,6 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=2,
         help=f"local worker processes, [1, {MAX_WORKERS}] (never more than episodes to run)",
     )
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=20,
+        help="most episodes one work unit flies in lockstep, [1, 1000]",
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
@@ -146,6 +154,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(
                 f"--workers: got {args.workers}, allowed integers in [1, {MAX_WORKERS}]"
             )
+        if not 1 <= args.batch <= 1000:
+            raise ValueError(f"--batch: got {args.batch}, allowed integers in [1, 1000]")
         check_out_dir("--out", args.out)
         config = SweepConfig(
             methods=_unique(args.methods),
@@ -159,6 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             backend=args.backend,
             address=args.address,
+            batch=args.batch,
         )
         check_knob_sets(config.knob_sets, config.scenarios, config.seed, config.max_episodes)
         check_methods_available(config.methods)

@@ -261,13 +261,21 @@ def run_mission(
     )
 
 
-def run_episode_job(job: Any) -> dict[str, Any]:
-    """Sweep worker: run one `hybridorbit.cli.sweep.EpisodeJob`, return its JSON-able metrics."""
+def run_episode_jobs(jobs: Sequence[Any]) -> list[dict[str, Any]]:
+    """Sweep worker: fly `hybridorbit.experiments.sweep.EpisodeJob`s of one method, set, noise,
+    knobs and filter setting in lockstep; their JSON-able metrics, in order."""
+    first = jobs[0]
+    group = {(j.method, j.scenario, j.filter_on, j.noise_scale, j.knobs, j.seed) for j in jobs}
+    if len(group) != 1:
+        raise ValueError(f"run_episode_jobs: jobs of {len(group)} groups; one group per call")
     setup = EpisodeSetup(
-        method=job.method, filter_on=job.filter_on, noise_scale=job.noise_scale, seed=job.seed
+        method=first.method,
+        filter_on=first.filter_on,
+        noise_scale=first.noise_scale,
+        seed=first.seed,
     )
-    result = run_named_episode(setup, job.scenario, job.index, job.knobs)
-    return result.metrics
+    results = run_named_episodes(setup, first.scenario, [j.index for j in jobs], first.knobs)
+    return [r.metrics for r in results]
 
 
 def default_out_dir(method: str, scenario: str, seed: int) -> Path:

@@ -79,6 +79,10 @@ class SweepConfig:
     workers: int = 2
     backend: str = "local"
     address: str | None = None
+    batch: int = 20
+    """Most episodes one work unit flies in lockstep (`hybridorbit.closedloop.loop.run_episodes`);
+    a unit holds episodes of one method, set, noise, knobs and filter setting, and units are
+    kept small enough that every worker gets one."""
 
 
 def enumerate_jobs(config: SweepConfig, set_sizes: Callable[[str], int]) -> list[EpisodeJob]:
@@ -95,6 +99,23 @@ def enumerate_jobs(config: SweepConfig, set_sizes: Callable[[str], int]) -> list
             job = EpisodeJob(method, scenario, index, flt, noise, knobs, config.seed)
             jobs.setdefault(job.key, job)
     return list(jobs.values())
+
+
+def batch_jobs(
+    jobs: Sequence[EpisodeJob], batch: int, workers: int
+) -> list[tuple[EpisodeJob, ...]]:
+    """The jobs as lockstep work units: consecutive jobs of one (method, set, filter, noise,
+    knobs, seed) group, at most ``batch`` per unit and no more than a group's share of the
+    ``workers`` (a group of 3 episodes on 3 workers is 3 units: batching must not idle a
+    core)."""
+    units: list[tuple[EpisodeJob, ...]] = []
+    for _, group_iter in itertools.groupby(
+        jobs, key=lambda j: (j.method, j.scenario, j.filter_on, j.noise_scale, j.knobs, j.seed)
+    ):
+        group = list(group_iter)
+        size = max(1, min(batch, -(-len(group) // max(1, workers))))
+        units.extend(tuple(group[k : k + size]) for k in range(0, len(group), size))
+    return units
 
 
 def result_path(out: Path, job: EpisodeJob) -> Path:
@@ -143,26 +164,31 @@ def _end_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="sweep-parent-watch", daemon=True).start()
 
 
-def _run_and_store(job: EpisodeJob, out: Path) -> str:
-    from hybridorbit.closedloop.parts import run_episode_job
+def _run_and_store(jobs: tuple[EpisodeJob, ...], out: Path) -> list[str]:
+    """Fly one work unit in lockstep and write each episode's record atomically; their keys."""
+    from hybridorbit.closedloop.parts import run_episode_jobs
 
-    record = run_episode_job(job)
-    record["job"] = asdict(job)
-    atomic_write_json(result_path(out, job), record)
-    return job.key
+    keys = []
+    for job, record in zip(jobs, run_episode_jobs(jobs), strict=True):
+        record["job"] = asdict(job)
+        atomic_write_json(result_path(out, job), record)
+        keys.append(job.key)
+    return keys
 
 
-def _local_results(jobs: Sequence[EpisodeJob], out: Path, workers: int) -> Iterator[str]:
-    workers = effective_workers(workers, len(jobs))
+def _local_results(
+    units: Sequence[tuple[EpisodeJob, ...]], out: Path, workers: int
+) -> Iterator[list[str]]:
+    workers = effective_workers(workers, len(units))
     if workers <= 1:
-        for job in jobs:
-            yield _run_and_store(job, out)
+        for unit in units:
+            yield _run_and_store(unit, out)
         return
     pool = ProcessPoolExecutor(
         max_workers=workers, initializer=_end_with_parent, initargs=(os.getpid(),)
     )
     try:
-        pending: set[Future[str]] = {pool.submit(_run_and_store, job, out) for job in jobs}
+        pending: set[Future[list[str]]] = {pool.submit(_run_and_store, u, out) for u in units}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -185,13 +211,15 @@ def check_backend(backend: str) -> None:
         ) from None
 
 
-def _ray_results(jobs: Sequence[EpisodeJob], out: Path, address: str | None) -> Iterator[str]:
+def _ray_results(
+    units: Sequence[tuple[EpisodeJob, ...]], out: Path, address: str | None
+) -> Iterator[list[str]]:
     check_backend("ray")
     import ray
 
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     remote = ray.remote(_run_and_store)
-    pending = [remote.remote(job, out) for job in jobs]
+    pending = [remote.remote(unit, out) for unit in units]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         yield ray.get(done[0])
@@ -206,13 +234,15 @@ def run_sweep(config: SweepConfig, set_sizes: Callable[[str], int] | None = None
     jobs = enumerate_jobs(config, set_sizes)
     todo = [job for job in jobs if read_result(result_path(config.out, job)) is None]
     log.info("sweep: %d episodes, %d already done", len(jobs), len(jobs) - len(todo))
+    units = batch_jobs(todo, config.batch, config.workers)
     results = (
-        _ray_results(todo, config.out, config.address)
+        _ray_results(units, config.out, config.address)
         if config.backend == "ray"
-        else _local_results(todo, config.out, config.workers)
+        else _local_results(units, config.out, config.workers)
     )
-    for _ in tqdm(results, total=len(todo), desc="episodes", unit="ep", disable=not todo):
-        pass
+    with tqdm(total=len(todo), desc="episodes", unit="ep", disable=not todo) as bar:
+        for keys in results:
+            bar.update(len(keys))
     records = []
     for job in jobs:
         path = result_path(config.out, job)

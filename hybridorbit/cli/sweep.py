@@ -6,10 +6,11 @@
 One JSON result file per episode, written atomically under ``OUT/episodes/``; a restarted sweep
 skips every episode whose file exists, so an interrupted sweep resumes where it stopped and ends
 with the same tables; the episodes of one setting are flown in lockstep units of up to
-``--batch`` (default 20) on one batched truth simulator, each with its own generator, so the
-results do not depend on the unit size; a result file found empty or truncated is named in a warning and its
-episode recomputed. Episodes run in local processes by default, or on Ray with
-``--backend ray [--address ...]`` (optional extra ``hybridorbit[ray]``).
+``--batch`` (default 20) on one batched truth simulator and navigator, each with its own
+generator, so the results do not depend on the unit size; a result file found empty or
+truncated is named in a warning and its episode recomputed. Episodes run in local processes
+by default, or on Ray with ``--backend ray [--address ...]`` (optional extra
+``hybridorbit[ray]``).
 
 Flags are checked before anything is written (one line on stderr, exit code 2): noise scales in
 [0, 100], seed in [0, 2**32 - 1], ``--max-episodes`` >= 1, ``--workers`` in [1, MAX_WORKERS]

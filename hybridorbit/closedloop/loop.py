@@ -344,23 +344,21 @@ def _initial_estimate(
     return est0, np.diag(np.maximum(sigma0, 1e-3) ** 2)
 
 
-def _estimate(
-    navigator: NavigatorLike,
+def _measure(
     own_sensor: Any,
     debris_sensor: Any,
     now: _TruthSample,
-    applied_n: Array,
     object_ids: NDArray[np.int_],
     rng: np.random.Generator,
-) -> NavigationEstimate:
-    """Measure the truth and step the navigator with the thrust it commanded last [N]."""
+) -> tuple[Any, Any]:
+    """The sensors' (own fix or None, debris measurements) of the truth ``now``."""
     own_meas = own_sensor.measure(now.own_state, rng)
     deb_meas = (
         debris_sensor.measure(now.own_state, now.debris_state, now.visible, rng, object_ids)
         if object_ids.size
         else []
     )
-    return navigator.step(now.t_s, applied_n, own_meas, deb_meas)
+    return own_meas, deb_meas
 
 
 def _certify(
@@ -441,6 +439,74 @@ class MemberEnd(NamedTuple):
     """(T,) which of the mission's tasks were reached."""
 
 
+class BatchNavigatorLike(Protocol):
+    """What the loop needs from `hybridorbit.estimation.BatchNavigator`: N navigators stepped
+    at once, each member's result its own navigator's."""
+
+    def reset(self, initial_state: Any, initial_covariance: Any, t0_s: Any = 0.0) -> Any: ...
+
+    def step_measurements(
+        self, t_s: Any, applied_thrust_rtn_n: Any, own: Any, debris: Any, active: Any
+    ) -> Any: ...
+
+    def estimate(self, member: int) -> NavigationEstimate: ...
+
+    def counters_of(self, member: int) -> dict[str, int]: ...
+
+
+class _MemberNavigation:
+    """Each member's own navigator (``parts.navigator``), stepped one after the other."""
+
+    def __init__(self, members: Sequence[_Member]) -> None:
+        self.members = members
+
+    def reset(self, starts: Sequence[tuple[Array, Array]]) -> None:
+        for m, (x0, p0) in zip(self.members, starts, strict=True):
+            m.parts.navigator.reset(x0, p0, 0.0)
+
+    def step(self, active: Sequence[_Member], sensed: Sequence[tuple[Any, Any, Any]]) -> list:
+        """Per active member (estimate, its time [s])."""
+        out = []
+        for m, (now, own, deb) in zip(active, sensed, strict=True):
+            t0 = time.perf_counter()
+            estimate = m.parts.navigator.step(now.t_s, m.applied_n, own, deb)
+            out.append((estimate, time.perf_counter() - t0))
+        return out
+
+    def counters(self, m: _Member) -> dict[str, int]:
+        return dict(m.parts.navigator.counters)
+
+
+class _BatchNavigation:
+    """One batched navigator for every member (``parts.navigator`` is not used)."""
+
+    def __init__(self, navigator: BatchNavigatorLike, n: int) -> None:
+        self.navigator, self.n = navigator, n
+
+    def reset(self, starts: Sequence[tuple[Array, Array]]) -> None:
+        x0 = np.stack([x for x, _ in starts])
+        p0 = np.stack([p for _, p in starts])
+        self.navigator.reset(x0, p0, 0.0)
+
+    def step(self, active: Sequence[_Member], sensed: Sequence[tuple[Any, Any, Any]]) -> list:
+        """Per active member (estimate, its share of the batched step's time [s])."""
+        mask = np.zeros(self.n, dtype=bool)
+        t = np.zeros(self.n)
+        thrust = np.zeros((self.n, 3))
+        own: list[Any] = [None] * self.n
+        debris: list[Any] = [[] for _ in range(self.n)]
+        for m, (now, own_i, deb_i) in zip(active, sensed, strict=True):
+            mask[m.i], t[m.i], thrust[m.i] = True, now.t_s, m.applied_n
+            own[m.i], debris[m.i] = own_i, deb_i
+        t0 = time.perf_counter()
+        self.navigator.step_measurements(t, thrust, own, debris, mask)
+        share = (time.perf_counter() - t0) / max(len(active), 1)
+        return [(self.navigator.estimate(m.i), share) for m in active]
+
+    def counters(self, m: _Member) -> dict[str, int]:
+        return dict(self.navigator.counters_of(m.i))
+
+
 class _Member:
     """What the lockstep loop keeps of one episode between decisions."""
 
@@ -457,15 +523,18 @@ class _Member:
         self.reason: str | None = None
         self.end: MemberEnd | None = None
 
-    def decide(self, sim: BatchSim, dt_s: float) -> Array:
-        """Sense, estimate, act and certify at the member's decision time; its command (3,)."""
-        p, mission = self.parts, self.mission
+    def sense(self, sim: BatchSim) -> tuple[_TruthSample, Any, Any]:
+        """The truth at the member's decision time and what its sensors measure of it."""
+        p = self.parts
         now = _TruthSample.read(sim, self.i, self.n_objects)
-        t0 = time.perf_counter()
-        estimate = _estimate(
-            p.navigator, p.own_sensor, p.debris_sensor, now, self.applied_n, self.object_ids,
-            self.rng,
-        )  # fmt: skip
+        own, deb = _measure(p.own_sensor, p.debris_sensor, now, self.object_ids, self.rng)
+        return now, own, deb
+
+    def act(
+        self, now: _TruthSample, estimate: NavigationEstimate, t_est_s: float, dt_s: float
+    ) -> Array:
+        """Act and certify on the estimate; the member's command (3,)."""
+        p, mission = self.parts, self.mission
         t1 = time.perf_counter()
         u_nom = np.asarray(p.policy.act(estimate), dtype=np.float64).reshape(3)
         t2 = time.perf_counter()
@@ -477,7 +546,7 @@ class _Member:
         self.observe_applied(u_safe)
         target = _target_now(mission, now.t_s)
         self.log.add_decision(
-            now, target, estimate, u_nom, u_safe, record, (t1 - t0, t2 - t1, t3 - t2)
+            now, target, estimate, u_nom, u_safe, record, (t_est_s, t2 - t1, t3 - t2)
         )
         return u_safe
 
@@ -487,6 +556,7 @@ def run_episodes(
     parts: Sequence[EpisodePartsLike],
     rngs: Sequence[np.random.Generator],
     config: LoopConfig | None = None,
+    batch_navigator: BatchNavigatorLike | None = None,
 ) -> list[EpisodeResult]:
     """Run N episodes in lockstep: mission i with ``parts[i]``, its sensor noise and initial
     estimation error from ``rngs[i]`` alone.
@@ -501,6 +571,10 @@ def run_episodes(
     on Python floats for one member and on NumPy rows for several (``astro.dynamics._ops``),
     whose last bits can differ (math.exp against np.exp), so trajectories agree to ~1e-12
     relative, not bit for bit.
+
+    :param batch_navigator: one navigator for all N members (`hybridorbit.estimation.
+        BatchNavigator`), used instead of each ``parts[i].navigator``; each member's estimate is
+        then its own navigator's to ~1e-12 (tests/estimation/test_batch_ukf.py).
     """
     n = len(missions)
     if not (len(parts) == len(rngs) == n) or n == 0:
@@ -514,16 +588,22 @@ def run_episodes(
     members = [
         _Member(i, m, p, r) for i, (m, p, r) in enumerate(zip(missions, parts, rngs, strict=True))
     ]
+    navigation: _MemberNavigation | _BatchNavigation = (
+        _MemberNavigation(members)
+        if batch_navigator is None
+        else _BatchNavigation(batch_navigator, n)
+    )
+    wet_kg = env_cfg.spacecraft.wet_mass_kg
+    navigation.reset([_initial_estimate(m.mission, cfg, wet_kg, m.rng) for m in members])
     for m in members:
-        m.parts.navigator.reset(
-            *_initial_estimate(m.mission, cfg, env_cfg.spacecraft.wet_mass_kg, m.rng), 0.0
-        )
         m.parts.policy.reset(m.mission)
     commands = np.zeros((n, 3))
     active = list(members)
     while active:
-        for m in active:
-            commands[m.i] = m.decide(sim, env_cfg.dt_s)
+        sensed = [m.sense(sim) for m in active]
+        estimates = navigation.step(active, sensed)
+        for m, (now, _, _), (estimate, t_est) in zip(active, sensed, estimates, strict=True):
+            commands[m.i] = m.act(now, estimate, t_est, env_cfg.dt_s)
         reward, terminated, truncated, info = sim.step(commands)
         ended = []
         for m in active:
@@ -546,17 +626,17 @@ def run_episodes(
             sim.load(idx, pool, idx)
             commands[idx] = 0.0
             active = [m for m in active if m.end is None]
-    return [_result(m, env_cfg) for m in members]
+    return [_result(m, env_cfg, navigation.counters(m)) for m in members]
 
 
-def _result(m: _Member, env_cfg: EnvConfig) -> EpisodeResult:
+def _result(m: _Member, env_cfg: EnvConfig, navigator_counters: dict[str, int]) -> EpisodeResult:
     """The ended member's series (TIMESERIES_CONTRACT) and metrics."""
     assert m.end is not None and m.reason is not None
     policy = m.parts.policy
     method = getattr(policy, "name", type(policy).__name__)
     series = m.log.series(m.mission, method, m.end.t_s, env_cfg.dt_s)
     metrics = episode_metrics(m.mission, series, m.end, m.reason, env_cfg)
-    metrics["navigator_counters"] = dict(m.parts.navigator.counters)
+    metrics["navigator_counters"] = navigator_counters
     metrics["trigger_pc"] = getattr(policy, "last_trigger_pc", None)
     return EpisodeResult(series=series, metrics=metrics)
 

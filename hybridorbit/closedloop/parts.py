@@ -223,19 +223,23 @@ def run_named_episodes(
     indices: Sequence[int],
     knobs: Sequence[tuple[str, float]] = (),
 ) -> list[EpisodeResult]:
-    """Missions ``indices`` of ``scenario`` flown in lockstep (`run_episodes`), each with its
-    own parts and the generator `episode_seed` gives it: the same episodes as
-    `run_named_episode` one index at a time."""
+    """Missions ``indices`` of ``scenario`` flown in lockstep (`run_episodes`) behind one
+    batched navigator, each with its own parts and the generator `episode_seed` gives it: the
+    same episodes as `run_named_episode` one index at a time."""
     missions = _scenario(scenario, setup.seed)
     for index in indices:
         if not 0 <= index < len(missions):
             raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
+    from hybridorbit.estimation import BatchNavigator, NavigatorConfig
+
     chosen = [apply_knobs(missions[i], knobs) for i in indices]
     return run_episodes(
         chosen,
         [build_parts(setup, m) for m in chosen],
         [episode_seed(setup, scenario, i) for i in indices],
         LoopConfig(env=EnvConfig(dt_s=setup.dt_s)),
+        # every member's Navigator(NavigatorConfig()), batched (build_parts builds the same)
+        batch_navigator=BatchNavigator(len(chosen), NavigatorConfig()),
     )
 
 

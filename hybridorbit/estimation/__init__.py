@@ -7,6 +7,8 @@ Build a navigator from a config and step it once per control period::
     est = nav.step(t_s, applied_thrust_rtn_n, gnss.measure(truth, rng), tracker.measure(...))
 """
 
+from hybridorbit.estimation.batch_navigator import BatchNavigator
+from hybridorbit.estimation.batch_ukf import BatchOrbitUKF, stack_own_measurements
 from hybridorbit.estimation.debris_tracks import DebrisTrackConfig, DebrisTracks
 from hybridorbit.estimation.navigator import (
     NavigationFilter,
@@ -31,6 +33,8 @@ from hybridorbit.estimation.ukf import (
 )
 
 __all__ = [
+    "BatchNavigator",
+    "BatchOrbitUKF",
     "BatchedUnscentedKalmanFilter",
     "DebrisMeasurement",
     "DebrisTrackConfig",
@@ -48,4 +52,5 @@ __all__ = [
     "UKFConfig",
     "UKFCounters",
     "build_navigator",
+    "stack_own_measurements",
 ]

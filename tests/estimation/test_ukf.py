@@ -14,7 +14,6 @@ import pytest
 from filterpy.kalman import UnscentedKalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.stats import chi2
 
 from hybridorbit.astro.dynamics import ForceModel, propagate
 from hybridorbit.estimation import (
@@ -25,32 +24,22 @@ from hybridorbit.estimation import (
     SensorConfig,
     UKFConfig,
 )
-from tests.estimation.harness import ORBIT_S, P0, initial_truth, run_monte_carlo
+from tests.estimation.harness import (
+    MEAS_POS_RMS_3D,
+    ORBIT_S,
+    P0,
+    assert_consistent,
+    initial_truth,
+    nees_band,
+    run_monte_carlo,
+)
 
 TWO_ORBITS = int(2 * ORBIT_S / 30.0)
 Q_ACCEL = UKFConfig().accel_sigma_mps2  # the truth injects the accelerations the filter models
-MEAS_POS_RMS_3D = 10.0 * np.sqrt(3.0)  # 3-D RMS of the GNSS position noise [m]
-
-
-def _nees_band(n_runs: int) -> tuple[float, float]:
-    lo, hi = chi2.ppf([0.025, 0.975], 6 * n_runs) / n_runs
-    return float(lo), float(hi)
 
 
 def _check_consistent(n_runs: int, seed: int) -> None:
-    res = run_monte_carlo(n_runs, TWO_ORBITS, seed, accel_noise_mps2=Q_ACCEL)
-    avg = res.nees.mean(axis=0)
-    lo, hi = _nees_band(n_runs)
-    inside = np.mean((avg > lo) & (avg < hi))
-    # 95% of steps expected inside; successive steps are correlated, so allow 85%.
-    assert inside > 0.85, (inside, avg.min(), avg.max())
-    # The time average of the run average must lie in the (much tighter) band of all samples.
-    lo_all, hi_all = chi2.ppf([0.0005, 0.9995], 6 * n_runs * TWO_ORBITS) / (n_runs * TWO_ORBITS)
-    assert 0.9 * lo_all < avg.mean() < 1.1 * hi_all
-    converged = res.pos_err_m[:, TWO_ORBITS // 2 :]
-    rms = float(np.sqrt(np.mean(converged**2)))
-    assert rms < 0.35 * MEAS_POS_RMS_3D, rms
-    assert all(c["reinitialisations"] == 0 and c["gated_measurements"] <= 1 for c in res.counters)
+    assert_consistent(run_monte_carlo(n_runs, TWO_ORBITS, seed, accel_noise_mps2=Q_ACCEL))
 
 
 def test_consistency_20_runs_two_orbits() -> None:
@@ -114,7 +103,7 @@ def test_thrusting_arc_stays_consistent() -> None:
         n_runs, 150, 31, thrust_n=_burn, thrust_error_frac=0.01, accel_noise_mps2=Q_ACCEL
     )
     avg = res.nees.mean(axis=0)
-    lo, hi = _nees_band(n_runs)
+    lo, hi = nees_band(n_runs)
     assert np.mean((avg[40:110] > lo) & (avg[40:110] < hi)) > 0.85
     assert np.mean((avg > lo) & (avg < hi)) > 0.85
     assert float(np.sqrt(np.mean(res.pos_err_m[:, 60:] ** 2))) < 0.35 * MEAS_POS_RMS_3D

@@ -48,9 +48,20 @@ def test_bad_batches_are_refused() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["test", "high-perturbation", "new-threat"])
-def test_twenty_sequence_sets_in_lockstep_equal_the_sequential_loop(scenario: str) -> None:
-    setup = EpisodeSetup(method="traditional")
+@pytest.mark.parametrize(
+    "method, scenario",
+    [
+        ("traditional", "test"),
+        ("traditional", "high-perturbation"),
+        ("traditional", "new-threat"),
+        ("hybrid", "new-threat"),
+        ("sac", "test"),
+    ],
+)
+def test_twenty_sequence_sets_in_lockstep_equal_the_sequential_loop(
+    method: str, scenario: str
+) -> None:
+    setup = EpisodeSetup(method=method)
     batched = run_named_episodes(setup, scenario, list(range(20)))
     for index, result in enumerate(batched):
         _same(result.metrics, run_named_episode(setup, scenario, index).metrics)

@@ -197,8 +197,10 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> Parts:
 
 
 def episode_seed(setup: EpisodeSetup, scenario: str, index: int) -> np.random.Generator:
-    """Sensor-noise generator of one episode: the same for every method (paired comparisons)."""
-    tag = sum(ord(c) * 31**i for i, c in enumerate(scenario)) % 2**31
+    """Sensor-noise generator of one episode: the same for every method (paired comparisons),
+    and for a ``-200`` set's first 20 missions the same as for its 20-sequence set's."""
+    base = scenario.removesuffix("-200")
+    tag = sum(ord(c) * 31**i for i, c in enumerate(base)) % 2**31
     return np.random.default_rng([setup.seed, tag, index, round(setup.noise_scale * 1e3)])
 
 

@@ -15,6 +15,8 @@ Sets (paper sec. 4.2 and tables 1-2; docs/ARCHITECTURE.md):
 * ``new-threat``: 20 sequences with 5 objects each and another geometry (near head-on fast
   crossings with off-horizontal velocities, clustered TCAs, radially approaching proximity
   objects); training sees at most 3 objects.
+* ``test-200``, ``high-perturbation-200``, ``new-threat-200``: the same generators run to 200
+  sequences (the first 20 are the 20-sequence set), for intervals that can tell methods apart.
 * training (`sample_training_mission`): curriculum stage 1 maintain only (with initial offsets
   to correct), stage 2 adds transfers (|da| 5-200 km, |di| up to 0.5 deg), stage 3 adds
   avoidance with up to 3 objects.
@@ -39,7 +41,21 @@ from hybridorbit.mission.tasks import DEG, Avoid, Debris, Maintain, Mission, Tas
 
 Array = NDArray[np.float64]
 
-SCENARIO_SETS: tuple[str, ...] = ("typical", "test", "high-perturbation", "new-threat")
+SEQUENCES_PER_SET: int = 20
+"""Sequences of the paper-sized sets (test, high-perturbation, new-threat)."""
+LARGE_SET_SEQUENCES: int = 200
+"""Sequences of the ``-200`` sets: at n = 20 a 95 % interval on a success rate of 0.85 is
+[0.64, 0.95] and no two good methods can be told apart; at 200 it is [0.79, 0.89]. The first
+20 sequences of a ``-200`` set are its 20-sequence set (same generators)."""
+SCENARIO_SETS: tuple[str, ...] = (
+    "typical",
+    "test",
+    "high-perturbation",
+    "new-threat",
+    "test-200",
+    "high-perturbation-200",
+    "new-threat-200",
+)
 """Valid names for `get_scenario_set`."""
 STAGES: tuple[int, ...] = (1, 2, 3)
 """Curriculum stages of the training distribution (paper eq. 8)."""
@@ -275,14 +291,14 @@ def _random_windows(rng: np.random.Generator, duration_s: float) -> tuple[tuple[
     return ()
 
 
-def _set_specs(name: str, seed: int, pert: Perturbation) -> list[_MissionSpec]:
+def _set_specs(name: str, seed: int, pert: Perturbation, n_sequences: int) -> list[_MissionSpec]:
     if name == "typical":
         return [_typical_spec()]
     geometry = "new" if name == "new-threat" else "train"
-    # high-perturbation shares the test set's seeds: the same 20 sequences.
+    # high-perturbation shares the test set's seeds: the same sequences.
     set_id = 2 if name == "new-threat" else 1
     specs = []
-    for k in range(20):
+    for k in range(n_sequences):
         rng = np.random.default_rng([seed, set_id, k])
         if pert.n_debris is not None:
             n = pert.n_debris
@@ -306,14 +322,16 @@ def get_scenario_set(
     """
     if name not in SCENARIO_SETS:
         raise ValueError(f"scenario set: unknown name {name!r}; valid names: {list(SCENARIO_SETS)}")
+    base = name.removesuffix("-200")
+    n = LARGE_SET_SEQUENCES if base != name else SEQUENCES_PER_SET
     if perturbation is None:
         perturbation = (
             Perturbation(density_scale=1.5, j2_scale=1.2)
-            if name == "high-perturbation"
+            if base == "high-perturbation"
             else Perturbation()
         )
     return _build(
-        _set_specs(name, seed, perturbation),
+        _set_specs(base, seed, perturbation, n),
         perturbation,
         force_model or ForceModel(),
         spacecraft or Spacecraft(),

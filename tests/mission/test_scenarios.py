@@ -107,3 +107,16 @@ def test_curriculum_stages():
     assert all(
         np.array_equal(x.initial_state, y.initial_state) for x, y in zip(s1, again, strict=True)
     )
+
+
+@pytest.mark.parametrize("name", ["test", "high-perturbation", "new-threat"])
+def test_the_200_sequence_sets_extend_the_20_sequence_sets(name: str) -> None:
+    small = get_scenario_set(name, seed=0)
+    large = get_scenario_set(f"{name}-200", seed=0)
+    assert len(small) == 20 and len(large) == 200
+    for a, b in zip(small, large[:20], strict=True):
+        assert a.name == b.name
+        np.testing.assert_array_equal(a.initial_state, b.initial_state)
+        assert [d.tca_s for d in a.debris] == [d.tca_s for d in b.debris]
+        assert a.perturbation == b.perturbation
+    assert len({m.name for m in large}) == 200

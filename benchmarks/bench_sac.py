@@ -20,9 +20,9 @@ import torch
 
 from hybridorbit.policies.learned.sac.agent import SAC
 from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
-from hybridorbit.policies.learned.sac.loop import train_off_policy
 from hybridorbit.policies.learned.sac.networks import TokenLayout
 from hybridorbit.policies.learned.sac.replay import ReplayBuffer
+from hybridorbit.training.sac.loop import train_off_policy
 
 # Stand-in for hybridorbit.mission's ObsLayout (the sizes).
 LAYOUT = TokenLayout(

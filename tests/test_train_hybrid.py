@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -87,3 +89,40 @@ def test_config_refuses_bad_values() -> None:
         HybridTrainConfig(gamma=1.5)
     with pytest.raises(ValueError, match="p_stage3"):
         HybridTrainConfig(p_stage3=float("nan"))
+
+
+def test_resume_refuses_another_seed_or_tracker_naming_the_flag(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "last.pt").write_bytes(b"")  # refused before the checkpoint is read
+    stored = dataclasses.asdict(HybridTrainConfig(seed=3, tracker="lqr", episodes=4))
+    (out / "config.json").write_text(json.dumps({"train": stored, "command": "x"}))
+    for flags, flag in ((["--tracker", "smc"], "--tracker"), (["--seed", "4"], "--seed")):
+        returncode = main([*flags, "--resume", "--out", str(out), "--no-progress"])
+        line = assert_refused(returncode, capsys.readouterr().err, flag)
+        assert "cannot change" in line
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "last.pt"]  # nothing written
+
+
+def test_a_checkpoint_from_before_the_best_keeper_resumes_with_its_best(tmp_path: Path) -> None:
+    """Planner checkpoints written before the framework's best-keeper hold only best.pt's
+    success and -Delta-v: they still load, and their best keeps its rank."""
+    from hybridorbit.training.best_keeper import validation_score
+    from hybridorbit.training.hybrid import PlannerTrainer
+
+    trainer = PlannerTrainer(HybridTrainConfig(replay_capacity=64), tmp_path)
+    extra = trainer._extra()
+    for key in ("best_score", "best_validation"):
+        extra.pop(key)
+    extra.update(best_success=0.75, best_neg_dv=-80.0, episode=7)
+    path = trainer.agent.save(tmp_path / "old.pt", extra)
+    resumed = PlannerTrainer(HybridTrainConfig(replay_capacity=64), tmp_path)
+    resumed.resume(path)
+    assert resumed.episode == 7
+    assert resumed.best.score == validation_score(3, 0.75, 80.0)
+    assert resumed.best.validation == {"success": 0.75, "dv_mean_m_s": 80.0}
+    assert not resumed.best.offer(validation_score(3, 0.75, 81.0), {}, lambda: None)
+    # One that never validated keeps an empty best.
+    extra.update(best_success=-1.0, best_neg_dv=-math.inf)
+    resumed.resume(trainer.agent.save(tmp_path / "fresh.pt", extra))
+    assert resumed.best.score == -math.inf

@@ -12,7 +12,7 @@ Examples::
 Configuration = ``TrainConfig`` defaults <- preset <- ``--config FILE.toml`` <- explicit flags
 <- ``--set key=value`` (repeatable). A key is a dotted path (``agent.gamma``,
 ``curriculum.max_steps_per_stage``) or a field name that names one field (``gamma``); see
-``hybridorbit.policies.learned.sac.run_config``. The resolved config is written, nested, to
+``hybridorbit.training.sac.run_config``. The resolved config is written, nested, to
 ``RUN/config.json``.
 The run folder receives: config.json, episodes.csv (one row per episode), train.csv (losses,
 alpha, steps/s every log_every_steps), eval.csv (curriculum validations), checkpoint.pt (full
@@ -130,14 +130,14 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_config(args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
     """TrainConfig from defaults <- (base or preset) <- --config <- flags <- --set.
 
-    Every layer goes through ``hybridorbit.policies.learned.sac.run_config.resolve_mapping``
+    Every layer goes through ``hybridorbit.training.sac.run_config.resolve_mapping``
     (dotted paths or bare
     field names, values converted to the fields' types) and the config is built once, from the
     merged {path: value}; ``base`` is such a mapping (a resumed run's stored config).
 
     :return: the config and the explicit layers' {path: value} (--config, flags, --set).
     """
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig, resolve_mapping
+    from hybridorbit.training.sac.run_config import TrainConfig, resolve_mapping
 
     values: dict[str, Any] = dict(base) if base is not None else {}
     explicit: dict[str, Any] = {}
@@ -274,7 +274,7 @@ def _stored_config(path: Path, ckpt: Any) -> dict[str, Any] | None:
     tolerances (a --preset replaces it; --set and the flags go on top): a run's checkpoint holds
     it, a shipped file's card (PATH with .json) copies it. None where neither does (a bare
     agent)."""
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig, resolve_mapping
+    from hybridorbit.training.sac.run_config import TrainConfig, resolve_mapping
 
     try:
         stored = ckpt.get("extra", {}).get("trainer", {}).get("train_config")
@@ -321,7 +321,7 @@ def _run_config_and_folder(args: argparse.Namespace) -> tuple[Any, Path]:
         # The stored config goes through the CLI's conversion too: JSON has lists for tuples,
         # older runs wrote tolerance_scales and reward as strings, and runs from before
         # TrainConfig's sections wrote it flat.
-        from hybridorbit.policies.learned.sac.run_config import (
+        from hybridorbit.training.sac.run_config import (
             TrainConfig,
             resolve_key,
             resolve_mapping,
@@ -360,7 +360,7 @@ def _make_trainer(args: argparse.Namespace, cfg: Any, out: Path) -> Any:
     no config behind (and a refused resume keeps the old one); a refused new run's empty
     folder goes too.
     """
-    from hybridorbit.policies.learned.sac.trainer import Trainer
+    from hybridorbit.training.sac.trainer import Trainer
 
     created = not out.exists()
     provider = make_provider(args.env, cfg)

@@ -1,8 +1,8 @@
 """Train the hybrid's planner (`hybridorbit.policies.hybrid`): SAC on semi-MDP decisions in the
 closed loop.
 
-    python -m hybridorbit.training.hybrid --seed 0 --out runs/hybrid-s0 [--episodes N] [--resume]
-    (also: python -m hybridorbit.train --preset hybrid ...)
+    python -m hybridorbit.train --preset hybrid --seed 0 --out runs/hybrid-s0 [--episodes N]
+        [--resume]
 
 Why the closed loop and not the vector env: the planner's action changes the classic plan
 (Lambert transfer, Pc-triggered avoidance, keeping references), whose planners run once per
@@ -27,7 +27,10 @@ stage-3 missions, half of them at density x1.5 / J2 x1.2 / noise x4); the best b
 success, -Delta-v) is kept as ``best.pt``; episode 0 validates the zero-action planner (the
 traditional plan tracked by SMC) as the baseline the learning must beat. Every episode's seeds
 derive from (seed, episode), and ``last.pt`` (agent, optimiser, replay, counters) is written
-atomically every ``checkpoint_every`` episodes: ``--resume`` continues bit for bit.
+atomically every ``checkpoint_every`` episodes: ``--resume`` continues bit for bit, with the
+run's own settings (config.json); of the flags it takes only ``--episodes``, ``--max-wall-s``,
+``--validate-every`` and ``--n-validation`` that differ from them, and refuses another
+``--seed`` or ``--tracker``, naming the flag.
 """
 
 from __future__ import annotations
@@ -38,34 +41,38 @@ import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from hybridorbit.cli.common import OneLineParser, fail
-from hybridorbit.io import atomic_write_json
 from hybridorbit.training.hybrid import (
     FLAG_FIELDS,
+    RESUMABLE_FIELDS,
     HybridTrainConfig,
     PlannerTrainer,
     export_planner,
 )
+from hybridorbit.training.run_folder import RunFolder, check_resume_compatible
+
+PROG = "python -m hybridorbit.train --preset hybrid"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(
-        prog="python -m hybridorbit.training.hybrid", description=__doc__.split("\n")[0]
-    )
+    # The config's flags default to None: unset, they take HybridTrainConfig's default in a
+    # new run and the run's own value on --resume.
+    p = OneLineParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/hybrid-s<seed>)"
     )
-    p.add_argument("--seed", type=int, default=HybridTrainConfig.seed)
-    p.add_argument("--episodes", type=int, default=HybridTrainConfig.episodes)
-    p.add_argument("--max-wall-s", type=float, default=HybridTrainConfig.max_wall_s)
-    p.add_argument("--validate-every", type=int, default=HybridTrainConfig.validate_every)
-    p.add_argument("--tracker", default=HybridTrainConfig.tracker, help="smc or lqr")
+    d = HybridTrainConfig
+    p.add_argument("--seed", type=int, help=f"default {d.seed}")
+    p.add_argument("--episodes", type=int, help=f"default {d.episodes}")
+    p.add_argument("--max-wall-s", type=float, help=f"default {d.max_wall_s}")
+    p.add_argument("--validate-every", type=int, help=f"default {d.validate_every}")
+    p.add_argument("--tracker", help=f"smc or lqr, default {d.tracker}")
     p.add_argument(
         "--n-validation",
         type=int,
-        default=HybridTrainConfig.n_validation,
-        help="validation missions, even, [2, 12]",
+        help=f"validation missions, even, [2, 12], default {d.n_validation}",
     )
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     p.add_argument("--no-progress", action="store_true")
@@ -90,51 +97,63 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_folder_problem(out: Path, resume: bool) -> str | None:
-    """Why ``out`` cannot take this run (the one-line error), or None once it exists for it."""
-    if out.exists() and not out.is_dir():
-        return f"--out: {out} exists and is not a folder"
-    last = out / "last.pt"
-    if resume and not last.is_file():
-        return f"--resume: {last} does not exist"
-    if not resume and last.exists():
-        return f"--out: {out} already holds a run (last.pt); pass --resume or another --out"
+def _config(args: argparse.Namespace, folder: RunFolder) -> HybridTrainConfig:
+    """The run's config: the flags given over the defaults, or on --resume over the run's own
+    (a flag outside ``RESUMABLE_FIELDS`` may only repeat it). ValueError naming the flag."""
+    given = {name: getattr(args, name) for name in FLAG_FIELDS if getattr(args, name) is not None}
+    stored: dict[str, Any] = {}
+    if args.resume:
+        stored = folder.read_json("config.json").get("train", {})
+        check_resume_compatible(stored, given, RESUMABLE_FIELDS)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return f"--out: cannot create {out}: {exc.strerror}"
-    return None
+        return HybridTrainConfig(**{**stored, **given})
+    except TypeError as exc:  # a config.json from another version of the config
+        raise ValueError(f"--resume: {folder.path / 'config.json'}: {exc}") from None
+
+
+def _flag_names(message: str) -> str:
+    """HybridTrainConfig.max_wall_s, or a bare max_wall_s in a resume refusal -> --max-wall-s:
+    name the flag, not the field."""
+    message = re.sub(r"HybridTrainConfig\.(\w+)", r"\1", message)
+    return re.sub(
+        r"\b(" + "|".join(FLAG_FIELDS) + r")\b", lambda m: "--" + m[1].replace("_", "-"), message
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     if args.export is not None:
         return _export(args)
+    seed = HybridTrainConfig.seed if args.seed is None else args.seed
+    folder = RunFolder(args.out or Path("runs") / f"hybrid-s{seed}", marker="last.pt")
     try:
-        cfg = HybridTrainConfig(**{name: getattr(args, name) for name in FLAG_FIELDS})
+        folder.check(args.resume)
     except ValueError as exc:
-        # HybridTrainConfig.max_wall_s -> --max-wall-s: name the flag, not the field.
-        return fail(
-            re.sub(r"HybridTrainConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(exc))
-        )
-    out = args.out or Path("runs") / f"hybrid-s{cfg.seed}"
-    problem = _run_folder_problem(out, args.resume)
-    if problem is not None:
-        return fail(problem)
-    from hybridorbit.policies.learned.sac.csv_log import CsvLog
-
-    trainer = PlannerTrainer(cfg, out)
+        return fail(str(exc))
+    try:
+        cfg = _config(args, folder)
+    except ValueError as exc:
+        return fail(_flag_names(str(exc)))
+    try:
+        folder.claim()
+    except OSError as exc:
+        return fail(f"--out: cannot create {folder.path}: {exc.strerror}")
+    trainer = PlannerTrainer(cfg, folder.path)
     if args.resume:
-        trainer.resume(out / "last.pt")
+        trainer.resume(folder.path / "last.pt")
         # Rows logged after the checkpoint go: training rows of episodes >= the checkpoint's,
         # validations after it (the checkpoint is written after its episode's validation).
-        CsvLog.truncate_after(out / "episodes.csv", trainer.episode - 1, column="episode")
-        CsvLog.truncate_after(out / "validation.csv", trainer.episode, column="episode")
-    atomic_write_json(out / "config.json", {"train": dataclasses.asdict(cfg), "argv": sys.argv})
+        folder.truncate_logs(trainer.episode - 1, ["episodes.csv"], column="episode")
+        folder.truncate_logs(trainer.episode, ["validation.csv"], column="episode")
+    meta = {"train": dataclasses.asdict(cfg), "argv": sys.argv}
+    folder.write_record(meta, " ".join([PROG, *argv]), args.resume)
     trainer.run(progress=not args.no_progress)
+    best = trainer.best.validation
     print(
         f"{trainer.episode} episodes, {trainer.updates} updates, {trainer.wall_s:.0f} s; "
-        f"best validation success {trainer.best[0]:.3f}, dv {-trainer.best[1]:.1f} m/s -> {out}"
+        f"best validation success {best.get('success', float('nan')):.3f}, "
+        f"dv {best.get('dv_mean_m_s', float('nan')):.1f} m/s -> {folder.path}"
     )
     return 0
 

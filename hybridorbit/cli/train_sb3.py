@@ -15,7 +15,7 @@ on the env our SAC trains on (``hybridorbit.training.envs.MissionProvider`` with
 filter, domain randomisation and reward), through the same curriculum (the same 16 fixed
 validation missions every ``eval_every_steps``, the same success flag, promotion threshold,
 min/max steps per stage and transfer-tolerance scales, via
-``hybridorbit.policies.learned.sac.curriculum.Curriculum``) and the same data budget. Every setting
+``hybridorbit.training.curriculum.Curriculum``) and the same data budget. Every setting
 that must match
 ours is read from ``hybridorbit.training.presets.PRESETS["paper"]`` (through ``TrainConfig``), not
 copied, so the two runs cannot drift apart silently.
@@ -61,8 +61,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from hybridorbit.checks import check_out_dir, check_range
+from hybridorbit.checks import check_range
 from hybridorbit.cli.common import OneLineParser, fail
+from hybridorbit.training.run_folder import RunFolder, check_resume_compatible
 from hybridorbit.training.sb3 import (
     CHECKPOINT_RANGE,
     MAX_PER_STAGE_RANGE,
@@ -88,7 +89,7 @@ INSTALL_HINT = "stable-baselines3 is needed to train the SB3 baseline: pip insta
 def run_settings(args: argparse.Namespace) -> RunSettings:
     """The settings of ``args.out``: from the command line, or from the run folder on resume
     (where ``--total-steps`` / ``--max-steps-per-stage`` may extend the stored ones)."""
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
+    from hybridorbit.training.sac.run_config import TrainConfig
 
     if args.resume:
         meta = read_json(args.out / "config.json")
@@ -148,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--obs-version",
         default=None,
         help="observation layout to train on, obs-v1, obs-v2 or obs-v3 (default: the paper "
-        "preset's, obs-v3, as the shipped SB3 actor); a resumed run keeps its own",
+        "preset's, obs-v3, as the shipped SB3 actor); a resume refuses another than its own",
     )
     p.add_argument("--resume", action="store_true", help="continue OUT from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
@@ -198,11 +199,9 @@ def check_args(args: argparse.Namespace) -> None:
             check_range(flag, value, *bounds)
     if args.out is None:
         raise ValueError("--out: a run folder is required")
-    check_out_dir("--out", args.out)
+    RunFolder(args.out, marker="state.json").check(args.resume, needs=RESUME_FILES)
     if args.resume:
-        _check_resumable(args.out, args.total_steps)
-    elif (args.out / "state.json").exists():
-        raise ValueError(f"--out: {args.out} already holds a run; use --resume or another --out")
+        _check_resume(args)
 
 
 def _check_export_args(args: argparse.Namespace) -> None:
@@ -214,13 +213,18 @@ def _check_export_args(args: argparse.Namespace) -> None:
         reference_counters(args.reference)
 
 
-def _check_resumable(out: Path, total_steps: int | None) -> None:
-    missing = [f for f in RESUME_FILES if not (out / f).is_file()]
-    if missing:
-        raise ValueError(f"--resume: {out} lacks {', '.join(missing)}")
-    done = read_json(out / "state.json")["steps"]
-    if total_steps is not None and total_steps <= done:
-        raise ValueError(f"--total-steps: got {total_steps}, allowed > {done} (done)")
+def _check_resume(args: argparse.Namespace) -> None:
+    """A resume's ``--total-steps`` must go beyond the steps done, and an explicit
+    ``--obs-version`` must be the run's own (the framework's compatibility check)."""
+    done = read_json(args.out / "state.json")["steps"]
+    if args.total_steps is not None and args.total_steps <= done:
+        raise ValueError(f"--total-steps: got {args.total_steps}, allowed > {done} (done)")
+    if args.obs_version is not None:
+        from hybridorbit.training.sac.run_config import TrainConfig
+
+        stored = TrainConfig.from_mapping(read_json(args.out / "config.json")["train_config"])
+        flag = "--obs-version"  # the refusal names the flag
+        check_resume_compatible({flag: stored.obs_version}, {flag: args.obs_version}, ())
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""The trainer's env providers (``hybridorbit.policies.learned.sac.evaluation.EnvProvider``): the
+"""The trainer's env providers (``hybridorbit.training.validation.EnvProvider``): the
 mission env
 (``hybridorbit.mission``), behind the closed loop's safety filter when asked, and Gymnasium's
 Pendulum for sanity runs of the trainer itself."""
@@ -31,7 +31,7 @@ class PendulumProvider:
         return self.make_env(stage, len(seeds), train=False)
 
     def metrics(self, info: dict[str, Any]) -> Any:
-        from hybridorbit.policies.learned.sac.evaluation import EpisodeMetrics
+        from hybridorbit.training.validation import EpisodeMetrics
 
         ret = float(info.get("episode", {}).get("r", np.nan))
         return EpisodeMetrics(dv_mps=float("nan"), success=ret > -200.0, reason="time_limit")
@@ -152,7 +152,7 @@ class MissionProvider:
                                      action_filter=self._filter)  # fmt: skip
 
     def metrics(self, info: dict[str, Any]) -> Any:
-        from hybridorbit.policies.learned.sac.evaluation import EpisodeMetrics
+        from hybridorbit.training.validation import EpisodeMetrics
 
         # The env's own flag (``BatchSim.episode_info``: every vector-env final info holds it),
         # so training, validation and the reports judge success one way.

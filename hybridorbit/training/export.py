@@ -1,12 +1,11 @@
 """What a trained checkpoint is judged and shipped by: the scenario-set evaluation (test set,
-decision time), the fixed-validation check of ``--validate`` and ``--export``'s shipped policy and
-its JSON card (with the code's git commit)."""
+decision time), the fixed-validation check of ``--validate``, and the exporter: the policy card
+every learner's ``--export`` writes beside its shipped file (``write_card``: size, sha256) and
+the SAC/DDPG checkpoint's export (``export_policy``)."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
+import hashlib
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,43 +15,30 @@ import numpy as np
 
 from hybridorbit.io import atomic_write_json
 from hybridorbit.training.envs import MissionProvider
+from hybridorbit.training.run_folder import RunFolder, git_commit, run_commands, utc_now
+
+__all__ = [
+    "evaluate_scenario_set",
+    "evaluate_test_set",
+    "export_policy",
+    "git_commit",
+    "judging_provider",
+    "test_env_note",
+    "validate_checkpoint",
+    "write_card",
+]
 
 
-def git_commit() -> str:
-    """The repository's HEAD commit (plus '-dirty' with uncommitted tracked changes), or ''."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            [
-                "git",
-                "status",
-                "--porcelain",
-                "--untracked-files=no",
-                "--",
-                "hybridorbit",
-            ],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        top = subprocess.run(
-            ["git", "rev-parse", "--show-toplevel"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-    if Path(top).resolve() != root:
-        # Running from a copy of the tree inside the repository (a frozen snapshot of the
-        # working tree): HEAD alone does not identify the code.
-        return f"{head}+snapshot:{root.relative_to(Path(top).resolve())}"
-    return head + ("-dirty" if dirty else "")
+def write_card(dst: Path, card: dict[str, Any]) -> dict[str, Any]:
+    """Finish shipping the policy file ``dst`` (already written): make it readable by all,
+    add its size and sha256 to ``card`` and write the card, atomically, beside it as
+    ``dst`` with the suffix .json. Every learner's exporter ends here. Returns the card."""
+    data = dst.read_bytes()
+    card["size_bytes"] = len(data)
+    card["sha256"] = hashlib.sha256(data).hexdigest()
+    dst.chmod(0o644)  # the atomic temp file is created 0600
+    atomic_write_json(dst.with_suffix(".json"), card)
+    return card
 
 
 def judging_provider(filter_on: bool, dt_s: float, obs_version: str) -> MissionProvider:
@@ -83,8 +69,8 @@ def evaluate_scenario_set(agent: Any, provider: Any, scenario: str = "test") -> 
     import torch
 
     from hybridorbit.mission import NavigationEstimate, get_scenario_set
-    from hybridorbit.policies.learned.sac.evaluation import run_episodes, summarise
     from hybridorbit.policies.learned.sac.policy import LearnedPolicy
+    from hybridorbit.training.validation import run_episodes, summarise
 
     # The env's members take the set's missions in order, so record k is mission k.
     missions = get_scenario_set(scenario)
@@ -138,33 +124,19 @@ def validate_checkpoint(path: Path, cfg: Any, ckpt: Any = None) -> dict[str, Any
     ``cfg.tolerance_scales`` for that stage (true ones by default) and the filter is
     ``cfg.filter``'s, as in training. ``ckpt``: the file as ``safe_load`` read it, if the caller
     has it (None reads it)."""
-    from hybridorbit.policies.learned.sac.evaluation import (
-        apply_tolerance_scale,
-        run_episodes,
-        summarise,
-    )
-    from hybridorbit.policies.learned.sac.trainer import agent_class
     from hybridorbit.policies.learned.torch_utils import checkpoint_dict, configure_torch, safe_load
+    from hybridorbit.training.sac.trainer import agent_class
+    from hybridorbit.training.validation import validate_on_stage
 
     configure_torch(1)
     raw = checkpoint_dict(safe_load(path) if ckpt is None else ckpt, path)
     provider = judging_provider(bool(cfg.filter), float(cfg.dt_s), str(cfg.obs_version))
     agent, _ = agent_class(str(raw.get("algo", ""))).from_checkpoint(raw, path, provider.layout)
     stage = cfg.curriculum.start_stage
-    seeds = cfg.curriculum.validation_seeds(stage)
-    env = provider.make_validation_env(stage, seeds)
     scale = cfg.tolerance_scale(stage)
-    apply_tolerance_scale(env, scale)
-    try:
-        records = run_episodes(env, provider, lambda o: agent.act(o, deterministic=True), seeds)
-    finally:
-        env.close()
-    return {
-        "checkpoint": str(path),
-        "stage": stage,
-        "tolerance_scale": scale,
-        **summarise(records),
-    }
+    stats = validate_on_stage(provider, cfg.curriculum, stage, scale,
+                              lambda o: agent.act(o, deterministic=True))  # fmt: skip
+    return {"checkpoint": str(path), "stage": stage, "tolerance_scale": scale, **stats}
 
 
 def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -176,11 +148,9 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
     update counters, wall time, the curriculum stage reached, the observation layout, the env
     decision period and the evaluation.
     """
-    import hashlib
-
     from hybridorbit.policies.learned.sac.networks import layout_record
-    from hybridorbit.policies.learned.sac.trainer import agent_class
     from hybridorbit.policies.learned.torch_utils import configure_torch, safe_load
+    from hybridorbit.training.sac.trainer import agent_class
 
     configure_torch(1)  # as in training and in the loop: 1 thread is fastest at batch 1
     raw = safe_load(src)
@@ -202,24 +172,17 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
         opt = getattr(agent, name, None)
         if opt is not None:
             opt.state.clear()  # Adam moments: not needed to act, half the file size
-    run_dir = src.parent
-    meta = (
-        json.loads((run_dir / "config.json").read_text())
-        if (run_dir / "config.json").exists()
-        else {}
-    )
+    meta = RunFolder(src.parent, marker="checkpoint.pt").read_json("config.json")
     cur = trainer_state.get("curriculum", {})
     card: dict[str, Any] = {
         "policy": algo,
         "file": dst.name,
         "trained_from": str(src),
-        "train_command": meta.get("first_command", meta.get("command", "")),
-        "resume_commands": [h.get("command") for h in meta.get("resume_history", [])],
+        **run_commands(meta),
         "last_command": meta.get("command", ""),
-        "git_commit": meta.get("git_commit", ""),
         "export_command": " ".join(["python -m hybridorbit.train", *(argv or [])]),
         "export_git_commit": git_commit(),
-        "exported_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "exported_utc": utc_now(),
         "steps": int(trainer_state.get("steps", 0)),
         "updates": int(trainer_state.get("updates", 0)),
         "episodes": int(trainer_state.get("episodes", 0)),
@@ -236,14 +199,7 @@ def export_policy(src: Path, dst: Path, argv: Sequence[str] | None = None) -> di
         },
     }
     agent.save(dst, extra={"card": {k: card[k] for k in ("steps", "updates", "stage_reached")}})
-    data = dst.read_bytes()
-    card["size_bytes"] = len(data)
-    card["sha256"] = hashlib.sha256(data).hexdigest()
-    dst.chmod(0o644)  # the atomic temp file is created 0600
-    tmp = dst.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(card, indent=2))
-    os.replace(tmp, dst.with_suffix(".json"))
-    return card
+    return write_card(dst, card)
 
 
 def evaluate_test_set(trainer: Any, path: Path, scenario: str = "test") -> dict[str, Any]:
@@ -252,7 +208,7 @@ def evaluate_test_set(trainer: Any, path: Path, scenario: str = "test") -> dict[
     folder has one, best.pt (the checkpoint that is shipped), so the run's printed number is
     the shipped policy's. Returns ``{"scenario", "final", "best" (None without best.pt),
     "note"}``."""
-    from hybridorbit.policies.learned.sac.trainer import agent_class
+    from hybridorbit.training.sac.trainer import agent_class
 
     result: dict[str, Any] = {
         "scenario": scenario,

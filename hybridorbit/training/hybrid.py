@@ -1,6 +1,11 @@
 """Training of the hybrid's planner in the closed loop (the engine of `python -m hybridorbit.train
 --preset hybrid`): missions with domain randomisation, the planner's SAC on semi-MDP
-transitions, validation, the best-keeper, export."""
+transitions and its closed-loop validation. The planner learner's adapter over the training
+framework: its checkpoints and logs go through the run folder
+(``hybridorbit.training.run_folder``), its validations and checkpoints follow the framework's
+cadence (``hybridorbit.training.cadence``, in episodes), best.pt is the framework's best-keeper's
+(``hybridorbit.training.best_keeper``: the validation missions are stage 3) and the export
+writes the framework's policy card (``hybridorbit.training.export.write_card``)."""
 
 from __future__ import annotations
 
@@ -8,7 +13,6 @@ import csv
 import dataclasses
 import json
 import math
-import time
 from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
@@ -16,9 +20,24 @@ from typing import Any
 
 import numpy as np
 
-from hybridorbit.io import atomic_write_json
+from hybridorbit.training.best_keeper import BestKeeper, validation_score
+from hybridorbit.training.cadence import Cadence
+from hybridorbit.training.csv_log import CsvLog
+from hybridorbit.training.run_folder import RunClock, RunFolder, run_commands
 
 __all__ = ["HybridTrainConfig", "PlannerTrainer", "export_planner", "validation_missions"]
+
+VALIDATION_STAGE = 3
+"""The curriculum stage of the validation missions (the best-keeper's score counts it)."""
+
+COUNTERS: dict[str, int | None] = {
+    "episode": None,
+    "updates": None,
+    "env_steps": -1,
+    "decisions": -1,
+}
+"""The trainer's counters a checkpoint holds, each with its value when a checkpoint lacks it:
+None (required), -1 (unknown: written before the counter existed)."""
 
 
 @dataclass(frozen=True)
@@ -159,18 +178,17 @@ class PlannerTrainer:
         configure_torch(num_threads=1, flush_denormal=True)
         self.cfg = cfg
         self.out = out
+        self.folder = RunFolder(out, marker="last.pt")
         self.layout = ObsLayout()
         self.hybrid_config = HybridConfig(tracker=cfg.tracker)
         net = NetworkConfig(d_model=cfg.d_model, hidden=cfg.hidden, share_encoder=True)
-        sac_cfg = SACConfig(
-            gamma=cfg.gamma,
-            actor_lr=cfg.lr,
-            critic_lr=cfg.lr,
-            alpha_lr=cfg.lr,
-            init_alpha=cfg.init_alpha,
-            target_entropy=cfg.target_entropy,
-            net=net,
-        )
+        # One learning rate for the actor, the critics and the temperature.
+        rates: dict[str, Any] = dict.fromkeys(("actor_lr", "critic_lr", "alpha_lr"), cfg.lr)
+        entropy: dict[str, Any] = {
+            "init_alpha": cfg.init_alpha,
+            "target_entropy": cfg.target_entropy,
+        }
+        sac_cfg = SACConfig(gamma=cfg.gamma, net=net, **rates, **entropy)
         self.agent = SAC(self.layout, len(ACTION_NAMES), sac_cfg, seed=cfg.seed)
         # Zero mean head: the untrained planner's deterministic action is exactly the classic
         # plan, so learning starts from it (and episode 0's validation measures it).
@@ -186,20 +204,19 @@ class PlannerTrainer:
         training table; a planner decision spans several)."""
         self.decisions = 0
         self.wall_s = 0.0
-        self.best: tuple[float, float] = (-1.0, -math.inf)
+        self.best = BestKeeper()
         self.policy_cls = HybridPolicy
 
     # -- persistence -----------------------------------------------------------------------------
 
     def _extra(self) -> dict[str, Any]:
         return {
-            "episode": self.episode,
-            "updates": self.updates,
-            "env_steps": self.env_steps,
-            "decisions": self.decisions,
+            **{name: getattr(self, name) for name in COUNTERS},
             "wall_s": self.wall_s,
-            "best_success": self.best[0],
-            "best_neg_dv": self.best[1],
+            **self.best.state_dict(),  # best_score, best_validation
+            # best.pt's success and -Delta-v [m/s], as checkpoints before the best-keeper held
+            "best_success": self.best.validation.get("success", -1.0),
+            "best_neg_dv": -self.best.validation.get("dv_mean_m_s", math.inf),
             "replay": self.replay.state_dict(),
             "hybrid_config": dataclasses.asdict(self.hybrid_config),
             "train_config": json.dumps(dataclasses.asdict(self.cfg)),
@@ -217,13 +234,11 @@ class PlannerTrainer:
         agent, extra = SAC.load(path, layout=self.layout)
         self.agent = agent
         self.replay.load_state_dict(extra["replay"])
-        self.episode = int(extra["episode"])
-        self.updates = int(extra["updates"])
-        # Checkpoints written before these counters existed resume with them unknown (-1).
-        self.env_steps = int(extra.get("env_steps", -1))
-        self.decisions = int(extra.get("decisions", -1))
+        for name, missing in COUNTERS.items():
+            value = extra[name] if missing is None else extra.get(name, missing)
+            setattr(self, name, int(value))
         self.wall_s = float(extra["wall_s"])
-        self.best = (float(extra["best_success"]), float(extra["best_neg_dv"]))
+        self.best = _best_keeper_of(extra)
 
     # -- training --------------------------------------------------------------------------------
 
@@ -291,27 +306,27 @@ class PlannerTrainer:
     def run(self, progress: bool = True) -> None:
         from tqdm import tqdm
 
-        from hybridorbit.policies.learned.sac.csv_log import CsvLog
-
         cfg = self.cfg
         episodes_log = CsvLog(self.out / "episodes.csv", EPISODE_COLUMNS)
         validation_log = CsvLog(self.out / "validation.csv", VALIDATION_COLUMNS)
-        start = time.perf_counter() - self.wall_s
+        clock = RunClock(self.wall_s)
+        validations = Cadence(cfg.validate_every, self.episode)
+        checkpoints = Cadence(cfg.checkpoint_every, self.episode)
         bar = tqdm(total=cfg.episodes, initial=self.episode, disable=not progress, unit="ep")
         if self.episode == 0:
-            self._validate_and_keep(validation_log, start)
-        while self.episode < cfg.episodes and time.perf_counter() - start < cfg.max_wall_s:
+            self._validate_and_keep(validation_log, clock)
+        while self.episode < cfg.episodes and not clock.out_of(cfg.max_wall_s):
             row = self.train_episode()
             self.episode += 1
-            self.wall_s = time.perf_counter() - start
+            self.wall_s = clock.elapsed_s()
             row["wall_s"] = round(self.wall_s, 1)
             episodes_log.write(row)
             episodes_log.flush()
             bar.update(1)
             bar.set_postfix(succ=row["success"], dv=f"{row['dv_m_s']:.0f}", upd=self.updates)
-            if self.episode % cfg.validate_every == 0:
-                self._validate_and_keep(validation_log, start)
-            if self.episode % cfg.checkpoint_every == 0:
+            if validations.due(self.episode):
+                self._validate_and_keep(validation_log, clock)
+            if checkpoints.due(self.episode):
                 self.save("last.pt")
         self.save("last.pt")
         self.write_summary()
@@ -323,30 +338,40 @@ class PlannerTrainer:
         """summary.json: the run's totals, with the keys the SAC trainer's summary uses for them
         (``python -m hybridorbit.seeds --train-root`` reads wall_s, steps and updates)."""
         counted = self.env_steps >= 0
-        atomic_write_json(
-            self.out / "summary.json",
+        self.folder.write_json(
+            "summary.json",
             {
                 "episodes": self.episode,
                 "steps": self.env_steps if counted else None,
                 "decisions": self.decisions if counted else None,
                 "updates": self.updates,
                 "wall_s": round(self.wall_s, 1),
-                "best_validation_success": self.best[0],
-                "best_validation_dv_m_s": -self.best[1],
+                "best_validation_success": self.best.validation.get("success", -1.0),
+                "best_validation_dv_m_s": self.best.validation.get("dv_mean_m_s", math.inf),
             },
         )
 
-    def _validate_and_keep(self, log: Any, start: float) -> None:
+    def _validate_and_keep(self, log: CsvLog, clock: RunClock) -> None:
         val = self.validate()
-        score = (val["success"], -val["dv_mean_m_s"])
-        improved = score > self.best
-        if improved:
-            self.best = score
-            self.save("best.pt", with_replay=False)
+        score = validation_score(VALIDATION_STAGE, val["success"], val["dv_mean_m_s"])
+        kept = {"episode": float(self.episode), "updates": float(self.updates), **val}
+        improved = self.best.offer(score, kept, lambda: self.save("best.pt", with_replay=False))
         row = {"episode": self.episode, "updates": self.updates, **val, "best": improved}
-        row["wall_s"] = round(time.perf_counter() - start, 1)
+        row["wall_s"] = round(clock.elapsed_s(), 1)
         log.write(row)
         log.flush()
+
+
+def _best_keeper_of(extra: dict[str, Any]) -> BestKeeper:
+    """The best-keeper of a planner checkpoint; one written before the keeper holds only
+    best.pt's success and -Delta-v, which give its score."""
+    if "best_score" in extra:
+        return BestKeeper.from_state(extra)
+    success, dv = float(extra["best_success"]), -float(extra["best_neg_dv"])
+    if success < 0:  # no validation yet
+        return BestKeeper()
+    score = validation_score(VALIDATION_STAGE, success, dv)
+    return BestKeeper(score, {"success": success, "dv_mean_m_s": dv})
 
 
 EPISODE_COLUMNS = (
@@ -386,38 +411,40 @@ def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
     The card records where it came from (run folder, its config, the validation history, the
     file's sha256); closed-loop numbers are added by whoever evaluates it, with their command.
     """
-    import hashlib
     import shutil
 
+    from hybridorbit.io import atomic_write
     from hybridorbit.policies.hybrid import HybridPolicy
+    from hybridorbit.training.export import write_card
 
     HybridPolicy.from_checkpoint(src)  # refuses a foreign, mismatched or non-finite file
-    run = src.parent
-    config = (
-        json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
-    )
+    run = RunFolder(src.parent, marker="last.pt")
+    config = run.read_json("config.json")
     validation = []
-    if (run / "validation.csv").is_file():
-        with (run / "validation.csv").open(newline="") as fh:
+    if (run.path / "validation.csv").is_file():
+        with (run.path / "validation.csv").open(newline="") as fh:
             validation = list(csv.DictReader(fh))
-    tmp = dst.with_suffix(dst.suffix + ".tmp")
-    shutil.copyfile(src, tmp)
-    tmp.replace(dst)
-    digest = hashlib.sha256(dst.read_bytes()).hexdigest()
+    with src.open("rb") as fh:
+        atomic_write(dst, lambda out: shutil.copyfileobj(fh, out))
+    commands = run_commands(config)
+    # Run folders from before the run record kept only the argv of their last start.
+    commands["train_command"] = commands["train_command"] or " ".join(config.get("argv", []))
     card = {
         "policy": "hybrid",
         "file": dst.name,
         "trained_from": str(src),
         "train_config": config.get("train", {}),
-        "train_command": " ".join(config.get("argv", [])),
+        **commands,
         "export_command": command,
         "validation_history": validation,
-        "size_bytes": dst.stat().st_size,
-        "sha256": digest,
     }
-    atomic_write_json(dst.with_suffix(".json"), card)
-    return card
+    return write_card(dst, card)
 
 
 FLAG_FIELDS = ("seed", "episodes", "max_wall_s", "validate_every", "tracker", "n_validation")
 """HybridTrainConfig fields set by the flag of the same name (``--max-wall-s`` -> max_wall_s)."""
+
+RESUMABLE_FIELDS = ("episodes", "max_wall_s", "validate_every", "n_validation")
+"""Fields a resume may change: the budget and what is validated when (validation flies the
+deterministic planner on its own seeds, so it leaves the training trajectory alone); the
+others (seed, tracker, SAC settings) shape the trajectory so far."""

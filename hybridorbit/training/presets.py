@@ -58,7 +58,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 # Fields that may change when a run is resumed (they do not change the trajectory so far);
-# keys as --set takes them (``hybridorbit.policies.learned.sac.run_config.resolve_key``).
+# keys as --set takes them (``hybridorbit.training.sac.run_config.resolve_key``).
 RESUMABLE_OVERRIDES = {
     "total_steps",
     "max_wall_s",

@@ -5,16 +5,12 @@ pieces themselves are in `hybridorbit.training.sb3_parts`."""
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from hybridorbit.io import atomic_write_json
 
 SEED_RANGE = (0, 2**31 - 1)
 """SB3 seeds numpy's legacy generator (< 2**32) with seed + sub-env index."""
@@ -82,8 +78,8 @@ def paper_config(
 ) -> Any:
     """Our paper preset's ``TrainConfig`` (what the SB3 run must match), for this seed/budget
     (and a forced-promotion length other than the preset's, as our runs may set)."""
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
     from hybridorbit.training.presets import PRESETS
+    from hybridorbit.training.sac.run_config import TrainConfig
 
     values = {**PRESETS["paper"], "seed": seed, "total_steps": total_steps, "max_wall_s": 0.0}
     if tiny:
@@ -148,32 +144,18 @@ def derived_seed(seed: int, tag: int, segment: int) -> int:
     return int(seq.generate_state(1)[0] % SEED_RANGE[1])
 
 
-def run_meta(
-    settings: RunSettings, command: str, previous: dict[str, Any] | None
-) -> dict[str, Any]:
-    """config.json: the settings, the command and commit; on resume (``previous``: the old
-    config.json) the first command and every earlier command."""
-    from hybridorbit.training.export import git_commit
-
+def run_meta(settings: RunSettings) -> dict[str, Any]:
+    """config.json's settings (``RunFolder.write_record`` adds the command, commit and resume
+    history)."""
     cfg = settings.cfg
-    meta = {
+    return {
         "seed": int(cfg.seed),
         "total_steps": int(cfg.loop.total_steps),
         "tiny": settings.tiny,
         "net_arch": list(settings.net_arch),
         "sb3_kwargs": sb3_kwargs(cfg, settings.net_arch),
         "train_config": dataclasses.asdict(cfg),
-        "command": command,
-        "git_commit": git_commit(),
-        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    if previous is not None:
-        meta["first_command"] = previous.get("first_command", previous["command"])
-        meta["resume_history"] = [
-            *previous.get("resume_history", []),
-            {k: previous.get(k) for k in ("command", "git_commit", "started_utc")},
-        ]
-    return meta
 
 
 def run_summary(
@@ -217,7 +199,7 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
     from hybridorbit.policies.learned.sac.networks import layout_record
     from hybridorbit.policies.learned.sb3_sac import load_actor, save_actor
     from hybridorbit.policies.learned.torch_utils import configure_torch, safe_load
-    from hybridorbit.training.export import evaluate_scenario_set, judging_provider
+    from hybridorbit.training.export import evaluate_scenario_set, judging_provider, write_card
 
     configure_torch(1)
     agent, extra = load_actor(src)  # its own layout, checked against its version's sizes
@@ -235,12 +217,7 @@ def export(src: Path, dst: Path, reference: Path | None, command: str) -> dict[s
     raw = safe_load(src)
     net_arch, action_deadband = raw["net_arch"], float(raw["action_deadband"])
     save_actor(dst, raw["state_dict"], net_arch, provider.layout, action_deadband, extra)
-    data = dst.read_bytes()
-    card["size_bytes"] = len(data)
-    card["sha256"] = hashlib.sha256(data).hexdigest()
-    dst.chmod(0o644)  # the atomic temp file is created 0600
-    atomic_write_json(dst.with_suffix(".json"), card)
-    return card
+    return write_card(dst, card)
 
 
 def shipping_card(
@@ -255,7 +232,8 @@ def shipping_card(
     wall_s at its validation), the whole run's (summary.json), the training command and
     commit, the validation and the test-set ``evaluation`` (flown behind the training filter
     when ``filter_on``)."""
-    from hybridorbit.training.export import git_commit, test_env_note
+    from hybridorbit.training.export import test_env_note
+    from hybridorbit.training.run_folder import git_commit, run_commands, utc_now
 
     meta = read_json(src.parent / "config.json")
     run = read_json(src.parent / "summary.json")
@@ -265,12 +243,10 @@ def shipping_card(
         "trained_from": str(src),
         "algorithm": "stable_baselines3.SAC('MlpPolicy') + FilteredActionSAC replay semantics",
         "sb3_kwargs": meta.get("sb3_kwargs", {}),
-        "train_command": meta.get("first_command", meta.get("command", "")),
-        "resume_commands": [h.get("command") for h in meta.get("resume_history", [])],
-        "git_commit": meta.get("git_commit", ""),
+        **run_commands(meta),
         "export_command": command,
         "export_git_commit": git_commit(),
-        "exported_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "exported_utc": utc_now(),
         "seed": extra.get("seed", meta.get("seed")),
         "steps": extra.get("steps"),
         "updates": extra.get("updates"),

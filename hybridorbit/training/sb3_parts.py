@@ -1,6 +1,7 @@
 """The Stable-Baselines3 pieces of ``hybridorbit.cli.train_sb3``: our vector env behind SB3's
-``VecEnv`` API, SB3's SAC storing the filtered command, and one callback that runs our
-trainer's curriculum, validation, logs and checkpoints around ``SAC.learn``.
+``VecEnv`` API, SB3's SAC storing the filtered command, and one callback, the SB3 learner's
+adapter over the training framework: the framework's curriculum validation, best-keeper,
+cadence, logs and run folder around ``SAC.learn``.
 
 Importing this module imports SB3; ``hybridorbit.cli.train_sb3`` imports it only once it trains, so
 that its ``--help``, its flag checks and its missing-SB3 message need no SB3.
@@ -8,11 +9,8 @@ that its ``--help``, its flag checks and its missing-SB3 message need no SB3.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import math
 import time
-from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
@@ -24,17 +22,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from hybridorbit.io import atomic_write, atomic_write_json
-from hybridorbit.policies.learned.sac import csv_log
 from hybridorbit.policies.learned.sac.agent import deadband, inverse_deadband
-from hybridorbit.policies.learned.sac.csv_log import EPISODE_COLUMNS, EVAL_COLUMNS, CsvLog
-from hybridorbit.policies.learned.sac.curriculum import Curriculum, StageDecision
-from hybridorbit.policies.learned.sac.evaluation import (
-    apply_tolerance_scale,
-    run_episodes,
-    summarise,
-)
-from hybridorbit.policies.learned.sac.loop import episode_info
+from hybridorbit.training import csv_log
+from hybridorbit.training.best_keeper import BestKeeper
+from hybridorbit.training.cadence import Cadence
+from hybridorbit.training.csv_log import RunLog
+from hybridorbit.training.curriculum import Curriculum, StageDecision
+from hybridorbit.training.run_folder import RunClock, RunFolder
 from hybridorbit.training.sb3 import (
     RESUME_SEED_TAG,
     SB3_DEFAULT_NET_ARCH,
@@ -43,11 +37,16 @@ from hybridorbit.training.sb3 import (
     RunSettings,
     derived_seed,
     make_provider,
-    read_json,
     run_meta,
     run_summary,
     sb3_kwargs,
 )
+from hybridorbit.training.validation import (
+    apply_tolerance_scale,
+    validate_and_decide,
+    validate_on_stage,
+)
+from hybridorbit.training.vector_env import episode_info
 
 logger = logging.getLogger("hybridorbit.training.sb3")  # the CLI's log lines, whoever logs them
 
@@ -69,8 +68,6 @@ TRAIN_COLUMNS = (
     *SB3_LOSS_NAMES.values(),
 )
 """SB3 run's train.csv: our counters, rates and recent-episode columns, then SB3's losses."""
-RECENT_EPISODES = 50
-"""Episodes behind train.csv's ret/succ/dv_recent, as ours."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -226,8 +223,7 @@ def resumed_model(run_dir: Path, env: OrbitSB3VecEnv, cfg: Any, state: dict[str,
     steps = int(state["steps"])
     if int(model.num_timesteps) != steps:
         raise ValueError(f"{run_dir}: checkpoint.zip and state.json disagree on the step count")
-    for name in ("episodes.csv", "train.csv", "eval.csv"):
-        CsvLog.truncate_after(run_dir / name, steps)
+    RunFolder(run_dir, marker="state.json").truncate_logs(steps, RunLog.NAMES)
     stage = int(state["curriculum"]["stage"])
     seed = derived_seed(cfg.seed, RESUME_SEED_TAG, int(state["segment"]))
     model._last_obs = env.reset_to_stage(stage, cfg.tolerance_scale(stage), seed)
@@ -252,7 +248,7 @@ def save_actor_of(model: Any, path: Path, cfg: Any, layout: Any, extra: dict[str
 # the curriculum, validation, logging and checkpoints: one SB3 callback
 # ---------------------------------------------------------------------------------------------
 class CurriculumCallback(BaseCallback):
-    """Our trainer's validation, curriculum, best-policy, logs and checkpoints around SB3.
+    """The framework's validation, curriculum, best-keeper, logs and checkpoints around SB3.
 
     Validation, promotion and checkpoints run at the start of a rollout (one vector step
     with ``train_freq`` 1), where the last transition is stored and its gradient steps are
@@ -265,25 +261,24 @@ class CurriculumCallback(BaseCallback):
         super().__init__(verbose=0)
         self.cfg = cfg
         self.provider = provider
+        self.folder = RunFolder(run_dir, marker="state.json")
         self.run_dir = run_dir
         self.curriculum = Curriculum(cfg.curriculum_config())
         if state.get("curriculum"):
             self.curriculum.load_state_dict(state["curriculum"])
-        self.best_score = float(state.get("best_score", -math.inf))
+        self.best = BestKeeper.from_state(state)
         self.episodes = int(state.get("episodes", 0))
         self.segment = int(state.get("segment", 0))
-        self.wall0_s = float(state.get("wall_s", 0.0))
-        """Training wall time of the runs before this resume [s]."""
+        self.clock = RunClock(float(state.get("wall_s", 0.0)))
+        """Training wall time, the runs before this resume included (restarted with training)."""
         self.last_validation: dict[str, float] = dict(state.get("last_validation", {}))
-        self.recent: deque[tuple[float, float, float]] = deque(maxlen=RECENT_EPISODES)
-        """(return, success, Delta-v [m/s]) of the latest episodes."""
-        self.logs: dict[str, CsvLog] = {}
+        self.log: RunLog | None = None
         self._bar: Any = None
 
     # -- counters ---------------------------------------------------------------------------
     def wall_s(self) -> float:
         """Training wall time so far, over every resume [s]."""
-        return self.wall0_s + time.perf_counter() - self._t0
+        return self.clock.elapsed_s()
 
     def state(self) -> dict[str, Any]:
         """What a resume needs beyond SB3's model and replay (plain JSON)."""
@@ -294,7 +289,7 @@ class CurriculumCallback(BaseCallback):
             "episodes": self.episodes,
             "segment": self.segment,
             "wall_s": self.wall_s(),
-            "best_score": self.best_score,
+            **self.best.state_dict(),  # best_score, best_validation
             "curriculum": self.curriculum.state_dict(),
             "last_validation": self.last_validation,
         }
@@ -311,23 +306,16 @@ class CurriculumCallback(BaseCallback):
             "last_validation": dict(self.last_validation),
         }
 
-    def _next_multiple(self, every: int) -> int:
-        return (self.num_timesteps // every + 1) * every
-
     # -- SB3's hooks ------------------------------------------------------------------------
     def _on_training_start(self) -> None:
         from tqdm.auto import tqdm
 
-        self._t0 = time.perf_counter()
-        self._t_log, self._steps_log = self._t0, self.num_timesteps
-        self._updates_log = self.model._n_updates
-        self.next_ckpt = self._next_multiple(self.cfg.checkpoint_every_steps)
-        self.next_log = self._next_multiple(self.cfg.loop.log_every_steps)
-        self.logs = {
-            "episodes": CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS),
-            "train": CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS),
-            "eval": CsvLog(self.run_dir / "eval.csv", EVAL_COLUMNS),
-        }
+        self.clock = RunClock(self.clock.before_s)
+        steps = int(self.num_timesteps)
+        self.checkpoints = Cadence(self.cfg.checkpoint_every_steps, steps)
+        self.log_rows = Cadence(self.cfg.loop.log_every_steps, steps)
+        self.log = RunLog(self.run_dir, steps, int(self.model._n_updates), self.clock.t0,
+                          train_columns=TRAIN_COLUMNS)  # fmt: skip
         self._bar = tqdm(
             total=self.cfg.loop.total_steps,
             initial=self.num_timesteps,
@@ -347,14 +335,12 @@ class CurriculumCallback(BaseCallback):
         steps = self.num_timesteps
         if steps == 0:
             return
-        if steps >= self.next_log:
-            self.next_log = self._next_multiple(self.cfg.loop.log_every_steps)
+        if self.log_rows.due(steps):
             self._log_train()
         due = self.curriculum.due(steps) and steps >= self.cfg.loop.learning_starts
         if due and self._validate_and_decide():
             self._start_promoted_stage()
-        if steps >= self.next_ckpt and steps < self.cfg.loop.total_steps:
-            self.next_ckpt = self._next_multiple(self.cfg.checkpoint_every_steps)
+        if steps < self.cfg.loop.total_steps and self.checkpoints.due(steps):
             self.save_checkpoint()
 
     def _start_promoted_stage(self) -> None:
@@ -368,8 +354,9 @@ class CurriculumCallback(BaseCallback):
 
     # -- logs -------------------------------------------------------------------------------
     def _log_episode(self, env: int, mission: dict[str, Any], episode: dict[str, Any]) -> None:
+        assert self.log is not None
         self.episodes += 1
-        self.logs["episodes"].write(
+        self.log.episode(
             {
                 "step": self.num_timesteps,
                 "episode": self.episodes,
@@ -382,36 +369,22 @@ class CurriculumCallback(BaseCallback):
                 "reason": mission["reason"],
             }
         )
-        self.recent.append((episode["r"], float(mission["success"]), mission["dv_mps"]))
 
     def _log_train(self) -> None:
-        now = time.perf_counter()
-        dt_s = max(now - self._t_log, 1e-9)
-        updates = int(self.model._n_updates)
-        self.logs["train"].write(
-            {
-                "step": self.num_timesteps,
-                "updates": updates,
-                "episodes": self.episodes,
-                "stage": self.curriculum.stage,
-                "steps_per_s": (self.num_timesteps - self._steps_log) / dt_s,
-                "updates_per_s": (updates - self._updates_log) / dt_s,
-                "wall_s": self.wall_s(),
-                **self._recent_stats(),
-                **self._sb3_losses(),
-            }
-        )
+        assert self.log is not None
+        steps, updates = int(self.num_timesteps), int(self.model._n_updates)
+        row = {
+            "step": steps,
+            "updates": updates,
+            "episodes": self.episodes,
+            "stage": self.curriculum.stage,
+            "wall_s": self.wall_s(),
+            **self._sb3_losses(),
+        }
+        self.log.progress(row, steps, updates, time.perf_counter())
         self.model.logger.dump(self.num_timesteps)  # SB3's own record: sb3/progress.csv
-        for log in self.logs.values():
-            log.flush()
-        self._t_log, self._steps_log, self._updates_log = now, self.num_timesteps, updates
+        self.log.flush()
         self._bar.set_postfix(stage=self.curriculum.stage, refresh=False)
-
-    def _recent_stats(self) -> dict[str, float]:
-        """Mean return, success rate and Delta-v [m/s] of the recent episodes (NaN if none)."""
-        arr = np.array(self.recent) if self.recent else np.full((1, 3), np.nan)
-        names = ("ret_recent", "succ_recent", "dv_recent")
-        return {name: float(arr[:, k].mean()) for k, name in enumerate(names)}
 
     def _sb3_losses(self) -> dict[str, float]:
         """The last losses SB3 recorded, under our train.csv names."""
@@ -427,34 +400,27 @@ class CurriculumCallback(BaseCallback):
 
     def validate(self, stage: int) -> dict[str, float]:
         """Our trainer's validation: the stage's fixed missions, its tolerance scale."""
-        seeds = self.curriculum.config.validation_seeds(stage)
-        env = self.provider.make_validation_env(stage, seeds)
-        apply_tolerance_scale(env, self.cfg.tolerance_scale(stage))
-        try:
-            records = run_episodes(env, self.provider, self.act_deterministic, seeds)
-        finally:
-            env.close()
-        return summarise(records)
+        scale = self.cfg.tolerance_scale(stage)
+        return validate_on_stage(self.provider, self.curriculum.config, stage, scale,
+                                 self.act_deterministic)  # fmt: skip
 
     def _validate_and_decide(self) -> bool:
-        """Validation, curriculum decision, eval.csv row, best policy. True if promoted."""
-        stage, steps = self.curriculum.stage, self.num_timesteps
-        stats = self.validate(stage)
-        self.last_validation = {"stage": float(stage), "step": float(steps), **stats}
-        decision = self.curriculum.report(steps, stats["success_rate"])
-        self._log_validation(decision, stats)
-        self._keep_if_best(stage, stats)
-        return decision.promoted
+        """The framework's curriculum validation (eval.csv, best.pt). True if promoted."""
+        assert self.log is not None
+        stats = self.validate(self.curriculum.stage)
+        outcome = validate_and_decide(self.curriculum, stats, int(self.num_timesteps),
+                                      int(self.model._n_updates), self.log.eval, self.best,
+                                      self._save_best)  # fmt: skip
+        self.last_validation = outcome.validation
+        self._report(outcome.decision, stats)
+        return outcome.decision.promoted
 
-    def _log_validation(self, decision: StageDecision, stats: dict[str, float]) -> None:
-        # eval.csv's columns: the decision's fields and the validation's Delta-v and return.
-        row = {
-            **dataclasses.asdict(decision),
-            "dv_mean": stats["dv_mean_mps"],
-            "return_mean": stats["return_mean"],
-        }
-        self.logs["eval"].write(row)
-        self.logs["eval"].flush()
+    def _save_best(self, validation: dict[str, float]) -> None:
+        self.last_validation = validation  # best.pt records the validation that chose it
+        best = self.run_dir / "best.pt"
+        save_actor_of(self.model, best, self.cfg, self.provider.layout, self.record())
+
+    def _report(self, decision: StageDecision, stats: dict[str, float]) -> None:
         logger.info(
             "step %d stage %d: validation success %.2f, dv %.1f m/s (%s); %.1f steps/s overall",
             decision.step,
@@ -465,27 +431,19 @@ class CurriculumCallback(BaseCallback):
             decision.step / max(self.wall_s(), 1e-9),
         )
 
-    def _keep_if_best(self, stage: int, stats: dict[str, float]) -> None:
-        """best.pt as ours: the highest stage first, then success, then (lower) Delta-v."""
-        score = 1000.0 * stage + 100.0 * stats["success_rate"] - 1e-3 * stats["dv_mean_mps"]
-        if score > self.best_score:
-            self.best_score = score
-            best = self.run_dir / "best.pt"
-            save_actor_of(self.model, best, self.cfg, self.provider.layout, self.record())
-
     # -- checkpoints ------------------------------------------------------------------------
     def save_checkpoint(self) -> None:
         """Model, replay and trainer state, each atomically; state.json last."""
-        for log in self.logs.values():
-            log.flush()
+        if self.log is not None:
+            self.log.flush()
         model = cast(SAC, self.model)  # BaseCallback types it as any algorithm
-        atomic_write(self.run_dir / "checkpoint.zip", model.save)
-        atomic_write(self.run_dir / "replay.pkl", model.save_replay_buffer)
-        atomic_write_json(self.run_dir / "state.json", self.state())
+        self.folder.write_checkpoint("checkpoint.zip", model.save)
+        self.folder.write_checkpoint("replay.pkl", model.save_replay_buffer)
+        self.folder.write_json("state.json", self.state())
 
     def close(self) -> None:
-        for log in self.logs.values():
-            log.close()
+        if self.log is not None:
+            self.log.close()
         if self._bar is not None:
             self._bar.close()
 
@@ -503,11 +461,11 @@ def train(settings: RunSettings, out: Path, resume: bool, command: str) -> dict[
         model = resumed_model(out, env, cfg, settings.state)
     else:
         model = new_model(env, cfg, settings.net_arch, out)
-    previous_meta = read_json(out / "config.json") if resume else None
-    atomic_write_json(out / "config.json", run_meta(settings, command, previous_meta))
+    folder = RunFolder(out, marker="state.json")
+    folder.write_record(run_meta(settings), command, resume)
     callback = CurriculumCallback(cfg, provider, out, settings.state)
     steps0, updates0 = int(model.num_timesteps), int(model._n_updates)
-    t0_s = time.perf_counter()
+    clock = RunClock()
     try:
         model.learn(
             cfg.loop.total_steps - steps0 if resume else cfg.loop.total_steps,
@@ -519,10 +477,9 @@ def train(settings: RunSettings, out: Path, resume: bool, command: str) -> dict[
     finally:
         callback.close()
         env.close()
-    run_s = max(time.perf_counter() - t0_s, 1e-9)
     save_actor_of(model, out / "final.pt", cfg, provider.layout, callback.record())
-    summary = run_summary(model, callback, steps0, updates0, run_s)
-    atomic_write_json(out / "summary.json", summary)
+    summary = run_summary(model, callback, steps0, updates0, clock.session_s())
+    folder.write_json("summary.json", summary)
     return summary
 
 

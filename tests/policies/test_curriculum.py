@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hybridorbit.policies.learned.sac.curriculum import Curriculum, CurriculumConfig
+from hybridorbit.training.curriculum import Curriculum, CurriculumConfig
 from hybridorbit.training.figures import fit_dv_decay
 
 

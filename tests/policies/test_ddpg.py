@@ -12,9 +12,9 @@ import torch
 from hybridorbit.policies.learned.ddpg import DDPG
 from hybridorbit.policies.learned.sac.agent import SAC, batch_to_tensors
 from hybridorbit.policies.learned.sac.config import DDPGConfig, NetworkConfig, TrainLoopConfig
-from hybridorbit.policies.learned.sac.loop import evaluate, train_off_policy
 from hybridorbit.policies.learned.sac.networks import TokenLayout
 from hybridorbit.policies.learned.sac.replay import ReplayBatch, ReplayBuffer
+from hybridorbit.training.sac.loop import evaluate, train_off_policy
 
 LAYOUT = TokenLayout(own_dim=12, task_dim=10, n_tasks=2, debris_dim=8, n_debris_max=5)
 SMALL = NetworkConfig(network="attention", d_model=16, n_heads=2, n_res_blocks=1, hidden=32)

@@ -15,9 +15,9 @@ import torch
 from hybridorbit.mission import ObsLayout
 from hybridorbit.policies.learned.sac.agent import SAC, deadband, inverse_deadband
 from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig
-from hybridorbit.policies.learned.sac.demonstrations import bc_weight_at, collect_demonstrations
-from hybridorbit.policies.learned.sac.run_config import TrainConfig
 from hybridorbit.training.envs import MissionProvider
+from hybridorbit.training.sac.demonstrations import bc_weight_at, collect_demonstrations
+from hybridorbit.training.sac.run_config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = NetworkConfig(d_model=16, n_heads=2, hidden=64, n_res_blocks=1)
@@ -172,8 +172,8 @@ def test_bad_tolerance_scales_name_the_field(scales: object) -> None:
 
 def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> None:
     from hybridorbit.mission.vector_env import OrbitControlVectorEnv
-    from hybridorbit.policies.learned.sac.trainer import Trainer
     from hybridorbit.training.envs import MissionProvider
+    from hybridorbit.training.sac.trainer import Trainer
     from tests.mission.helpers import transfer_mission
 
     cfg = TrainConfig.from_mapping(
@@ -198,8 +198,8 @@ def test_tolerance_curriculum_loosens_stage_transfers_only(tmp_path: Path) -> No
 
 
 def test_tolerance_curriculum_needs_an_env_that_supports_it(tmp_path: Path) -> None:
-    from hybridorbit.policies.learned.sac.trainer import Trainer
     from hybridorbit.training.envs import PendulumProvider
+    from hybridorbit.training.sac.trainer import Trainer
 
     cfg = TrainConfig.from_mapping({"tolerance_scales": (3.0,), "network": "mlp"})
     trainer = Trainer(cfg, PendulumProvider(), tmp_path)
@@ -220,9 +220,9 @@ def test_demonstrations_come_from_the_stages_the_run_trains_on(
     trained: list[int],
 ) -> None:
     # A stage-3 fine-tune flew stage-1 and stage-2 demonstrations it never trains on.
-    import hybridorbit.policies.learned.sac.demonstrations as demonstrations
+    import hybridorbit.training.sac.demonstrations as demonstrations
     from hybridorbit.policies.learned.sac.replay import ReplayBuffer
-    from hybridorbit.policies.learned.sac.trainer import Trainer
+    from hybridorbit.training.sac.trainer import Trainer
 
     asked: list[list[int]] = []
 

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from hybridorbit.policies.learned.sac import run_config
 from hybridorbit.policies.learned.sac.config import (
     DDPGConfig,
     DemoConfig,
@@ -16,8 +15,9 @@ from hybridorbit.policies.learned.sac.config import (
     SACConfig,
     TrainLoopConfig,
 )
-from hybridorbit.policies.learned.sac.curriculum import CurriculumConfig
-from hybridorbit.policies.learned.sac.run_config import TrainConfig, resolve_key
+from hybridorbit.training.curriculum import CurriculumConfig
+from hybridorbit.training.sac import run_config
+from hybridorbit.training.sac.run_config import TrainConfig, resolve_key
 from tests.policies.flat_configs import OLD_FLAT
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -12,10 +12,10 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from hybridorbit.policies.learned.sac.agent import SAC, batch_to_tensors
 from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
-from hybridorbit.policies.learned.sac.loop import train_off_policy
 from hybridorbit.policies.learned.sac.networks import TokenLayout
 from hybridorbit.policies.learned.sac.replay import ReplayBatch, ReplayBuffer
 from hybridorbit.policies.learned.torch_utils import polyak_update, safe_load
+from hybridorbit.training.sac.loop import train_off_policy
 
 LAYOUT = TokenLayout(own_dim=12, task_dim=10, n_tasks=2, debris_dim=8, n_debris_max=5)
 SMALL = NetworkConfig(network="attention", d_model=16, n_heads=2, n_res_blocks=1, hidden=32)

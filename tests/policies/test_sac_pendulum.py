@@ -13,9 +13,9 @@ import pytest
 
 from hybridorbit.policies.learned.sac.agent import SAC
 from hybridorbit.policies.learned.sac.config import NetworkConfig, SACConfig, TrainLoopConfig
-from hybridorbit.policies.learned.sac.loop import evaluate, train_off_policy
 from hybridorbit.policies.learned.sac.networks import TokenLayout
 from hybridorbit.policies.learned.sac.replay import ReplayBuffer
+from hybridorbit.training.sac.loop import evaluate, train_off_policy
 
 PENDULUM_SAC = SACConfig(
     net=NetworkConfig(network="mlp", hidden=256, n_res_blocks=1),

@@ -222,6 +222,28 @@ def test_out_that_is_a_file_or_a_finished_run_is_refused(tmp_path: Path, capsys)
     assert "already holds a run" in capsys.readouterr().err
 
 
+def test_resume_refuses_another_observation_version(tmp_path: Path, capsys):
+    """The framework's resume compatibility check: a resumed run keeps its observation layout;
+    asking for another is refused before anything is read or written."""
+    import dataclasses
+
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = sb3_engine.paper_config(0, 800, tiny=True)
+    (run / "config.json").write_text(
+        json.dumps({"train_config": dataclasses.asdict(cfg), "seed": 0, "total_steps": 800})
+    )
+    (run / "state.json").write_text(json.dumps({"steps": 400}))
+    for name in ("checkpoint.zip", "replay.pkl"):
+        (run / name).write_bytes(b"")
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    argv = ["--resume", "--out", str(run), "--obs-version", "obs-v1", "--no-progress"]
+    assert _run(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot change --obs-version" in err and len(err.splitlines()) == 1, err
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
+
+
 def test_missing_sb3_says_how_to_install(tmp_path: Path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import raises ImportError
     assert _run(["--out", str(tmp_path / "run")]) == 1

@@ -169,7 +169,7 @@ def test_resume_reads_an_old_config_json_with_string_fields(tmp_path: Path) -> N
     import dataclasses
 
     from hybridorbit.cli.train import _run_config_and_folder, build_parser
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
+    from hybridorbit.training.sac.run_config import TrainConfig
 
     out = tmp_path / "run"
     out.mkdir()
@@ -276,8 +276,8 @@ def test_filter_on_stores_the_applied_command(tmp_path: Path) -> None:
 def test_validate_applies_the_stage_tolerance_scale(tmp_path: Path) -> None:
     """A coasting policy (actor output 0) never meets a stage-2 transfer target with the true
     tolerances; with every tolerance x100 the targets lie inside them from the start."""
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
     from hybridorbit.training.export import validate_checkpoint
+    from hybridorbit.training.sac.run_config import TrainConfig
 
     agent = _tiny_sac()
     with torch.no_grad():
@@ -299,10 +299,10 @@ def test_validate_measures_what_the_run_measured_behind_its_filter(tmp_path: Pat
     """``--validate`` outside the run must give the run's own validation of the same weights
     (the trainer's eval.csv measure), filter on or off as the run trained; the two filters give
     different numbers on these missions, so a validation flown behind the wrong one fails."""
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
-    from hybridorbit.policies.learned.sac.trainer import Trainer
     from hybridorbit.training.envs import make_provider
     from hybridorbit.training.export import validate_checkpoint
+    from hybridorbit.training.sac.run_config import TrainConfig
+    from hybridorbit.training.sac.trainer import Trainer
 
     net = TINY_NET
     path = _tiny_sac().save(tmp_path / "random.pt")
@@ -357,7 +357,7 @@ def test_bad_set_values_exit_2_before_writing(
 
 @pytest.mark.parametrize(("name", "raw"), BAD_SETTINGS)
 def test_train_config_refuses_bad_values(name: str, raw: str) -> None:
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
+    from hybridorbit.training.sac.run_config import TrainConfig
 
     if name == "init_from":
         # A config that names a missing parent still reads (a card names its parent's path on
@@ -414,7 +414,7 @@ def test_checkpoint_with_nan_weights_is_refused_naming_file_and_tensor(
     tmp_path: Path, algo: str
 ) -> None:
     from hybridorbit.policies.learned.sac.policy import DDPGPolicy, SACPolicy
-    from hybridorbit.policies.learned.sac.trainer import agent_class
+    from hybridorbit.training.sac.trainer import agent_class
 
     path = _nan_checkpoint(tmp_path / "nan.pt", algo)
     with pytest.raises(ValueError, match=r"nan\.pt.*actor\.head\.out\.weight"):
@@ -603,9 +603,9 @@ def test_warm_start_collects_its_first_replay_with_its_own_actor(tmp_path: Path)
     uniform random actions, which would pull its trained critic off its policy. The actor here
     is built to command +1 on every axis (a saturated mean head), so its samples all lie near
     +1 whereas uniform warm-up actions would be negative half the time."""
-    from hybridorbit.policies.learned.sac.run_config import TrainConfig
-    from hybridorbit.policies.learned.sac.trainer import Trainer
     from hybridorbit.training.envs import make_provider
+    from hybridorbit.training.sac.run_config import TrainConfig
+    from hybridorbit.training.sac.trainer import Trainer
 
     net = TINY_NET
     agent = _tiny_sac(init_alpha=1e-3)

@@ -1,8 +1,10 @@
-"""Soft Actor-Critic agent: attention + residual networks, replay, curriculum.
+"""Soft Actor-Critic agent: attention + residual networks, replay, the inference policy.
 
 Public API (see docs/SAC_API.md): ``SAC`` (agent), ``SACConfig``/``NetworkConfig``/
 ``DDPGConfig``/``TrainLoopConfig`` (frozen configs), ``TokenLayout`` (ObsLayout stand-in),
-``ReplayBuffer``/``ReplayBatch``, ``train_off_policy``/``evaluate``/``EpisodeEnd`` (the loop).
+``ReplayBuffer``/``ReplayBatch``. Training (the off-policy step, the plain loop
+``train_off_policy``, the curriculum trainer) is the training layer's:
+``hybridorbit.training.sac``.
 """
 
 from hybridorbit.policies.learned.sac.agent import SAC, OffPolicyAgent
@@ -12,12 +14,6 @@ from hybridorbit.policies.learned.sac.config import (
     SACConfig,
     TrainLoopConfig,
 )
-from hybridorbit.policies.learned.sac.loop import (
-    EpisodeEnd,
-    TrainResult,
-    evaluate,
-    train_off_policy,
-)
 from hybridorbit.policies.learned.sac.networks import Actor, Critic, TokenEncoder, TokenLayout
 from hybridorbit.policies.learned.sac.replay import ReplayBatch, ReplayBuffer
 
@@ -26,7 +22,6 @@ __all__ = [
     "Actor",
     "Critic",
     "DDPGConfig",
-    "EpisodeEnd",
     "NetworkConfig",
     "OffPolicyAgent",
     "ReplayBatch",
@@ -35,7 +30,4 @@ __all__ = [
     "TokenEncoder",
     "TokenLayout",
     "TrainLoopConfig",
-    "TrainResult",
-    "evaluate",
-    "train_off_policy",
 ]

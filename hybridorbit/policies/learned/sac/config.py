@@ -177,9 +177,9 @@ class DDPGConfig:
 @dataclass(frozen=True)
 class TrainLoopConfig:
     """Settings of the generic off-policy training loop
-    (``hybridorbit.policies.learned.sac.loop.train_off_policy``).
+    (``hybridorbit.training.sac.loop.train_off_policy``).
 
-    The curriculum trainer (``hybridorbit.policies.learned.sac.trainer``, section ``loop`` of
+    The curriculum trainer (``hybridorbit.training.sac.trainer``, section ``loop`` of
     ``TrainConfig``) uses
     every field too, with one difference of meaning: there ``log_every_steps`` is the interval
     of train.csv's rows (and of the bar's postfix), not of a `logging` line."""
@@ -221,7 +221,7 @@ DEMO_POLICIES = ("traditional", "classic", "lqr", "mpc")
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Expert demonstrations for SAC (``hybridorbit.policies.learned.sac.demonstrations``): a
+    """Expert demonstrations for SAC (``hybridorbit.training.sac.demonstrations``): a
     buffer of a classic
     controller's transitions mixed into every update batch, and a decaying behaviour-cloning
     term on its rows. ``demo_steps = 0`` (the default) uses none."""

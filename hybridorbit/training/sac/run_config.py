@@ -1,5 +1,5 @@
 """``TrainConfig``: every setting of one curriculum training run
-(``hybridorbit.policies.learned.sac.trainer``).
+(``hybridorbit.training.sac.trainer``).
 
 The run-level settings are flat fields; the rest sit in typed sections, each the frozen config
 of the part that uses it, so that every knob is declared (with its default and its docstring)
@@ -40,7 +40,7 @@ from hybridorbit.policies.learned.sac.config import (
     TrainLoopConfig,
     check_int,
 )
-from hybridorbit.policies.learned.sac.curriculum import EVAL_SEED_RANGE, CurriculumConfig
+from hybridorbit.training.curriculum import EVAL_SEED_RANGE, CurriculumConfig
 
 __all__ = [
     "EVAL_SEED_RANGE",
@@ -56,6 +56,10 @@ __all__ = [
 
 SEED_RANGE: tuple[int, int] = (0, 2**32 - 1)
 """Allowed master seeds (numpy seed sequences take non-negative integers)."""
+
+DDPG_SHARED_FIELDS = ("net", "gamma", "tau", "actor_lr", "critic_lr", "action_deadband")
+"""The agent section's fields a DDPG run takes (``TrainConfig.agent_config``): the run's DDPG
+differs from its SAC in the algorithm only."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +100,7 @@ class TrainConfig:
     """Reward penalty per unit |a_filtered - a|^2 of the filter's intervention, >= 0."""
     checkpoint_every_steps: int = 50_000
     """Transitions between checkpoints (each one is a sync point: see
-    ``hybridorbit.policies.learned.sac.trainer``)."""
+    ``hybridorbit.training.sac.trainer``)."""
     save_replay: bool = True
     """Store the replay buffer in the checkpoint (needed for an exact resume)."""
     test_eval: bool = True
@@ -225,16 +229,8 @@ class TrainConfig:
         """The agent's hyperparameters for ``algo``: ``agent`` itself for SAC; for DDPG its
         shared knobs plus ``exploration_noise`` (see ``agent``)."""
         if self.algo == "ddpg":
-            a = self.agent
-            return DDPGConfig(
-                net=a.net,
-                gamma=a.gamma,
-                tau=a.tau,
-                actor_lr=a.actor_lr,
-                critic_lr=a.critic_lr,
-                action_deadband=a.action_deadband,
-                exploration_noise=self.exploration_noise,
-            )
+            shared = {name: getattr(self.agent, name) for name in DDPG_SHARED_FIELDS}
+            return DDPGConfig(**shared, exploration_noise=self.exploration_noise)
         return self.agent
 
     def check_init_from(self) -> None:

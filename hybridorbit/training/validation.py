@@ -1,24 +1,32 @@
-"""Evaluation of a policy on a provider's vector envs: what the trainer needs from the env side
-(``EnvProvider``: envs per curriculum stage, mission outcomes from infos), episode records and
-their summary statistics."""
+"""The validation driver: a policy flown on a provider's vector envs (``EnvProvider``: envs per
+curriculum stage, mission outcomes from infos), its episode records and their statistics, and
+the curriculum validation every curriculum learner runs (SAC/DDPG, SB3): the stage's fixed
+missions, the curriculum's decision, the eval.csv row and the best-keeper's offer."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 
-from hybridorbit.policies.learned.sac.loop import (
+from hybridorbit.policies.learned.sac.networks import LayoutLike
+from hybridorbit.training.best_keeper import BestKeeper, validation_score
+from hybridorbit.training.csv_log import CsvLog
+from hybridorbit.training.curriculum import Curriculum, CurriculumConfig, StageDecision
+from hybridorbit.training.vector_env import (
     autoreset_mode,
     box_bounds,
     episode_info,
     scale_action,
 )
-from hybridorbit.policies.learned.sac.networks import LayoutLike
+
+Act = Callable[[np.ndarray], np.ndarray]
+"""obs (N, D) float32 -> normalised actions (N, A): the deterministic policy being judged."""
 
 
 @dataclass(frozen=True)
@@ -147,3 +155,66 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, float]:
         "return_mean": float(ret.mean()),
         "length_mean": float(np.mean([r.length for r in records])),
     }
+
+
+def validate_on_stage(
+    provider: EnvProvider,
+    curriculum: CurriculumConfig,
+    stage: int,
+    tolerance_scale: float,
+    act: Act,
+) -> dict[str, float]:
+    """``act`` on stage ``stage``'s fixed validation missions (``curriculum.validation_seeds``)
+    with the stage's transfer ``tolerance_scale``; ``summarise``'s statistics."""
+    seeds = curriculum.validation_seeds(stage)
+    env = provider.make_validation_env(stage, seeds)
+    apply_tolerance_scale(env, tolerance_scale)
+    try:
+        records = run_episodes(env, provider, act, seeds)
+    finally:
+        env.close()
+    return summarise(records)
+
+
+@dataclass(frozen=True)
+class ValidationOutcome:
+    """What one curriculum validation found."""
+
+    validation: dict[str, float]
+    """The stage, step and ``summarise`` statistics (the run's ``last_validation``)."""
+    decision: StageDecision
+    """The curriculum's decision on it."""
+    best: bool
+    """True when the best-keeper kept this policy."""
+
+
+def validate_and_decide(
+    curriculum: Curriculum,
+    stats: dict[str, float],
+    step: int,
+    updates: int,
+    eval_log: CsvLog,
+    keeper: BestKeeper,
+    save_best: Callable[[dict[str, float]], object],
+) -> ValidationOutcome:
+    """After a validation of the current stage (``stats``, at ``step`` transitions and
+    ``updates`` gradient updates): the curriculum's decision, the eval.csv row (flushed) and
+    the best-keeper's offer. ``save_best(validation)`` writes best.pt when it wins; it gets
+    the outcome's ``validation`` first, so that the file it writes records it as the run's
+    last validation."""
+    stage = curriculum.stage
+    validation = {"stage": float(stage), "step": float(step), **stats}
+    decision = curriculum.report(step, stats["success_rate"])
+    # eval.csv's columns: the decision's fields and the validation's Delta-v and return.
+    eval_log.write(
+        {
+            **dataclasses.asdict(decision),
+            "dv_mean": stats["dv_mean_mps"],
+            "return_mean": stats["return_mean"],
+        }
+    )
+    eval_log.flush()
+    score = validation_score(stage, stats["success_rate"], stats["dv_mean_mps"])
+    kept = {**validation, "updates": float(updates)}
+    best = keeper.offer(score, kept, lambda: save_best(validation))
+    return ValidationOutcome(validation, decision, best)

@@ -1,14 +1,16 @@
-"""Curriculum training of SAC / DDPG on a batched vector env, with exact checkpoint/resume.
+"""Curriculum training of SAC / DDPG on a batched vector env, with exact checkpoint/resume:
+the SAC/DDPG learner's adapter over the training framework.
 
-The trainer wraps the one off-policy step
-(``hybridorbit.policies.learned.sac.loop.off_policy_step``: collect,
-store, update) in what a run needs around it: curriculum validation and promotion
-(``hybridorbit.policies.learned.sac.curriculum``), the run's CSV logs
-(``hybridorbit.policies.learned.sac.csv_log``), demonstrations,
-checkpoints and the best policy. What the env is comes from an ``EnvProvider``
-(``hybridorbit.policies.learned.sac.evaluation``; the CLI builds one around
-``hybridorbit.mission``), so this module
-needs neither the mission package nor the safety filter.
+The trainer wraps the one off-policy step (``hybridorbit.training.sac.loop.off_policy_step``:
+collect, store, update) in the framework's pieces: the run folder
+(``hybridorbit.training.run_folder``: atomic checkpoints, log truncation on resume, the wall
+clock), the cadence of checkpoints and log rows (``hybridorbit.training.cadence``), the
+curriculum validation (``hybridorbit.training.validation.validate_and_decide``: promotion,
+eval.csv, the best-keeper of ``hybridorbit.training.best_keeper``) and the CSV logs
+(``hybridorbit.training.csv_log``). What is its own: demonstrations and the exact-resume state
+below. What the env is comes from an ``EnvProvider`` (``hybridorbit.training.validation``; the
+CLI builds one around ``hybridorbit.mission``), so this module needs neither the mission
+package nor the safety filter.
 
 Exact resume. A checkpoint is a *sync point*: at every checkpoint (and at every curriculum
 promotion) the episodes in flight are cut (their transitions are already stored with
@@ -25,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import logging
 import math
 import os
@@ -41,16 +42,16 @@ import torch
 
 from hybridorbit.policies.learned.sac.agent import SAC, OffPolicyAgent
 from hybridorbit.policies.learned.sac.config import DDPGConfig, SACConfig
-from hybridorbit.policies.learned.sac.csv_log import CsvLog, RunLog
-from hybridorbit.policies.learned.sac.curriculum import Curriculum, StageDecision
-from hybridorbit.policies.learned.sac.demonstrations import bc_weight_at
-from hybridorbit.policies.learned.sac.evaluation import (
-    EnvProvider,
-    apply_tolerance_scale,
-    run_episodes,
-    summarise,
-)
-from hybridorbit.policies.learned.sac.loop import (
+from hybridorbit.policies.learned.sac.networks import LayoutLike
+from hybridorbit.policies.learned.sac.replay import ReplayBatch, ReplayBuffer
+from hybridorbit.policies.learned.torch_utils import configure_torch
+from hybridorbit.training.best_keeper import BestKeeper
+from hybridorbit.training.cadence import Cadence
+from hybridorbit.training.csv_log import RunLog
+from hybridorbit.training.curriculum import Curriculum
+from hybridorbit.training.run_folder import RunClock, RunFolder
+from hybridorbit.training.sac.demonstrations import bc_weight_at
+from hybridorbit.training.sac.loop import (
     EpisodeEnd,
     LoopCounters,
     Losses,
@@ -58,10 +59,13 @@ from hybridorbit.policies.learned.sac.loop import (
     VectorRollout,
     off_policy_step,
 )
-from hybridorbit.policies.learned.sac.networks import LayoutLike
-from hybridorbit.policies.learned.sac.replay import ReplayBatch, ReplayBuffer
-from hybridorbit.policies.learned.sac.run_config import TrainConfig
-from hybridorbit.policies.learned.torch_utils import configure_torch
+from hybridorbit.training.sac.run_config import TrainConfig
+from hybridorbit.training.validation import (
+    EnvProvider,
+    apply_tolerance_scale,
+    validate_and_decide,
+    validate_on_stage,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -134,8 +138,9 @@ class Trainer:
         own checkpoint needs neither the parent's weights nor its file."""
         self.cfg = cfg
         self.provider = provider
-        self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.folder = RunFolder(run_dir, marker="checkpoint.pt")
+        self.run_dir = self.folder.path
+        self.folder.claim()
         configure_torch(cfg.loop.num_threads, flush_denormal=cfg.loop.flush_denormal)
         self.agent = build_agent(cfg, provider.layout)
         if cfg.init_from and warm_start:
@@ -151,8 +156,7 @@ class Trainer:
         self.episodes = 0
         self.segment = 0
         self.wall_s = 0.0
-        self.best_score: float = -math.inf
-        self.best_validation: dict[str, float] = {}
+        self.best = BestKeeper()
         self.last_validation: dict[str, float] = {}
         self._stop_requested = False
         self._rollout: VectorRollout | None = None
@@ -168,8 +172,7 @@ class Trainer:
             "segment": self.segment,
             "budget": self.counters.budget,
             "wall_s": self.wall_s,
-            "best_score": self.best_score,
-            "best_validation": dict(self.best_validation),
+            **self.best.state_dict(),  # best_score, best_validation
             "numpy_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "curriculum": self.curriculum.state_dict(),
@@ -206,8 +209,7 @@ class Trainer:
         self.episodes = int(state["episodes"])
         self.segment = int(state["segment"])
         self.wall_s = float(state["wall_s"])
-        self.best_score = float(state["best_score"])
-        self.best_validation = dict(state.get("best_validation", {}))
+        self.best = BestKeeper.from_state(state)
         self.last_validation = dict(state.get("last_validation", {}))
         self.rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
@@ -222,8 +224,7 @@ class Trainer:
             size = int(demos["capacity"])
             self.demos = ReplayBuffer(size, self.agent.obs_dim, self.agent.act_dim)
             self.demos.load_state_dict(demos)
-        for name in ("episodes.csv", "train.csv", "eval.csv"):
-            CsvLog.truncate_after(self.run_dir / name, self.counters.steps)
+        self.folder.truncate_logs(self.counters.steps, RunLog.NAMES)
 
     # -- envs -----------------------------------------------------------------------------------
     def _segment_seed(self) -> int:
@@ -259,7 +260,7 @@ class Trainer:
         if not demo.enabled:
             return
         if self.demos is None:
-            from hybridorbit.policies.learned.sac.demonstrations import collect_demonstrations
+            from hybridorbit.training.sac.demonstrations import collect_demonstrations
 
             env_config = getattr(self.provider, "env_config", None)
             if env_config is None:
@@ -302,14 +303,8 @@ class Trainer:
     def validate(self, stage: int | None = None) -> dict[str, float]:
         """Deterministic policy on the stage's fixed validation missions."""
         stage = self.curriculum.stage if stage is None else stage
-        seeds = self.curriculum.config.validation_seeds(stage)
-        env = self.provider.make_validation_env(stage, seeds)
-        self._apply_tolerance(env, stage)
-        try:
-            records = run_episodes(env, self.provider, self._act_det, seeds)
-        finally:
-            env.close()
-        return summarise(records)
+        return validate_on_stage(self.provider, self.curriculum.config, stage,
+                                 self.cfg.tolerance_scale(stage), self._act_det)  # fmt: skip
 
     def _act_det(self, obs: np.ndarray) -> np.ndarray:
         return self.agent.act(obs, deterministic=True)
@@ -334,11 +329,11 @@ class Trainer:
         cfg, loop, counters = self.cfg, self.cfg.loop, self.counters
         from tqdm.auto import tqdm
 
-        t_start = time.perf_counter()
-        wall0, start = self.wall_s, dataclasses.replace(counters)
-        log = RunLog(self.run_dir, counters.steps, counters.updates, t_start)
-        next_ckpt = _next_multiple(counters.steps, cfg.checkpoint_every_steps)
-        next_log = _next_multiple(counters.steps, loop.log_every_steps)
+        clock = RunClock(self.wall_s)
+        start = dataclasses.replace(counters)
+        log = RunLog(self.run_dir, counters.steps, counters.updates, clock.t0)
+        checkpoints = Cadence(cfg.checkpoint_every_steps, counters.steps)
+        log_rows = Cadence(loop.log_every_steps, counters.steps)
         stopped = "total_steps"
         bar = tqdm(total=loop.total_steps, initial=counters.steps, disable=not loop.progress,
                    unit="step", dynamic_ncols=True)  # fmt: skip
@@ -354,32 +349,25 @@ class Trainer:
                 losses = step.losses or losses
                 self._log_episodes(log, step.episodes)
                 bar.update(step.n_new)
-                if counters.steps >= next_log:
-                    next_log += loop.log_every_steps
-                    self._log_progress(log, bar, losses, wall0 - t_start)
+                if log_rows.due(counters.steps):
+                    self._log_progress(log, bar, losses, clock)
                 learning = self.replay.size >= loop.learning_starts
                 if self.curriculum.due(counters.steps) and learning:
-                    if self._validate_and_decide(log.eval):
+                    if self._validate_and_decide(log):
                         rollout = self._start_segment()
-                out_of_time = cfg.max_wall_s > 0 and self._wall(wall0, t_start) >= cfg.max_wall_s
+                out_of_time = clock.out_of(cfg.max_wall_s)
                 if self._stop_requested or out_of_time:
                     stopped = "signal" if self._stop_requested else "max_wall_s"
                     break
-                if counters.steps >= next_ckpt and counters.steps < loop.total_steps:
-                    next_ckpt += cfg.checkpoint_every_steps
-                    self.wall_s = self._wall(wall0, t_start)
+                if counters.steps < loop.total_steps and checkpoints.due(counters.steps):
+                    self.wall_s = clock.elapsed_s()
                     self._sync_checkpoint(log)
                     rollout = self._start_segment()
-        self.wall_s = self._wall(wall0, t_start)
+        self.wall_s = clock.elapsed_s()
         self._sync_checkpoint(log)
         log.close()
         self._close_env()
-        return self._write_summary(start, t_start, stopped)
-
-    @staticmethod
-    def _wall(wall0: float, t_start: float) -> float:
-        """Wall time of the run so far [s], earlier sessions (before a resume) included."""
-        return wall0 + time.perf_counter() - t_start
+        return self._write_summary(start, clock, stopped)
 
     def _step_settings(self) -> StepSettings:
         cfg = self.cfg
@@ -412,8 +400,8 @@ class Trainer:
                 }
             )
 
-    def _log_progress(self, log: RunLog, bar: Any, losses: Losses, wall_offset: float) -> None:
-        """A train.csv row and the bar's postfix; ``wall_offset`` + perf_counter = run wall [s]."""
+    def _log_progress(self, log: RunLog, bar: Any, losses: Losses, clock: RunClock) -> None:
+        """A train.csv row and the bar's postfix."""
         now = time.perf_counter()
         row = {
             "step": self.counters.steps,
@@ -421,7 +409,7 @@ class Trainer:
             "episodes": self.episodes,
             "stage": self.curriculum.stage,
             **{k: float(v) for k, v in losses.items()},
-            "wall_s": wall_offset + now,
+            "wall_s": clock.before_s + now - clock.t0,
         }
         recent = log.progress(row, self.counters.steps, self.counters.updates, now)
         bar.set_postfix(
@@ -432,8 +420,8 @@ class Trainer:
             refresh=False,
         )
 
-    def _write_summary(self, start: LoopCounters, t_start: float, stopped: str) -> TrainSummary:
-        run_s = max(time.perf_counter() - t_start, 1e-9)
+    def _write_summary(self, start: LoopCounters, clock: RunClock, stopped: str) -> TrainSummary:
+        run_s = clock.session_s()
         summary = TrainSummary(
             steps=self.counters.steps,
             updates=self.counters.updates,
@@ -445,11 +433,9 @@ class Trainer:
             stopped=stopped,
             validation=dict(self.last_validation),
             history=[dataclasses.asdict(d) for d in self.curriculum.history],
-            best=dict(self.best_validation),
+            best=dict(self.best.validation),
         )
-        (self.run_dir / "summary.json").write_text(
-            json.dumps(dataclasses.asdict(summary), indent=2)
-        )
+        self.folder.write_json("summary.json", dataclasses.asdict(summary))
         return summary
 
     def _sync_checkpoint(self, log: RunLog) -> None:
@@ -458,38 +444,24 @@ class Trainer:
         self.segment += 1
         self.save_checkpoint()
 
-    def _validate_and_decide(self, log: CsvLog) -> bool:
-        """Validation batch, curriculum decision, best-policy tracking. True if promoted."""
-        stage = self.curriculum.stage
-        stats = self.validate(stage)
-        self.last_validation = {"stage": float(stage), "step": float(self.counters.steps), **stats}
-        decision: StageDecision = self.curriculum.report(self.counters.steps, stats["success_rate"])
-        log.write(
-            {
-                "step": self.counters.steps,
-                "stage": stage,
-                "success_rate": stats["success_rate"],
-                "dv_mean": stats["dv_mean_mps"],
-                "return_mean": stats["return_mean"],
-                "steps_in_stage": decision.steps_in_stage,
-                "promoted": decision.promoted,
-                "new_stage": decision.new_stage,
-                "reason": decision.reason,
-            }
+    def _validate_and_decide(self, log: RunLog) -> bool:
+        """The framework's curriculum validation (eval.csv, best.pt). True if promoted."""
+        stats = self.validate(self.curriculum.stage)
+        outcome = validate_and_decide(
+            self.curriculum,
+            stats,
+            self.counters.steps,
+            self.counters.updates,
+            log.eval,
+            self.best,
+            self._save_best,
         )
-        log.flush()
-        # Best policy: the highest stage first, then success, then (lower) Delta-v.
-        score = 1000.0 * stage + 100.0 * stats["success_rate"] - 1e-3 * stats["dv_mean_mps"]
-        if score > self.best_score:
-            self.best_score = score
-            self.best_validation = {**self.last_validation, "updates": float(self.counters.updates)}
-            self.save_policy(self.run_dir / "best.pt")
-        return decision.promoted
+        self.last_validation = outcome.validation
+        return outcome.decision.promoted
 
-
-def _next_multiple(value: int, period: int) -> int:
-    """The first multiple of ``period`` above ``value``."""
-    return (value // period + 1) * period
+    def _save_best(self, validation: dict[str, float]) -> None:
+        self.last_validation = validation  # best.pt records the validation that chose it
+        self.save_policy(self.run_dir / "best.pt")
 
 
 @contextlib.contextmanager

@@ -1,4 +1,6 @@
-"""The run folder's CSV logs: fixed columns, appended row by row, truncated on resume."""
+"""The run folder's CSV logs: fixed columns, appended row by row, truncated on resume; the
+three logs of a curriculum run (episodes.csv, train.csv, eval.csv) and the recent-episode
+statistics train.csv reports. Every learner writes through ``CsvLog``."""
 
 from __future__ import annotations
 
@@ -110,23 +112,60 @@ EVAL_COLUMNS = (
 )
 
 
+RECENT_EPISODES = 50
+"""Episodes behind train.csv's ``ret_recent``, ``succ_recent`` and ``dv_recent``."""
+
+
+class RecentEpisodes:
+    """(return, success, Delta-v [m/s]) of the latest ``RECENT_EPISODES`` episodes."""
+
+    def __init__(self) -> None:
+        self.rows: deque[tuple[float, float, float]] = deque(maxlen=RECENT_EPISODES)
+
+    def add(self, episode_return: float, success: float, dv_mps: float) -> None:
+        """One finished episode."""
+        self.rows.append((float(episode_return), float(success), dv_mps))
+
+    def stats(self) -> dict[str, float]:
+        """Mean return, success rate and Delta-v [m/s] of the recent episodes (NaN if none)."""
+        if not self.rows:
+            return {"ret_recent": math.nan, "succ_recent": math.nan, "dv_recent": math.nan}
+        arr = np.array(self.rows)
+        return {
+            "ret_recent": float(arr[:, 0].mean()),
+            "succ_recent": float(arr[:, 1].mean()),
+            "dv_recent": float(arr[:, 2].mean()),
+        }
+
+
 class RunLog:
-    """The three logs of a training run (episodes.csv, train.csv, eval.csv) and the rolling
-    statistics that train.csv reports (last 50 episodes; steps and updates per second since
+    """The three logs of a curriculum run (episodes.csv, train.csv, eval.csv) and the rolling
+    statistics that train.csv reports (``RecentEpisodes``; steps and updates per second since
     the previous row)."""
 
-    def __init__(self, run_dir: Path, steps: int, updates: int, t_start: float) -> None:
+    NAMES = ("episodes.csv", "train.csv", "eval.csv")
+    """The logs' file names (what a resume truncates)."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        steps: int,
+        updates: int,
+        t_start: float,
+        train_columns: Sequence[str] = TRAIN_COLUMNS,
+    ) -> None:
+        """``train_columns``: train.csv's columns (a learner that records other losses, SB3,
+        names its own)."""
         self.episodes = CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS)
-        self.train = CsvLog(run_dir / "train.csv", TRAIN_COLUMNS)
+        self.train = CsvLog(run_dir / "train.csv", train_columns)
         self.eval = CsvLog(run_dir / "eval.csv", EVAL_COLUMNS)
-        self.recent: deque[tuple[float, float, float]] = deque(maxlen=50)
-        """(return, success, Delta-v [m/s]) of the latest episodes."""
+        self.recent = RecentEpisodes()
         self._t_row, self._steps_row, self._updates_row = t_start, steps, updates
 
     def episode(self, row: dict[str, Any]) -> None:
         """One finished episode (``EPISODE_COLUMNS``)."""
         self.episodes.write(row)
-        self.recent.append((float(row["return"]), float(row["success"]), row["dv"]))
+        self.recent.add(row["return"], row["success"], row["dv"])
 
     def progress(
         self, row: dict[str, Any], steps: int, updates: int, now: float
@@ -134,7 +173,7 @@ class RunLog:
         """A train.csv row: ``row`` (counters, losses, wall_s) plus the rates since the previous
         row and the recent-episode statistics; flushes. Returns the recent statistics."""
         dt = max(now - self._t_row, 1e-9)
-        recent = self.recent_stats()
+        recent = self.recent.stats()
         self.train.write(
             {
                 **row,
@@ -147,17 +186,6 @@ class RunLog:
         self.episodes.flush()
         self._t_row, self._steps_row, self._updates_row = now, steps, updates
         return recent
-
-    def recent_stats(self) -> dict[str, float]:
-        """Mean return, success rate and Delta-v [m/s] of the recent episodes (NaN if none)."""
-        if not self.recent:
-            return {"ret_recent": math.nan, "succ_recent": math.nan, "dv_recent": math.nan}
-        arr = np.array(self.recent)
-        return {
-            "ret_recent": float(arr[:, 0].mean()),
-            "succ_recent": float(arr[:, 1].mean()),
-            "dv_recent": float(arr[:, 2].mean()),
-        }
 
     def flush(self) -> None:
         for log in (self.episodes, self.train, self.eval):

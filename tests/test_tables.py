@@ -91,3 +91,19 @@ def test_table_headings_state_the_real_number_of_episodes(
     assert stated in table1 and stated in table2, headings
     # The paper's own 20 sequences are named only as the paper's row.
     assert "(20 sequences)" not in table1 and "paper" in table1
+
+
+def test_tables_go_into_the_named_block_and_a_bad_name_writes_nothing(tmp_path: Path) -> None:
+    recs = [_record("traditional", i, 60.0 + i, True) for i in range(4)]
+    _write(tmp_path / "run", recs)
+    doc = tmp_path / "RESULTS.md"
+    doc.write_text("intro\n<!-- sets200:begin -->\nold\n<!-- sets200:end -->\noutro\n")
+    args = [str(tmp_path / "run"), "--tables-md", str(doc), "--block", "sets200"]
+    assert main(args) == 0
+    text = doc.read_text()
+    assert text.startswith("intro\n<!-- sets200:begin -->") and text.endswith("outro\n")
+    assert "old" not in text and "| traditional | on | 4 |" in text
+    assert "--block sets200" in text  # the block names the command that wrote it
+    before = sorted(p.name for p in (tmp_path / "run").iterdir())
+    assert main([str(tmp_path / "run"), "--tables-md", str(doc), "--block", "a b"]) == 2
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == before

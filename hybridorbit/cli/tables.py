@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hybridorbit.experiments.tables import (
+    block_markers,
     headline_rows,
     read_records,
     summary_rows,
@@ -68,7 +69,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="also write every table as Markdown here: into the file's marked block when it "
         "has one (docs/RESULTS.md), else as the whole file",
     )
+    p.add_argument(
+        "--block",
+        default="tables",
+        metavar="NAME",
+        help="with --tables-md: the marked block <!-- NAME:begin --> ... <!-- NAME:end --> "
+        "to write (default tables)",
+    )
     args = p.parse_args(argv)
+    try:
+        block_markers(args.block)
+    except ValueError as exc:
+        return fail(f"--block: {exc}")
     records = read_records(args.folder)
     if not records:
         return fail(f"folder: no episode records under {args.folder / 'episodes'}")
@@ -80,18 +92,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv_used += ["--headline-md", str(args.headline_md)]
     if args.tables_md is not None:
         argv_used += ["--tables-md", str(args.tables_md)]
+        if args.block != "tables":
+            argv_used += ["--block", args.block]
     command = shlex.join(["python", "-m", "hybridorbit.tables", *argv_used])
     if args.summary_csv is not None:
         write_headline_csv(headline_rows(summary_rows(records)), args.summary_csv)
-    for flag, path, write in (
-        ("--headline-md", args.headline_md, write_headline_markdown),
-        ("--tables-md", args.tables_md, write_tables_markdown),
-    ):
-        if path is not None:
-            try:
-                write(records, path, command)
-            except ValueError as exc:
-                return fail(f"{flag} {path}: {exc}")
+    try:
+        if args.headline_md is not None:
+            write_headline_markdown(records, args.headline_md, command)
+    except ValueError as exc:
+        return fail(f"--headline-md {args.headline_md}: {exc}")
+    try:
+        if args.tables_md is not None:
+            write_tables_markdown(records, args.tables_md, command, args.block)
+    except ValueError as exc:
+        return fail(f"--tables-md {args.tables_md}: {exc}")
     return 0
 
 

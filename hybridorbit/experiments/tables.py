@@ -550,26 +550,37 @@ TABLES_BEGIN = "<!-- tables:begin -->"
 TABLES_END = "<!-- tables:end -->"
 
 
-def tables_markdown(records: Sequence[dict], command: str) -> str:
+def block_markers(name: str) -> tuple[str, str]:
+    """The begin and end markers of the block called ``name`` (``tables``: `TABLES_BEGIN`)."""
+    if not name.replace("-", "").replace("_", "").isalnum():
+        raise ValueError(f"block name {name!r}: letters, digits, '-' and '_' only")
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+def tables_markdown(records: Sequence[dict], command: str, block: str = "tables") -> str:
     """Every table of `write_tables`' tables.md as a block for a document whose sections are
-    "##" (so the tables' headings become "###"), between `TABLES_BEGIN` and `TABLES_END`, with
-    the command that wrote it."""
+    "##" (so the tables' headings become "###"), between the markers of ``block``
+    (`block_markers`), with the command that wrote it."""
+    begin, end = block_markers(block)
     sections = _markdown_sections(summary_rows(records), records)
     parts = [
-        TABLES_BEGIN,
+        begin,
         f"<!-- written by `{command}`; edit the run or the engine, not this block -->",
         "",
         f"    {command}",
         "",
         "\n\n".join("#" + s for s in sections),
-        TABLES_END,
+        end,
     ]
     return "\n".join(parts) + "\n"
 
 
-def write_tables_markdown(records: Sequence[dict], path: Path, command: str) -> Path:
-    """Write `tables_markdown` at ``path`` (into its tables block when it has one)."""
-    return _write_block(path, tables_markdown(records, command), TABLES_BEGIN, TABLES_END)
+def write_tables_markdown(
+    records: Sequence[dict], path: Path, command: str, block: str = "tables"
+) -> Path:
+    """Write `tables_markdown` at ``path`` (into its ``block`` when it has one)."""
+    begin, end = block_markers(block)
+    return _write_block(path, tables_markdown(records, command, block), begin, end)
 
 
 def _plot_success_vs_noise(rows: Sequence[dict], path: Path) -> None:

@@ -181,7 +181,8 @@ SWEEP_REFUSALS = """
     --workers 0
     --workers 100000
     --batch 0
-    --batch 1001
+    --batch 4097
+    --batch 2.5
 """
 
 

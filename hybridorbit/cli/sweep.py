@@ -128,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--batch",
         type=int,
         default=20,
-        help="most episodes one work unit flies in lockstep, [1, 1000]",
+        help="most episodes one work unit flies in lockstep, [1, 4096] (1: one at a time)",
     )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
@@ -155,8 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(
                 f"--workers: got {args.workers}, allowed integers in [1, {MAX_WORKERS}]"
             )
-        if not 1 <= args.batch <= 1000:
-            raise ValueError(f"--batch: got {args.batch}, allowed integers in [1, 1000]")
+        if not 1 <= args.batch <= 4096:
+            raise ValueError(f"--batch: got {args.batch}, allowed integers in [1, 4096]")
         check_out_dir("--out", args.out)
         config = SweepConfig(
             methods=_unique(args.methods),

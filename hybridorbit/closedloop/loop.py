@@ -523,6 +523,22 @@ class _Member:
         self.reason: str | None = None
         self.end: MemberEnd | None = None
 
+    def close(self, reason: str, sim: BatchSim) -> None:
+        """End the member's episode now: its simulator rows read before the row is reused."""
+        row = slice(self.i, self.i + 1)
+        self.reason = reason
+        self.end = MemberEnd(
+            float(sim.t[self.i]),
+            sim.state[self.i].copy(),
+            sim.episode_info(row),
+            sim.done_task[self.i].copy(),
+        )
+
+    def fail(self, exc: Exception, sim: BatchSim) -> None:
+        """End the member on an exception of its own parts (a NaN state, a solver failure):
+        recorded as its failure, reason ``error: <type>: <message>`` on one line."""
+        self.close(" ".join(f"error: {type(exc).__name__}: {exc}".split()), sim)
+
     def sense(self, sim: BatchSim) -> tuple[_TruthSample, Any, Any]:
         """The truth at the member's decision time and what its sensors measure of it."""
         p = self.parts
@@ -565,7 +581,9 @@ def run_episodes(
     policy and filter act on that member only, so a member's result does not depend on N, on
     its place in the batch or on the others (tests/closedloop/test_lockstep.py). A member whose
     episode ends leaves the batch: its row is restarted on its own mission and flown with zero
-    thrust, its record closed. N = 1 is `run_episode`.
+    thrust, its record closed. A member whose parts raise (a NaN state, a solver failure) ends
+    there as its own failure (reason ``error: ...``, never a success); the others go on. N = 1
+    is `run_episode`.
 
     Equal to N separate runs up to the float arithmetic of the batch: the dynamics kernel runs
     on Python floats for one member and on NumPy rows for several (``astro.dynamics._ops``),
@@ -600,26 +618,37 @@ def run_episodes(
     commands = np.zeros((n, 3))
     active = list(members)
     while active:
-        sensed = [m.sense(sim) for m in active]
-        estimates = navigation.step(active, sensed)
-        for m, (now, _, _), (estimate, t_est) in zip(active, sensed, estimates, strict=True):
-            commands[m.i] = m.act(now, estimate, t_est, env_cfg.dt_s)
-        reward, terminated, truncated, info = sim.step(commands)
-        ended = []
+        sensed, alive = [], []
         for m in active:
+            try:
+                sensed.append(m.sense(sim))
+                alive.append(m)
+            except Exception as exc:  # one member's failure must not end the others'
+                m.fail(exc, sim)
+        try:
+            estimates = navigation.step(alive, sensed)
+        except Exception as exc:  # a batched step that raises ends the members it held
+            for m in alive:
+                m.fail(exc, sim)
+            alive, sensed, estimates = [], [], []
+        stepping = []
+        for m, (now, _, _), (estimate, t_est) in zip(alive, sensed, estimates, strict=True):
+            try:
+                commands[m.i] = m.act(now, estimate, t_est, env_cfg.dt_s)
+                stepping.append(m)
+            except Exception as exc:
+                m.fail(exc, sim)
+        for m in active:
+            if m.end is not None:
+                commands[m.i] = 0.0
+        reward, terminated, truncated, info = sim.step(commands)
+        for m in stepping:
             m.log.add_reward(reward, info, m.i)
             # The env's in-box command (batch_sim.clip_to_box), the one clip of the loop's.
             m.applied_n = info["command"][m.i] * env_cfg.spacecraft.f_max_n
             if terminated[m.i] or truncated[m.i]:
-                m.reason = str(info["reason"][m.i])
-                row = slice(m.i, m.i + 1)
-                m.end = MemberEnd(
-                    float(sim.t[m.i]),
-                    sim.state[m.i].copy(),
-                    sim.episode_info(row),
-                    sim.done_task[m.i].copy(),
-                )
-                ended.append(m.i)
+                m.close(str(info["reason"][m.i]), sim)
+        ended = [m.i for m in active if m.end is not None]
         if ended:
             idx = np.asarray(ended)
             # Restarted rows coast on their own missions: nothing of theirs is read again.
@@ -771,7 +800,12 @@ def episode_metrics(
     left_corridor = bool(ep["left_corridor"][0])
     pen = {k: float(np.sum(series[f"reward_{k}"])) for k in ("pen_limit", "pen_no_thrust")}
     constraint_ok = all(v == 0.0 for v in pen.values())
-    bad_end = reason in ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
+    bad_end = reason.startswith("error") or reason in (
+        "collision",
+        "altitude_floor",
+        "propellant_exhausted",
+        "deadline_missed",
+    )
     success = (
         transfer_done
         and keepout_violations == 0

@@ -65,3 +65,45 @@ def test_twenty_sequence_sets_in_lockstep_equal_the_sequential_loop(
     batched = run_named_episodes(setup, scenario, list(range(20)))
     for index, result in enumerate(batched):
         _same(result.metrics, run_named_episode(setup, scenario, index).metrics)
+
+
+class _Raises:
+    """A policy that works for ``calls`` decisions, then raises (a user's controller bug)."""
+
+    def __init__(self, inner, calls: int) -> None:  # type: ignore[no-untyped-def]
+        self.inner, self.calls, self.name = inner, calls, "raises"
+
+    def reset(self, mission) -> None:  # type: ignore[no-untyped-def]
+        self.inner.reset(mission)
+
+    def act(self, estimate):  # type: ignore[no-untyped-def]
+        self.calls -= 1
+        if self.calls < 0:
+            raise RuntimeError("controller bug\non two lines")
+        return self.inner.act(estimate)
+
+
+def test_a_member_that_raises_ends_alone_as_its_failure() -> None:
+    from dataclasses import replace
+
+    from hybridorbit.closedloop.loop import LoopConfig, run_episodes
+    from hybridorbit.closedloop.parts import _scenario, build_parts, episode_seed
+    from hybridorbit.estimation import BatchNavigator, NavigatorConfig
+
+    setup = EpisodeSetup(method="traditional")
+    indices = [0, 1, 2]
+    missions = [_scenario("test", 0)[i] for i in indices]
+    parts = [build_parts(setup, m) for m in missions]
+    parts[1] = replace(parts[1], policy=_Raises(parts[1].policy, 5))
+    results = run_episodes(
+        missions,
+        parts,
+        [episode_seed(setup, "test", i) for i in indices],
+        LoopConfig(),
+        batch_navigator=BatchNavigator(3, NavigatorConfig()),
+    )
+    failed = results[1].metrics
+    assert failed["reason"] == "error: RuntimeError: controller bug on two lines"
+    assert failed["success"] is False and failed["steps"] == 5
+    for k in (0, 2):
+        _same(results[k].metrics, run_named_episode(setup, "test", indices[k]).metrics)

@@ -124,6 +124,8 @@ RUN_REFUSALS = f"""
     --seed -1
     --seed {2**32}
     --episodes 0
+    --batch 0
+    --batch 5000
     --filter-weights 1,0,1
     --filter-weights 1,10
     --filter-weights 1,nan,1
@@ -204,3 +206,20 @@ def test_run_write_failure_after_the_checks_is_one_line(tmp_path, monkeypatch, c
     assert run.main(["--policy", "coast", "--no-figures", "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--out" in err and "Permission denied" in err, err
+
+
+def test_run_in_lockstep_writes_what_one_at_a_time_writes(tmp_path: Path) -> None:
+    """``run --batch 3`` flies the set's episodes together; each episode's metrics are those of
+    ``--batch 1`` (success, end reason, steps; Delta-v to 1e-6)."""
+    common = ["--policy", "traditional", "--scenario", "test", "--episodes", "3", "--no-figures"]
+    common += ["--compare", "none"]
+    for batch, folder in (("1", "one"), ("3", "three")):
+        proc = run_module(
+            "hybridorbit.run", *common, "--batch", batch, "--out", str(tmp_path / folder)
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    for k in range(3):
+        a = json.loads((tmp_path / "one" / f"ep{k:03d}" / "metrics.json").read_text())
+        b = json.loads((tmp_path / "three" / f"ep{k:03d}" / "metrics.json").read_text())
+        assert (a["success"], a["reason"], a["steps"]) == (b["success"], b["reason"], b["steps"])
+        assert b["dv_total_m_s"] == pytest.approx(a["dv_total_m_s"], rel=1e-6)

@@ -64,6 +64,12 @@ def build_parser() -> OneLineParser:
     )
     p.add_argument("--episodes", type=int, default=None, help="first N missions of the set")
     p.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        help="most episodes flown at once in lockstep, [1, 4096] (1: one at a time)",
+    )
+    p.add_argument(
         "--seed", type=int, default=0, help="scenario-set and sensor-noise seed, [0, 2**32 - 1]"
     )
     p.add_argument(
@@ -152,6 +158,8 @@ def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:
     filter_weights(args)
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"--episodes: got {args.episodes}, allowed integers >= 1")
+    if not 1 <= args.batch <= 4096:
+        raise ValueError(f"--batch: got {args.batch}, allowed integers in [1, 4096]")
     if compare is not None and compare not in METHODS:
         raise ValueError(f"--compare: unknown policy {compare!r}")
     check_out_dir("--out", out)
@@ -240,6 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         figures=not args.no_figures,
         compare_setup=compare_setup,
         desc=f"{args.policy} {scenario}",
+        batch=args.batch,
     )
     write_run_metrics(out, args, scenario, episodes, time.perf_counter() - t_start)
     _print_summary(args.policy, scenario, episodes, args.filter)

@@ -3,7 +3,7 @@ time series, metrics, figures, and the run's aggregate."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -51,14 +51,21 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
 
 
 def episode_flier(scenario_set: str, scenario: str, cdm_mission: Any) -> Callable[..., Any]:
-    """``fly(setup, index) -> EpisodeResult``: the set's mission ``index``, or the CDM mission."""
+    """``fly(setup, indices) -> [EpisodeResult]``: the set's missions ``indices`` (several in
+    lockstep, one alone: the sequential loop), or the CDM mission once per index."""
     from hybridorbit.closedloop import parts as experiment
 
-    def fly(episode_setup: experiment.EpisodeSetup, index: int) -> experiment.EpisodeResult:
+    def fly(episode_setup: experiment.EpisodeSetup, indices: Sequence[int]) -> list[Any]:
         if cdm_mission is None:
-            return experiment.run_named_episode(episode_setup, scenario_set, index)
-        rng = experiment.episode_seed(episode_setup, scenario, index)
-        return experiment.run_mission(episode_setup, cdm_mission, rng)
+            if len(indices) > 1:
+                return experiment.run_named_episodes(episode_setup, scenario_set, indices)
+            return [experiment.run_named_episode(episode_setup, scenario_set, i) for i in indices]
+        return [
+            experiment.run_mission(
+                episode_setup, cdm_mission, experiment.episode_seed(episode_setup, scenario, i)
+            )
+            for i in indices
+        ]
 
     return fly
 
@@ -71,7 +78,7 @@ def _write_episode_figures(
 
     comparison = None
     if compare_setup is not None:
-        other = fly(compare_setup, index)
+        (other,) = fly(compare_setup, [index])
         atomic_write_npz(ep_dir / f"timeseries_{compare_setup.method}.npz", **other.series)
         comparison = other.series
     write_episode_figures(result.series, ep_dir, comparison=comparison)
@@ -87,22 +94,27 @@ def fly_and_write_episodes(
     figures: bool,
     compare_setup: Any | None,
     desc: str,
+    batch: int = 1,
 ) -> list[dict]:
-    """Fly episodes 0..n-1, writing each one's series, metrics and figures; their metrics.
+    """Fly episodes 0..n-1 in lockstep units of ``batch``, writing each one's series, metrics
+    and figures as its unit ends; their metrics.
 
     :param record: the CDM conjunction (its before/after numbers join the metrics), or None.
     """
     episodes = []
-    for index in tqdm(range(n), desc=desc, unit="ep"):
-        result = fly(setup, index)
-        if record is not None:
-            _add_cdm_metrics(result.metrics, record, result.series)
-        ep_dir = out / f"ep{index:03d}"
-        atomic_write_npz(ep_dir / "timeseries.npz", **result.series)
-        atomic_write_json(ep_dir / "metrics.json", result.metrics)
-        episodes.append(result.metrics)
-        if figures:
-            _write_episode_figures(result, ep_dir, fly, index, compare_setup)
+    with tqdm(total=n, desc=desc, unit="ep") as bar:
+        for start in range(0, n, batch):
+            indices = list(range(start, min(start + batch, n)))
+            for index, result in zip(indices, fly(setup, indices), strict=True):
+                if record is not None:
+                    _add_cdm_metrics(result.metrics, record, result.series)
+                ep_dir = out / f"ep{index:03d}"
+                atomic_write_npz(ep_dir / "timeseries.npz", **result.series)
+                atomic_write_json(ep_dir / "metrics.json", result.metrics)
+                episodes.append(result.metrics)
+                if figures:
+                    _write_episode_figures(result, ep_dir, fly, index, compare_setup)
+                bar.update(1)
     return episodes
 
 

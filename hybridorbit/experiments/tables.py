@@ -231,7 +231,7 @@ _TABLE2_COLUMNS = (
 
 
 _OTHER_COLUMNS = (
-    "method scenario filter noise knobs n success_rate complete_safe_rate corridor_exits "
+    "method scenario filter noise knobs n success_rate success_ci95 complete_safe_rate corridor_exits "
     "dv_mean_m_s keepout_violations filter_relaxations"
 ).split()
 

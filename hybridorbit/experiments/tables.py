@@ -231,8 +231,8 @@ _TABLE2_COLUMNS = (
 
 
 _OTHER_COLUMNS = (
-    "method scenario filter noise knobs n success_rate success_ci95 complete_safe_rate corridor_exits "
-    "dv_mean_m_s keepout_violations filter_relaxations"
+    "method scenario filter noise knobs n success_rate success_ci95 complete_safe_rate "
+    "corridor_exits dv_mean_m_s keepout_violations filter_relaxations"
 ).split()
 
 

@@ -3,10 +3,10 @@ against the same episodes flown one at a time, in the same process.
 
     python benchmarks/bench_lockstep.py [--method traditional] [--scenario test] [--n 20]
 
-Prints seconds per episode-step for both and their ratio, and checks that every member gave
-its sequential episode's success flag and Delta-v (to 1e-6). The members' sensors, navigator,
-policy and filter still run one member at a time (only the truth is batched so far), so the
-ratio shows what batching the truth alone buys.
+Prints milliseconds per episode-step for both and their ratio, and checks that every member
+gave its sequential episode's success, end reason and steps, with the largest relative Delta-v
+difference. Batched today: the truth, the navigator, and the learned actors of one checkpoint
+(one forward); the classic policies and the filter run one member at a time.
 """
 
 from __future__ import annotations
@@ -32,15 +32,21 @@ def main() -> None:
     batched = [r.metrics for r in run_named_episodes(setup, args.scenario, indices)]
     t_batch = time.perf_counter() - t0
     steps = sum(m["steps"] for m in alone)
-    same = all(
-        a["success"] == b["success"]
-        and abs(a["dv_total_m_s"] - b["dv_total_m_s"]) <= 1e-6 * max(a["dv_total_m_s"], 1.0)
+    same_flags = all(
+        (a["success"], a["reason"], a["steps"]) == (b["success"], b["reason"], b["steps"])
+        for a, b in zip(alone, batched, strict=True)
+    )
+    dv_rel = max(
+        abs(a["dv_total_m_s"] - b["dv_total_m_s"]) / max(a["dv_total_m_s"], 1.0)
         for a, b in zip(alone, batched, strict=True)
     )
     print(f"{args.method} on {args.scenario}, {args.n} episodes, {steps} episode-steps")
     print(f"  one at a time : {t_alone / steps * 1e3:7.3f} ms per episode-step")
     print(f"  lockstep N={args.n:<3d}: {t_batch / steps * 1e3:7.3f} ms per episode-step")
-    print(f"  lockstep / one at a time: {t_batch / t_alone:.2f}   same results: {same}")
+    print(f"  lockstep / one at a time: {t_batch / t_alone:.2f}")
+    print(
+        f"  same success, end reason, steps: {same_flags}; largest Delta-v difference {dv_rel:.1e}"
+    )
 
 
 if __name__ == "__main__":

@@ -547,24 +547,62 @@ class _Member:
         return now, own, deb
 
     def act(
-        self, now: _TruthSample, estimate: NavigationEstimate, t_est_s: float, dt_s: float
+        self,
+        now: _TruthSample,
+        estimate: NavigationEstimate,
+        u_nominal: Array,
+        times_s: tuple[float, float],
+        dt_s: float,
     ) -> Array:
-        """Act and certify on the estimate; the member's command (3,)."""
+        """Certify the policy's command ``u_nominal`` (3,) on the estimate and log the decision;
+        ``times_s`` = (estimator, policy) seconds. The member's command (3,)."""
         p, mission = self.parts, self.mission
-        t1 = time.perf_counter()
-        u_nom = np.asarray(p.policy.act(estimate), dtype=np.float64).reshape(3)
         t2 = time.perf_counter()
         u_safe, record = _certify(
-            p.safety_filter, u_nom, estimate, mission, p.make_obstacles, now.t_s, dt_s
+            p.safety_filter, u_nominal, estimate, mission, p.make_obstacles, now.t_s, dt_s
         )
         t3 = time.perf_counter()
         u_safe = np.asarray(u_safe, dtype=np.float64)
         self.observe_applied(u_safe)
         target = _target_now(mission, now.t_s)
-        self.log.add_decision(
-            now, target, estimate, u_nom, u_safe, record, (t_est_s, t2 - t1, t3 - t2)
-        )
+        self.log.add_decision(now, target, estimate, u_nominal, u_safe, record, (*times_s, t3 - t2))
         return u_safe
+
+
+def _nominal_commands(
+    members: Sequence[_Member], estimates: Sequence[NavigationEstimate]
+) -> list[tuple[Array, float] | Exception]:
+    """Each member's nominal command (3,) and its share of the policy time [s], or the
+    exception its policy raised. Policies that share a network (equal ``batch_key``, and a
+    class with ``act_batch``: the learned ones of one checkpoint) act in one forward; the
+    others one by one."""
+    out: list[tuple[Array, float] | Exception] = [ValueError("not acted")] * len(members)
+    groups: dict[Any, list[int]] = {}
+    for k, m in enumerate(members):
+        key = getattr(m.parts.policy, "batch_key", None)
+        groups.setdefault(("one", k) if key is None else key, []).append(k)
+    for ks in groups.values():
+        policies = [members[k].parts.policy for k in ks]
+        act_batch = getattr(type(policies[0]), "act_batch", None)
+        t0 = time.perf_counter()
+        if len(ks) > 1 and act_batch is not None:
+            try:
+                commands = act_batch(policies, [estimates[k] for k in ks])
+            except Exception:  # find the member that raises: act one by one
+                commands = None
+            if commands is not None:
+                share = (time.perf_counter() - t0) / len(ks)
+                for k, u in zip(ks, commands, strict=True):
+                    out[k] = (np.asarray(u, dtype=np.float64).reshape(3), share)
+                continue
+        for k in ks:
+            t0 = time.perf_counter()
+            try:
+                u = np.asarray(members[k].parts.policy.act(estimates[k]), dtype=np.float64)
+                out[k] = (u.reshape(3), time.perf_counter() - t0)
+            except Exception as exc:  # one member's failure must not end the others'
+                out[k] = exc
+    return out
 
 
 def run_episodes(
@@ -632,9 +670,15 @@ def run_episodes(
                 m.fail(exc, sim)
             alive, sensed, estimates = [], [], []
         stepping = []
-        for m, (now, _, _), (estimate, t_est) in zip(alive, sensed, estimates, strict=True):
+        nominals = _nominal_commands(alive, [e for e, _ in estimates])
+        for m, (now, _, _), (estimate, t_est), nominal in zip(
+            alive, sensed, estimates, nominals, strict=True
+        ):
             try:
-                commands[m.i] = m.act(now, estimate, t_est, env_cfg.dt_s)
+                if isinstance(nominal, Exception):
+                    raise nominal
+                u_nom, t_pol = nominal
+                commands[m.i] = m.act(now, estimate, u_nom, (t_est, t_pol), env_cfg.dt_s)
                 stepping.append(m)
             except Exception as exc:
                 m.fail(exc, sim)

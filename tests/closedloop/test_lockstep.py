@@ -1,6 +1,12 @@
 """The lockstep loop: N episodes stepped together give each member what it gets flown alone
-(the same success, end reason, keep-out entries and steps; Delta-v to 1e-6 relative), whatever
-N and the member's place in the batch."""
+(the same success, end reason, keep-out entries and steps; Delta-v to 1e-6 relative for the
+float64 controllers, 1e-3 for the learned ones), whatever N and the member's place in the batch.
+
+Why not bit for bit: the dynamics kernel runs on Python floats for one member and on NumPy rows
+for several, and the batched navigator always on rows (last-bit differences of exp and sums);
+the learned actors of one checkpoint act in one float32 forward for the whole batch, whose
+matrix products sum in another order than batch-1 ones (differences of ~1e-7 in a command).
+Both stay far inside the issue's bound (same flags, Delta-v within 0.5 %)."""
 
 from __future__ import annotations
 
@@ -12,20 +18,24 @@ from hybridorbit.closedloop.parts import EpisodeSetup, run_named_episode, run_na
 KEYS_EXACT = ("success", "reason", "keepout_violations", "steps", "left_corridor")
 
 
-def _same(batched: dict, alone: dict) -> None:
+LEARNED = ("sac", "ddpg", "hybrid", "sb3_sac")
+
+
+def _same(batched: dict, alone: dict, method: str = "traditional") -> None:
     for key in KEYS_EXACT:
         assert batched[key] == alone[key], key
-    assert batched["dv_total_m_s"] == pytest.approx(alone["dv_total_m_s"], rel=1e-6)
+    rel = 1e-3 if method in LEARNED else 1e-6
+    assert batched["dv_total_m_s"] == pytest.approx(alone["dv_total_m_s"], rel=rel)
 
 
-@pytest.mark.parametrize("method", ["traditional", "coast"])
+@pytest.mark.parametrize("method", ["traditional", "coast", "sac"])
 def test_lockstep_members_equal_their_episodes_flown_alone(method: str) -> None:
     setup = EpisodeSetup(method=method)
     indices = [3, 0, 5, 1]  # out of order: a member's place must not matter
     batched = run_named_episodes(setup, "test", indices)
     for index, result in zip(indices, batched, strict=True):
         alone = run_named_episode(setup, "test", index).metrics
-        _same(result.metrics, alone)
+        _same(result.metrics, alone, method)
 
 
 def test_a_member_does_not_depend_on_the_others() -> None:
@@ -64,7 +74,7 @@ def test_twenty_sequence_sets_in_lockstep_equal_the_sequential_loop(
     setup = EpisodeSetup(method=method)
     batched = run_named_episodes(setup, scenario, list(range(20)))
     for index, result in enumerate(batched):
-        _same(result.metrics, run_named_episode(setup, scenario, index).metrics)
+        _same(result.metrics, run_named_episode(setup, scenario, index).metrics, method)
 
 
 class _Raises:

@@ -17,6 +17,7 @@ own (obs-v1 or obs-v2), and with one a checkpoint trained on another layout is r
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
@@ -160,6 +161,28 @@ class LearnedPolicy:
         self._orbit_t_s = float(t[0])
         avg, fill = self._orbit_average.average(slice(None), t, a)
         return float(avg[0]), float(fill[0])
+
+    @property
+    def batch_key(self) -> tuple[Any, ...]:
+        """Policies with equal keys run one network (same class, same checkpoint file): a
+        closed loop in lockstep may act for all of them in one forward (`act_batch`)."""
+        return (type(self), self.source or id(self.agent))
+
+    @staticmethod
+    def act_batch(
+        policies: Sequence[LearnedPolicy], estimates: Sequence[NavigationEstimate]
+    ) -> list[NDArray[np.float64]]:
+        """``[p.act(e) for p, e in zip(policies, estimates)]`` in one forward of the first
+        policy's actor (the policies share a `batch_key`): each encodes its own observation and
+        keeps its own previous command."""
+        obs = np.stack([p.encode(e) for p, e in zip(policies, estimates, strict=True)])
+        with torch.inference_mode():
+            actions = policies[0].agent.act(obs, deterministic=True)
+        out = []
+        for p, a in zip(policies, np.asarray(actions, dtype=np.float64), strict=True):
+            p._prev = np.clip(a.reshape(-1), -1.0, 1.0)
+            out.append(p._prev)
+        return out
 
     def act(self, estimate: NavigationEstimate) -> NDArray[np.float64]:
         """Deterministic normalised RTN command (3,) in [-1, 1] for this decision."""

@@ -107,3 +107,39 @@ def test_tables_go_into_the_named_block_and_a_bad_name_writes_nothing(tmp_path: 
     before = sorted(p.name for p in (tmp_path / "run").iterdir())
     assert main([str(tmp_path / "run"), "--tables-md", str(doc), "--block", "a b"]) == 2
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == before
+
+
+def test_paired_csv_against_scipy(tmp_path: Path) -> None:
+    """Every method against traditional and hybrid against hybrid_zero: the success difference
+    with scipy's exact binomial test of the discordant pairs, the Delta-v difference with
+    scipy's Wilcoxon signed-rank test."""
+    import csv
+
+    rng = np.random.default_rng(3)
+    n = 30
+    base = rng.uniform(60, 90, size=n)
+    ok = {
+        "traditional": rng.random(n) < 0.8,
+        "hybrid": rng.random(n) < 0.9,
+        "hybrid_zero": rng.random(n) < 0.7,
+    }
+    dv = {"traditional": base, "hybrid": base - rng.uniform(-1, 2, n), "hybrid_zero": base + 0.5}
+    recs = [_record(m, i, float(dv[m][i]), bool(ok[m][i])) for m in ok for i in range(n)]
+    _write(tmp_path / "run", recs)
+    out = tmp_path / "paired.csv"
+    assert main([str(tmp_path / "run"), "--paired-csv", str(out)]) == 0
+    rows = {(r["method"], r["reference"]): r for r in csv.DictReader(out.open())}
+    assert set(rows) == {
+        ("hybrid", "traditional"),
+        ("hybrid_zero", "traditional"),
+        ("hybrid", "hybrid_zero"),
+    }
+    for (a, b), row in rows.items():
+        a_only = int(np.sum(ok[a] & ~ok[b]))
+        b_only = int(np.sum(ok[b] & ~ok[a]))
+        p_success = stats.binomtest(a_only, a_only + b_only, 0.5).pvalue
+        assert float(row["p_success"]) == pytest.approx(p_success, rel=1e-5)
+        assert float(row["success_diff"]) == pytest.approx((ok[a].sum() - ok[b].sum()) / n)
+        assert float(row["dv_diff_m_s"]) == pytest.approx(np.mean(dv[a] - dv[b]), rel=1e-5)
+        assert float(row["p_dv"]) == pytest.approx(stats.wilcoxon(dv[a], dv[b]).pvalue, rel=1e-5)
+        assert int(row["n_pairs"]) == n

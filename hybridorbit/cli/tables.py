@@ -33,6 +33,7 @@ from hybridorbit.experiments.tables import (
     summary_rows,
     write_headline_csv,
     write_headline_markdown,
+    write_paired_csv,
     write_tables,
     write_tables_markdown,
 )
@@ -70,6 +71,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "has one (docs/RESULTS.md), else as the whole file",
     )
     p.add_argument(
+        "--paired-csv",
+        type=Path,
+        metavar="PATH",
+        help="also write every method against traditional (and hybrid against hybrid_zero) on "
+        "the same sequences here: success difference with exact McNemar p, mean Delta-v "
+        "difference with Wilcoxon signed-rank p (benchmarks/closed_loop_paired.csv)",
+    )
+    p.add_argument(
         "--block",
         default="tables",
         metavar="NAME",
@@ -88,6 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv_used = [str(args.folder)]
     if args.summary_csv is not None:
         argv_used += ["--summary-csv", str(args.summary_csv)]
+    if args.paired_csv is not None:
+        argv_used += ["--paired-csv", str(args.paired_csv)]
     if args.headline_md is not None:
         argv_used += ["--headline-md", str(args.headline_md)]
     if args.tables_md is not None:
@@ -97,6 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = shlex.join(["python", "-m", "hybridorbit.tables", *argv_used])
     if args.summary_csv is not None:
         write_headline_csv(headline_rows(summary_rows(records)), args.summary_csv)
+    if args.paired_csv is not None:
+        write_paired_csv(records, args.paired_csv)
     try:
         if args.headline_md is not None:
             write_headline_markdown(records, args.headline_md, command)

@@ -219,6 +219,72 @@ def paired_success_tests(records: Sequence[dict], a: str, b: str) -> list[dict]:
     return out
 
 
+PAIRED_COLUMNS = (
+    "method reference scenario filter noise knobs n_pairs success_diff p_success dv_diff_m_s p_dv"
+).split()
+"""Columns of `paired_rows` (benchmarks/closed_loop_paired.csv)."""
+
+PAIRED_REFERENCE = "traditional"
+"""Every method is paired against it; the hybrid also against its zero-planner ablation."""
+
+
+def paired_rows(records: Sequence[dict]) -> list[dict]:
+    """Every method against `PAIRED_REFERENCE` (and ``hybrid`` against ``hybrid_zero``) on the
+    sequences both flew, per (scenario, filter, noise, knobs): the success-rate difference with
+    its exact McNemar p (two-sided), and the mean Delta-v difference [m/s] with the two-sided
+    Wilcoxon signed-rank p (scipy; 1.0 when every pair is tied)."""
+    from scipy import stats
+
+    by_group: dict[tuple, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
+    for rec in records:
+        key = _group_key(rec)
+        by_group[key[1:]][key[0]][rec["job"]["index"]] = rec
+    out = []
+    for group, methods in sorted(by_group.items(), key=lambda kv: str(kv[0])):
+        pairs = [(m, PAIRED_REFERENCE) for m in sorted(methods) if m != PAIRED_REFERENCE]
+        pairs += [("hybrid", "hybrid_zero")]
+        for a, b in pairs:
+            if a not in methods or b not in methods:
+                continue
+            common = sorted(set(methods[a]) & set(methods[b]))
+            if not common:
+                continue
+            sa = [bool(methods[a][i]["success"]) for i in common]
+            sb = [bool(methods[b][i]["success"]) for i in common]
+            a_only = sum(x and not y for x, y in zip(sa, sb, strict=True))
+            b_only = sum(y and not x for x, y in zip(sa, sb, strict=True))
+            da = np.array([methods[a][i]["dv_total_m_s"] for i in common], dtype=float)
+            db = np.array([methods[b][i]["dv_total_m_s"] for i in common], dtype=float)
+            diff = da - db
+            p_dv = 1.0 if not np.any(diff != 0.0) else float(stats.wilcoxon(da, db).pvalue)
+            out.append(
+                {
+                    "method": a,
+                    "reference": b,
+                    "scenario": group[0],
+                    "filter": group[1],
+                    "noise": group[2],
+                    "knobs": group[3],
+                    "n_pairs": len(common),
+                    "success_diff": (sum(sa) - sum(sb)) / len(common),
+                    "p_success": mcnemar_exact(a_only, b_only),
+                    "dv_diff_m_s": float(np.mean(diff)),
+                    "p_dv": p_dv,
+                }
+            )
+    return out
+
+
+def write_paired_csv(records: Sequence[dict], path: Path) -> Path:
+    """`paired_rows` as CSV at ``path``, atomically."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=PAIRED_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in paired_rows(records):
+        writer.writerow({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in row.items()})
+    return atomic_write_text(path, buf.getvalue())
+
+
 _TABLE1_COLUMNS = [
     c for c in _COLUMNS if c not in ("scenario", "noise", "knobs", "dv_ci95", "filter_relaxations")
 ]

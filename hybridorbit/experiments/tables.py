@@ -31,9 +31,15 @@ PAIRED_REFERENCES = ("hybrid", "sac")
 """Methods whose Delta-v is t-tested (paired, one-tailed) against every other method."""
 
 
-PAIRED_SUCCESS = (("hybrid", "hybrid_zero"), ("sac", "sb3_sac"))
+PAIRED_SUCCESS = (
+    ("hybrid", "hybrid_zero"),
+    ("hybrid", "classic"),
+    ("sac", "classic"),
+    ("sac", "sb3_sac"),
+)
 """Pairs whose strict success is compared per sequence (exact McNemar): what the learned planner
-adds to its own zero-planner ablation, and our SAC against Stable-Baselines3's."""
+adds to its own zero-planner ablation, the two learned controllers against the best classic
+plan, and our SAC against Stable-Baselines3's."""
 
 
 _COLUMNS = [

@@ -1,7 +1,8 @@
 """Behaviour pinned through refactors: the scenario sets and one closed-loop episode per policy.
 
-The numbers are what the tables in docs/RESULTS.md were computed from (runs/sweep_v7: test
-mission 0, filter on, noise x1, seed 0); the SAC and hybrid pins are the shipped checkpoints'.
+The numbers are test mission 0, filter on, noise x1, seed 0, flown one at a time (the
+sequential loop, `run_episode`), as in runs/sweep_v7 and, unchanged, in runs/sweep_v10, whose
+tables docs/RESULTS.md holds; the SAC and hybrid pins are the shipped checkpoints'.
 One more pin flies the coast controller behind the filter's earlier equal deviation weights
 (``--filter-weights 1,1,1``) and must give sweep_v4's number: the weights are the only change
 between sweep_v4 and sweep_v5 (sweep_v6 changed only the shipped hybrid, sweep_v7 only the

@@ -143,3 +143,25 @@ def test_paired_csv_against_scipy(tmp_path: Path) -> None:
         assert float(row["dv_diff_m_s"]) == pytest.approx(np.mean(dv[a] - dv[b]), rel=1e-5)
         assert float(row["p_dv"]) == pytest.approx(stats.wilcoxon(dv[a], dv[b]).pvalue, rel=1e-5)
         assert int(row["n_pairs"]) == n
+
+
+def test_failure_table_counts_each_broken_objective(tmp_path: Path) -> None:
+    from hybridorbit.experiments.tables import failure_rows
+
+    recs = [_record("classic", i, 70.0, True) for i in range(5)]
+    corridor = _record("classic", 5, 70.0, False)  # _record: a failure leaves the corridor
+    keep_out = _record("classic", 6, 70.0, False) | {"keepout_violations": 2}
+    keep_out["left_corridor"] = False
+    late = _record("classic", 7, 70.0, False) | {
+        "transfer_done": False,
+        "reason": "deadline_missed",
+    }
+    late["left_corridor"] = False
+    recs += [corridor, keep_out, late]
+    (row,) = failure_rows(recs)
+    assert (row["n"], row["failed"]) == (8, 3)
+    assert (row["corridor"], row["keep_out"], row["transfer"], row["bad_end"]) == (1, 1, 1, 1)
+    assert row["thrust_limits"] == 0
+    _write(tmp_path, recs)
+    assert main([str(tmp_path)]) == 0
+    assert "Failed episodes by broken objective" in (tmp_path / "tables.md").read_text()

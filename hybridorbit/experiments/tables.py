@@ -281,6 +281,51 @@ def paired_rows(records: Sequence[dict]) -> list[dict]:
     return out
 
 
+FAILURE_COLUMNS = (
+    "method scenario filter noise knobs n failed corridor keep_out transfer thrust_limits bad_end"
+).split()
+"""Columns of `failure_rows`."""
+
+_BAD_END_REASONS = ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
+
+
+def failure_rows(records: Sequence[dict]) -> list[dict]:
+    """Per (method, scenario, filter, noise, knobs): the episodes that failed strict success and
+    how many of them broke each objective (one episode can break several, so the objective
+    columns may sum past ``failed``): the maintain corridor left, an object inside its d_safe,
+    a transfer not reached, a thrust-limit or no-thrust-window penalty, and an episode ended by
+    collision, altitude floor, empty tank, a missed deadline or an error. Which objective broke
+    first, and why, needs the time series; this is the count."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for rec in records:
+        groups[_group_key(rec)].append(rec)
+    out = []
+    for key, recs in sorted(groups.items(), key=lambda kv: str(kv[0])):
+        failed = [r for r in recs if not r["success"]]
+        pen = [r.get("constraint_penalties") or {} for r in failed]
+        out.append(
+            {
+                "method": key[0],
+                "scenario": key[1],
+                "filter": key[2],
+                "noise": key[3],
+                "knobs": key[4],
+                "n": len(recs),
+                "failed": len(failed),
+                "corridor": sum(bool(r.get("left_corridor")) for r in failed),
+                "keep_out": sum(int(r.get("keepout_violations", 0)) > 0 for r in failed),
+                "transfer": sum(not r.get("transfer_done", True) for r in failed),
+                "thrust_limits": sum(any(v != 0.0 for v in p.values()) for p in pen),
+                "bad_end": sum(
+                    str(r.get("reason", "")).startswith("error")
+                    or r.get("reason") in _BAD_END_REASONS
+                    for r in failed
+                ),
+            }
+        )
+    return out
+
+
 def write_paired_csv(records: Sequence[dict], path: Path) -> Path:
     """`paired_rows` as CSV at ``path``, atomically."""
     buf = io.StringIO()
@@ -355,6 +400,7 @@ def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[st
     # Paired against every other method: the learned controllers' Delta-v claims.
     tests = [t for ref in PAIRED_REFERENCES for t in paired_tests(records, reference=ref)]
     success_tests = [t for a, b in PAIRED_SUCCESS for t in paired_success_tests(records, a, b)]
+    failures = [r for r in failure_rows(records) if r["failed"]]
     # The headings state this sweep's own n (a quick look runs fewer than the sets' 20).
     table1 = "Table 1: test set"
     if test_rows:
@@ -377,6 +423,12 @@ def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[st
             success_tests,
             success_tests,
             _MCNEMAR_COLUMNS,
+        ),
+        (
+            "Failed episodes by broken objective (an episode can break several)",
+            failures,
+            failures,
+            FAILURE_COLUMNS,
         ),
     ]
     return [

@@ -477,6 +477,7 @@ def train(settings: RunSettings, out: Path, resume: bool, command: str) -> dict[
     finally:
         callback.close()
         env.close()
+        model.logger.close()  # SB3's csv writer keeps progress.csv open otherwise
     save_actor_of(model, out / "final.pt", cfg, provider.layout, callback.record())
     summary = run_summary(model, callback, steps0, updates0, clock.session_s())
     folder.write_json("summary.json", summary)

@@ -20,6 +20,8 @@ NOISE_SCALE_RANGE: tuple[float, float] = (0.0, 100.0)
 """Allowed multipliers on the default sensor noise (100x the 10 m GNSS sigma is 1 km)."""
 SEED_RANGE: tuple[int, int] = (0, 2**32 - 1)
 """Allowed scenario-set / noise seeds."""
+BATCH_RANGE: tuple[int, int] = (1, 4096)
+"""Allowed lockstep batch sizes (``--batch``; 1 is the sequential loop)."""
 
 
 def check_range(flag: str, value: float, lo: float, hi: float, note: str = "") -> None:
@@ -57,3 +59,10 @@ def check_out_dir(flag: str, path: Path) -> None:
         raise ValueError(f"{flag}: {path} lies below {probe}, which is not a folder")
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ValueError(f"{flag}: {path} cannot be written ({probe} is not writable)")
+
+
+def check_batch(flag: str, value: int) -> None:
+    """A lockstep batch size in BATCH_RANGE."""
+    lo, hi = BATCH_RANGE
+    if not lo <= value <= hi:
+        raise ValueError(f"{flag}: got {value}, allowed integers in [{lo}, {hi}]")

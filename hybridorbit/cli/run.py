@@ -23,7 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from hybridorbit.checks import check_noise_scale, check_out_dir, check_seed
+from hybridorbit.checks import (
+    BATCH_RANGE,
+    check_batch,
+    check_noise_scale,
+    check_out_dir,
+    check_seed,
+)
 from hybridorbit.cli.common import OneLineParser, fail
 from hybridorbit.closedloop.metrics import success_interval
 from hybridorbit.closedloop.registry import METHODS, SCENARIO_SETS, check_methods_available
@@ -67,7 +73,7 @@ def build_parser() -> OneLineParser:
         "--batch",
         type=int,
         default=1,
-        help="most episodes flown at once in lockstep, [1, 4096] (1: one at a time)",
+        help=f"most episodes flown at once in lockstep, {list(BATCH_RANGE)} (1: one at a time)",
     )
     p.add_argument(
         "--seed", type=int, default=0, help="scenario-set and sensor-noise seed, [0, 2**32 - 1]"
@@ -158,8 +164,7 @@ def _check_flags(args: Any, compare: str | None, out: Path) -> tuple[Any, Any]:
     filter_weights(args)
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"--episodes: got {args.episodes}, allowed integers >= 1")
-    if not 1 <= args.batch <= 4096:
-        raise ValueError(f"--batch: got {args.batch}, allowed integers in [1, 4096]")
+    check_batch("--batch", args.batch)
     if compare is not None and compare not in METHODS:
         raise ValueError(f"--compare: unknown policy {compare!r}")
     check_out_dir("--out", out)

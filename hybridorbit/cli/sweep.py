@@ -30,7 +30,13 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
-from hybridorbit.checks import check_noise_scale, check_out_dir, check_seed
+from hybridorbit.checks import (
+    BATCH_RANGE,
+    check_batch,
+    check_noise_scale,
+    check_out_dir,
+    check_seed,
+)
 from hybridorbit.cli.common import OneLineParser, fail
 from hybridorbit.closedloop.registry import METHODS, SCENARIO_SETS, check_methods_available
 from hybridorbit.experiments.sweep import (
@@ -128,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--batch",
         type=int,
         default=20,
-        help="most episodes one work unit flies in lockstep, [1, 4096] (1: one at a time)",
+        help=f"most episodes one work unit flies in lockstep, {list(BATCH_RANGE)} (1: sequential)",
     )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
@@ -155,8 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(
                 f"--workers: got {args.workers}, allowed integers in [1, {MAX_WORKERS}]"
             )
-        if not 1 <= args.batch <= 4096:
-            raise ValueError(f"--batch: got {args.batch}, allowed integers in [1, 4096]")
+        check_batch("--batch", args.batch)
         check_out_dir("--out", args.out)
         config = SweepConfig(
             methods=_unique(args.methods),

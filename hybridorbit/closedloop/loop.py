@@ -32,7 +32,7 @@ from hybridorbit.astro.maneuvers import (
     combined_transfer_dv,
     drag_makeup_dv,
 )
-from hybridorbit.closedloop.metrics import percentiles, total_variation
+from hybridorbit.closedloop.metrics import is_bad_end, percentiles, total_variation
 from hybridorbit.mission import BatchSim, EnvConfig, MissionPool, hermite_min_distance
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.reward import TERMS
@@ -576,7 +576,7 @@ def _nominal_commands(
     exception its policy raised. Policies that share a network (equal ``batch_key``, and a
     class with ``act_batch``: the learned ones of one checkpoint) act in one forward; the
     others one by one."""
-    out: list[tuple[Array, float] | Exception] = [ValueError("not acted")] * len(members)
+    out: dict[int, tuple[Array, float] | Exception] = {}
     groups: dict[Any, list[int]] = {}
     for k, m in enumerate(members):
         key = getattr(m.parts.policy, "batch_key", None)
@@ -602,7 +602,7 @@ def _nominal_commands(
                 out[k] = (u.reshape(3), time.perf_counter() - t0)
             except Exception as exc:  # one member's failure must not end the others'
                 out[k] = exc
-    return out
+    return [out[k] for k in range(len(members))]
 
 
 def run_episodes(
@@ -844,12 +844,7 @@ def episode_metrics(
     left_corridor = bool(ep["left_corridor"][0])
     pen = {k: float(np.sum(series[f"reward_{k}"])) for k in ("pen_limit", "pen_no_thrust")}
     constraint_ok = all(v == 0.0 for v in pen.values())
-    bad_end = reason.startswith("error") or reason in (
-        "collision",
-        "altitude_floor",
-        "propellant_exhausted",
-        "deadline_missed",
-    )
+    bad_end = is_bad_end(reason)
     success = (
         transfer_done
         and keepout_violations == 0

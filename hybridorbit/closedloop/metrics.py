@@ -12,6 +12,16 @@ from numpy.typing import ArrayLike
 # the rest of `python -m hybridorbit.run --help` together (tests/test_startup.py).
 
 
+BAD_END_REASONS = ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
+"""Episode end reasons that fail a mission whatever else it met."""
+
+
+def is_bad_end(reason: str) -> bool:
+    """A failing end: one of `BAD_END_REASONS`, or ``error: ...`` (the member's own parts
+    raised in the lockstep loop)."""
+    return reason.startswith("error") or reason in BAD_END_REASONS
+
+
 @dataclass(frozen=True)
 class Summary:
     """Mean, sample std and the 95% Student-t confidence interval of the mean."""

@@ -30,7 +30,7 @@ from hybridorbit.closedloop.registry import build_policy
 from hybridorbit.mission import EnvConfig
 from hybridorbit.mission.distances import D_SAFE_CROSSING_M, D_SAFE_PROXIMITY_M
 from hybridorbit.mission.perturbations import Perturbation
-from hybridorbit.mission.scenarios import get_scenario_set
+from hybridorbit.mission.scenarios import base_set, get_scenario_set
 from hybridorbit.mission.tasks import Mission
 from hybridorbit.policies.base import Policy
 
@@ -199,8 +199,7 @@ def build_parts(setup: EpisodeSetup, mission: Mission) -> Parts:
 def episode_seed(setup: EpisodeSetup, scenario: str, index: int) -> np.random.Generator:
     """Sensor-noise generator of one episode: the same for every method (paired comparisons),
     and for a ``-200`` set's first 20 missions the same as for its 20-sequence set's."""
-    base = scenario.removesuffix("-200")
-    tag = sum(ord(c) * 31**i for i, c in enumerate(base)) % 2**31
+    tag = sum(ord(c) * 31**i for i, c in enumerate(base_set(scenario))) % 2**31
     return np.random.default_rng([setup.seed, tag, index, round(setup.noise_scale * 1e3)])
 
 
@@ -212,11 +211,20 @@ def run_named_episode(
     parts: Parts | None = None,
 ) -> EpisodeResult:
     """Mission ``index`` of scenario set ``scenario`` with the named method, run closed loop."""
-    missions = _scenario(scenario, setup.seed)
-    if not 0 <= index < len(missions):
-        raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
-    mission = apply_knobs(missions[index], knobs)
+    (mission,) = _missions(setup, scenario, [index], knobs)
     return run_mission(setup, mission, episode_seed(setup, scenario, index), parts)
+
+
+def _missions(
+    setup: EpisodeSetup, scenario: str, indices: Sequence[int], knobs: Sequence[tuple[str, float]]
+) -> list[Mission]:
+    """Missions ``indices`` of ``scenario`` with ``knobs`` applied; ValueError for an index
+    outside the set."""
+    missions = _scenario(scenario, setup.seed)
+    for index in indices:
+        if not 0 <= index < len(missions):
+            raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
+    return [apply_knobs(missions[i], knobs) for i in indices]
 
 
 def run_named_episodes(
@@ -228,13 +236,9 @@ def run_named_episodes(
     """Missions ``indices`` of ``scenario`` flown in lockstep (`run_episodes`) behind one
     batched navigator, each with its own parts and the generator `episode_seed` gives it: the
     same episodes as `run_named_episode` one index at a time."""
-    missions = _scenario(scenario, setup.seed)
-    for index in indices:
-        if not 0 <= index < len(missions):
-            raise ValueError(f"index: must lie in [0, {len(missions) - 1}] for {scenario!r}")
     from hybridorbit.estimation import BatchNavigator, NavigatorConfig
 
-    chosen = [apply_knobs(missions[i], knobs) for i in indices]
+    chosen = _missions(setup, scenario, indices, knobs)
     return run_episodes(
         chosen,
         [build_parts(setup, m) for m in chosen],
@@ -271,7 +275,7 @@ def run_episode_jobs(jobs: Sequence[Any]) -> list[dict[str, Any]]:
     """Sweep worker: fly `hybridorbit.experiments.sweep.EpisodeJob`s of one method, set, noise,
     knobs and filter setting in lockstep; their JSON-able metrics, in order."""
     first = jobs[0]
-    group = {(j.method, j.scenario, j.filter_on, j.noise_scale, j.knobs, j.seed) for j in jobs}
+    group = {j.setting for j in jobs}
     if len(group) != 1:
         raise ValueError(f"run_episode_jobs: jobs of {len(group)} groups; one group per call")
     setup = EpisodeSetup(

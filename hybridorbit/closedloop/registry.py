@@ -137,17 +137,20 @@ SCENARIO_SETS = _SCENARIO_SETS
 beside the methods."""
 
 
-def build_policy(name: str, checkpoint: str | None = None) -> Any:
-    """The controller called ``name`` (``checkpoint`` only for the learned ones)."""
+def method(name: str) -> Method:
+    """The registered method ``name``; ValueError naming the choices otherwise."""
     if name not in METHODS:
         raise ValueError(f"policy: unknown name {name!r}; choose from {sorted(METHODS)}")
-    return METHODS[name].build(checkpoint)
+    return METHODS[name]
+
+
+def build_policy(name: str, checkpoint: str | None = None) -> Any:
+    """The controller called ``name`` (``checkpoint`` only for the learned ones)."""
+    return method(name).build(checkpoint)
 
 
 def check_methods_available(methods: Sequence[str], checkpoint: str | None = None) -> None:
     """Fail fast (ValueError / FileNotFoundError) for unknown names or missing checkpoints."""
     for name in methods:
-        if name not in METHODS:
-            raise ValueError(f"policy: unknown name {name!r}; choose from {sorted(METHODS)}")
-        if METHODS[name].needs_checkpoint:
+        if method(name).needs_checkpoint:
             build_policy(name, checkpoint)

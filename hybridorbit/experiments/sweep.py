@@ -54,6 +54,11 @@ class EpisodeJob:
     """Scenario-set seed and base of the episode's sensor-noise seed."""
 
     @property
+    def setting(self) -> tuple:
+        """What a lockstep unit's jobs share: all but the mission index."""
+        return (self.method, self.scenario, self.filter_on, self.noise_scale, self.knobs, self.seed)
+
+    @property
     def key(self) -> str:
         knob_text = "_".join(f"{k}={v:g}" for k, v in self.knobs) or "nominal"
         flt = "filter-on" if self.filter_on else "filter-off"
@@ -109,9 +114,7 @@ def batch_jobs(
     ``workers`` (a group of 3 episodes on 3 workers is 3 units: batching must not idle a
     core)."""
     units: list[tuple[EpisodeJob, ...]] = []
-    for _, group_iter in itertools.groupby(
-        jobs, key=lambda j: (j.method, j.scenario, j.filter_on, j.noise_scale, j.knobs, j.seed)
-    ):
+    for _, group_iter in itertools.groupby(jobs, key=lambda j: j.setting):
         group = list(group_iter)
         size = max(1, min(batch, -(-len(group) // max(1, workers))))
         units.extend(tuple(group[k : k + size]) for k in range(0, len(group), size))

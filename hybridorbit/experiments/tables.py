@@ -16,7 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridorbit.closedloop.metrics import paired_one_tailed_t, success_interval, summarize
+from hybridorbit.closedloop.metrics import (
+    is_bad_end,
+    paired_one_tailed_t,
+    success_interval,
+    summarize,
+)
 from hybridorbit.io import atomic_write, atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -75,16 +80,13 @@ def _group_key(rec: dict) -> tuple:
     return (job["method"], job["scenario"], flt, job["noise_scale"], knobs)
 
 
-_BAD_ENDS = ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
-
-
 def _complete_and_safe(rec: dict) -> bool:
     """The looser criterion (the environment's training flag): every transfer done by its
     deadline, no object inside d_safe, no bad end; the maintain corridor is not judged."""
     return (
         bool(rec["transfer_done"])
         and rec["keepout_violations"] == 0
-        and rec["reason"] not in _BAD_ENDS
+        and not is_bad_end(str(rec["reason"]))
     )
 
 
@@ -191,19 +193,25 @@ def mcnemar_exact(a_only: int, b_only: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
+def _episodes_by_group(records: Sequence[dict]) -> list[tuple[tuple, dict[str, dict[int, dict]]]]:
+    """(group (scenario, filter, noise, knobs), method -> mission index -> record), groups in
+    a fixed order: what the paired tests pair."""
+    by_group: dict[tuple, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
+    for rec in records:
+        key = _group_key(rec)
+        by_group[key[1:]][key[0]][rec["job"]["index"]] = rec
+    return sorted(by_group.items(), key=lambda kv: str(kv[0]))
+
+
 def paired_success_tests(records: Sequence[dict], a: str, b: str) -> list[dict]:
     """Exact McNemar tests of strict success, ``a`` against ``b``, per group (scenario, filter,
     noise, knobs) over the sequences both flew."""
-    by_group: dict[tuple, dict[str, dict[int, bool]]] = defaultdict(lambda: defaultdict(dict))
-    for rec in records:
-        key = _group_key(rec)
-        by_group[key[1:]][key[0]][rec["job"]["index"]] = bool(rec["success"])
     out = []
-    for group, methods in sorted(by_group.items(), key=lambda kv: str(kv[0])):
+    for group, methods in _episodes_by_group(records):
         if a not in methods or b not in methods:
             continue
         common = sorted(set(methods[a]) & set(methods[b]))
-        pairs = [(methods[a][i], methods[b][i]) for i in common]
+        pairs = [(bool(methods[a][i]["success"]), bool(methods[b][i]["success"])) for i in common]
         a_only = sum(x and not y for x, y in pairs)
         b_only = sum(y and not x for x, y in pairs)
         out.append(
@@ -241,12 +249,8 @@ def paired_rows(records: Sequence[dict]) -> list[dict]:
     Wilcoxon signed-rank p (scipy; 1.0 when every pair is tied)."""
     from scipy import stats
 
-    by_group: dict[tuple, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
-    for rec in records:
-        key = _group_key(rec)
-        by_group[key[1:]][key[0]][rec["job"]["index"]] = rec
     out = []
-    for group, methods in sorted(by_group.items(), key=lambda kv: str(kv[0])):
+    for group, methods in _episodes_by_group(records):
         pairs = [(m, PAIRED_REFERENCE) for m in sorted(methods) if m != PAIRED_REFERENCE]
         pairs += [("hybrid", "hybrid_zero")]
         for a, b in pairs:
@@ -286,8 +290,6 @@ FAILURE_COLUMNS = (
 ).split()
 """Columns of `failure_rows`."""
 
-_BAD_END_REASONS = ("collision", "altitude_floor", "propellant_exhausted", "deadline_missed")
-
 
 def failure_rows(records: Sequence[dict]) -> list[dict]:
     """Per (method, scenario, filter, noise, knobs): the episodes that failed strict success and
@@ -316,11 +318,7 @@ def failure_rows(records: Sequence[dict]) -> list[dict]:
                 "keep_out": sum(int(r.get("keepout_violations", 0)) > 0 for r in failed),
                 "transfer": sum(not r.get("transfer_done", True) for r in failed),
                 "thrust_limits": sum(any(v != 0.0 for v in p.values()) for p in pen),
-                "bad_end": sum(
-                    str(r.get("reason", "")).startswith("error")
-                    or r.get("reason") in _BAD_END_REASONS
-                    for r in failed
-                ),
+                "bad_end": sum(is_bad_end(str(r.get("reason", ""))) for r in failed),
             }
         )
     return out

@@ -308,6 +308,12 @@ def _set_specs(name: str, seed: int, pert: Perturbation, n_sequences: int) -> li
     return specs
 
 
+def base_set(name: str) -> str:
+    """The paper-sized set a ``-200`` set extends (``test-200`` -> ``test``); other names
+    unchanged."""
+    return name.removesuffix("-200")
+
+
 def get_scenario_set(
     name: str,
     seed: int = 0,
@@ -322,7 +328,7 @@ def get_scenario_set(
     """
     if name not in SCENARIO_SETS:
         raise ValueError(f"scenario set: unknown name {name!r}; valid names: {list(SCENARIO_SETS)}")
-    base = name.removesuffix("-200")
+    base = base_set(name)
     n = LARGE_SET_SEQUENCES if base != name else SEQUENCES_PER_SET
     if perturbation is None:
         perturbation = (

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH, R_EARTH
 from hybridorbit.astro.validation import as_vectors, check_positive
+from hybridorbit.astro.vectors import cross
 
 Array = NDArray[np.float64]
 
@@ -47,7 +48,7 @@ def rv_to_coe(r: ArrayLike, v: ArrayLike, mu: float = MU_EARTH) -> Array:
     v = as_vectors("v", v, 3)
     r_norm = np.linalg.norm(r, axis=-1)
     check_positive("|r|", r_norm)
-    h = np.cross(r, v)
+    h = cross(r, v)
     h_norm = np.linalg.norm(h, axis=-1)
     check_positive("|r x v| (rectilinear orbits have no elements)", h_norm)
 
@@ -60,7 +61,7 @@ def rv_to_coe(r: ArrayLike, v: ArrayLike, mu: float = MU_EARTH) -> Array:
 
     inc = np.arccos(np.clip(h[..., 2] / h_norm, -1.0, 1.0))
     z_hat = np.broadcast_to(np.array([0.0, 0.0, 1.0]), h.shape)
-    node = np.cross(z_hat, h)
+    node = cross(z_hat, h)
     node_norm = np.linalg.norm(node, axis=-1)
     equatorial = (inc < INC_EQUATORIAL) | (np.pi - inc < INC_EQUATORIAL)
     circular = ecc < ECC_CIRCULAR
@@ -77,7 +78,7 @@ def rv_to_coe(r: ArrayLike, v: ArrayLike, mu: float = MU_EARTH) -> Array:
 
     # Signed in-plane angle from node_hat to a vector w: atan2((node x w).h_hat, node.w).
     def signed_angle(w: Array) -> Array:
-        s = np.einsum("...i,...i->...", np.cross(node_hat, w), h_hat)
+        s = np.einsum("...i,...i->...", cross(node_hat, w), h_hat)
         c = np.einsum("...i,...i->...", node_hat, w)
         return _wrap(np.arctan2(s, c))
 

@@ -10,15 +10,17 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.vectors import cross
+
 Array = NDArray[np.float64]
 
 
 def rtn_basis(r: Array, v: Array) -> Array:
     """Rows R, T, N of the RTN frame in ECI. Shapes: r, v (..., 3) -> (..., 3, 3)."""
     r_hat = r / np.linalg.norm(r, axis=-1, keepdims=True)
-    h = np.cross(r, v)
+    h = cross(r, v)
     n_hat = h / np.linalg.norm(h, axis=-1, keepdims=True)
-    t_hat = np.cross(n_hat, r_hat)
+    t_hat = cross(n_hat, r_hat)
     return np.stack([r_hat, t_hat, n_hat], axis=-2)
 
 

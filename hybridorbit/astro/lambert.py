@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import hyp2f1
 
 from hybridorbit.astro.constants import MU_EARTH
+from hybridorbit.astro.vectors import cross
 
 __all__ = [
     "COLLINEAR_TOL",
@@ -219,7 +220,7 @@ def _geometry(
     u2 = r2 / r2n
     c = float(np.linalg.norm(r2 - r1))
     s = 0.5 * (r1n + r2n + c)
-    h = np.cross(u1, u2)
+    h = cross(u1, u2)
     hn = float(np.linalg.norm(h))
     cos_half = 0.5 * float(np.linalg.norm(u1 + u2))  # |cos(theta/2)|, accurate near 180 deg
     if hn < COLLINEAR_TOL:
@@ -254,8 +255,8 @@ def _geometry(
             ih = -ih
             lam = -lam
     lam = min(1.0, max(-1.0, lam))
-    it1 = np.cross(ih, u1)
-    it2 = np.cross(ih, u2)
+    it1 = cross(ih, u1)
+    it2 = cross(ih, u2)
     return c, s, lam, u1, it1, it2
 
 
@@ -541,8 +542,8 @@ def _velocities_v(
         sigma = np.sqrt(r1n * r2n) * np.linalg.norm(geo.u1 - geo.u2, axis=1) / geo.c
     gamma = np.sqrt(0.5 * mu * geo.s)
     vr1, vr2, vt = _speeds(gamma, rho, sigma, r1n, r2n, lam, x, _y_v(x, lam))
-    it1 = np.cross(geo.ih, geo.u1)
-    it2 = np.cross(geo.ih, geo.u2)
+    it1 = cross(geo.ih, geo.u1)
+    it2 = cross(geo.ih, geo.u2)
     v1 = vr1[:, None] * geo.u1 + (vt / r1n)[:, None] * it1
     v2 = vr2[:, None] * geo.u2 + (vt / r2n)[:, None] * it2
     return v1, v2
@@ -625,7 +626,7 @@ def _geometry_v(
     u2 = r2a / r2n[:, None]
     c = np.linalg.norm(r2a - r1a, axis=1)
     s = 0.5 * (r1n + r2n + c)
-    h = np.cross(u1, u2)
+    h = cross(u1, u2)
     hn = np.linalg.norm(h, axis=1)
     cos_half = 0.5 * np.linalg.norm(u1 + u2, axis=1)
     collinear = hn < COLLINEAR_TOL

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from hybridorbit.astro.constants import R_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step, state_derivative
 from hybridorbit.astro.frames import rtn_basis
+from hybridorbit.astro.vectors import cross
 from hybridorbit.mission.distances import D_SAFE_CROSSING_M
 
 Array = NDArray[np.float64]
@@ -157,7 +158,7 @@ def _rk4_rows(s: Array, thrust: Array, h: Array, fm: ForceModel, sc: Spacecraft)
 def _rot_about(axis: Array, angle: float, x: Array) -> Array:
     """Rodrigues rotation of vector x about unit axis by angle."""
     c, s = math.cos(angle), math.sin(angle)
-    return x * c + np.cross(axis, x) * s + axis * np.dot(axis, x) * (1.0 - c)
+    return x * c + cross(axis, x) * s + axis * np.dot(axis, x) * (1.0 - c)
 
 
 def place_object(r_sat: Array, v_sat: Array, spec: EncounterSpec) -> tuple[Array, Array, Array]:
@@ -196,7 +197,7 @@ def place_object(r_sat: Array, v_sat: Array, spec: EncounterSpec) -> tuple[Array
     if np.linalg.norm(e1) < 1e-6:  # v_rel radial: use the transverse axis instead
         e1 = t_hat - np.dot(t_hat, u_rel) * u_rel
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(u_rel, e1)
+    e2 = cross(u_rel, e1)
     miss = spec.miss_m * (math.cos(spec.miss_angle_rad) * e1 + math.sin(spec.miss_angle_rad) * e2)
     return r_sat + miss, v_sat + v_rel, basis @ miss
 

@@ -41,6 +41,7 @@ from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.astro.elements import coe_to_rv, mean_elements, mean_to_true, true_to_mean
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.astro.lambert import solve_lambert_batch
+from hybridorbit.astro.vectors import cross
 from hybridorbit.mission.estimate import NavigationEstimate
 
 if TYPE_CHECKING:
@@ -227,7 +228,7 @@ def _cost_grid(
         axis=-1,
     )
     r2, v2c = coe_to_rv(coe)
-    h_ref = np.cross(r1, v1)
+    h_ref = cross(r1, v1)
     vl1, vl2 = solve_lambert_batch(r1, r2, tof, h_ref=h_ref, strict=False)
     cost = np.linalg.norm(vl1 - v1, axis=1) + np.linalg.norm(v2c - vl2, axis=1)
     cost = np.where(np.isfinite(cost), cost, np.inf)
@@ -236,11 +237,11 @@ def _cost_grid(
 
 def _arg_lat(r: Array, v: Array) -> Array:
     """Argument of latitude of (r, v) (..., 3) -> (...) rad (angle from the node in the plane)."""
-    h = np.cross(r, v)
-    node = np.cross(np.array([0.0, 0.0, 1.0]), h)
+    h = cross(r, v)
+    node = cross(np.array([0.0, 0.0, 1.0]), h)
     node = node / np.linalg.norm(node, axis=-1, keepdims=True)
     h_hat = h / np.linalg.norm(h, axis=-1, keepdims=True)
-    s = np.einsum("...i,...i->...", np.cross(node, r), h_hat)
+    s = np.einsum("...i,...i->...", cross(node, r), h_hat)
     c = np.einsum("...i,...i->...", node, r)
     return np.arctan2(s, c)
 
@@ -308,7 +309,7 @@ def plan_transfer(
     )
     dv1 = vl1[0] - v1[0]
     dv2 = v2c[0] - vl2[0]
-    h_tr = np.cross(r1[0], vl1[0])
+    h_tr = cross(r1[0], vl1[0])
     inc_tr = math.acos(float(np.clip(h_tr[2] / np.linalg.norm(h_tr), -1, 1)))
     return TransferPlan(
         t1_s=float(x0[0]),

@@ -6,7 +6,11 @@ tables docs/RESULTS.md holds; the SAC and hybrid pins are the shipped checkpoint
 One more pin flies the coast controller behind the filter's earlier equal deviation weights
 (``--filter-weights 1,1,1``) and must give sweep_v4's number: the weights are the only change
 between sweep_v4 and sweep_v5 (sweep_v6 changed only the shipped hybrid, sweep_v7 only the
-shipped SAC). A change that moves
+shipped SAC). Re-pinned once on purpose: the four
+methods that fly the Lambert transfer planner (traditional, hybrid, hybrid_zero,
+traditional_smc) moved by at most 9e-5 m/s (2e-6 relative) when its Nelder-Mead refinement
+was replaced by the batched Newton search (`policies.classic.batched_newton`): the same optimum
+to the search tolerance, found in one vectorised call per step. A change that moves
 them changes every result: rerun the sweeps and update both this file and docs/RESULTS.md, on
 purpose.
 """
@@ -30,10 +34,10 @@ SET_PINS = {
 
 # policy: (Delta-v [m/s], strict success, loop steps)
 EPISODE_PINS = {
-    "traditional": (56.20350218282108, True, 288),
-    "hybrid": (56.877641546852814, True, 480),
-    "hybrid_zero": (56.20350218282108, True, 288),
-    "traditional_smc": (56.22545671476304, True, 288),
+    "traditional": (56.20348934593558, True, 288),
+    "hybrid": (56.877640347546546, True, 480),
+    "hybrid_zero": (56.20348934593558, True, 288),
+    "traditional_smc": (56.22554321959536, True, 288),
     "smc": (67.94921676099524, True, 522),
     "sac": (89.22682759397301, True, 350),
     "coast": (1.3374722010259215, False, 822),

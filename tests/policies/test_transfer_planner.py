@@ -116,3 +116,50 @@ def test_bad_input_errors():
         plan_transfer(np.full(7, np.nan), 0.0, AT, IT * DEG, 0.0, 1000.0)
     with pytest.raises(ValueError, match="tof_min_frac"):
         TransferPlannerConfig(tof_min_frac=0.8, tof_max_frac=0.5)
+
+
+def _nelder_mead_cost(state, a_t, inc_t, t_lo, t_hi):
+    """The least cost scipy's Nelder-Mead finds from the same grid point (the reference)."""
+    from scipy.optimize import minimize
+
+    from hybridorbit.astro.elements import mean_elements
+    from hybridorbit.policies.classic.transfer_planner import _cost_grid
+
+    coarse = plan_transfer(state, 0.0, a_t, inc_t, t_lo, t_hi, TransferPlannerConfig(refine=False))
+    mean0 = mean_elements(state[:3], state[3:6])
+    period = 2 * math.pi * math.sqrt(mean0[0] ** 3 / 3.986004418e14)
+    scale = np.array([period / 20.0, period / 20.0, 0.1])
+    x0 = np.array([coarse.t1_s, coarse.t2_s - coarse.t1_s, math.nan])
+    # theta of the coarse plan: recover it by scanning the grid the planner used.
+    cfg = TransferPlannerConfig()
+    half = math.radians(cfg.theta_half_deg)
+    thetas = math.pi + np.linspace(-half, half, cfg.n_theta)
+    c = [_cost_grid(mean0, 0.0, x0[:1], x0[1:2], np.array([th]), a_t, inc_t)[0][0] for th in thetas]
+    x0[2] = thetas[int(np.argmin(c))]
+
+    def f(z):
+        x = x0 + z * scale
+        if not (t_lo <= x[0] <= t_hi) or x[1] <= 0:
+            return 1e9
+        return float(_cost_grid(mean0, 0.0, x[0:1], x[1:2], x[2:3], a_t, inc_t)[0][0])
+
+    res = minimize(f, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6})
+    return min(float(res.fun), coarse.dv_total)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_batched_refinement_matches_nelder_mead(seed):
+    """The batched Newton search ends within 0.05 % of scipy's Nelder-Mead from the same grid
+    point (what it replaced), or below it, on random raise/lower transfers with plane changes
+    up to 1 deg."""
+    rng = np.random.default_rng(seed)
+    a0 = rng.uniform(6778e3, 7178e3)
+    i0 = rng.uniform(40.0, 100.0)
+    a_t = a0 + rng.choice([-1, 1]) * rng.uniform(30e3, 250e3)
+    i_t = i0 + rng.uniform(-1.0, 1.0)
+    state = mean_state(a0, i0, u=rng.uniform(0, 2 * math.pi))
+    plan = plan_transfer(state, 0.0, a_t, i_t * DEG, 600.0, 12000.0)
+    reference = _nelder_mead_cost(state, a_t, i_t * DEG, 600.0, 12000.0)
+    assert plan.dv_total <= reference * (1 + 5e-4)
+    bound = float(combined_transfer_dv(a0, i0 * DEG, a_t, i_t * DEG)[0])
+    assert plan.dv_total >= bound * (1 - 1e-3)

@@ -9,9 +9,10 @@ triple the departure state is the MEAN orbit propagated as a Kepler orbit with t
 rates (Vallado eq. 9-41 and 9-42) -- planning on the osculating state would mistake the ~9 km J2
 swing of the osculating a for an orbit change -- Lambert (`astro.lambert`, Izzo) joins r1 to r2,
 and the cost is |v_l1 - v1| + |v_circ(r2) - v_l2|: the second impulse circularises into the
-target plane. A batched grid over the window is refined by Nelder-Mead. The plane change split
-falls out of the geometry (off-node departure and arrival tilt the transfer plane), which is why
-the optimum lands on `maneuvers.combined_transfer_dv`'s optimal split.
+target plane. A batched grid over the window is refined by a multi-start projected Newton search
+(`batched_newton`: every start's stencil and line search in one vectorised Lambert call). The
+plane change split falls out of the geometry (off-node departure and arrival tilt the transfer
+plane), which is why the optimum lands on `maneuvers.combined_transfer_dv`'s optimal split.
 
 Execution (`TransferExecutor`). Each impulse becomes a burn of the available thrust centred on
 its time. The plan's arcs are long (a 60 m/s burn at 0.04 m/s^2 lasts ~25 min, ~95 deg of arc),
@@ -34,7 +35,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import minimize
 
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH, R_EARTH
 from hybridorbit.astro.dynamics import Spacecraft
@@ -43,6 +43,7 @@ from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.astro.lambert import solve_lambert_batch
 from hybridorbit.astro.vectors import cross
 from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.policies.classic.batched_newton import newton_search
 
 if TYPE_CHECKING:
     from hybridorbit.policies.classic.lqr import LQRStationKeeper
@@ -78,7 +79,7 @@ class TransferPlannerConfig:
     theta_half_deg: float = 30.0
     """Half-width of the transfer-angle grid around 180 deg [deg]."""
     refine: bool = True
-    """Refine the best grid point with Nelder-Mead."""
+    """Refine the best grid points with the batched Newton search (`batched_newton`)."""
     dv_done_m_s: float = 0.02
     """A burn ends when the remaining impulse falls below this [m/s]."""
     max_overrun_s: float = 1800.0
@@ -246,6 +247,59 @@ def _arg_lat(r: Array, v: Array) -> Array:
     return np.arctan2(s, c)
 
 
+_N_STARTS = 4
+"""Best grid points refined (each on both sides of the 180 deg transfer angle)."""
+
+
+def _refine(
+    grid_cost: Array,
+    grid: Array,
+    mean0: Array,
+    t_now: float,
+    period: float,
+    theta_half: float,
+    window: tuple[float, float],
+    target: tuple[float, float],
+) -> Array:
+    """Refine the best grid points (t1, tof, theta) by `batched_newton.newton_search`.
+
+    At theta = 180 deg the Lambert plane is undefined and the cost has a kink (the node-line
+    transfer is often the optimum), where a Newton step cannot settle: each start is refined on
+    both sides of it, each side a box whose edge is the kink. The search runs in scaled units
+    (period / 20 in time, 0.1 rad in angle) so that one unit moves the cost similarly on every
+    axis.
+    """
+    t_lo, t_hi = window
+    a_t, inc_t = target
+    scale = np.array([period / 20.0, period / 20.0, 0.1])
+    starts = grid[np.argsort(grid_cost)[:_N_STARTS]]
+    above = np.concatenate([starts[:, 2] >= math.pi, starts[:, 2] < math.pi])
+    starts = np.concatenate([starts, starts])
+    starts[:, 2] = np.where(
+        above, np.maximum(starts[:, 2], math.pi), np.minimum(starts[:, 2], math.pi)
+    )
+    k = len(starts)
+    lower = np.stack(
+        [np.full(k, t_lo), np.full(k, 60.0), np.where(above, math.pi, math.pi - theta_half)], -1
+    )
+    upper = np.stack(
+        [
+            np.full(k, t_hi),
+            np.full(k, 2.0 * period),
+            np.where(above, math.pi + theta_half, math.pi),
+        ],
+        -1,
+    )
+
+    def cost(z: Array) -> Array:
+        x = z * scale
+        return _cost_grid(mean0, t_now, x[:, 0], x[:, 1], x[:, 2], a_t, inc_t)[0]
+
+    z, f_z = newton_search(cost, starts / scale, lower / scale, upper / scale)
+    best = int(np.argmin(grid_cost))
+    return z * scale if f_z < grid_cost[best] else grid[best]
+
+
 def plan_transfer(
     estimate_state: Array,
     t_now: float,
@@ -292,18 +346,8 @@ def plan_transfer(
     best = int(np.argmin(cost))
     x0 = np.array([g_t[best], g_tof[best], g_th[best]])
     if cfg.refine:
-        scale = np.array([period / 20.0, period / 20.0, 0.1])
-
-        def f(z: Array) -> float:
-            x = x0 + z * scale
-            if not (t_earliest <= x[0] <= t_latest) or x[1] <= 0:
-                return 1e9
-            c, *_ = _cost_grid(mean0, t_now, x[0:1], x[1:2], x[2:3], a_target, inc_target)
-            return float(c[0])
-
-        res = minimize(f, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6})
-        if res.fun < cost[best]:
-            x0 = x0 + res.x * scale
+        x0 = _refine(cost, np.stack([g_t, g_tof, g_th], axis=-1), mean0, t_now, period, half,
+                     (t_earliest, t_latest), (a_target, inc_target))  # fmt: skip
     c, r1, v1, r2, vl1, vl2, v2c = _cost_grid(
         mean0, t_now, x0[0:1], x0[1:2], x0[2:3], a_target, inc_target
     )

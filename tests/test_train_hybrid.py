@@ -25,6 +25,8 @@ BAD_FLAGS = """
     --tracker pid
     --n-validation 3
     --seed -1
+    --rollouts 0
+    --rollouts 257
 """
 
 
@@ -126,3 +128,35 @@ def test_a_checkpoint_from_before_the_best_keeper_resumes_with_its_best(tmp_path
     extra.update(best_success=-1.0, best_neg_dv=-math.inf)
     resumed.resume(trainer.agent.save(tmp_path / "fresh.pt", extra))
     assert resumed.best.score == -math.inf
+
+
+def test_lockstep_collection_logs_every_episode_and_updates_after_the_step(tmp_path: Path) -> None:
+    """--rollouts 2: episodes 0-3 flown two at a time; both episodes of a step report the
+    update count reached after that step's updates (the updates follow the collection)."""
+    out = tmp_path / "run"
+    flags = ["--episodes", "4", "--rollouts", "2", "--validate-every", "4", "--n-validation", "2"]
+    assert main([*flags, "--out", str(out), "--tracker", "lqr", "--no-progress"]) == 0
+    with (out / "episodes.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2, 3]
+    updates = [int(r["updates"]) for r in rows]
+    assert updates[0] == updates[1] and updates[2] == updates[3]
+    assert json.loads((out / "config.json").read_text())["train"]["rollouts"] == 2
+
+
+def test_lockstep_validation_equals_the_missions_flown_one_at_a_time(tmp_path: Path) -> None:
+    """The trainer's validation flies its missions in lockstep; each equals the same mission
+    flown alone (the sequential loop) to the lockstep tolerance (tests/closedloop)."""
+    from hybridorbit.training.hybrid import PlannerTrainer, run_closed_loops, validation_missions
+
+    trainer = PlannerTrainer(HybridTrainConfig(n_validation=2, tracker="lqr"), tmp_path)
+    together = trainer.validate()
+    missions = validation_missions()
+    alone = []
+    for k in (0, 6):
+        mission, noise = missions[k]
+        policy = HybridPolicy(trainer.planner(True), trainer.hybrid_config, trainer.layout)
+        (res,) = run_closed_loops([policy], [mission], [noise], [np.random.default_rng([7, k])])
+        alone.append((float(res.metrics["success"]), float(res.metrics["dv_total_m_s"])))
+    assert together["success"] == np.mean([a[0] for a in alone])
+    assert together["dv_mean_m_s"] == pytest.approx(np.mean([a[1] for a in alone]), rel=1e-6)

@@ -10,7 +10,9 @@ event per member in Python; a planner decision spans 30 steps of 30 s, so an epi
 decisions and ~2 s of closed loop. Training on exactly what is evaluated (truth simulator,
 sensors, the shared UKF navigator, the shared CBF safety filter built by
 `hybridorbit.closedloop.parts.build_parts`) removes every train/test gap of filter or estimator
-configuration; the cost is one process stepping one episode at a time.
+configuration. ``--rollouts N`` flies N training episodes in lockstep per collection step (one
+batched truth simulator and navigator, `closedloop.loop.run_episodes`), then runs the SAC
+updates their transitions are owed; the default 1 flies one episode at a time.
 
 Per episode: draw a training mission (`sample_training_mission`, stage 3 with probability
 ``p_stage3``, else stage 2: the test and generalisation sets are never drawn), draw the
@@ -73,6 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--n-validation",
         type=int,
         help=f"validation missions, even, [2, 12], default {d.n_validation}",
+    )
+    p.add_argument(
+        "--rollouts",
+        type=int,
+        help=f"training episodes flown in lockstep per collection step, [1, 256], default "
+        f"{d.rollouts}",
     )
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     p.add_argument("--no-progress", action="store_true")

@@ -451,6 +451,8 @@ class BatchNavigatorLike(Protocol):
 
     def estimate(self, member: int) -> NavigationEstimate: ...
 
+    def estimates(self, members: Sequence[int]) -> list[NavigationEstimate]: ...
+
     def counters_of(self, member: int) -> dict[str, int]: ...
 
 
@@ -501,7 +503,7 @@ class _BatchNavigation:
         t0 = time.perf_counter()
         self.navigator.step_measurements(t, thrust, own, debris, mask)
         share = (time.perf_counter() - t0) / max(len(active), 1)
-        return [(self.navigator.estimate(m.i), share) for m in active]
+        return [(e, share) for e in self.navigator.estimates([m.i for m in active])]
 
     def counters(self, m: _Member) -> dict[str, int]:
         return dict(self.navigator.counters_of(m.i))

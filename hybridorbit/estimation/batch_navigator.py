@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hybridorbit.astro.elements import mean_elements
 from hybridorbit.estimation.batch_ukf import BatchOrbitUKF, stack_own_measurements
 from hybridorbit.estimation.debris_tracks import DebrisTracks
 from hybridorbit.estimation.navigator import NavigatorConfig
@@ -159,8 +160,9 @@ class BatchNavigator:
         """Own r, v covariances (N, 6, 6)."""
         return self.ukf.covariance
 
-    def estimate(self, member: int) -> NavigationEstimate:
-        """Member ``member``'s estimate record, as ``Navigator.estimate``."""
+    def estimate(self, member: int, mean: Array | None = None) -> NavigationEstimate:
+        """Member ``member``'s estimate record, as ``Navigator.estimate`` (``mean``: its state's
+        mean elements, when computed for the batch)."""
         cov = np.asarray(self.ukf.P[member, :6, :6] * np.outer(_RV_SCALE, _RV_SCALE))
         ids, rho, rho_dot, dcov = self.tracks[member].report(cov)
         state = np.empty(7)
@@ -174,11 +176,16 @@ class BatchNavigator:
             debris_rel_position=rho,
             debris_rel_velocity=rho_dot,
             debris_covariance=dcov,
+            mean_elements=mean,
         )
 
-    def estimates(self) -> list[NavigationEstimate]:
-        """Every member's estimate record (N,)."""
-        return [self.estimate(i) for i in range(self.n_members)]
+    def estimates(self, members: Sequence[int] | None = None) -> list[NavigationEstimate]:
+        """The estimate records of ``members`` (default every member), their mean elements in
+        one batched call."""
+        rows = list(range(self.n_members)) if members is None else list(members)
+        rv = self.ukf.x[rows, :6] * _RV_SCALE
+        means = mean_elements(rv[:, :3], rv[:, 3:6])
+        return [self.estimate(i, means[k]) for k, i in enumerate(rows)]
 
     @property
     def counters(self) -> dict[str, IntArray]:

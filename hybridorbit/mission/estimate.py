@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.elements import mean_elements
+
 Array = NDArray[np.float64]
 
 
@@ -41,6 +43,18 @@ class NavigationEstimate:
     """Relative velocities (K, 3) m/s, ECI."""
     debris_covariance: Array = field(default_factory=lambda: _empty((0, 6, 6)))
     """Relative state covariances (K, 6, 6), own uncertainty included."""
+    mean_elements: Array | None = field(default=None, compare=False)
+    """J2 mean elements (6,) of ``state`` (`astro.elements.mean_elements`), when the navigator
+    computed them for every member of a batch in one call; None: `mean` computes them."""
+
+    def mean(self) -> Array:
+        """J2 mean elements (6,) = a, ex, ey, inc, raan, u of ``state``, computed once per
+        estimate (several parts of a policy read them at each decision)."""
+        if self.mean_elements is None:
+            own = self.state
+            object.__setattr__(self, "mean_elements", mean_elements(own[:3], own[3:6]))
+        assert self.mean_elements is not None
+        return self.mean_elements
 
     @property
     def n_debris(self) -> int:

@@ -13,6 +13,7 @@ import csv
 import dataclasses
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
@@ -81,6 +82,10 @@ class HybridTrainConfig:
     n_validation: int = 12
     """Validation missions per validation, even, 2-12: half nominal, half hard (the set's
     first ``n/2`` of each kind; fewer only for quick checks)."""
+    rollouts: int = 1
+    """Closed-loop training episodes flown in lockstep per collection step (`closedloop.loop.
+    run_episodes`, one batched truth and navigator); the SAC updates of their transitions follow
+    the step. 1: one episode at a time, as before this knob existed."""
     tracker: str = "lqr"
     """The hybrid's keeping tracker: "smc" or "lqr"
     (`hybridorbit.policies.hybrid.HybridConfig.tracker`)."""
@@ -99,6 +104,10 @@ class HybridTrainConfig:
             raise ValueError(
                 f"HybridTrainConfig.n_validation: must be an even int in [2, 12], "
                 f"got {self.n_validation!r}"
+            )
+        if not (isinstance(self.rollouts, int) and 1 <= self.rollouts <= 256):
+            raise ValueError(
+                f"HybridTrainConfig.rollouts: must be an int in [1, 256], got {self.rollouts!r}"
             )
         if self.tracker not in ("smc", "lqr"):
             raise ValueError(f"HybridTrainConfig.tracker: 'smc' or 'lqr', got {self.tracker!r}")
@@ -153,13 +162,29 @@ def validation_missions(seed: int = 0) -> tuple[tuple[Any, float], ...]:
     return tuple(out)
 
 
-def run_closed_loop(policy: Any, mission: Any, noise_scale: float, rng: np.random.Generator) -> Any:
-    """One closed-loop episode of ``policy`` behind the shared navigator and safety filter."""
-    from hybridorbit.closedloop.parts import EpisodeSetup, build_parts, run_mission
+def run_closed_loops(
+    policies: Sequence[Any],
+    missions: Sequence[Any],
+    noise_scales: Sequence[float],
+    rngs: Sequence[np.random.Generator],
+) -> list[Any]:
+    """Episodes of ``policies[i]`` on ``missions[i]`` behind the shared navigator and safety
+    filter, flown in lockstep (one batched navigator when there are several)."""
+    from hybridorbit.closedloop.loop import LoopConfig, run_episodes
+    from hybridorbit.closedloop.parts import EpisodeSetup, build_parts
+    from hybridorbit.estimation import BatchNavigator, NavigatorConfig
+    from hybridorbit.mission.env import EnvConfig
 
-    setup = EpisodeSetup(method="coast", filter_on=True, noise_scale=noise_scale)
-    parts = replace(build_parts(setup, mission), policy=policy)
-    return run_mission(setup, mission, rng, parts)
+    setups = [EpisodeSetup(method="coast", filter_on=True, noise_scale=k) for k in noise_scales]
+    parts = [
+        replace(build_parts(setup, mission), policy=policy)
+        for setup, mission, policy in zip(setups, missions, policies, strict=True)
+    ]
+    n = len(parts)
+    # One member: its own Navigator (the sequential loop, bit for bit as before batching).
+    navigator = BatchNavigator(n, NavigatorConfig()) if n > 1 else None
+    config = LoopConfig(env=EnvConfig(dt_s=setups[0].dt_s))
+    return run_episodes(missions, parts, rngs, config, batch_navigator=navigator)
 
 
 class PlannerTrainer:
@@ -251,12 +276,18 @@ class PlannerTrainer:
         half = self.cfg.n_validation // 2
         missions = validation_missions()
         chosen = [(k, missions[k]) for k in (*range(half), *range(6, 6 + half))]
-        rows = []
-        for k, (mission, noise) in chosen:
-            policy = self.policy_cls(self.planner(True), self.hybrid_config, self.layout)
-            res = run_closed_loop(policy, mission, noise, np.random.default_rng([7, k]))
-            rows.append((float(res.metrics["success"]), float(res.metrics["dv_total_m_s"])))
-        arr = np.asarray(rows)
+        policies = [
+            self.policy_cls(self.planner(True), self.hybrid_config, self.layout) for _ in chosen
+        ]
+        results = run_closed_loops(
+            policies,
+            [mission for _, (mission, _) in chosen],
+            [noise for _, (_, noise) in chosen],
+            [np.random.default_rng([7, k]) for k, _ in chosen],
+        )
+        arr = np.asarray(
+            [(float(r.metrics["success"]), float(r.metrics["dv_total_m_s"])) for r in results]
+        )
         return {
             "success": float(arr[:, 0].mean()),
             "success_nominal": float(arr[:half, 0].mean()),
@@ -264,44 +295,67 @@ class PlannerTrainer:
             "dv_mean_m_s": float(arr[:, 1].mean()),
         }
 
-    def train_episode(self) -> dict[str, Any]:
+    def train_step(self, n: int) -> list[dict[str, Any]]:
+        """Fly episodes ``self.episode`` .. ``+ n - 1`` in lockstep with the stochastic planner,
+        store their transitions, then run the SAC updates they are owed; one log row each."""
         from hybridorbit.policies.hybrid import semi_mdp_transitions
 
         cfg = self.cfg
-        width = 1.0 if cfg.dr_ramp_episodes == 0 else min(1.0, self.episode / cfg.dr_ramp_episodes)
-        mission, noise = _training_mission(cfg, self.episode, width)
-        policy = self.policy_cls(self.planner(False), self.hybrid_config, self.layout)
-        res = run_closed_loop(
-            policy, mission, noise, np.random.default_rng([cfg.seed, 2, self.episode])
+        episodes = range(self.episode, self.episode + n)
+        widths = [
+            1.0 if cfg.dr_ramp_episodes == 0 else min(1.0, ep / cfg.dr_ramp_episodes)
+            for ep in episodes
+        ]
+        drawn = [_training_mission(cfg, ep, w) for ep, w in zip(episodes, widths, strict=True)]
+        policies = [
+            self.policy_cls(self.planner(False), self.hybrid_config, self.layout) for _ in drawn
+        ]
+        results = run_closed_loops(
+            policies,
+            [mission for mission, _ in drawn],
+            [noise for _, noise in drawn],
+            [np.random.default_rng([cfg.seed, 2, ep]) for ep in episodes],
         )
-        tr = semi_mdp_transitions(policy.decisions, res.series["reward_total"], cfg.gamma)
-        self.replay.add(tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminated, tr.gamma_power)
-        if self.env_steps >= 0:
-            self.env_steps += len(res.series["reward_total"])
-            self.decisions += len(tr.reward)
+        n_new = 0
+        decisions = []
+        for policy, res in zip(policies, results, strict=True):
+            tr = semi_mdp_transitions(policy.decisions, res.series["reward_total"], cfg.gamma)
+            self.replay.add(
+                tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminated, tr.gamma_power
+            )
+            if self.env_steps >= 0:
+                self.env_steps += len(res.series["reward_total"])
+                self.decisions += len(tr.reward)
+            n_new += len(tr.reward)
+            decisions.append(len(tr.reward))
         losses: dict[str, float] = {}
         if len(self.replay) >= cfg.learning_starts:
             rng = np.random.default_rng([cfg.seed, 4, self.episode])
-            n_updates = round(cfg.updates_per_transition * len(tr.reward))
+            n_updates = round(cfg.updates_per_transition * n_new)
             for _ in range(n_updates):
                 out = self.agent.update(self.replay.sample(cfg.batch_size, rng))
                 self.updates += 1
             if n_updates:
                 losses = {k: float(v) for k, v in out.items()}
-        return {
-            "episode": self.episode,
-            "mission": mission.name,
-            "noise_scale": round(noise, 3),
-            "dr_width": round(width, 3),
-            "decisions": len(tr.reward),
-            "return": float(np.sum(res.series["reward_total"])),
-            "success": bool(res.metrics["success"]),
-            "dv_m_s": float(res.metrics["dv_total_m_s"]),
-            "reason": str(res.metrics["reason"]),
-            "updates": self.updates,
-            "critic_loss": losses.get("critic_loss", float("nan")),
-            "alpha": losses.get("alpha", float("nan")),
-        }
+        return [
+            {
+                "episode": ep,
+                "mission": mission.name,
+                "noise_scale": round(noise, 3),
+                "dr_width": round(w, 3),
+                "decisions": n_dec,
+                "return": float(np.sum(res.series["reward_total"])),
+                "success": bool(res.metrics["success"]),
+                "dv_m_s": float(res.metrics["dv_total_m_s"]),
+                "reason": str(res.metrics["reason"]),
+                "updates": self.updates,
+                "critic_loss": losses.get("critic_loss", float("nan")),
+                "alpha": losses.get("alpha", float("nan")),
+            }
+            for ep, (mission, noise), w, n_dec, res in zip(
+                episodes, drawn, widths, decisions, results, strict=True
+            )
+        ]
 
     def run(self, progress: bool = True) -> None:
         from tqdm import tqdm
@@ -316,14 +370,16 @@ class PlannerTrainer:
         if self.episode == 0:
             self._validate_and_keep(validation_log, clock)
         while self.episode < cfg.episodes and not clock.out_of(cfg.max_wall_s):
-            row = self.train_episode()
-            self.episode += 1
+            rows = self.train_step(min(cfg.rollouts, cfg.episodes - self.episode))
+            self.episode += len(rows)
             self.wall_s = clock.elapsed_s()
-            row["wall_s"] = round(self.wall_s, 1)
-            episodes_log.write(row)
+            for row in rows:
+                row["wall_s"] = round(self.wall_s, 1)
+                episodes_log.write(row)
             episodes_log.flush()
-            bar.update(1)
-            bar.set_postfix(succ=row["success"], dv=f"{row['dv_m_s']:.0f}", upd=self.updates)
+            bar.update(len(rows))
+            success = np.mean([row["success"] for row in rows])
+            bar.set_postfix(succ=f"{success:.2f}", dv=f"{rows[-1]['dv_m_s']:.0f}", upd=self.updates)
             if validations.due(self.episode):
                 self._validate_and_keep(validation_log, clock)
             if checkpoints.due(self.episode):
@@ -441,7 +497,15 @@ def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
     return write_card(dst, card)
 
 
-FLAG_FIELDS = ("seed", "episodes", "max_wall_s", "validate_every", "tracker", "n_validation")
+FLAG_FIELDS = (
+    "seed",
+    "episodes",
+    "max_wall_s",
+    "validate_every",
+    "tracker",
+    "n_validation",
+    "rollouts",
+)
 """HybridTrainConfig fields set by the flag of the same name (``--max-wall-s`` -> max_wall_s)."""
 
 RESUMABLE_FIELDS = ("episodes", "max_wall_s", "validate_every", "n_validation")

@@ -45,7 +45,6 @@ from scipy.linalg import solve_discrete_are
 
 from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import Spacecraft, accel_drag
-from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.policies.classic.relative_motion import (
@@ -350,14 +349,14 @@ class LQRStationKeeper(HeldReference):
         J2 differs from the nominal one (the high-perturbation set: J2 x 1.2) the first-order
         theory leaves a ~2 km swing of mean a at 2u, which the one-orbit average removes.
         """
-        state = checked_state(estimate)
+        checked_state(estimate)  # refuses a non-finite state before anything reads it
         t = float(estimate.t_s)
         if self._obs is not None and self._obs[0] == t:
             return self._obs[1]
         if self._last_t is not None and t > self._last_t:
             self._dt = t - self._last_t
         self._last_t = t
-        mean_now = mean_elements(state[:3], state[3:6])
+        mean_now = estimate.mean()
         ref_a, ref_i = self.reference(estimate, mean_now)
         period = 2.0 * math.pi / mean_motion(ref_a)
         self._filter.window_s = self.config.average_window_orbits * period

@@ -409,8 +409,7 @@ class TransferExecutor:
     def _next_apse(self, estimate: NavigationEstimate, arrival: bool) -> float | None:
         """Time of the next arrival apse (apoapsis of a raise, periapsis of a descent) or, with
         ``arrival=False``, of the departure apse, on the current mean orbit (None if circular)."""
-        s = np.asarray(estimate.state, dtype=np.float64)
-        a, ex, ey, inc, _, u = mean_elements(s[:3], s[3:6])
+        a, ex, ey, inc, _, u = estimate.mean()
         ecc = math.hypot(ex, ey)
         if ecc < 1e-4:
             return None
@@ -443,8 +442,7 @@ class TransferExecutor:
 
     def _remaining(self, estimate: NavigationEstimate, burn: int) -> tuple[Array, Array, Array]:
         """Remaining impulse (ECI) at its time, with the predicted r, v there (mean space)."""
-        s = np.asarray(estimate.state, dtype=np.float64)
-        mean = mean_elements(s[:3], s[3:6])
+        mean = estimate.mean()
         tau = max(self._t_imp, float(estimate.t_s))
         r, v = mean_kepler_state(mean, np.asarray(tau - estimate.t_s))
         r_o, inc, final = self._targets(burn, mean, r)

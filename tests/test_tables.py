@@ -165,3 +165,22 @@ def test_failure_table_counts_each_broken_objective(tmp_path: Path) -> None:
     _write(tmp_path, recs)
     assert main([str(tmp_path)]) == 0
     assert "Failed episodes by broken objective" in (tmp_path / "tables.md").read_text()
+
+
+def test_a_200_sequence_set_fills_its_paper_sized_sets_headline_column() -> None:
+    """test-200 episodes land in the headline's "test" column; with test's 20 beside them in
+    one folder, the larger sample is the row's (n counted from the records, not the names)."""
+    from hybridorbit.experiments.tables import headline_rows, summary_rows
+
+    recs = []
+    for scenario, n in (("test", 20), ("test-200", 200)):
+        for i in range(n):
+            rec = _record("traditional", i, 70.0, success=i % 10 != 0)
+            rec["job"]["scenario"] = scenario
+            recs.append(rec)
+    (row,) = headline_rows(summary_rows(recs))
+    assert row["test_n"] == "200"
+    assert row["test_success"] == "0.90"
+    # Wilson 95 % interval of 180 / 200 (Wilson 1927), from scipy's binomtest
+    ci = stats.binomtest(180, 200).proportion_ci(0.95, method="wilson")
+    assert (row["test_ci_low"], row["test_ci_high"]) == (f"{ci.low:.2f}", f"{ci.high:.2f}")

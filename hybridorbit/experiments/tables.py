@@ -23,6 +23,7 @@ from hybridorbit.closedloop.metrics import (
     summarize,
 )
 from hybridorbit.io import atomic_write, atomic_write_text
+from hybridorbit.mission.scenarios import base_set
 
 log = logging.getLogger(__name__)
 
@@ -391,9 +392,11 @@ def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[st
     """Table 1 (nominal test set, with the paper's row), table 2 (generalisation sets), every
     other group, and the paired t-tests; a section without rows is left out."""
     test_rows = [
-        r for r in rows if r["scenario"] == "test" and r["knobs"] == "nominal" and r["noise"] == 1.0
+        r
+        for r in rows
+        if base_set(r["scenario"]) == "test" and r["knobs"] == "nominal" and r["noise"] == 1.0
     ]
-    gen_rows = [r for r in rows if r["scenario"] in ("high-perturbation", "new-threat")]
+    gen_rows = [r for r in rows if base_set(r["scenario"]) in ("high-perturbation", "new-threat")]
     other = [r for r in rows if r not in test_rows and r not in gen_rows]
     # Paired against every other method: the learned controllers' Delta-v claims.
     tests = [t for ref in PAIRED_REFERENCES for t in paired_tests(records, reference=ref)]
@@ -511,8 +514,11 @@ def headline_rows(rows: Sequence[dict]) -> list[dict]:
         if r["knobs"] != "nominal":
             continue
         for prefix, scenario, noise, _ in HEADLINE_SETS:
-            if r["scenario"] == scenario and float(r["noise"]) == noise:
-                cells[(r["method"], r["filter"])][prefix] = r
+            if base_set(r["scenario"]) == scenario and float(r["noise"]) == noise:
+                # A set and its -200 extension in one folder: the larger sample is the row's.
+                held = cells[(r["method"], r["filter"])].get(prefix)
+                if held is None or int(r["n"]) > int(held["n"]):
+                    cells[(r["method"], r["filter"])][prefix] = r
     out = []
     for method, flt in sorted(cells, key=lambda k: _headline_key(*k)):
         sets = cells[(method, flt)]
@@ -599,18 +605,20 @@ def _mcnemar_table(records: Sequence[dict]) -> str:
     """Exact McNemar of strict success for the `PAIRED_SUCCESS` pairs on the headline sets."""
     lines = []
     for a, b in PAIRED_SUCCESS:
-        tests = {
-            (t["scenario"], float(t["noise"])): t
-            for t in paired_success_tests(records, a, b)
-            if t["filter"] == "on" and t["knobs"] == "nominal"
-        }
+        tests: dict[tuple[str, float], dict] = {}
+        for t in paired_success_tests(records, a, b):
+            key = (base_set(t["scenario"]), float(t["noise"]))
+            if t["filter"] == "on" and t["knobs"] == "nominal":
+                if key not in tests or t["n_pairs"] > tests[key]["n_pairs"]:
+                    tests[key] = t
         cells = []
         for _, scenario, noise, _ in HEADLINE_SETS:
-            t = tests.get((scenario, noise))
+            found = tests.get((scenario, noise))
             cells.append(
                 "-"
-                if t is None
-                else f"{t['a_only']} / {t['b_only']} of {t['n_pairs']}, p = {t['p_two_sided']:.2g}"
+                if found is None
+                else f"{found['a_only']} / {found['b_only']} of {found['n_pairs']}, "
+                f"p = {found['p_two_sided']:.2g}"
             )
         if any(c != "-" for c in cells):
             lines.append(f"| {a} vs {b} | " + " | ".join(cells) + " |")

@@ -1,19 +1,21 @@
 """CPU time per member-step of the closed loop in lockstep at several batch sizes, against the
 vector env's member-step measured in the same run.
 
-    python benchmarks/bench_closed_loop.py [--methods traditional hybrid sac] [--sizes 1 16 64]
+    python benchmarks/bench_closed_loop.py [--methods traditional hybrid sac] [--sizes 1 64 256]
 
 Each size N flies the first N missions of ``test-200`` (maintain, avoid, transfer; UKF +
 filter) as one lockstep batch (`run_named_episodes`; N = 1 is the sequential loop, one
 `Navigator`), to the end of every episode, and divides the process CPU time by the
 member-steps flown. The reference is `OrbitControlVectorEnv` at 256 members stepping random
 actions (the batched physics the closed loop wraps). Printed: ms per member-step, the episodes
-per CPU-second against N = 1, and the ratio to the vector env's member-step.
+per CPU-second against N = 1, the ratio to the vector env's member-step, and the process's
+peak resident memory so far (the largest N sets it).
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import numpy as np
@@ -33,6 +35,11 @@ def _vector_env_member_step_s(n: int = 256, steps: int = 100) -> float:
     return (time.process_time() - c0) / (n * steps)
 
 
+def _peak_rss_gib() -> float:
+    """Peak resident set of this process so far [GiB] (Linux reports ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
 def _closed_loop(method: str, n: int) -> tuple[float, int, int]:
     """(CPU seconds, member-steps, episodes) of the first ``n`` missions of test-200."""
     setup = EpisodeSetup(method=method)
@@ -47,11 +54,11 @@ def _closed_loop(method: str, n: int) -> tuple[float, int, int]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--methods", nargs="+", default=["traditional", "hybrid", "sac"])
-    p.add_argument("--sizes", nargs="+", type=int, default=[1, 16, 64])
+    p.add_argument("--sizes", nargs="+", type=int, default=[1, 64, 256])
     args = p.parse_args()
     env_s = _vector_env_member_step_s()
     print(f"vector env (N = 256, random actions): {env_s * 1e6:.1f} us CPU per member-step")
-    print("method        N   ms/member-step   episodes/CPU-s (x N=1)   x vector env")
+    print("method        N   ms/member-step   episodes/CPU-s (x N=1)   x vector env   peak RSS")
     for method in args.methods:
         base = None
         for n in args.sizes:
@@ -60,7 +67,7 @@ def main() -> None:
             base = rate if base is None else base
             print(
                 f"{method:<12} {n:3d}   {per_step * 1e3:14.3f}   {rate:10.3f} ({rate / base:5.2f}x)"
-                f"   {per_step / env_s:10.0f}x"
+                f"   {per_step / env_s:10.0f}x   {_peak_rss_gib():.2f} GiB"
             )
 
 

@@ -32,6 +32,7 @@ from hybridorbit.astro.maneuvers import (
     combined_transfer_dv,
     drag_makeup_dv,
 )
+from hybridorbit.closedloop.breaks import first_break
 from hybridorbit.closedloop.metrics import is_bad_end, percentiles, total_variation
 from hybridorbit.mission import BatchSim, EnvConfig, MissionPool, hermite_min_distance
 from hybridorbit.mission.estimate import NavigationEstimate
@@ -247,6 +248,7 @@ _ROW_KEYS = (
     "time_estimator_s",
     "filter_relaxed",
     "filter_fallback",
+    "policy_mode",
     "rel_pos",
     "rel_vel",
 )
@@ -270,8 +272,10 @@ class _EpisodeLog:
         u_safe: Any,
         record: Any,
         times_s: tuple[float, float, float],
+        mode: str = "",
     ) -> None:
-        """One decision: truth, estimate, commands, filter flags, (estimator, policy, filter) s."""
+        """One decision: truth, estimate, commands, filter flags, (estimator, policy, filter) s
+        and the policy's mode ("keep", "avoid", ...; "" for a policy without one)."""
         rows, k_obj, visible = self.rows, self.n_objects, now.visible
         rows["t_s"].append(now.t_s)
         rows["truth_state"].append(now.own_state)
@@ -293,6 +297,7 @@ class _EpisodeLog:
         rows["time_estimator_s"].append(times_s[0])
         rows["time_policy_s"].append(times_s[1])
         rows["time_filter_s"].append(times_s[2])
+        rows["policy_mode"].append(mode)
 
     def add_reward(self, reward: Array, info: dict[str, Any], i: int) -> None:
         """Member ``i``'s reward of the step the simulator just took."""
@@ -565,7 +570,10 @@ class _Member:
         u_safe = np.asarray(u_safe, dtype=np.float64)
         self.observe_applied(u_safe)
         target = _target_now(mission, now.t_s)
-        self.log.add_decision(now, target, estimate, u_nominal, u_safe, record, (*times_s, t3 - t2))
+        mode = str(getattr(p.policy, "mode", ""))
+        self.log.add_decision(
+            now, target, estimate, u_nominal, u_safe, record, (*times_s, t3 - t2), mode
+        )
         return u_safe
 
 
@@ -879,7 +887,7 @@ def episode_metrics(
     )
     est_pct = percentiles(series["time_estimator_s"] * 1e3)
     pos_err = np.linalg.norm(series["truth_state"][:, :3] - series["est_state"][:, :3], axis=1)
-    return {
+    out: dict[str, Any] = {
         "mission": mission.name,
         "reason": reason,
         "success": bool(success),
@@ -920,3 +928,5 @@ def episode_metrics(
         "steps": int(ep["episode_steps"][0]),
         "duration_s": end.t_s,
     }
+    out["first_break"] = first_break(mission, series, out, end.t_s, sc.f_max_n)
+    return out

@@ -297,7 +297,7 @@ def failure_rows(records: Sequence[dict]) -> list[dict]:
     columns may sum past ``failed``): the maintain corridor left, an object inside its d_safe,
     a transfer not reached, a thrust-limit or no-thrust-window penalty, and an episode ended by
     collision, altitude floor, empty tank, a missed deadline or an error. Which objective broke
-    first, and why, needs the time series; this is the count."""
+    first, and why: `first_break_rows`; this is the count."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for rec in records:
         groups[_group_key(rec)].append(rec)
@@ -319,6 +319,60 @@ def failure_rows(records: Sequence[dict]) -> list[dict]:
                 "transfer": sum(not r.get("transfer_done", True) for r in failed),
                 "thrust_limits": sum(any(v != 0.0 for v in p.values()) for p in pen),
                 "bad_end": sum(is_bad_end(str(r.get("reason", ""))) for r in failed),
+            }
+        )
+    return out
+
+
+FIRST_BREAK_COLUMNS = (
+    "method scenario filter noise knobs failed recorded corridor keep_out transfer "
+    "thrust_limits bad_end not_reproduced causes"
+).split()
+"""Columns of `first_break_rows`."""
+
+
+def first_break_rows(records: Sequence[dict]) -> list[dict]:
+    """Per group with failed episodes that carry a break record (``first_break``, written by
+    `hybridorbit.closedloop.breaks.first_break`): how many of them broke each objective FIRST,
+    how many did not fail again when re-flown for the record (``not_reproduced``), and the
+    causes of the first break, most frequent first ("corridor/i burn filter N 9": the
+    inclination corridor, broken by the safety filter's N thrust in the orbit before).
+    Records without the key (flown before it existed) count only in ``failed``."""
+    from hybridorbit.closedloop.breaks import OBJECTIVES, cause_label
+
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for rec in records:
+        groups[_group_key(rec)].append(rec)
+    out = []
+    for key, recs in sorted(groups.items(), key=lambda kv: str(kv[0])):
+        failed = [r for r in recs if not r["success"]]
+        recorded = [r for r in failed if isinstance(r.get("first_break"), dict)]
+        if not recorded:
+            continue
+        firsts = [r["first_break"].get("first") for r in recorded]
+        counts = dict.fromkeys(OBJECTIVES, 0)
+        causes: dict[str, int] = defaultdict(int)
+        for f in firsts:
+            if not f:
+                continue
+            counts[f["objective"]] += 1
+            element = (
+                f"/{f['element']}" if f.get("element") and f["objective"] == "corridor" else ""
+            )
+            causes[f"{f['objective']}{element} {cause_label(f)}"] += 1
+        ranked = sorted(causes.items(), key=lambda kv: (-kv[1], kv[0]))
+        out.append(
+            {
+                "method": key[0],
+                "scenario": key[1],
+                "filter": key[2],
+                "noise": key[3],
+                "knobs": key[4],
+                "failed": len(failed),
+                "recorded": len(recorded),
+                **counts,
+                "not_reproduced": sum(1 for f in firsts if not f),
+                "causes": "; ".join(f"{c} {n}" for c, n in ranked),
             }
         )
     return out
@@ -399,6 +453,7 @@ def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[st
     tests = [t for ref in PAIRED_REFERENCES for t in paired_tests(records, reference=ref)]
     success_tests = [t for a, b in PAIRED_SUCCESS for t in paired_success_tests(records, a, b)]
     failures = [r for r in failure_rows(records) if r["failed"]]
+    first_breaks = first_break_rows(records)
     # The headings state this sweep's own n (a quick look runs fewer than the sets' 20).
     table1 = "Table 1: test set"
     if test_rows:
@@ -427,6 +482,14 @@ def _markdown_sections(rows: Sequence[dict], records: Sequence[dict]) -> list[st
             failures,
             failures,
             FAILURE_COLUMNS,
+        ),
+        (
+            "Failed episodes by the objective broken first, and its cause (causes: objective"
+            "/element, then burn SOURCE AXIS for the thrust of the orbit before, estimate or "
+            "drift; hybridorbit.closedloop.breaks)",
+            first_breaks,
+            first_breaks,
+            FIRST_BREAK_COLUMNS,
         ),
     ]
     return [

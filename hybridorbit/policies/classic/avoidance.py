@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
@@ -52,7 +53,17 @@ Array = NDArray[np.float64]
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["AvoidanceConfig", "AvoidancePlan", "AvoidancePlanner", "Conjunction", "assess"]
+__all__ = [
+    "AvoidanceConfig",
+    "AvoidancePlan",
+    "AvoidancePlanner",
+    "Conjunction",
+    "Corridor",
+    "assess",
+    "corridor_use_after",
+    "element_sigmas",
+    "impulse_element_change",
+]
 
 
 @dataclass(frozen=True)
@@ -77,6 +88,12 @@ class AvoidanceConfig:
     """Along-track candidates must keep |mean a - a_ref| below this, if any candidate does [m].
     200 m inside the 1 km corridor: finite-burn execution and the UKF's error overshoot the
     planned da by up to ~120 m (900 m left the corridor on 3 of 20 test missions, 800 m on 1)."""
+    exec_fraction: float = 0.15
+    """Execution margin: a burn's effect on each corridor element is planned off by up to this
+    fraction of itself (a finite burn's smear, the thrust magnitude error) [-]."""
+    sigma_k: float = 3.0
+    """Estimate margin: this many sigma of the mean a (and i, e) that the estimate's covariance
+    gives (`element_sigmas`) [-]."""
     directions: tuple[str, ...] = ("+T", "-T", "+R", "-R")
     """Candidate impulse directions in the own RTN frame."""
     n_magnitudes: int = 160
@@ -98,6 +115,10 @@ class AvoidanceConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"AvoidanceConfig.{name}: must be finite and > 0, got {v}")
+        for name in ("exec_fraction", "sigma_k"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 10):
+                raise ValueError(f"AvoidanceConfig.{name}: must lie in [0, 10], got {v}")
         if not self.pc_threshold < 1:
             raise ValueError(f"AvoidanceConfig.pc_threshold: must be < 1, got {self.pc_threshold}")
         bad = set(self.directions) - {"+T", "-T", "+R", "-R", "+N", "-N"}
@@ -115,6 +136,112 @@ _DIR = {
     "+N": np.array([0.0, 0.0, 1.0]),
     "-N": np.array([0.0, 0.0, -1.0]),
 }
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """The mean-element corridor a burn must keep: reference and half-width per element (a,
+    e, i as `hybridorbit.mission.tasks` defines them; an infinite half-width leaves it free)."""
+
+    a_ref_m: float
+    """Reference mean a [m]."""
+    da_m: float
+    """Half-width on mean a [m]."""
+    inc_ref_rad: float = 0.0
+    """Reference mean i [rad]."""
+    di_rad: float = math.inf
+    """Half-width on mean i [rad]."""
+    ecc_ref: float = 0.0
+    """Reference e [-]."""
+    de: float = math.inf
+    """Half-width on e [-]."""
+
+    @classmethod
+    def of_task(cls, task: object) -> Corridor | None:
+        """The corridor of a Maintain (a and i; e within the 1e-3 the keeping error judges it
+        by) or of a Transfer's target (its tolerances); None for anything else."""
+        if hasattr(task, "a_ref_m") and hasattr(task, "da_corridor_m"):
+            return cls(
+                float(task.a_ref_m),
+                float(task.da_corridor_m),
+                float(task.inc_ref_rad),
+                float(task.di_corridor_rad),
+                float(getattr(task, "ecc_ref", 0.0)),
+                1e-3,
+            )
+        if hasattr(task, "a_target_m") and hasattr(task, "tol_a_m"):
+            return cls(
+                float(task.a_target_m),
+                float(task.tol_a_m),
+                float(task.inc_target_rad),
+                float(task.tol_inc_rad),
+                float(task.ecc_target),
+                float(task.tol_ecc),
+            )
+        return None
+
+
+def element_sigmas(state: Array, covariance: Array, mu: float = MU_EARTH) -> Array:
+    """1-sigma of (a [m], e [-], i [rad]) (3,) from the own r, v covariance (6, 6), linearised
+    about a near-circular orbit: 1/a = 2/r - v^2/mu gives da = 2 a^2 (r.dr / r^3 + v.dv / mu);
+    e and i move with the in-plane and normal velocity errors over v (Vallado 2013 eq. 9-24's
+    near-circular limit)."""
+    r, v = state[:3], state[3:6]
+    rn, vn = float(np.linalg.norm(r)), float(np.linalg.norm(v))
+    a = 1.0 / (2.0 / rn - vn**2 / mu)
+    g = np.concatenate([2.0 * a**2 * r / rn**3, 2.0 * a**2 * v / mu])
+    p = 0.5 * (covariance + covariance.T)
+    sig_a = math.sqrt(max(float(g @ p @ g), 0.0))
+    h = np.cross(r, v)
+    h_hat = h / max(float(np.linalg.norm(h)), 1e-9)
+    sig_vn = math.sqrt(max(float(h_hat @ p[3:, 3:] @ h_hat), 0.0))
+    sig_v = math.sqrt(max(float(np.trace(p[3:, 3:])), 0.0))
+    return np.array([sig_a, 2.0 * sig_v / vn, sig_vn / vn])
+
+
+def corridor_use_after(
+    now: Array, corridor: Corridor, d_elem: Array, margin: Array
+) -> tuple[Array, Array, float]:
+    """Corridor use max over (a, e, i) of |x - ref| / half-width after each candidate impulse,
+    without and with margins, and now.
+
+    :param now: current mean (a [m], ex, ey, i [rad]) (4,).
+    :param d_elem: each candidate's change of (a, ex, ey, i) (..., 4).
+    :param margin: margins on (a, e, i) (..., 3) added to |x - ref| (execution and estimate).
+    :returns: use without margins (...), use with them (...), use now.
+    """
+    half = np.array([corridor.da_m, corridor.de, corridor.di_rad])
+    ref = np.array([corridor.a_ref_m, corridor.ecc_ref, corridor.inc_ref_rad])
+
+    def dev(x: Array) -> Array:
+        return np.abs(np.stack([x[..., 0], np.hypot(x[..., 1], x[..., 2]), x[..., 3]], -1) - ref)
+
+    with np.errstate(invalid="ignore"):
+        after = dev(now + d_elem)
+        use = np.max(np.where(np.isinf(half), 0.0, after / half), axis=-1)
+        use_m = np.max(np.where(np.isinf(half), 0.0, (after + margin) / half), axis=-1)
+        use_now = float(np.max(np.where(np.isinf(half), 0.0, dev(now) / half)))
+    return use, use_m, use_now
+
+
+def impulse_element_change(n: float, v: float, u: Array, dirs: Array, mags: Array) -> Array:
+    """Change of the mean (a [m], ex, ey, i [rad]) (B, D, S, 4) after an impulse of magnitude
+    ``mags`` (S,) [m/s] along the RTN unit ``dirs`` (D, 3) at arguments of latitude ``u`` (B,)
+    [rad] of a near-circular orbit of mean motion n [rad/s] and speed v [m/s] (Gauss's
+    equations, Vallado 2013 eq. 9-24 at e = 0): da = 2 dv_T / n, dex = (sin u dv_R + 2 cos u
+    dv_T) / v, dey = (-cos u dv_R + 2 sin u dv_T) / v, di = cos u dv_N / v."""
+    dr, dt, dn = dirs[:, 0], dirs[:, 1], dirs[:, 2]
+    su, cu = np.sin(u)[:, None], np.cos(u)[:, None]
+    per_unit = np.stack(
+        [
+            np.broadcast_to(2.0 * dt / n, (u.size, dirs.shape[0])),
+            (su * dr + 2.0 * cu * dt) / v,
+            (-cu * dr + 2.0 * su * dt) / v,
+            cu * dn / v,
+        ],
+        -1,
+    )  # (B, D, 4)
+    return per_unit[:, :, None, :] * mags[None, None, :, None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,6 +287,11 @@ class AvoidancePlan:
     """TCA of the most critical object [s]."""
     candidates: dict[str, float] = field(default_factory=dict)
     """Cheapest magnitude per direction [m/s] (inf where none restores safety)."""
+    return_dv_rtn: Array = field(default_factory=lambda: np.zeros(3))
+    """The return after TCA (3,) RTN [m/s]: the along-track impulse that undoes the burn's
+    change of mean a (a radial burn changes e only, which the keeper damps)."""
+    corridor_use: float = 0.0
+    """Planned corridor use max(|x - ref| / half-width) over a, e, i after the burn [-]."""
 
 
 def assess(
@@ -248,16 +380,26 @@ def _screening_pc(miss2: Array, cov2: Array, hard_body_m: float) -> Array:
 
 
 def _impulse_costs(
-    first: NDArray[np.int64], ok: NDArray[np.bool_], in_corr: NDArray[np.bool_], mags: Array
+    first: NDArray[np.int64], use: Array, use_margin: Array, use_now: float, mags: Array
 ) -> Array:
-    """Cheapest restoring magnitude (B, D) [m/s] (inf where none restores safety), among those
-    that stay in the corridor when any does."""
-    cost = np.where(first >= 0, mags[np.maximum(first, 0)], np.inf)
-    corr_ok = np.take_along_axis(
-        np.broadcast_to(in_corr, ok.shape), np.maximum(first, 0)[..., None], axis=2
-    )[..., 0]
-    cost_corr = np.where(corr_ok, cost, np.inf)
-    result: Array = cost_corr if np.isfinite(cost_corr).any() else cost
+    """Cost (B, D) [m/s] of each (burn time, direction)'s cheapest restoring magnitude ``first``
+    (-1: none restores safety), inf where a better corridor tier has a candidate. Tiers, the
+    first non-empty one wins: inside the corridor with the margins (``use_margin`` <= 1); no
+    further out than now (``use`` <= max(1, ``use_now``)); else the least corridor use, cost
+    breaking ties (never a burn that leaves the corridor further while one exists that does
+    not). ``use``/``use_margin`` (B, D, S) are the corridor uses after each magnitude."""
+    has = first >= 0
+    idx = np.maximum(first, 0)[..., None]
+    cost = np.where(has, mags[idx[..., 0]], np.inf)
+    u = np.take_along_axis(use, idx, axis=2)[..., 0]
+    um = np.take_along_axis(use_margin, idx, axis=2)[..., 0]
+    for tier in (has & (um <= 1.0), has & (u <= max(1.0, use_now))):
+        if tier.any():
+            return np.where(tier, cost, np.inf)
+    if not has.any():
+        return cost
+    least = np.min(np.where(has, u, np.inf))
+    result: Array = np.where(has & (u <= least * (1.0 + 1e-9) + 1e-12), cost, np.inf)
     return result
 
 
@@ -324,6 +466,8 @@ class AvoidancePlanner:
         prefer: str | None = None,
         prefer_ratio: float = 1.1,
         a_now: float | None = None,
+        corridor: Corridor | None = None,
+        mean_now: Array | None = None,
     ) -> Array | None:
         """RTN acceleration for this decision, or None when no avoidance thrust is needed.
 
@@ -335,6 +479,9 @@ class AvoidancePlanner:
             times the cheapest one.
         :param a_now: the caller's (orbit-averaged) mean a [m] for the corridor check (default:
             the instantaneous mean a, which carries J2 residuals when the truth J2 differs).
+        :param corridor: the mission's corridor (`Corridor.of_task`): every element checked
+            with the execution and estimate margins (default: the a-only ``corridor_m``).
+        :param mean_now: the caller's (orbit-averaged) mean elements (6,) for that check.
         """
         t = float(estimate.t_s)
         if self._last_t is not None and t > self._last_t:
@@ -347,7 +494,9 @@ class AvoidancePlanner:
             conj = self._risky_conjunction(estimate, t, d_safe, horizon_end_s)
             if conj is None:
                 return None
-            plan = self.plan(estimate, conj, d_safe, a_ref, prefer, prefer_ratio, a_now)
+            plan = self.plan(
+                estimate, conj, d_safe, a_ref, prefer, prefer_ratio, a_now, corridor, mean_now
+            )
             if plan is None:
                 # Nothing restores safety: retry later rather than every step.
                 self._rejected_until = t + 10 * self._dt
@@ -429,8 +578,11 @@ class AvoidancePlanner:
         prefer: str | None = None,
         prefer_ratio: float = 1.1,
         a_now: float | None = None,
+        corridor: Corridor | None = None,
+        mean_now: Array | None = None,
     ) -> AvoidancePlan | None:
-        """Cheapest single impulse restoring miss and Pc for all objects (None if none does)."""
+        """Cheapest single impulse restoring miss and Pc for all objects (None if none does),
+        within the corridor's tiers (`_impulse_costs`); the plan carries its return impulse."""
         cfg = self.config
         t = float(estimate.t_s)
         own = np.asarray(estimate.state, dtype=np.float64)
@@ -447,9 +599,11 @@ class AvoidancePlanner:
         relevant = future[None, None, None, :]
         ok_k = (dist >= cfg.miss_margin * d_safe) & (pc <= cfg.pc_margin * cfg.pc_threshold)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
-        in_corr = self._in_corridor(float(mean[0]), a_ref, a_now, n, dirs, mags)
+        c_use, c_use_m, c_now = self._corridor_uses(
+            estimate, mean, a_ref, a_now, corridor, mean_now, burn_times - t, dirs, mags
+        )
         first = np.where(ok.any(axis=2), np.argmax(ok, axis=2), -1)  # (B, D)
-        use = _impulse_costs(first, ok, in_corr, mags)
+        use = _impulse_costs(first, c_use, c_use_m, c_now, mags)
         if not np.isfinite(use).any():
             return None
         b, d = _cheapest(use, names, prefer, prefer_ratio)
@@ -457,17 +611,20 @@ class AvoidancePlanner:
         if s == len(mags):
             return None
         pc[b, d, s] = exact
+        dv_rtn = mags[s] * dirs[d]
         per_dir = {names[j]: float(np.min(use[:, j])) for j in range(len(names))}
         crit = int(np.argmax(np.where(future, conj.pc + 1.0 / (1.0 + conj.distance), -1)))
         return AvoidancePlan(
             t_burn_s=float(burn_times[b]),
-            dv_rtn=mags[s] * dirs[d],
+            dv_rtn=dv_rtn,
             trigger_pc=float(np.max(conj.pc[future])),
             trigger_miss_m=float(np.min(conj.distance[future])),
             planned_miss_m=float(np.min(np.where(future, dist[b, d, s], np.inf))),
             planned_pc=float(np.max(np.where(future, pc[b, d, s], 0.0))),
             t_ca_s=float(conj.t_ca[crit]),
             candidates=per_dir,
+            return_dv_rtn=np.array([0.0, -dv_rtn[1], 0.0]),
+            corridor_use=float(c_use[b, d, s]),
         )
 
     def _burn_times(self, t: float, conj: Conjunction, future: NDArray[np.bool_]) -> Array:
@@ -479,25 +636,47 @@ class AvoidancePlanner:
         pick = np.unique(np.linspace(0, n_steps - 1, min(n_steps, cfg.n_burn_times)).astype(int))
         return t + self._dt * pick
 
-    def _in_corridor(
+    def _corridor_uses(
         self,
-        a_mean: float,
+        estimate: NavigationEstimate,
+        mean: Array,
         a_ref: float | None,
         a_now: float | None,
-        n: float,
+        corridor: Corridor | None,
+        mean_now: Array | None,
+        lead_s: Array,
         dirs: Array,
         mags: Array,
-    ) -> NDArray[np.bool_]:
-        """(D, S): the impulse keeps |mean a - a_ref| within the corridor (or no worse than
-        now); all True when ``a_ref`` is inf. An along-track impulse moves a by 2 s d_T / n."""
-        a_ref = a_mean if a_ref is None else float(a_ref)
-        da_ref = a_mean if math.isinf(a_ref) else a_ref
-        da_now = (a_mean if a_now is None else float(a_now)) - da_ref
-        da_new = da_now + 2.0 * mags[None, :] * dirs[:, 1:2] / n  # (D, S)
-        in_corr = np.abs(da_new) <= max(self.config.corridor_m, abs(da_now))
-        if math.isinf(a_ref):
-            in_corr = np.ones_like(in_corr)
-        return in_corr
+    ) -> tuple[Array, Array, float]:
+        """Corridor use (B, D, S) after each impulse without and with the margins, and now
+        (`corridor_use_after`); all zero when ``a_ref`` is inf and no corridor is given.
+
+        With ``corridor`` (the mission's a, e, i corridor) the margins are ``exec_fraction`` of
+        each element's change plus ``sigma_k`` sigma of the estimate (`element_sigmas`).
+        Without it, the legacy a-only corridor of ``corridor_m`` around ``a_ref`` (default:
+        the current mean a), its margin already inside the 800 m."""
+        cfg = self.config
+        b, d, s = lead_s.size, dirs.shape[0], mags.size
+        if corridor is None:
+            if a_ref is not None and math.isinf(a_ref):
+                z = np.zeros((b, d, s))
+                return z, z, 0.0
+            ref = float(mean[0]) if a_ref is None else float(a_ref)
+            corridor = Corridor(ref, cfg.corridor_m)
+            k_exec, sig = 0.0, np.zeros(3)
+        else:
+            own = np.asarray(estimate.state, dtype=np.float64)
+            k_exec = cfg.exec_fraction
+            sig = cfg.sigma_k * element_sigmas(own, np.asarray(estimate.covariance))
+        m = np.asarray(mean if mean_now is None else mean_now, dtype=np.float64)
+        now = np.array([m[0] if a_now is None else float(a_now), m[1], m[2], m[3]])
+        n = mean_motion(float(now[0]))
+        v = math.sqrt(MU_EARTH / float(now[0]))
+        u = float(mean[5]) + n * lead_s
+        d_elem = impulse_element_change(n, v, u, dirs, mags)  # (B, D, S, 4)
+        de = np.hypot(d_elem[..., 1], d_elem[..., 2])
+        margin = k_exec * np.stack([np.abs(d_elem[..., 0]), de, np.abs(d_elem[..., 3])], -1)
+        return corridor_use_after(now, corridor, d_elem, margin + sig)
 
     def _foster_checked(
         self, s: int, miss_bd: Array, cov2: Array, future: NDArray[np.bool_]

@@ -59,6 +59,11 @@ class J2RippleConfig:
     """RMS fit residual [m] above which the window is not trusted (a burn inside it)."""
     max_scale_error: float = 0.5
     """|c| = |s - 1| is clipped to this (the truth's J2 is nominal within +-50 %)."""
+    trend_min_span_orbits: float = 0.0
+    """Fit the trend only from windows spanning at least this [orbits]: over a short window
+    the 2u ripple is nearly linear in t, so a trend regressor takes its share and c comes out
+    wrong (~0.1 from 0.13 orbit, ~900 m of mean a); the constant alone absorbs the few tens of
+    metres of drag decay there."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -66,6 +71,7 @@ class J2RippleConfig:
             "min_span_orbits": (self.min_span_orbits, 0.1, self.window_orbits),
             "max_residual_m": (self.max_residual_m, 1.0, 1e4),
             "max_scale_error": (self.max_scale_error, 0.0, 1.0),
+            "trend_min_span_orbits": (self.trend_min_span_orbits, 0.0, 5.0),
         }
         for name, (value, lo, hi) in checks.items():
             if not (math.isfinite(value) and lo <= value <= hi):
@@ -90,6 +96,8 @@ class J2RippleCorrector:
         self._a: deque[float] = deque()
         self._d: deque[float] = deque()
         self._own_da_m = 0.0  # sum of 2 dv_T / n reported so far
+        self.last_nominal = np.zeros(6)
+        self.last_short_period = np.zeros(6)
 
     def update(self, t_s: float, r_m: Array, v_m_s: Array, dv_along_m_s: float = 0.0) -> Array:
         """Add the state at t_s (one orbital period of samples is kept); return its corrected
@@ -119,17 +127,27 @@ class J2RippleCorrector:
             self._t.popleft()
             self._a.popleft()
             self._d.popleft()
-        if self._t[-1] - self._t[0] >= cfg.min_span_orbits * period_s:
-            self._fit()
+        self.last_nominal = mean
+        """The nominal-J2 mean elements (6,) of the latest sample."""
+        self.last_short_period = short_period
+        """Its nominal short-period term d (6,) (u's entry 0): corrected = nominal - c d."""
+        span = self._t[-1] - self._t[0]
+        if span >= cfg.min_span_orbits * period_s:
+            self._fit(trend=span >= cfg.trend_min_span_orbits * period_s)
         return mean - self.scale_error * short_period
 
-    def _fit(self) -> None:
+    def _fit(self, trend: bool = True) -> None:
         t = np.asarray(self._t) - self._t[-1]
         a = np.asarray(self._a)
-        regressors = np.column_stack([np.ones_like(t), t, np.asarray(self._d)])
+        cols = (
+            [np.ones_like(t), t, np.asarray(self._d)]
+            if trend
+            else [np.ones_like(t), np.asarray(self._d)]
+        )
+        regressors = np.column_stack(cols)
         coef, *_ = np.linalg.lstsq(regressors, a, rcond=None)
         rms_m = float(np.sqrt(np.mean((a - regressors @ coef) ** 2)))
         if rms_m <= self.config.max_residual_m:
             bound = self.config.max_scale_error
-            self.scale_error = float(np.clip(coef[2], -bound, bound))
+            self.scale_error = float(np.clip(coef[-1], -bound, bound))
             self.fits += 1

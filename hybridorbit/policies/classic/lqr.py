@@ -37,7 +37,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +48,7 @@ from hybridorbit.astro.dynamics import Spacecraft, accel_drag
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.policies.classic.j2_ripple import J2RippleConfig, J2RippleCorrector
 from hybridorbit.policies.classic.relative_motion import (
     discretise,
     mean_motion,
@@ -106,6 +107,15 @@ class LQRConfig:
     average_below_m: float = 5000.0
     """Average only while |da| and a |di| are below this [m]: during a transfer-size error the
     orbit changes faster than the window and its T/2 lag would mislead the loop."""
+    j2_ripple: J2RippleConfig | None = field(
+        default_factory=lambda: J2RippleConfig(min_span_orbits=0.1, trend_min_span_orbits=0.5)
+    )
+    """Fit of the truth's J2 scale from the estimates (`hybridorbit.policies.classic.j2_ripple`)
+    whose corrected mean elements are averaged and kept (None: the nominal model's, which
+    under J2 x 1.2 ripple by +-1.9 km in a until a whole orbit is averaged, and by all of it
+    right after a burn clears the window). A tenth of an orbit is enough to fit: avoidance
+    windows open ~800 s into a mission, and a corridor check there on the nominal mean a
+    misjudged by ~1 km took the orbit out (high-perturbation-200 #8, hybrid_zero)."""
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "da_scale_m", "ecc_scale", "inc_scale_rad", "u_scale_m_s2"):
@@ -294,6 +304,9 @@ class LQRStationKeeper(HeldReference):
         self._fixed_ref: tuple[float, float] | None = None
         self._gains: dict[tuple[int, int, bool], Array] = {}
         self._filter = MeanElementFilter(0.0)
+        self._filter_d = MeanElementFilter(0.0)
+        self._ripple = J2RippleCorrector(self.config.j2_ripple) if self.config.j2_ripple else None
+        self._along_dv = 0.0
         self._last_t: float | None = None
         self._obs: tuple[float, Array] | None = None
         self._dt = self.config.dt_s
@@ -307,28 +320,36 @@ class LQRStationKeeper(HeldReference):
         self._mission = mission
         self._fixed_ref = None
         self._filter.clear()
+        self._filter_d.clear()
         self._last_t = None
         self._obs = None
         self._dt = self.config.dt_s
+        if self._ripple is not None:
+            self._ripple.reset()
+        self._along_dv = 0.0
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1] (zero inside the mission's no-thrust windows)."""
         accel = self.accel_command(estimate)
-        return command_from_accel(
-            accel,
-            float(estimate.state[6]),
-            self.spacecraft.f_max_n,
-            self._mission,
-            float(estimate.t_s),
-            self._dt,
+        mass = float(estimate.state[6])
+        cmd = command_from_accel(
+            accel, mass, self.spacecraft.f_max_n, self._mission, float(estimate.t_s), self._dt
         )
+        self.note_along_dv(float(cmd[1]) * self.spacecraft.f_max_n / mass * self._dt)
+        return cmd
 
     # -- building blocks for the planners ----------------------------------------------------
 
     def clear_history(self) -> None:
         """Drop the averaging window (call after a burn that changed the orbit)."""
         self._filter.clear()
+        self._filter_d.clear()
         self._obs = None
+
+    def note_along_dv(self, dv_m_s: float) -> None:
+        """Along-track Delta-v [m/s] (signed) commanded since the last `observe`, by whoever
+        flew it (a planner's avoidance or transfer burn): the J2-scale fit takes it out of a."""
+        self._along_dv += float(dv_m_s)
 
     def gain(self, a_ref: float, dt_s: float, fast: bool = False) -> Array:
         """Cached LQR gain for (a_ref rounded to 100 m, dt rounded to 0.1 s); ``fast`` scales
@@ -357,10 +378,16 @@ class LQRStationKeeper(HeldReference):
         if self._last_t is not None and t > self._last_t:
             self._dt = t - self._last_t
         self._last_t = t
-        mean_now = mean_elements(state[:3], state[3:6])
+        ripple = self._ripple
+        if ripple is not None:
+            mean_now = ripple.update(t, state[:3], state[3:6], self._along_dv)
+            self._along_dv = 0.0
+        else:
+            mean_now = mean_elements(state[:3], state[3:6])
         ref_a, ref_i = self.reference(estimate, mean_now)
         period = 2.0 * math.pi / mean_motion(ref_a)
         self._filter.window_s = self.config.average_window_orbits * period
+        self._filter_d.window_s = self._filter.window_s
         # Judge "far from the reference" on the average when there is one: the instantaneous
         # mean a swings ~2 km when the truth J2 differs from the nominal one.
         prev = self._obs[1] if self._obs is not None else mean_now
@@ -368,7 +395,15 @@ class LQRStationKeeper(HeldReference):
         big_now = max(abs(mean_now[0] - ref_a), ref_a * abs(mean_now[3] - ref_i))
         if min(big, big_now) > self.config.average_below_m:
             self._filter.clear()
-        mean = self._filter.update(t, mean_now)
+            self._filter_d.clear()
+        if ripple is None:
+            mean = self._filter.update(t, mean_now)
+        else:
+            # Average the nominal mean and the short-period term apart, then correct with
+            # the latest J2 scale: samples taken before the fit settled carry no stale c.
+            mean = self._filter.update(t, ripple.last_nominal)
+            d_avg = self._filter_d.update(t, ripple.last_short_period)
+            mean[:4] = mean[:4] - ripple.scale_error * d_avg[:4]
         self._obs = (t, mean)
         return mean
 

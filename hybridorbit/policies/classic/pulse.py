@@ -39,7 +39,7 @@ from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.tasks import Maintain, Transfer
-from hybridorbit.policies.classic.avoidance import AvoidanceConfig, AvoidancePlanner
+from hybridorbit.policies.classic.avoidance import AvoidanceConfig, AvoidancePlanner, Corridor
 from hybridorbit.policies.classic.lqr import (
     DecisionClock,
     LQRConfig,
@@ -126,9 +126,15 @@ class TraditionalPulsePolicy:
 
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]."""
-        return clocked_command(
+        cmd = clocked_command(
             estimate, self._clock, self.accel_command, self.spacecraft.f_max_n, self.mission
         )
+        note = getattr(self.keeper, "note_along_dv", None)
+        if note is not None:
+            # The keeper's J2-scale fit must see a with every commanded T burn taken out.
+            accel_t = float(cmd[1]) * self.spacecraft.f_max_n / float(estimate.state[6])
+            note(accel_t * self._clock.period_s)
+        return cmd
 
     # -- decision ----------------------------------------------------------------------------
 
@@ -175,7 +181,12 @@ class TraditionalPulsePolicy:
         prefer, prefer_ratio = self._avoid_preference(float(estimate.t_s))
         a_ref = self._a_ref(orbit_task)
         a_now = float(self._mean[0])
-        return self.avoider.step(estimate, d_safe, a_ref, end, prefer, prefer_ratio, a_now)
+        # The maintain's whole corridor (a, e, i); during a transfer the legacy a-only band
+        # around the current orbit (the target's tolerances are not yet in force).
+        corridor = Corridor.of_task(orbit_task) if isinstance(orbit_task, Maintain) else None
+        return self.avoider.step(
+            estimate, d_safe, a_ref, end, prefer, prefer_ratio, a_now, corridor, self._mean
+        )
 
     def _avoid_preference(self, t: float) -> tuple[str | None, float]:
         """(direction the avoidance impulse should take if it costs at most ratio times the

@@ -94,6 +94,9 @@ class AvoidanceConfig:
     sigma_k: float = 3.0
     """Estimate margin: this many sigma of the mean a (and i, e) that the estimate's covariance
     gives (`element_sigmas`) [-]."""
+    filter_buffer_m: float = 100.0
+    """Planned miss beyond d_safe + ``sigma_k`` sigma of the track: the safety filter's crossing
+    buffer (50 m) and as much again for the difference of its prediction from this one [m]."""
     directions: tuple[str, ...] = ("+T", "-T", "+R", "-R")
     """Candidate impulse directions in the own RTN frame."""
     n_magnitudes: int = 160
@@ -533,7 +536,14 @@ class AvoidancePlanner:
         self._ids = ids
         self._since_assess = 0
         future = conj.t_ca > t + cfg.min_lead_s
-        risky = future & ((conj.pc > cfg.pc_threshold) | (conj.distance < d_safe))
+        # Also what the safety filter will act on (`_filter_miss` of the coasting miss): the
+        # plan goes first, with a burn that keeps the corridor, rather than the filter's push.
+        p_rr = np.asarray(estimate.debris_covariance, dtype=np.float64)[:, :3, :3]
+        m_hat = conj.miss / np.maximum(conj.distance, 1e-9)[:, None]
+        var = np.einsum("ki,kij,kj->k", m_hat, p_rr, m_hat)
+        d_filter = d_safe + cfg.filter_buffer_m + cfg.sigma_k * np.sqrt(np.maximum(var, 0.0))
+        short = conj.distance < np.maximum(d_safe, d_filter)
+        risky = future & ((conj.pc > cfg.pc_threshold) | short)
         if not np.any(risky) or t < self._rejected_until:
             return None
         return conj
@@ -597,7 +607,10 @@ class AvoidancePlanner:
         pc = _screening_pc(miss2, cov2, cfg.hard_body_m)
         dist = np.linalg.norm(miss2, axis=-1)
         relevant = future[None, None, None, :]
-        ok_k = (dist >= cfg.miss_margin * d_safe) & (pc <= cfg.pc_margin * cfg.pc_threshold)
+        need = np.maximum(
+            cfg.miss_margin * d_safe, self._filter_miss(estimate, conj, miss2, d_safe)
+        )
+        ok_k = (dist >= need) & (pc <= cfg.pc_margin * cfg.pc_threshold)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
         c_use, c_use_m, c_now = self._corridor_uses(
             estimate, mean, a_ref, a_now, corridor, mean_now, burn_times - t, dirs, mags
@@ -626,6 +639,21 @@ class AvoidancePlanner:
             return_dv_rtn=np.array([0.0, -dv_rtn[1], 0.0]),
             corridor_use=float(c_use[b, d, s]),
         )
+
+    def _filter_miss(
+        self, estimate: NavigationEstimate, conj: Conjunction, miss2: Array, d_safe: float
+    ) -> Array:
+        """Miss (B, D, S, K) [m] the safety filter will demand of each candidate: d_safe plus
+        its buffer plus ``sigma_k`` sigma of the track's position covariance along the miss
+        (the CBF's crossing barrier, `hybridorbit.safety.filter`); a plan short of it is
+        pushed by the filter along R and N, out of the corridor."""
+        cfg = self.config
+        p_rr = np.asarray(estimate.debris_covariance, dtype=np.float64)[:, :3, :3]
+        frame = encounter_frame(conj.miss, conj.v_rel)  # (K, 2, 3)
+        p2 = np.einsum("kij,kjl,kml->kim", frame, p_rr, frame)
+        m_hat = miss2 / np.maximum(np.linalg.norm(miss2, axis=-1, keepdims=True), 1e-9)
+        var = np.einsum("...ki,kij,...kj->...k", m_hat, p2, m_hat)
+        return d_safe + cfg.filter_buffer_m + cfg.sigma_k * np.sqrt(np.maximum(var, 0.0))
 
     def _burn_times(self, t: float, conj: Conjunction, future: NDArray[np.bool_]) -> Array:
         """Candidate burn times (B,) [s] on the decision grid, from now to ``min_lead_s``

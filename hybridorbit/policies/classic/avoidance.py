@@ -94,9 +94,15 @@ class AvoidanceConfig:
     sigma_k: float = 3.0
     """Estimate margin: this many sigma of the mean a (and i, e) that the estimate's covariance
     gives (`element_sigmas`) [-]."""
+    filter_aware: bool = False
+    """Trigger on, and plan for, the miss the safety filter demands (`_filter_miss`), so the
+    plan's burn goes before the filter's own R/N push. Off: on the 11 high-perturbation-200
+    failures of hybrid_zero left without it, it turned 4 into successes, but cost 15 % more
+    Delta-v on #8 and re-plans small top-ups (tests/policies/test_avoidance.py)."""
     filter_buffer_m: float = 100.0
-    """Planned miss beyond d_safe + ``sigma_k`` sigma of the track: the safety filter's crossing
-    buffer (50 m) and as much again for the difference of its prediction from this one [m]."""
+    """With ``filter_aware``: planned miss beyond d_safe + ``sigma_k`` sigma of the track, the
+    safety filter's crossing buffer (50 m) and as much again for the difference of its
+    prediction from this one (the trigger uses half) [m]."""
     directions: tuple[str, ...] = ("+T", "-T", "+R", "-R")
     """Candidate impulse directions in the own RTN frame."""
     n_magnitudes: int = 160
@@ -541,8 +547,10 @@ class AvoidancePlanner:
         p_rr = np.asarray(estimate.debris_covariance, dtype=np.float64)[:, :3, :3]
         m_hat = conj.miss / np.maximum(conj.distance, 1e-9)[:, None]
         var = np.einsum("ki,kij,kj->k", m_hat, p_rr, m_hat)
-        d_filter = d_safe + cfg.filter_buffer_m + cfg.sigma_k * np.sqrt(np.maximum(var, 0.0))
-        short = conj.distance < np.maximum(d_safe, d_filter)
+        # Half the planning buffer: the other half is hysteresis against re-planning top-ups
+        # for the prediction's own error.
+        d_filter = d_safe + 0.5 * cfg.filter_buffer_m + cfg.sigma_k * np.sqrt(np.maximum(var, 0))
+        short = conj.distance < (np.maximum(d_safe, d_filter) if cfg.filter_aware else d_safe)
         risky = future & ((conj.pc > cfg.pc_threshold) | short)
         if not np.any(risky) or t < self._rejected_until:
             return None
@@ -607,9 +615,9 @@ class AvoidancePlanner:
         pc = _screening_pc(miss2, cov2, cfg.hard_body_m)
         dist = np.linalg.norm(miss2, axis=-1)
         relevant = future[None, None, None, :]
-        need = np.maximum(
-            cfg.miss_margin * d_safe, self._filter_miss(estimate, conj, miss2, d_safe)
-        )
+        need = cfg.miss_margin * d_safe
+        if cfg.filter_aware:
+            need = np.maximum(need, self._filter_miss(estimate, conj, miss2, d_safe))
         ok_k = (dist >= need) & (pc <= cfg.pc_margin * cfg.pc_threshold)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
         c_use, c_use_m, c_now = self._corridor_uses(

@@ -165,3 +165,24 @@ def test_failure_table_counts_each_broken_objective(tmp_path: Path) -> None:
     _write(tmp_path, recs)
     assert main([str(tmp_path)]) == 0
     assert "Failed episodes by broken objective" in (tmp_path / "tables.md").read_text()
+
+
+def test_first_break_rows_count_the_first_objective_and_its_cause() -> None:
+    from hybridorbit.experiments.tables import first_break_rows
+
+    def broke(objective: str, element: str | None, cause: str, source: str, axis: str) -> dict:
+        burn = {"source": source, "axis": axis, "dv_m_s": 1.0}
+        first = {"objective": objective, "element": element, "cause": cause, "burn": burn}
+        return {"times": {objective: 100.0}, "first": first}
+
+    recs = [_record("a", i, 10.0, i > 3) for i in range(6)]
+    recs[0]["first_break"] = broke("corridor", "a", "burn", "avoid", "T")
+    recs[1]["first_break"] = broke("corridor", "a", "burn", "avoid", "T")
+    recs[2]["first_break"] = broke("corridor", "i", "burn", "filter", "N")
+    recs[3]["first_break"] = {"times": {}, "first": None}  # flew clean when re-flown
+    recs[4]["first_break"] = {"times": {}, "first": None}  # a success: not counted
+    (row,) = first_break_rows(recs)
+    assert (row["failed"], row["recorded"], row["corridor"], row["not_reproduced"]) == (4, 4, 3, 1)
+    assert row["causes"] == "corridor/a burn avoid T 2; corridor/i burn filter N 1"
+    # Records flown before the break record existed make no row.
+    assert first_break_rows([_record("a", 0, 10.0, False)]) == []

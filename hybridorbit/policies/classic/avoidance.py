@@ -47,6 +47,7 @@ from hybridorbit.conjunction.probability import (
     remediate_covariance,
 )
 from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.mission.tasks import Maintain, Transfer
 from hybridorbit.policies.classic.relative_motion import cw_stm, mean_motion
 
 Array = NDArray[np.float64]
@@ -169,23 +170,23 @@ class Corridor:
     def of_task(cls, task: object) -> Corridor | None:
         """The corridor of a Maintain (a and i; e within the 1e-3 the keeping error judges it
         by) or of a Transfer's target (its tolerances); None for anything else."""
-        if hasattr(task, "a_ref_m") and hasattr(task, "da_corridor_m"):
+        if isinstance(task, Maintain):
             return cls(
-                float(task.a_ref_m),
-                float(task.da_corridor_m),
-                float(task.inc_ref_rad),
-                float(task.di_corridor_rad),
-                float(getattr(task, "ecc_ref", 0.0)),
+                task.a_ref_m,
+                task.da_corridor_m,
+                task.inc_ref_rad,
+                task.di_corridor_rad,
+                task.ecc_ref,
                 1e-3,
             )
-        if hasattr(task, "a_target_m") and hasattr(task, "tol_a_m"):
+        if isinstance(task, Transfer):
             return cls(
-                float(task.a_target_m),
-                float(task.tol_a_m),
+                task.a_target_m,
+                task.tol_a_m,
                 float(task.inc_target_rad),
-                float(task.tol_inc_rad),
-                float(task.ecc_target),
-                float(task.tol_ecc),
+                task.tol_inc_rad,
+                task.ecc_target,
+                task.tol_ecc,
             )
         return None
 
@@ -615,7 +616,7 @@ class AvoidancePlanner:
         pc = _screening_pc(miss2, cov2, cfg.hard_body_m)
         dist = np.linalg.norm(miss2, axis=-1)
         relevant = future[None, None, None, :]
-        need = cfg.miss_margin * d_safe
+        need: float | Array = cfg.miss_margin * d_safe
         if cfg.filter_aware:
             need = np.maximum(need, self._filter_miss(estimate, conj, miss2, d_safe))
         ok_k = (dist >= need) & (pc <= cfg.pc_margin * cfg.pc_threshold)

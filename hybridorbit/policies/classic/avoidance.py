@@ -19,9 +19,15 @@ Per decision, for every tracked object (`NavigationEstimate.debris_*`):
    RTN frame of the unperturbed orbit at TCA); the new miss is the old one minus that, projected
    on the encounter plane. For each candidate the smallest magnitude that restores miss >=
    margin * d_safe and Pc <= pc_margin * threshold for ALL tracked objects is found on a
-   geometric grid (batched Pc), and the cheapest candidate wins. Along-track impulses change
-   the mean a by 2 dv / n (1.8 km per m/s at 500 km), so candidates that would push a out of
-   ``corridor_m`` are used only if nothing else works.
+   geometric grid (batched Pc), and the cheapest candidate of the best corridor tier wins.
+   Corridor: each impulse's change of the mean a, e-vector and i (Gauss's equations at the
+   burn's argument of latitude, `impulse_element_change`: a T impulse moves a by 2 dv / n,
+   1.8 km per m/s at 500 km) is judged against the mission's corridor (`Corridor.of_task`)
+   with an execution margin (``exec_fraction`` of the change) and ``sigma_k`` sigma of the
+   estimate (`element_sigmas`). Tiers (`_impulse_costs`): inside with the margins; else no
+   further out than now; else the least exit. The plan records the return impulse (the
+   along-track one that undoes its change of a), which the keeper flies after TCA. Without a
+   corridor the a-only band ``corridor_m`` around ``a_ref`` is used.
 4. Execute as a finite burn starting at the chosen time, then return control (None) once the
    impulse is delivered; the caller's keeper (LQR) restores the reference after TCA.
 """
@@ -86,7 +92,8 @@ class AvoidanceConfig:
     max_horizon_s: float = 6000.0
     """Longest look-ahead of the prediction [s] (about one orbit)."""
     corridor_m: float = 800.0
-    """Along-track candidates must keep |mean a - a_ref| below this, if any candidate does [m].
+    """Without a mission corridor: candidates must keep |mean a - a_ref| below this, if any
+    candidate does [m].
     200 m inside the 1 km corridor: finite-burn execution and the UKF's error overshoot the
     planned da by up to ~120 m (900 m left the corridor on 3 of 20 test missions, 800 m on 1)."""
     exec_fraction: float = 0.15

@@ -29,15 +29,21 @@ SET_PINS = {
 }
 
 # policy: (Delta-v [m/s], strict success, loop steps)
+# Re-pinned once (issue 36): the LQR keeper (lqr, and the keeper of traditional, hybrid and
+# hybrid_zero) now steers on mean elements corrected by the online J2-scale fit
+# (LQRConfig.j2_ripple), and the avoidance planner judges burns on the whole corridor. On this
+# nominal-J2 mission the fit stays near c = 0: Delta-v moved by 4e-6 (traditional, hybrid_zero,
+# was 56.20350218282108), -3e-6 (hybrid, was 56.877641546852814) and 4e-5 (lqr, was
+# 60.21724198602863), steps and success unchanged; runs/sweep_v10 predates it.
 EPISODE_PINS = {
-    "traditional": (56.20350218282108, True, 288),
-    "hybrid": (56.877641546852814, True, 480),
-    "hybrid_zero": (56.20350218282108, True, 288),
+    "traditional": (56.20374913022426, True, 288),
+    "hybrid": (56.877488945632784, True, 480),
+    "hybrid_zero": (56.20374913022426, True, 288),
     "traditional_smc": (56.22545671476304, True, 288),
     "smc": (67.94921676099524, True, 522),
     "sac": (89.22682759397301, True, 350),
     "coast": (1.3374722010259215, False, 822),
-    "lqr": (60.21724198602863, True, 484),
+    "lqr": (60.21938816399671, True, 484),
 }
 
 EQUAL_WEIGHTS_COAST_PIN = (1.5967496393368992, False, 822)

@@ -123,13 +123,15 @@ def test_element_sigmas_follow_the_covariance() -> None:
     assert np.all(element_sigmas(state, 4 * cov) == pytest.approx(2 * sig))
 
 
-def test_high_perturbation_mission_keeps_the_corridor() -> None:
-    """high-perturbation-200 #8 under hybrid_zero left the corridor at t = 810 s in
-    runs/sweep_200 (and at commit 6ee6bb4): the first avoidance burn (-T 0.39 m/s, +700 m of
-    mean a) was judged on a mean a the nominal J2 put 1.2 km high; it now keeps it."""
+@pytest.mark.parametrize("method", ["hybrid_zero", "traditional"])
+def test_high_perturbation_mission_keeps_the_corridor(method: str) -> None:
+    """high-perturbation-200 #8 left the corridor at t = 810 s under both (runs/sweep_200 for
+    hybrid_zero; commit 6ee6bb4 for both): the first avoidance burn (-T 0.39 m/s, -700 m of
+    mean a) was judged on a mean a the nominal J2 put ~1.2 km high; it now keeps it, for no
+    more Delta-v than the failing flight's 69.80 m/s (+1 %)."""
     from hybridorbit.closedloop.parts import EpisodeSetup, run_named_episodes
 
-    (res,) = run_named_episodes(EpisodeSetup(method="hybrid_zero"), "high-perturbation-200", [8])
+    (res,) = run_named_episodes(EpisodeSetup(method=method), "high-perturbation-200", [8])
     m = res.metrics
     assert not m["left_corridor"] and m["success"], m["first_break"]
-    assert m["dv_total_m_s"] < 1.05 * 69.80  # the failing flight's Delta-v (sweep_200)
+    assert m["dv_total_m_s"] < 1.01 * 69.80

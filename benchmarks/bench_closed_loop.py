@@ -4,12 +4,12 @@ vector env's member-step measured in the same run.
     python benchmarks/bench_closed_loop.py [--methods traditional hybrid sac] [--sizes 1 64 256]
 
 Each size N flies the first N missions of ``test-200`` (maintain, avoid, transfer; UKF +
-filter) as one lockstep batch (`run_named_episodes`; N = 1 is the sequential loop, one
-`Navigator`), to the end of every episode, and divides the process CPU time by the
-member-steps flown. The reference is `OrbitControlVectorEnv` at 256 members stepping random
-actions (the batched physics the closed loop wraps). Printed: ms per member-step, the episodes
-per CPU-second against N = 1, the ratio to the vector env's member-step, and the process's
-peak resident memory so far (the largest N sets it).
+filter; from mission 0 again past 200) as one lockstep batch (`run_named_episodes`; N = 1 is
+the sequential loop, one `Navigator`), to the end of every episode, and divides the process
+CPU time by the member-steps flown. The reference is `OrbitControlVectorEnv` at 256 members
+stepping random actions (the batched physics the closed loop wraps). Printed: ms per
+member-step, the episodes per CPU-second against N = 1, the ratio to the vector env's
+member-step, and the process's peak resident memory so far (the largest N sets it).
 """
 
 from __future__ import annotations
@@ -47,7 +47,9 @@ def _closed_loop(method: str, n: int) -> tuple[float, int, int]:
     if n == 1:
         metrics = [run_named_episode(setup, "test-200", 0).metrics]
     else:
-        metrics = [r.metrics for r in run_named_episodes(setup, "test-200", list(range(n)))]
+        # Beyond the set's 200 missions the batch starts over at mission 0 (same work per member).
+        indices = [i % 200 for i in range(n)]
+        metrics = [r.metrics for r in run_named_episodes(setup, "test-200", indices)]
     return time.process_time() - c0, sum(m["steps"] for m in metrics), len(metrics)
 
 

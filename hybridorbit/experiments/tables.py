@@ -39,12 +39,13 @@ PAIRED_REFERENCES = ("hybrid", "sac")
 
 PAIRED_SUCCESS = (
     ("hybrid", "hybrid_zero"),
+    ("hybrid", "traditional"),
     ("hybrid", "classic"),
     ("sac", "classic"),
     ("sac", "sb3_sac"),
 )
 """Pairs whose strict success is compared per sequence (exact McNemar): what the learned planner
-adds to its own zero-planner ablation, the two learned controllers against the best classic
+adds to its own zero-planner ablation and to the traditional method, the two learned controllers against the best classic
 plan, and our SAC against Stable-Baselines3's."""
 
 

@@ -1,0 +1,379 @@
+"""3D-Nc: the expected number of collisions over the encounter, two-body curvature included.
+
+Hall (2021), "Expected Collision Rates for Tracked Satellites", J. Spacecraft Rockets 58(3),
+715-728. Each object's state at TCA is Gaussian in equinoctial elements (mean E0, covariance
+Q = K C K^T with K = dE/dX); at time t its (r, v) is linearised about an expansion point
+chosen iteratively as the peak overlap position (POP) of the two position densities (Hall
+2021 sec. III; the first iteration is Coppola 2012a's 3D-Pc). With the relative state then
+Gaussian, the collision rate is the probability flux into the hard-body sphere:
+
+    Ncdot(t) = R^2 oint N3(R u; mu_r, A) E[max(0, -u . v) | r = R u] dOmega(u)
+
+(Hall 2021 eq. 35; Coppola 2012a eq. 36), integrated over the unit sphere by Lebedev
+quadrature (5810 points, the order NASA CARA uses) and over time on a grid refined until the
+integral converges. For an isolated conjunction Nc = Pc.
+
+Time span: the linear-motion bounds of Coppola (2012b, eqs. 12-16, gamma = 1e-16) first,
+extended while the rate at an edge is not negligible, never beyond the maxima of the mean
+separation that bracket TCA (the encounter segment).
+
+Batched: every array leads with the event axis; all events and their time points go through
+the POP iteration and the sphere quadrature together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.integrate import lebedev_rule
+from scipy.special import erfc, erfcinv
+
+from hybridorbit.astro.constants import MU_EARTH
+from hybridorbit.conjunction.equinoctial import (
+    cartesian_to_equinoctial,
+    equinoctial_jacobian,
+    equinoctial_to_cartesian,
+)
+
+__all__ = ["Nc3DResult", "coppola_bounds", "nc3d_batch"]
+
+Array = NDArray[np.float64]
+
+GAMMA: float = 1e-16
+"""Coppola (2012b) tail fraction left outside the initial time bounds."""
+LEBEDEV_ORDER: int = 131
+"""Unit-sphere rule order (5810 points)."""
+FCLIP: float = 1e-4
+"""Position-covariance eigenvalues are floored at (FCLIP * HBR)^2 before inversion."""
+POP_MAXITER: int = 100
+POP_TOL: float = 1e-6
+"""POP convergence: squared Mahalanobis step of the overlap peak below this."""
+N_START: int = 65
+N_MAX: int = 4097
+REL_TOL: float = 1e-6
+"""Time-integral convergence: successive Romberg estimates agree to this fraction."""
+EDGE_REL: float = 1e-12
+"""A window edge whose rate exceeds this fraction of the peak is pushed out."""
+
+_LEB_X, _LEB_W = lebedev_rule(LEBEDEV_ORDER)
+_LEB_U: Array = np.ascontiguousarray(_LEB_X.T)
+_CHUNK: int = 64
+
+
+@dataclass(frozen=True)
+class Nc3DResult:
+    """3D-Nc over a batch of events (arrays of shape (B,))."""
+
+    pc: Array
+    """Nc = Pc (clipped to <= 1); NaN where the POP iteration failed near the peak."""
+    converged: NDArray[np.bool_]
+    """POP converged at every time point and the time integral met REL_TOL."""
+    t_lo_s: Array
+    """Start of the integrated span relative to TCA [s]."""
+    t_hi_s: Array
+    """End of the integrated span [s]."""
+    n_times: NDArray[np.int64]
+    """Time points used per event."""
+
+
+def coppola_bounds(
+    r: Array, v: Array, cov_pos: Array, hbr: Array, gamma: float = GAMMA
+) -> tuple[Array, Array]:
+    """Linear-motion conjunction time bounds (tau0, tau1) [s] (Coppola 2012b eqs. 12-16).
+
+    Shapes: r, v (B, 3) relative state at TCA, cov_pos (B, 3, 3) relative position
+    covariance [m^2], hbr (B,) [m]. Infinite where the relative speed is zero.
+    """
+    vmag = np.linalg.norm(v, axis=-1)
+    safe = vmag > 0.0
+    xh = v / np.where(safe, vmag, 1.0)[:, None]
+    yh = r - xh * np.sum(xh * r, axis=-1)[:, None]
+    yn = np.linalg.norm(yh, axis=-1)
+    # A miss exactly along v leaves y undefined: any perpendicular will do.
+    alt = np.cross(xh, np.eye(3)[np.argmin(np.abs(xh), axis=-1)])
+    yh = np.where((yn > 0.0)[:, None], yh / np.where(yn > 0.0, yn, 1.0)[:, None], alt)
+    yh = yh / np.linalg.norm(yh, axis=-1)[:, None]
+    zh = np.cross(xh, yh)
+    rot = np.stack([xh, yh, zh], axis=1)
+    ace = rot @ cov_pos @ np.swapaxes(rot, 1, 2)
+    rce = np.einsum("bij,bj->bi", rot, r)
+    eta2 = ace[:, 0, 0]
+    w = ace[:, 1:, 0]
+    b = np.linalg.solve(ace[:, 1:, 1:], w[..., None])[..., 0]
+    sv2 = np.sqrt(np.maximum(0.0, 2.0 * (eta2 - np.sum(b * w, axis=-1))))
+    q0 = np.sum(b * rce[:, 1:], axis=-1)
+    btb = np.sum(b * b, axis=-1)
+    dmin = -hbr * np.sqrt(btb)
+    dmax = hbr * np.sqrt(1.0 + btb)
+    ac = float(erfcinv(gamma))
+    with np.errstate(divide="ignore"):
+        tau0 = np.where(safe, (-ac * sv2 + q0 - dmax) / np.where(safe, vmag, 1.0), -np.inf)
+        tau1 = np.where(safe, (ac * sv2 + q0 - dmin) / np.where(safe, vmag, 1.0), np.inf)
+    return tau0, tau1
+
+
+def _inv_clipped(a: Array, floor: Array) -> tuple[Array, Array]:
+    """Inverse and log-determinant of symmetric (..., 3, 3) with eigenvalues >= floor (...)."""
+    w, q = np.linalg.eigh(a)
+    w = np.maximum(w, floor[..., None])
+    inv = (q / w[..., None, :]) @ np.swapaxes(q, -1, -2)
+    return inv, np.sum(np.log(w), axis=-1)
+
+
+def _sym(a: Array) -> Array:
+    return 0.5 * (a + np.swapaxes(a, -1, -2))
+
+
+def _mv(m: Array, x: Array) -> Array:
+    return np.einsum("...ij,...j->...i", m, x)
+
+
+def _lm_diff(lb: Array, ls: Array) -> Array:
+    """Mean-longitude difference lb - ls wrapped to (-pi/2, pi/2] as arcsin(sin(.))."""
+    return np.arcsin(np.clip(np.sin(lb - ls), -1.0, 1.0))
+
+
+def _pop(
+    t: Array, e1: Array, q1: Array, e2: Array, q2: Array, hbr: Array, mu: float
+) -> tuple[Array, Array, Array, Array, NDArray[np.bool_]]:
+    """Peak-overlap expansion for each (event, time) row (Hall 2021 sec. III.B).
+
+    Shapes: t (M,), e* (M, 6), q* (M, 6, 6), hbr (M,). Returns the relative mode position
+    and velocity ru, vu (M, 3), the relative (r, v) covariance ps (M, 6, 6), the 3D
+    Mahalanobis distance squared of ru (M,) [filled later] and the convergence flags (M,).
+    """
+    m = t.shape[0]
+    floor = (FCLIP * hbr) ** 2
+    rem = hbr[:, None, None] ** 2 * np.eye(3)
+    xs1, js1 = equinoctial_jacobian(e1, t, mu)
+    xs2, js2 = equinoctial_jacobian(e2, t, mu)
+    es1, es2 = e1.copy(), e2.copy()
+    mup_old = np.full((m, 3), np.nan)
+    mup_old2 = np.full((m, 3), np.nan)
+    done = np.zeros(m, dtype=bool)
+    ok = np.zeros(m, dtype=bool)
+    for it in range(POP_MAXITER + 1):
+        act = ~done
+        if not act.any():
+            break
+        d1 = np.concatenate([e1[:, :5] - es1[:, :5], _lm_diff(e1[:, 5:], es1[:, 5:])], axis=1)
+        d2 = np.concatenate([e2[:, :5] - es2[:, :5], _lm_diff(e2[:, 5:], es2[:, 5:])], axis=1)
+        xu1 = xs1 + _mv(js1, d1)
+        xu2 = xs2 + _mv(js2, d2)
+        p1 = _sym(js1 @ q1 @ np.swapaxes(js1, 1, 2))
+        p2 = _sym(js2 @ q2 @ np.swapaxes(js2, 1, 2))
+        a1inv, _ = _inv_clipped(p1[:, :3, :3], floor)
+        a2inv, _ = _inv_clipped(p2[:, :3, :3], floor)
+        sigp = np.linalg.inv(a1inv + a2inv)
+        mup = _mv(sigp, _mv(a1inv, xu1[:, :3]) + _mv(a2inv, xu2[:, :3]))
+        if it > 35:
+            mup = 0.5 * (mup + mup_old)
+        sig_rem_inv = np.linalg.inv(sigp + rem)
+        v1p = xu1[:, 3:] + _mv(p1[:, 3:, :3] @ a1inv, mup - xu1[:, :3])
+        v2p = xu2[:, 3:] + _mv(p2[:, 3:, :3] @ a2inv, mup - xu2[:, :3])
+        if it > 0:
+            dm = mup_old - mup
+            dmd2 = np.einsum("mi,mij,mj->m", dm, sig_rem_inv, dm)
+            dmo = mup_old2 - mup
+            dmd2o = np.einsum("mi,mij,mj->m", dmo, sig_rem_inv, dmo)
+            # Slow or oscillating iterations are accepted at a looser tolerance, as in Hall's
+            # reference implementation (1e-6 until 25 iterations, 1e-3 from 35).
+            frac = np.clip((it - 25) / 10.0, 0.0, 1.0)
+            tol = np.exp((1.0 - frac) * np.log(POP_TOL) + frac * np.log(1e-3))
+            conv = (dmd2 <= POP_TOL) | ((it > 15) & ((dmd2o <= POP_TOL) | (dmd2 <= tol)))
+            newly = act & conv
+            ok |= newly
+            done |= newly
+        if it == POP_MAXITER:
+            done[:] = True
+        new1 = cartesian_to_equinoctial(np.concatenate([mup, v1p], axis=1), mu)
+        new2 = cartesian_to_equinoctial(np.concatenate([mup, v2p], axis=1), mu)
+        bad = ~(np.isfinite(new1).all(axis=1) & np.isfinite(new2).all(axis=1))
+        fail = act & bad
+        done |= fail
+        ok &= ~fail
+        upd = act & ~bad
+        new1[:, 5] = np.mod(new1[:, 5] - new1[:, 0] * t, 2.0 * np.pi)
+        new2[:, 5] = np.mod(new2[:, 5] - new2[:, 0] * t, 2.0 * np.pi)
+        es1 = np.where(upd[:, None], new1, es1)
+        es2 = np.where(upd[:, None], new2, es2)
+        xn1, jn1 = equinoctial_jacobian(es1[upd], t[upd], mu)
+        xn2, jn2 = equinoctial_jacobian(es2[upd], t[upd], mu)
+        xs1[upd], js1[upd], xs2[upd], js2[upd] = xn1, jn1, xn2, jn2
+        mup_old2 = np.where(act[:, None], mup_old, mup_old2)
+        mup_old = np.where(act[:, None], mup, mup_old)
+    d1 = np.concatenate([e1[:, :5] - es1[:, :5], _lm_diff(e1[:, 5:], es1[:, 5:])], axis=1)
+    d2 = np.concatenate([e2[:, :5] - es2[:, :5], _lm_diff(e2[:, 5:], es2[:, 5:])], axis=1)
+    xu1 = xs1 + _mv(js1, d1)
+    xu2 = xs2 + _mv(js2, d2)
+    ps = _sym(js1 @ q1 @ np.swapaxes(js1, 1, 2)) + _sym(js2 @ q2 @ np.swapaxes(js2, 1, 2))
+    return xu2[:, :3] - xu1[:, :3], xu2[:, 3:] - xu1[:, 3:], ps, mup_old, ok
+
+
+def _sphere_rate(ru: Array, vu: Array, ps: Array, hbr: Array) -> tuple[Array, Array]:
+    """Collision rate Ncdot (M,) [1/s] and Mahalanobis distance^2 of ru (M,)."""
+    floor = (FCLIP * hbr) ** 2
+    ainv, logdet = _inv_clipped(ps[:, :3, :3], floor)
+    bs = ps[:, 3:, :3] @ ainv
+    csp = ps[:, 3:, 3:] - bs @ np.swapaxes(ps[:, 3:, :3], 1, 2)
+    log_z = 1.5 * np.log(2.0 * np.pi) + 0.5 * logdet
+    md2 = np.einsum("mi,mij,mj->m", ru, ainv, ru)
+    out = np.empty(ru.shape[0])
+    u = _LEB_U
+    for s in range(0, ru.shape[0], _CHUNK):
+        sl = slice(s, s + _CHUNK)
+        h = hbr[sl, None, None]
+        dr = h * u[None] - ru[sl, None, :]
+        q = np.einsum("mij,mpj->mpi", ainv[sl], dr)
+        d2 = np.sum(dr * q, axis=-1)
+        mv = vu[sl, None, :] + np.einsum("mij,mpj->mpi", bs[sl], dr)
+        nu0 = np.sum(u[None] * mv, axis=-1)
+        sig2 = np.einsum("pi,mij,pj->mp", u, csp[sl], u)
+        sig = np.sqrt(np.maximum(sig2, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = nu0 / (sig * np.sqrt(2.0))
+            flux = sig * (np.exp(-x * x) - np.sqrt(np.pi) * x * erfc(x)) / np.sqrt(2.0 * np.pi)
+        # sigma -> 0: the flux is the deterministic inflow max(0, -u.v) (Coppola 2012a eq. 39).
+        flux = np.where(sig2 > 0.0, flux, np.maximum(0.0, -nu0))
+        dens = np.exp(-log_z[sl, None] - 0.5 * d2)
+        out[sl] = hbr[sl] ** 2 * np.sum(flux * dens * _LEB_W, axis=-1)
+    out = np.where(out > 1e-300, out, 0.0)
+    return out, md2
+
+
+def _rate(
+    t: Array, e1: Array, q1: Array, e2: Array, q2: Array, hbr: Array, mu: float
+) -> tuple[Array, NDArray[np.bool_]]:
+    """Ncdot at rows of (event, time), flattened: shapes (M,) each."""
+    ru, vu, ps, _, ok = _pop(t, e1, q1, e2, q2, hbr, mu)
+    rate, _ = _sphere_rate(ru, vu, ps, hbr)
+    return np.where(ok, rate, 0.0), ok
+
+
+def _segment_limits(e1: Array, e2: Array, taum: Array, mu: float) -> tuple[Array, Array]:
+    """Times of the mean-separation maxima bracketing TCA [s] (else +-half the shorter period)."""
+    p1 = 2.0 * np.pi / e1[:, 0]
+    p2 = 2.0 * np.pi / e2[:, 0]
+    span = np.minimum(1.1 * np.maximum(p1, p2), 2.2 * np.minimum(p1, p2))
+    s = np.linspace(-1.0, 1.0, 2001)
+    ts = span[:, None] * s
+    x1 = equinoctial_to_cartesian(e1[:, None, :], ts, mu)
+    x2 = equinoctial_to_cartesian(e2[:, None, :], ts, mu)
+    d2 = np.sum((x2[..., :3] - x1[..., :3]) ** 2, axis=-1)
+    half = 0.5 * np.minimum(p1, p2)
+    lo, hi = -half.copy(), half.copy()
+    peak = np.zeros_like(d2, dtype=bool)
+    peak[:, 1:-1] = (d2[:, 1:-1] >= d2[:, :-2]) & (d2[:, 1:-1] >= d2[:, 2:])
+    for b in range(e1.shape[0]):
+        tp = ts[b][peak[b]]
+        below = tp[tp < min(0.0, taum[b])]
+        above = tp[tp > max(0.0, taum[b])]
+        if below.size and above.size:
+            lo[b], hi[b] = below.max(), above.min()
+    return lo, hi
+
+
+def _trapz(t: Array, y: Array) -> Array:
+    return np.sum(0.5 * (y[:, 1:] + y[:, :-1]) * np.diff(t, axis=1), axis=1)
+
+
+def nc3d_batch(
+    r1: Array,
+    v1: Array,
+    cov1: Array,
+    r2: Array,
+    v2: Array,
+    cov2: Array,
+    hbr: Array,
+    mu: float = MU_EARTH,
+) -> Nc3DResult:
+    """Hall (2021) 3D-Nc for B events at once.
+
+    Shapes: r* (B, 3) [m], v* (B, 3) [m/s], cov* (B, 6, 6) ECI [m^2, m^2/s, m^2/s^2],
+    hbr (B,) [m]. States are each object's mean at the nominal TCA; inputs are assumed
+    validated (see :mod:`hybridorbit.conjunction.api`).
+    """
+    nb = r1.shape[0]
+    x1 = np.concatenate([r1, v1], axis=1)
+    x2 = np.concatenate([r2, v2], axis=1)
+    e1 = cartesian_to_equinoctial(x1, mu)
+    e2 = cartesian_to_equinoctial(x2, mu)
+    _, j1 = equinoctial_jacobian(e1, 0.0, mu)
+    _, j2 = equinoctial_jacobian(e2, 0.0, mu)
+    k1 = np.linalg.inv(j1)
+    k2 = np.linalg.inv(j2)
+    q1 = _sym(k1 @ cov1 @ np.swapaxes(k1, 1, 2))
+    q2 = _sym(k2 @ cov2 @ np.swapaxes(k2, 1, 2))
+    tau0, tau1 = coppola_bounds(r2 - r1, v2 - v1, cov1[:, :3, :3] + cov2[:, :3, :3], hbr)
+    taum = np.where(np.isfinite(tau0 + tau1), 0.5 * (tau0 + tau1), 0.0)
+    t_min, t_max = _segment_limits(e1, e2, taum, mu)
+    lo = np.maximum(tau0, t_min)
+    hi = np.minimum(tau1, t_max)
+    outside = (hi <= lo) | ~np.isfinite(lo) | ~np.isfinite(hi)
+    lo = np.where(outside, t_min, lo)
+    hi = np.where(outside, t_max, hi)
+
+    def rates(idx: NDArray[np.int64], t: Array) -> tuple[Array, NDArray[np.bool_]]:
+        k = t.shape[1]
+        rows = np.repeat(idx, k)
+        out, ok = _rate(t.ravel(), e1[rows], q1[rows], e2[rows], q2[rows], hbr[rows], mu)
+        return out.reshape(len(idx), k), ok.reshape(len(idx), k)
+
+    pc = np.zeros(nb)
+    conv = np.zeros(nb, dtype=bool)
+    n_times = np.zeros(nb, dtype=np.int64)
+    # Stage 1: push each window's edges out while the rate there is not negligible.
+    s = np.linspace(0.0, 1.0, N_START)
+    todo = np.arange(nb)
+    for _ in range(12):
+        t = lo[todo, None] + (hi - lo)[todo, None] * s
+        y, _ok = rates(todo, t)
+        peak = y.max(axis=1)
+        width = hi[todo] - lo[todo]
+        grow_lo = (y[:, 0] > EDGE_REL * peak) & (lo[todo] > t_min[todo])
+        grow_hi = (y[:, -1] > EDGE_REL * peak) & (hi[todo] < t_max[todo])
+        lo[todo] = np.where(grow_lo, np.maximum(lo[todo] - width, t_min[todo]), lo[todo])
+        hi[todo] = np.where(grow_hi, np.minimum(hi[todo] + width, t_max[todo]), hi[todo])
+        # Then trim to the part that carries the rate (one grid step of margin).
+        sig = y > EDGE_REL * peak[:, None]
+        keep = ~(grow_lo | grow_hi) & sig.any(axis=1)
+        for i in np.nonzero(keep)[0]:
+            nz = np.nonzero(sig[i])[0]
+            a, b = max(nz[0] - 1, 0), min(nz[-1] + 1, N_START - 1)
+            lo[todo[i]], hi[todo[i]] = t[i, a], t[i, b]
+        todo = todo[~keep & (peak > 0.0)]
+        if todo.size == 0:
+            break
+    # Stage 2: halve the step until successive Romberg (Simpson) estimates agree.
+    n = N_START
+    todo = np.arange(nb)
+    t = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n)
+    y, ok = rates(todo, t)
+    prev_trap = _trapz(t, y)
+    prev_est = prev_trap.copy()
+    all_ok = ok.all(axis=1)
+    while todo.size and n < N_MAX:
+        n2 = 2 * n - 1
+        mid = 0.5 * (t[:, 1:] + t[:, :-1])
+        ym, okm = rates(todo, mid)
+        tt = np.empty((len(todo), n2))
+        yy = np.empty((len(todo), n2))
+        tt[:, 0::2], tt[:, 1::2] = t, mid
+        yy[:, 0::2], yy[:, 1::2] = y, ym
+        trap = _trapz(tt, yy)
+        est = (4.0 * trap - prev_trap) / 3.0
+        all_ok[todo] &= okm.all(axis=1)
+        good = np.abs(est - prev_est) <= REL_TOL * np.abs(est)
+        pc[todo] = est
+        n_times[todo] = n2
+        conv[todo[good]] = True
+        keep = ~good
+        todo, t, y = todo[keep], tt[keep], yy[keep]
+        prev_trap, prev_est = trap[keep], est[keep]
+        n = n2
+    pc = np.clip(pc, 0.0, 1.0)
+    return Nc3DResult(
+        pc=pc, converged=conv & all_ok, t_lo_s=lo, t_hi_s=hi, n_times=n_times
+    )

@@ -377,3 +377,33 @@ def nc3d_batch(
     return Nc3DResult(
         pc=pc, converged=conv & all_ok, t_lo_s=lo, t_hi_s=hi, n_times=n_times
     )
+
+
+def equinoctial_gaussians(
+    r1: Array, v1: Array, cov1: Array, r2: Array, v2: Array, cov2: Array, mu: float = MU_EARTH
+) -> tuple[Array, Array, Array, Array]:
+    """Mean elements (B, 6) and element covariances (B, 6, 6) of both objects at TCA."""
+    out = []
+    for r, v, c in ((r1, v1, cov1), (r2, v2, cov2)):
+        e = cartesian_to_equinoctial(np.concatenate([r, v], axis=1), mu)
+        _, j = equinoctial_jacobian(e, 0.0, mu)
+        k = np.linalg.inv(j)
+        out += [e, _sym(k @ c @ np.swapaxes(k, 1, 2))]
+    return out[0], out[1], out[2], out[3]
+
+
+def curvilinear_q(
+    t: Array, e1: Array, q1: Array, e2: Array, q2: Array, hbr: Array, mu: float = MU_EARTH
+) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Hall's modified Mahalanobis function Q(t) = MD^2 + ln det A at the POP, and |v_u|.
+
+    Shapes: t (B, k) [s]; elements and covariances (B, 6) / (B, 6, 6); hbr (B,).
+    Returns Q (B, k) (A in m^2), the relative mode speed (B, k) [m/s] and POP convergence.
+    """
+    b, k = t.shape
+    rows = np.repeat(np.arange(b), k)
+    ru, vu, ps, _, ok = _pop(t.ravel(), e1[rows], q1[rows], e2[rows], q2[rows], hbr[rows], mu)
+    ainv, logdet = _inv_clipped(ps[:, :3, :3], (FCLIP * hbr[rows]) ** 2)
+    md2 = np.einsum("mi,mij,mj->m", ru, ainv, ru)
+    q = (md2 + logdet).reshape(b, k)
+    return q, np.linalg.norm(vu, axis=1).reshape(b, k), ok.reshape(b, k)

@@ -19,7 +19,7 @@ from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.cli.assess import main
 from hybridorbit.conjunction.cdm import Conjunction, read_cdm, read_cdms
-from hybridorbit.conjunction.probability import collision_probability
+from hybridorbit.conjunction.probability import foster_pc
 from hybridorbit.experiments.assess import Assessment, assess, method_validity, propagate_coast
 from tests.cdm_data import shared_cdm_dir
 from tests.cli_helpers import REPO, assert_refused, refusals, run_module
@@ -112,7 +112,7 @@ def brute_force_min_dv(rec: Conjunction, lead_orbits: float, pc_max: float) -> f
         out = _coast_fixed(rows, lead, _sc(b1))
         r_rel = s_tca[:3] - out[:, :3]
         v_rel = s_tca[3:6] - out[:, 3:6]
-        return np.atleast_1d(collision_probability(r_rel, v_rel, cov, rec.hbr_m))
+        return np.atleast_1d(foster_pc(r_rel, v_rel, cov, rec.hbr_m))
 
     mags = np.geomspace(1e-4, 3.0, 36)
     pc = pcs((dirs[:, None, :] * mags[None, :, None]).reshape(-1, 3)).reshape(300, -1)

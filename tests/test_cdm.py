@@ -20,7 +20,7 @@ from hybridorbit.conjunction.cdm import (
     read_cdm,
     read_cdms,
 )
-from hybridorbit.conjunction.probability import collision_probability
+from hybridorbit.conjunction.probability import foster_pc
 from tests.cdm_data import shared_cdm_dir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,7 +36,7 @@ def _expected(folder: Path) -> dict[str, dict[str, str]]:
 
 def _pc(rec: Conjunction) -> float:
     return float(
-        collision_probability(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m)
+        foster_pc(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m)
     )
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from hybridorbit.conjunction.cdm import CDMError, Conjunction, parse_cdm, read_cdm
-from hybridorbit.conjunction.probability import collision_probability
+from hybridorbit.conjunction.probability import foster_pc
 from hybridorbit.experiments.assess import assess, plan_avoidance
 from tests.cdm_data import LOCAL_CDM_DIR, shared_cdm_dir
 from tests.cli_helpers import run_module
@@ -136,7 +136,7 @@ def test_hbr_override_has_the_range_of_the_hbr_flag(hbr: float) -> None:
 
 def _pc(rec: Conjunction) -> float:
     return float(
-        collision_probability(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m)
+        foster_pc(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m)
     )
 
 

@@ -8,7 +8,7 @@ For each CDM (CCSDS 508.0-B-1, read by :mod:`hybridorbit.conjunction.cdm`):
 * miss distance, relative speed and the 2D Pc (Foster & Estes 1992) on the message's states
   and covariances as written (each object's RTN covariance rotated to ECI with its own state,
   position blocks summed, projected on the encounter plane):
-  :func:`hybridorbit.conjunction.probability.collision_probability`;
+  :func:`hybridorbit.conjunction.probability.foster_pc`;
 * whether the 2D (short-encounter) method is valid (:func:`method_validity`);
 * when Pc > pc_max, the smallest impulsive Delta-v of the primary, applied ``lead_orbits``
   primary periods before TCA, that brings Pc to pc_max (:func:`plan_avoidance`).

@@ -57,6 +57,9 @@ REL_TOL: float = 1e-6
 EDGE_REL: float = 1e-12
 """A window edge whose rate exceeds this fraction of the peak is pushed out."""
 
+QUANTILES: Array = np.array([0.05, 0.25, 0.5, 0.75, 0.95])
+"""Fractions of Nc whose accrual times are reported (Monte Carlo proposal planes)."""
+
 _LEB_X, _LEB_W = lebedev_rule(LEBEDEV_ORDER)
 _LEB_U: Array = np.ascontiguousarray(_LEB_X.T)
 _CHUNK: int = 64
@@ -76,6 +79,10 @@ class Nc3DResult:
     """End of the integrated span [s]."""
     n_times: NDArray[np.int64]
     """Time points used per event."""
+    t_peak_s: Array
+    """Time of the largest collision rate relative to TCA [s]."""
+    t_quantiles_s: Array
+    """Times (B, 5) by which 5, 25, 50, 75, 95 % of Nc has accrued [s]."""
 
 
 def coppola_bounds(
@@ -275,6 +282,15 @@ def _segment_limits(e1: Array, e2: Array, taum: Array, mu: float) -> tuple[Array
     return lo, hi
 
 
+def _quantile_times(t: Array, y: Array) -> Array:
+    """Times (B, 5) at which the cumulative trapezoid integral reaches ``QUANTILES``."""
+    cum = np.concatenate(
+        [np.zeros((t.shape[0], 1)), np.cumsum(0.5 * (y[:, 1:] + y[:, :-1]) * np.diff(t), 1)], 1
+    )
+    tot = np.where(cum[:, -1] > 0.0, cum[:, -1], 1.0)
+    return np.stack([np.interp(QUANTILES, c / tt, ti) for c, tt, ti in zip(cum, tot, t)])
+
+
 def _trapz(t: Array, y: Array) -> Array:
     return np.sum(0.5 * (y[:, 1:] + y[:, :-1]) * np.diff(t, axis=1), axis=1)
 
@@ -324,6 +340,8 @@ def nc3d_batch(
     pc = np.zeros(nb)
     conv = np.zeros(nb, dtype=bool)
     n_times = np.zeros(nb, dtype=np.int64)
+    t_peak = np.zeros(nb)
+    t_q = np.zeros((nb, QUANTILES.size))
     # Stage 1: push each window's edges out while the rate there is not negligible.
     s = np.linspace(0.0, 1.0, N_START)
     todo = np.arange(nb)
@@ -367,6 +385,8 @@ def nc3d_batch(
         all_ok[todo] &= okm.all(axis=1)
         good = np.abs(est - prev_est) <= REL_TOL * np.abs(est)
         pc[todo] = est
+        t_peak[todo] = tt[np.arange(len(todo)), np.argmax(yy, axis=1)]
+        t_q[todo] = _quantile_times(tt, yy)
         n_times[todo] = n2
         conv[todo[good]] = True
         keep = ~good
@@ -375,7 +395,13 @@ def nc3d_batch(
         n = n2
     pc = np.clip(pc, 0.0, 1.0)
     return Nc3DResult(
-        pc=pc, converged=conv & all_ok, t_lo_s=lo, t_hi_s=hi, n_times=n_times
+        pc=pc,
+        converged=conv & all_ok,
+        t_lo_s=lo,
+        t_hi_s=hi,
+        n_times=n_times,
+        t_peak_s=t_peak,
+        t_quantiles_s=t_q,
     )
 
 

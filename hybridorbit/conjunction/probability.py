@@ -36,9 +36,9 @@ __all__ = [
     "COV_EIG_FLOOR_REL",
     "COV_NEG_TOL_REL",
     "closest_approach",
-    "collision_probability",
     "collision_probability_2d",
     "encounter_frame",
+    "foster_pc",
     "remediate_covariance",
 ]
 
@@ -304,7 +304,7 @@ def collision_probability_2d(
     return fn(xm, ym, sx, sy, radius)
 
 
-def collision_probability(
+def foster_pc(
     r_rel: ArrayLike,
     v_rel: ArrayLike,
     cov: ArrayLike,

@@ -17,9 +17,9 @@ from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.conjunction.cdm import Conjunction
 from hybridorbit.conjunction.probability import (
     closest_approach,
-    collision_probability,
     collision_probability_2d,
     encounter_frame,
+    foster_pc,
 )
 
 Array = NDArray[np.float64]
@@ -339,7 +339,7 @@ def true_encounter(
         shift = shift + t_ca
     r_rel, v_rel = s[:, :3] - p[:, :3], s[:, 3:] - p[:, 3:]
     _, _, miss = closest_approach(r_rel, v_rel)
-    pc = collision_probability(r_rel, v_rel, cov_pos, hbr_m)
+    pc = foster_pc(r_rel, v_rel, cov_pos, hbr_m)
     return shift, miss, np.atleast_1d(pc)
 
 
@@ -584,7 +584,7 @@ def assess(
     v_rel = np.stack([r.v_rel_m_s for r in records])
     cov = np.stack([r.cov_pos_combined_eci for r in records])
     hbr = np.array([r.hbr_m for r in records])
-    pc = np.atleast_1d(collision_probability(r_rel, v_rel, cov, hbr))
+    pc = np.atleast_1d(foster_pc(r_rel, v_rel, cov, hbr))
     need = [i for i in range(len(records)) if pc[i] > pc_max]
     plans = plan_avoidance([records[i] for i in need], pc_max, lead_orbits)
     by_index = dict(zip(need, plans, strict=True))

@@ -31,7 +31,7 @@ SUMMARY_KEYS = (
 
 def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
     """Miss and Pc before (the CDM as written) and after (the flown trajectory)."""
-    from hybridorbit.conjunction.probability import collision_probability
+    from hybridorbit.conjunction.probability import foster_pc
     from hybridorbit.mission.from_cdm import flown_encounter
 
     flown = flown_encounter(record, series)
@@ -39,7 +39,7 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
         "message_id": record.message_id,
         "miss_cdm_m": float(np.linalg.norm(record.r_rel_m)),
         "pc_cdm_geometry": float(
-            collision_probability(
+            foster_pc(
                 record.r_rel_m, record.v_rel_m_s, record.cov_pos_combined_eci, record.hbr_m
             )
         ),

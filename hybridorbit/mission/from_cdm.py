@@ -142,7 +142,7 @@ def flown_encounter(record: Conjunction, series: dict[str, Any]) -> dict[str, fl
     :returns: ``miss_m``, ``pc``, ``t_ca_s`` (mission time of the closest approach) and
         ``relative_speed_m_s``.
     """
-    from hybridorbit.conjunction.probability import closest_approach, collision_probability
+    from hybridorbit.conjunction.probability import closest_approach, foster_pc
 
     t = np.asarray(series["t_s"], dtype=np.float64)
     rel = np.asarray(series["debris_state"])[:, 0, :6] - np.asarray(series["truth_state"])[:, :6]
@@ -157,7 +157,7 @@ def flown_encounter(record: Conjunction, series: dict[str, Any]) -> dict[str, fl
     miss = r + v * tau[:, None]
     dist = np.linalg.norm(miss, axis=1)
     k = int(np.argmin(dist))
-    pc = collision_probability(miss[k], v[k], record.cov_pos_combined_eci, record.hbr_m)
+    pc = foster_pc(miss[k], v[k], record.cov_pos_combined_eci, record.hbr_m)
     return {
         "miss_m": float(dist[k]),
         "pc": float(pc),

@@ -25,9 +25,9 @@ from scipy import integrate, stats
 
 from hybridorbit.conjunction.probability import (
     closest_approach,
-    collision_probability,
     collision_probability_2d,
     encounter_frame,
+    foster_pc,
     remediate_covariance,
 )
 
@@ -121,7 +121,7 @@ def test_published_cases_through_3d_api_any_orientation() -> None:
         cov3 = q @ np.diag([sx**2, sy**2, 1e6]) @ q.T
         v_rel = q @ np.array([0.0, 0.0, 1.0]) * 10e3
         r_rel = q @ np.array([xm, ym, 0.0]) + v_rel * rng.uniform(-2.0, 2.0)
-        pc = float(collision_probability(r_rel, v_rel, cov3, radius))
+        pc = float(foster_pc(r_rel, v_rel, cov3, radius))
         assert abs(pc - exact) <= tol
 
 
@@ -146,7 +146,7 @@ def test_cara_omitron_case_01_3d() -> None:
         ]
     )
     km = 1000.0
-    pc = float(collision_probability((r2 - r1) * km, (v2 - v1) * km, (c1 + c2) * km**2, 20.0))
+    pc = float(foster_pc((r2 - r1) * km, (v2 - v1) * km, (c1 + c2) * km**2, 20.0))
     assert pc == pytest.approx(2.70601573490125e-05, rel=1e-3)
     # Symmetric cov entries [1,2]/[2,1] differ in the last digit: remediation symmetrises.
 
@@ -243,10 +243,10 @@ def test_batched_pc_matches_loop() -> None:
     v_rel = rng.normal(size=(n, 3)) * 7e3
     a = rng.normal(size=(n, 3, 3)) * 50.0
     cov = a @ np.swapaxes(a, -1, -2) + np.eye(3) * 10.0
-    pcs = collision_probability(r_rel, v_rel, cov, 10.0)
+    pcs = foster_pc(r_rel, v_rel, cov, 10.0)
     assert pcs.shape == (n,)
     for i in range(n):
-        assert float(collision_probability(r_rel[i], v_rel[i], cov[i], 10.0)) == pytest.approx(
+        assert float(foster_pc(r_rel[i], v_rel[i], cov[i], 10.0)) == pytest.approx(
             pcs[i], rel=1e-12, abs=1e-300
         )
 
@@ -306,7 +306,7 @@ def test_remediation_of_near_singular_covariance() -> None:
     assert w.min() > 0.0
     np.testing.assert_allclose(fixed, 1e4 * np.outer(u, u), atol=1e-6)
     # The degenerate Gaussian still gives the 1D answer: P(|N(m, s^2)| < R)-like.
-    pc = float(collision_probability([0.0, 0.0, 0.0], [1.0, -1.0, 0.5], cov, 5.0))
+    pc = float(foster_pc([0.0, 0.0, 0.0], [1.0, -1.0, 0.5], cov, 5.0))
     assert 0.0 < pc < 1.0
 
 
@@ -321,16 +321,16 @@ def test_remediation_of_near_singular_covariance() -> None:
 )
 def test_bad_covariance_raises(cov: np.ndarray, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        collision_probability([100.0, 0.0, 0.0], [0.0, 7e3, 0.0], cov, 10.0)
+        foster_pc([100.0, 0.0, 0.0], [0.0, 7e3, 0.0], cov, 10.0)
 
 
 def test_bad_inputs_raise() -> None:
     cov = np.eye(3) * 100.0
     with pytest.raises(ValueError, match="hard_body_radius"):
-        collision_probability([100.0, 0.0, 0.0], [0.0, 7e3, 0.0], cov, 0.0)
+        foster_pc([100.0, 0.0, 0.0], [0.0, 7e3, 0.0], cov, 0.0)
     with pytest.raises(ValueError, match="v_rel must be non-zero"):
-        collision_probability([100.0, 0.0, 0.0], [0.0, 0.0, 0.0], cov, 10.0)
+        foster_pc([100.0, 0.0, 0.0], [0.0, 0.0, 0.0], cov, 10.0)
     with pytest.raises(ValueError, match="method="):
-        collision_probability([100.0, 0.0, 0.0], [0.0, 7e3, 0.0], cov, 10.0, method="alfano")  # type: ignore[arg-type]
+        foster_pc([100.0, 0.0, 0.0], [0.0, 7e3, 0.0], cov, 10.0, method="alfano")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="finite"):
         closest_approach([np.nan, 0.0, 0.0], [1.0, 0.0, 0.0])

@@ -9,7 +9,7 @@ import pytest
 
 from hybridorbit.astro.dynamics import propagate
 from hybridorbit.astro.maneuvers import avoidance_dv_lower_bound
-from hybridorbit.conjunction.probability import closest_approach, collision_probability
+from hybridorbit.conjunction.probability import closest_approach, foster_pc
 from hybridorbit.mission.encounters import debris_spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.mission.scenarios import get_scenario_set
@@ -82,7 +82,7 @@ def test_typical_encounter_is_avoided_with_a_small_impulse():
     assert math.isfinite(planner.last_trigger_pc) and planner.last_trigger_pc == plan.trigger_pc
     # Truth after the manoeuvre: outside d_safe and below the Pc threshold.
     assert miss_d >= d.d_safe_m
-    pc = float(collision_probability(miss_v, v_rel, COV[:3, :3], 10.0))
+    pc = float(foster_pc(miss_v, v_rel, COV[:3, :3], 10.0))
     assert pc < 1e-4
     # The impulse is within a small factor of the linearised lower bound for that lead time.
     lead = plan.t_ca_s - plan.t_burn_s

@@ -40,9 +40,9 @@ from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.conjunction.probability import (
     closest_approach,
-    collision_probability,
     collision_probability_2d,
     encounter_frame,
+    foster_pc,
     remediate_covariance,
 )
 from hybridorbit.mission.estimate import NavigationEstimate
@@ -213,7 +213,7 @@ def assess(
     cov = c6[:, :3, :3] + tau * (c6[:, :3, 3:] + c6[:, 3:, :3]) + tau**2 * c6[:, 3:, 3:]
     # A perfect-knowledge track has zero covariance; a floor keeps the Gaussian proper.
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2)) + sigma_floor_m**2 * np.eye(3)
-    pc = np.atleast_1d(collision_probability(miss, v_rel, cov, hard_body_m))
+    pc = np.atleast_1d(foster_pc(miss, v_rel, cov, hard_body_m))
     return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca)
 
 

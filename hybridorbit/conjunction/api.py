@@ -1,0 +1,412 @@
+"""One entry point for every Pc method: ``collision_probability`` and its CDM and batch forms.
+
+Inputs are both objects' ECI states at the nominal TCA [m, m/s] and 6x6 ECI covariances
+[m^2, m^2/s, m^2/s^2]; the result names the method used and why, and carries a confidence
+interval where the method is statistical (Monte Carlo).
+
+Methods (``METHODS``):
+
+- ``"foster"``: Foster & Estes (1992) 2D Pc from the states as given
+  (:func:`hybridorbit.conjunction.probability.foster_pc`).
+- ``"circle"``: the same PcCircle-grade 2D integral after moving both states and covariances
+  to the exact two-body TCA (:mod:`hybridorbit.conjunction.tca`), as NASA CARA's "Pc2D".
+- ``"nc3d"``: Hall (2021) 3D-Nc (:mod:`hybridorbit.conjunction.nc3d`).
+- ``"mc"``: Monte Carlo with importance sampling (:mod:`hybridorbit.conjunction.monte_carlo`).
+- ``"maxpc_dilution"``: the largest Foster Pc over a scale factor k on both covariances
+  (k^2 C), the covariance-dilution bound of Alfano (2005, "Relating position uncertainty to
+  maximum conjunction probability", J. Astronaut. Sci. 53(2)).
+- ``"auto"``: Foster where the 2D assumptions are shown to hold for the event, 3D-Nc
+  otherwise (:mod:`hybridorbit.conjunction.choice`).
+
+Bad input raises ValueError with one line naming the field and its allowed range. A
+covariance is symmetrised; eigenvalues of the 6x6 that are negative by less than
+``COV_NEG_TOL_REL`` of the largest (round-off of upstream transforms) are clipped to zero and
+the repair is reported in ``PcResult.repairs`` (CARA's eigenvalue-clipping practice, Hall et
+al. 2017, AAS 17-567); a clearly indefinite covariance is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize_scalar
+
+from hybridorbit.conjunction.cdm import Conjunction
+from hybridorbit.conjunction.cdm_xml import read_cdm_any
+from hybridorbit.conjunction.choice import choose_method
+from hybridorbit.conjunction.monte_carlo import MC_MAX_SAMPLES, Propagator, pc_monte_carlo
+from hybridorbit.conjunction.nc3d import equinoctial_gaussians, nc3d_batch
+from hybridorbit.conjunction.probability import COV_NEG_TOL_REL, foster_pc
+from hybridorbit.conjunction.tca import refine_tca
+
+__all__ = [
+    "METHODS",
+    "PcResult",
+    "collision_probability",
+    "collision_probability_batch",
+    "collision_probability_from_cdm",
+    "conjunction_arrays",
+]
+
+Array = NDArray[np.float64]
+Method = Literal["foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto"]
+
+METHODS: tuple[str, ...] = ("foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto")
+"""Method names accepted by :func:`collision_probability`."""
+
+_REASONS = {
+    "foster": "requested: Foster 2D at the given states",
+    "circle": "requested: 2D at the refined two-body TCA",
+    "nc3d": "requested: Hall 3D-Nc",
+    "mc": "requested: Monte Carlo",
+    "maxpc_dilution": "requested: maximum Pc over the covariance scale",
+}
+
+
+@dataclass(frozen=True)
+class PcResult:
+    """Collision probability of one event."""
+
+    pc: float
+    """Probability of collision (3D-Nc: expected number of collisions, = Pc when isolated)."""
+    method: str
+    """The method that produced ``pc`` (for "auto": "foster" or "nc3d")."""
+    reason: str
+    """Why that method (for "auto": the 2D-validity indicators and their cut-offs)."""
+    interval: tuple[float, float] | None = None
+    """(lo, hi) at ``confidence`` for Monte Carlo, None otherwise."""
+    confidence: float | None = None
+    repairs: tuple[str, ...] = ()
+    """Covariance repairs applied, e.g. "cov1: clipped 1 eigenvalue ..."."""
+    converged: bool = True
+    """False when the method's iteration or integral missed its tolerance."""
+    n_samples: int | None = None
+    """Monte Carlo draws used."""
+    detail: str = ""
+    """Method-specific note (maximum-Pc scale factor, TCA shift, MC hits)."""
+
+
+def _fail(field: str, msg: str) -> ValueError:
+    return ValueError(f"{field}: {msg}")
+
+
+def _vec(name: str, x: ArrayLike, batch: bool) -> Array:
+    a = np.asarray(x, dtype=np.float64)
+    want = "(B, 3)" if batch else "(3,)"
+    if (batch and (a.ndim != 2 or a.shape[1] != 3)) or (not batch and a.shape != (3,)):
+        raise _fail(name, f"shape {a.shape} (allowed {want})")
+    if not np.all(np.isfinite(a)):
+        raise _fail(name, "must be finite (found NaN or inf)")
+    return a if batch else a[None]
+
+
+def _cov(name: str, c: ArrayLike, nb: int) -> tuple[Array, list[str]]:
+    a = np.asarray(c, dtype=np.float64)
+    if a.shape == (6, 6):
+        a = a[None]
+    if a.shape != (nb, 6, 6):
+        raise _fail(name, f"shape {a.shape} (allowed (6, 6) or (B, 6, 6))")
+    if not np.all(np.isfinite(a)):
+        raise _fail(name, "must be finite (found NaN or inf)")
+    a = 0.5 * (a + np.swapaxes(a, 1, 2))
+    w, q = np.linalg.eigh(a)
+    wmax = w[:, -1]
+    if np.any(wmax <= 0.0):
+        raise _fail(name, "largest eigenvalue <= 0 (allowed: positive semi-definite, > 0)")
+    ratio = w[:, 0] / wmax
+    if np.any(ratio < -COV_NEG_TOL_REL):
+        raise _fail(
+            name,
+            f"not positive semi-definite: lambda_min/lambda_max={float(np.min(ratio)):.3g} "
+            f"(allowed >= -{COV_NEG_TOL_REL:g})",
+        )
+    repairs = [""] * nb
+    neg = w < 0.0
+    if np.any(neg):
+        for b in np.nonzero(neg.any(axis=1))[0]:
+            repairs[b] = (
+                f"{name}: clipped {int(neg[b].sum())} round-off negative eigenvalue(s) to 0"
+            )
+        w = np.maximum(w, 0.0)
+        a = (q * w[:, None, :]) @ np.swapaxes(q, 1, 2)
+    return a, repairs
+
+
+def _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch: bool):
+    r1, v1 = _vec("r1", r1, batch), _vec("v1", v1, batch)
+    r2, v2 = _vec("r2", r2, batch), _vec("v2", v2, batch)
+    nb = r1.shape[0]
+    if not (v1.shape[0] == r2.shape[0] == v2.shape[0] == nb):
+        raise _fail("r1, v1, r2, v2", "batch sizes differ")
+    hbr = np.broadcast_to(np.asarray(hbr_m, dtype=np.float64), (nb,)).copy()
+    if not np.all(np.isfinite(hbr)) or np.any(hbr <= 0.0):
+        raise _fail("hbr_m", f"{hbr_m} (allowed: finite, > 0 m)")
+    miss = np.linalg.norm(r2 - r1, axis=1)
+    if np.any(~(miss > 0.0)):
+        raise _fail("miss distance |r2 - r1|", "0 m (allowed: > 0 m)")
+    vrel = np.linalg.norm(v2 - v1, axis=1)
+    if np.any(~(vrel > 0.0)):
+        raise _fail("relative velocity |v2 - v1|", "0 m/s (allowed: > 0 m/s)")
+    c1, rep1 = _cov("cov1", cov1, nb)
+    c2, rep2 = _cov("cov2", cov2, nb)
+    repairs = [tuple(x for x in (a, b) if x) for a, b in zip(rep1, rep2, strict=True)]
+    return r1, v1, c1, r2, v2, c2, hbr, repairs
+
+
+def _foster(r1, v1, c1, r2, v2, c2, hbr, scale: float | Array = 1.0) -> Array:
+    cov = (c1[:, :3, :3] + c2[:, :3, :3]) * np.asarray(scale)[..., None, None]
+    return np.atleast_1d(foster_pc(r2 - r1, v2 - v1, cov, hbr))
+
+
+def _maxpc_dilution(r1, v1, c1, r2, v2, c2, hbr) -> tuple[Array, Array]:
+    """Largest Foster Pc over k^2 C (k in [1e-3, 1e3]); returns Pc and k."""
+    pcs, ks = np.empty(r1.shape[0]), np.empty(r1.shape[0])
+    grid = np.logspace(-3, 3, 61)
+    for b in range(r1.shape[0]):
+        sl = slice(b, b + 1)
+        vals = np.array(
+            [
+                _foster(r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl], k * k)[0]
+                for k in grid
+            ]
+        )
+        i = int(np.argmax(vals))
+        lo, hi = np.log10(grid[max(i - 1, 0)]), np.log10(grid[min(i + 1, grid.size - 1)])
+        res = minimize_scalar(
+            lambda lk: (
+                -_foster(r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl], 10.0 ** (2 * lk))[
+                    0
+                ]
+            ),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-6},
+        )
+        best = max(vals[i], -float(res.fun))
+        pcs[b], ks[b] = best, (10.0 ** float(res.x) if -float(res.fun) >= vals[i] else grid[i])
+    return pcs, ks
+
+
+def _batch(
+    method: str,
+    r1: Array,
+    v1: Array,
+    c1: Array,
+    r2: Array,
+    v2: Array,
+    c2: Array,
+    hbr: Array,
+    repairs: list[tuple[str, ...]],
+    confidence: float,
+    rng: np.random.Generator,
+    mc_samples_max: int,
+    mc_rel_goal: float,
+    propagator: Propagator,
+) -> list[PcResult]:
+    nb = r1.shape[0]
+    if method == "foster":
+        pc = _foster(r1, v1, c1, r2, v2, c2, hbr)
+        return [
+            PcResult(float(pc[b]), "foster", _REASONS["foster"], repairs=repairs[b])
+            for b in range(nb)
+        ]
+    if method == "circle":
+        rt = refine_tca(r1, v1, c1, r2, v2, c2)
+        pc = _foster(rt.x1[:, :3], rt.x1[:, 3:], rt.cov1, rt.x2[:, :3], rt.x2[:, 3:], rt.cov2, hbr)
+        return [
+            PcResult(
+                float(pc[b]),
+                "circle",
+                _REASONS["circle"],
+                repairs=repairs[b],
+                detail=f"TCA moved by {rt.dt_s[b]:+.6f} s",
+            )
+            for b in range(nb)
+        ]
+    if method == "maxpc_dilution":
+        pc, k = _maxpc_dilution(r1, v1, c1, r2, v2, c2, hbr)
+        return [
+            PcResult(
+                float(pc[b]),
+                "maxpc_dilution",
+                _REASONS["maxpc_dilution"],
+                repairs=repairs[b],
+                detail=f"at covariance scale k={k[b]:.4g}",
+            )
+            for b in range(nb)
+        ]
+    if method == "auto":
+        ch = choose_method(r1, v1, c1, r2, v2, c2, hbr)
+        out: list[PcResult | None] = [None] * nb
+        idx2 = np.nonzero(ch.use_2d)[0]
+        idx3 = np.nonzero(~ch.use_2d)[0]
+        if idx2.size:
+            pc2 = _foster(r1[idx2], v1[idx2], c1[idx2], r2[idx2], v2[idx2], c2[idx2], hbr[idx2])
+            for j, b in enumerate(idx2):
+                out[b] = PcResult(float(pc2[j]), "foster", ch.reasons[b], repairs=repairs[b])
+        if idx3.size:
+            res = nc3d_batch(r1[idx3], v1[idx3], c1[idx3], r2[idx3], v2[idx3], c2[idx3], hbr[idx3])
+            for j, b in enumerate(idx3):
+                out[b] = PcResult(
+                    float(res.pc[j]),
+                    "nc3d",
+                    ch.reasons[b],
+                    repairs=repairs[b],
+                    converged=bool(res.converged[j]),
+                )
+        return [o for o in out if o is not None]
+    res3 = nc3d_batch(r1, v1, c1, r2, v2, c2, hbr)
+    if method == "nc3d":
+        return [
+            PcResult(
+                float(res3.pc[b]),
+                "nc3d",
+                _REASONS["nc3d"],
+                repairs=repairs[b],
+                converged=bool(res3.converged[b]),
+                detail=f"{int(res3.n_times[b])} time points over "
+                f"[{res3.t_lo_s[b]:.4g}, {res3.t_hi_s[b]:.4g}] s",
+            )
+            for b in range(nb)
+        ]
+    if method != "mc":
+        raise _fail("method", f"{method!r} (allowed: {', '.join(METHODS)})")
+    e1, q1, e2, q2 = equinoctial_gaussians(r1, v1, c1, r2, v2, c2)
+    results = []
+    for b in range(nb):
+        lo, hi = float(res3.t_lo_s[b]), float(res3.t_hi_s[b])
+        pad = 0.25 * (hi - lo)
+        mc = pc_monte_carlo(
+            e1[b],
+            q1[b],
+            e2[b],
+            q2[b],
+            float(hbr[b]),
+            (lo - pad, hi + pad),
+            res3.t_quantiles_s[b],
+            rng,
+            confidence=confidence,
+            rel_goal=mc_rel_goal,
+            n_max=mc_samples_max,
+            propagator=propagator,
+        )
+        results.append(
+            PcResult(
+                mc.pc,
+                "mc",
+                f"{_REASONS['mc']} ({propagator}, importance sampling)",
+                mc.interval,
+                confidence,
+                repairs[b],
+                mc.n_hits > 0,
+                mc.n_samples,
+                f"{mc.n_hits} hits in {mc.n_samples} draws",
+            )
+        )
+    return results
+
+
+def _common(method: str, confidence: float, rng, mc_samples_max: int, mc_rel_goal: float):
+    if method not in METHODS:
+        raise _fail("method", f"{method!r} (allowed: {', '.join(METHODS)})")
+    if not (0.0 < confidence < 1.0):
+        raise _fail("confidence", f"{confidence} (allowed: 0 < confidence < 1)")
+    if not (1 <= int(mc_samples_max) <= MC_MAX_SAMPLES):
+        raise _fail("mc_samples_max", f"{mc_samples_max} (allowed: 1 ... {MC_MAX_SAMPLES})")
+    if not (0.0 < mc_rel_goal < 1.0):
+        raise _fail("mc_rel_goal", f"{mc_rel_goal} (allowed: 0 < goal < 1)")
+    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+
+def collision_probability_batch(
+    r1: ArrayLike,
+    v1: ArrayLike,
+    cov1: ArrayLike,
+    r2: ArrayLike,
+    v2: ArrayLike,
+    cov2: ArrayLike,
+    hbr_m: ArrayLike,
+    method: Method | str = "auto",
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator | int | None = 0,
+    mc_samples_max: int = 1_000_000,
+    mc_rel_goal: float = 0.1,
+    propagator: Propagator = "twobody",
+) -> list[PcResult]:
+    """Pc of B events at once: r*, v* (B, 3), cov* (B, 6, 6), hbr_m scalar or (B,).
+
+    The avoidance planner's entry point: "auto" evaluates the choice indicators for all
+    events together and runs 3D-Nc batched over the events that need it.
+    """
+    gen = _common(str(method), confidence, rng, mc_samples_max, mc_rel_goal)
+    args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch=True)
+    return _batch(str(method), *args, confidence, gen, int(mc_samples_max), mc_rel_goal, propagator)
+
+
+def collision_probability(
+    r1: ArrayLike,
+    v1: ArrayLike,
+    cov1: ArrayLike,
+    r2: ArrayLike,
+    v2: ArrayLike,
+    cov2: ArrayLike,
+    hbr_m: float,
+    method: Method | str = "auto",
+    confidence: float = 0.95,
+    *,
+    rng: np.random.Generator | int | None = 0,
+    mc_samples_max: int = 1_000_000,
+    mc_rel_goal: float = 0.1,
+    propagator: Propagator = "twobody",
+) -> PcResult:
+    """Probability of collision of one event by ``method`` (see the module docstring).
+
+    :param r1, v1: primary ECI position [m] and velocity [m/s] at the nominal TCA, (3,).
+    :param cov1: primary 6x6 ECI covariance [m^2, m^2/s, m^2/s^2].
+    :param r2, v2, cov2: the same for the secondary.
+    :param hbr_m: combined hard-body radius [m], > 0.
+    :param method: one of ``METHODS``.
+    :param confidence: level of the Monte Carlo interval, in (0, 1).
+    :param rng: Monte Carlo generator or seed (default 0: reproducible).
+    :param mc_samples_max: Monte Carlo draws at most (1 ... MC_MAX_SAMPLES).
+    :param mc_rel_goal: Monte Carlo stops when the interval half-width is below this
+        fraction of Pc.
+    :param propagator: Monte Carlo motion model, "twobody" or "j2".
+    :raises ValueError: one line naming the bad field and its allowed range.
+    """
+    gen = _common(str(method), confidence, rng, mc_samples_max, mc_rel_goal)
+    args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch=False)
+    return _batch(
+        str(method), *args, confidence, gen, int(mc_samples_max), mc_rel_goal, propagator
+    )[0]
+
+
+def conjunction_arrays(conj: Conjunction) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """(r1, v1, cov1, r2, v2, cov2) of a parsed CDM, ECI SI."""
+    p, s = conj.primary, conj.secondary
+    return p.r_m, p.v_m_s, p.cov_eci, s.r_m, s.v_m_s, s.cov_eci
+
+
+def collision_probability_from_cdm(
+    path: str | Path,
+    method: Method | str = "auto",
+    confidence: float = 0.95,
+    *,
+    hbr_m: float | None = None,
+    **kwargs,
+) -> PcResult:
+    """:func:`collision_probability` of the event in a CDM file, KVN or XML.
+
+    States and covariances are used at the message's TCA as written (each object's RTN
+    covariance rotated to ECI with its own state, as CARA reads it); the hard-body radius is
+    the message's ``COMMENT HBR`` unless ``hbr_m`` overrides it.
+    """
+    conj = read_cdm_any(path, hbr_m=hbr_m)
+    return collision_probability(
+        *conjunction_arrays(conj), conj.hbr_m, method, confidence, **kwargs
+    )

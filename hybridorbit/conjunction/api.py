@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -52,7 +52,7 @@ __all__ = [
     "conjunction_arrays",
 ]
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]
 Method = Literal["foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto"]
 
 METHODS: tuple[str, ...] = ("foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto")
@@ -136,7 +136,16 @@ def _cov(name: str, c: ArrayLike, nb: int) -> tuple[Array, list[str]]:
     return a, repairs
 
 
-def _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch: bool):
+def _validate(
+    r1: ArrayLike,
+    v1: ArrayLike,
+    cov1: ArrayLike,
+    r2: ArrayLike,
+    v2: ArrayLike,
+    cov2: ArrayLike,
+    hbr_m: ArrayLike,
+    batch: bool,
+) -> tuple[Array, Array, Array, Array, Array, Array, Array, list[tuple[str, ...]]]:
     r1, v1 = _vec("r1", r1, batch), _vec("v1", v1, batch)
     r2, v2 = _vec("r2", r2, batch), _vec("v2", v2, batch)
     nb = r1.shape[0]
@@ -144,7 +153,7 @@ def _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch: bool):
         raise _fail("r1, v1, r2, v2", "batch sizes differ")
     hbr = np.broadcast_to(np.asarray(hbr_m, dtype=np.float64), (nb,)).copy()
     if not np.all(np.isfinite(hbr)) or np.any(hbr <= 0.0):
-        raise _fail("hbr_m", f"{hbr_m} (allowed: finite, > 0 m)")
+        raise _fail("hbr_m", f"{np.asarray(hbr_m)!s} (allowed: finite, > 0 m)")
     miss = np.linalg.norm(r2 - r1, axis=1)
     if np.any(~(miss > 0.0)):
         raise _fail("miss distance |r2 - r1|", "0 m (allowed: > 0 m)")
@@ -163,31 +172,30 @@ def _foster(r1, v1, c1, r2, v2, c2, hbr, scale: float | Array = 1.0) -> Array:
 
 
 def _maxpc_dilution(r1, v1, c1, r2, v2, c2, hbr) -> tuple[Array, Array]:
-    """Largest Foster Pc over k^2 C (k in [1e-3, 1e3]); returns Pc and k."""
-    pcs, ks = np.empty(r1.shape[0]), np.empty(r1.shape[0])
-    grid = np.logspace(-3, 3, 61)
-    for b in range(r1.shape[0]):
+    """Largest Foster Pc over k^2 C, k in [1e-3, 1e3]: a log grid, then Brent on log10 k.
+
+    Vectorised over the batch on the grid; returns Pc (B,) and the maximising k (B,).
+    """
+    grid = np.logspace(-3.0, 3.0, 61)
+    nb = r1.shape[0]
+    rep = np.repeat(np.arange(nb), grid.size)
+    scale = np.tile(grid**2, nb)
+    vals = _foster(r1[rep], v1[rep], c1[rep], r2[rep], v2[rep], c2[rep], hbr[rep], scale)
+    vals = vals.reshape(nb, grid.size)
+    pcs, ks = vals.max(axis=1), grid[np.argmax(vals, axis=1)]
+    for b in range(nb):
+        i = int(np.argmax(vals[b]))
         sl = slice(b, b + 1)
-        vals = np.array(
-            [
-                _foster(r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl], k * k)[0]
-                for k in grid
-            ]
-        )
-        i = int(np.argmax(vals))
-        lo, hi = np.log10(grid[max(i - 1, 0)]), np.log10(grid[min(i + 1, grid.size - 1)])
-        res = minimize_scalar(
-            lambda lk: (
-                -_foster(r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl], 10.0 ** (2 * lk))[
-                    0
-                ]
-            ),
-            bounds=(lo, hi),
-            method="bounded",
-            options={"xatol": 1e-6},
-        )
-        best = max(vals[i], -float(res.fun))
-        pcs[b], ks[b] = best, (10.0 ** float(res.x) if -float(res.fun) >= vals[i] else grid[i])
+
+        def neg_pc(lk: float, sl: slice = sl) -> float:
+            k2 = 10.0 ** (2.0 * lk)
+            return -float(_foster(r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl], k2)[0])
+
+        lo = np.log10(grid[max(i - 1, 0)])
+        hi = np.log10(grid[min(i + 1, grid.size - 1)])
+        res = minimize_scalar(neg_pc, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
+        if -float(res.fun) > pcs[b]:
+            pcs[b], ks[b] = -float(res.fun), 10.0 ** float(res.x)
     return pcs, ks
 
 
@@ -277,17 +285,17 @@ def _batch(
         raise _fail("method", f"{method!r} (allowed: {', '.join(METHODS)})")
     e1, q1, e2, q2 = equinoctial_gaussians(r1, v1, c1, r2, v2, c2)
     results = []
-    for b in range(nb):
-        lo, hi = float(res3.t_lo_s[b]), float(res3.t_hi_s[b])
+    for i in range(nb):
+        lo, hi = float(res3.t_lo_s[i]), float(res3.t_hi_s[i])
         pad = 0.25 * (hi - lo)
         mc = pc_monte_carlo(
-            e1[b],
-            q1[b],
-            e2[b],
-            q2[b],
-            float(hbr[b]),
+            e1[i],
+            q1[i],
+            e2[i],
+            q2[i],
+            float(hbr[i]),
             (lo - pad, hi + pad),
-            res3.t_quantiles_s[b],
+            res3.t_quantiles_s[i],
             rng,
             confidence=confidence,
             rel_goal=mc_rel_goal,
@@ -301,7 +309,7 @@ def _batch(
                 f"{_REASONS['mc']} ({propagator}, importance sampling)",
                 mc.interval,
                 confidence,
-                repairs[b],
+                repairs[i],
                 mc.n_hits > 0,
                 mc.n_samples,
                 f"{mc.n_hits} hits in {mc.n_samples} draws",

@@ -25,6 +25,7 @@ event. 2D is chosen only when all three are below their cut-off; otherwise 3D-Nc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,7 +36,7 @@ from hybridorbit.conjunction.nc3d import FCLIP, GAMMA, curvilinear_q, equinoctia
 
 __all__ = ["EXTENDED_MAX", "INACCURATE_MAX", "OFFSET_MAX", "MethodChoice", "choose_method"]
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]
 
 EXTENDED_MAX: float = 0.02
 OFFSET_MAX: float = 0.01

@@ -23,7 +23,7 @@ bounded (``n_max`` <= ``MC_MAX_SAMPLES``); sampling stops at the interval goal.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,7 +36,7 @@ from hybridorbit.conjunction.equinoctial import equinoctial_jacobian, equinoctia
 
 __all__ = ["MC_MAX_SAMPLES", "MCResult", "pc_monte_carlo"]
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]
 Propagator = Literal["twobody", "j2"]
 
 MC_MAX_SAMPLES: int = 5_000_000
@@ -149,7 +149,7 @@ def _miss_map(
     dr, dv = x2[:3] - x1[:3], x2[3:] - x1[3:]
     ez = dv / np.linalg.norm(dv)
     ey = dr - np.dot(dr, ez) * ez
-    if np.linalg.norm(ey) < 1e-9 * max(np.linalg.norm(dr), 1.0):
+    if np.linalg.norm(ey) < 1e-9 * max(float(np.linalg.norm(dr)), 1.0):
         ey = np.cross(ez, np.eye(3)[np.argmin(np.abs(ez))])
     ey = ey / np.linalg.norm(ey)
     b = np.stack([np.cross(ey, ez), ey])
@@ -221,7 +221,7 @@ def pc_monte_carlo(
         if importance:
             # Defensive mixture: the prior with weight DEFENSIVE, else one plane's proposal.
             pick = rng.choice(len(planes) + 1, size=m, p=[DEFENSIVE] + [share] * len(planes))
-            for k, (m0, g, cyy, _cinv, proj) in enumerate(planes, start=1):
+            for k, (m0, g, _cyy, _cinv, proj) in enumerate(planes, start=1):
                 sel = pick == k
                 if sel.any():
                     y = _draw_near(rng, int(sel.sum()), hbr)
@@ -261,7 +261,7 @@ def _log_near(y: Array, hbr: float) -> Array:
     wts = wts / wts.sum()
     r2 = np.sum(y * y, axis=1)
     dens = np.zeros(y.shape[0])
-    for w, (_, k) in zip(wts, _NEAR):
+    for w, (_, k) in zip(wts, _NEAR, strict=True):
         s2 = (k * hbr) ** 2
         dens += w * np.exp(-0.5 * r2 / s2) / (2.0 * np.pi * s2)
     with np.errstate(divide="ignore"):

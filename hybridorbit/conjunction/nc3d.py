@@ -24,6 +24,7 @@ the POP iteration and the sphere quadrature together.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +40,7 @@ from hybridorbit.conjunction.equinoctial import (
 
 __all__ = ["Nc3DResult", "coppola_bounds", "nc3d_batch"]
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]
 
 GAMMA: float = 1e-16
 """Coppola (2012b) tail fraction left outside the initial time bounds."""
@@ -288,7 +289,9 @@ def _quantile_times(t: Array, y: Array) -> Array:
         [np.zeros((t.shape[0], 1)), np.cumsum(0.5 * (y[:, 1:] + y[:, :-1]) * np.diff(t), 1)], 1
     )
     tot = np.where(cum[:, -1] > 0.0, cum[:, -1], 1.0)
-    return np.stack([np.interp(QUANTILES, c / tt, ti) for c, tt, ti in zip(cum, tot, t)])
+    return np.stack(
+        [np.interp(QUANTILES, c / tt, ti) for c, tt, ti in zip(cum, tot, t, strict=True)]
+    )
 
 
 def _trapz(t: Array, y: Array) -> Array:
@@ -371,7 +374,7 @@ def nc3d_batch(
     y, ok = rates(todo, t)
     prev_trap = _trapz(t, y)
     prev_est = prev_trap.copy()
-    all_ok = ok.all(axis=1)
+    all_ok = np.asarray(ok.all(axis=1), dtype=bool)
     while todo.size and n < N_MAX:
         n2 = 2 * n - 1
         mid = 0.5 * (t[:, 1:] + t[:, :-1])

@@ -14,6 +14,7 @@ Shapes: batch-first, r, v (B, 3) [m, m/s], cov (B, 6, 6) ECI.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,7 @@ from hybridorbit.conjunction.equinoctial import cartesian_to_equinoctial, equino
 
 __all__ = ["RefinedTCA", "refine_tca"]
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]
 
 _NEWTON_ITERS: int = 8
 

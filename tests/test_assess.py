@@ -144,12 +144,14 @@ def shared_or_local_results() -> list[Assessment]:
 def test_every_event_above_threshold_gets_a_verified_burn(
     shared_or_local_results: list[Assessment],
 ) -> None:
-    above = [a for a in shared_or_local_results if a.pc > PC_MAX]
+    # The decision uses the auto method's Pc: Foster where 2D holds, 3D-Nc otherwise, so the
+    # WORLDVIEW 2 event (Foster 4.5e-23, CARA 3D-Nc 1.5e-4) is the tenth event above 1e-4.
+    above = [a for a in shared_or_local_results if a.pc_decision > PC_MAX]
     assert above, "the test set must contain events above 1e-4"
     if SHARED is not None:
-        assert len(above) == 9
+        assert len(above) == 10
     for a in shared_or_local_results:
-        if a.pc <= PC_MAX:
+        if a.pc_decision <= PC_MAX:
             assert a.maneuver is None
             continue
         m = a.maneuver
@@ -157,7 +159,8 @@ def test_every_event_above_threshold_gets_a_verified_burn(
         assert m.pc_after < PC_MAX, (a.record.message_id, m.pc_after)
         assert m.pc_after > 0.8 * PC_MAX  # smallest burn: lands near the threshold, not far past
         assert m.dv_m_s == pytest.approx(float(np.linalg.norm(m.dv_rtn_m_s)))
-        assert m.dv_m_s <= 1.25 * m.dv_linear_m_s
+        if a.choice is not None and a.choice.method == "foster":
+            assert m.dv_m_s <= 1.25 * m.dv_linear_m_s
         assert abs((a.record.tca_utc - m.burn_time_utc).total_seconds() - m.lead_s) < 1e-3
 
 
@@ -165,8 +168,8 @@ def test_burns_within_20_percent_of_brute_force(
     shared_or_local_results: list[Assessment],
 ) -> None:
     for a in shared_or_local_results:
-        if a.maneuver is None:
-            continue
+        if a.maneuver is None or (a.choice is not None and a.choice.method != "foster"):
+            continue  # the brute force searches the Foster Pc
         bf = brute_force_min_dv(a.record, 0.5, PC_MAX)
         rel = abs(a.maneuver.dv_m_s - bf) / bf
         assert rel < 0.2, (a.record.message_id, a.maneuver.dv_m_s, bf)

@@ -35,9 +35,7 @@ def _expected(folder: Path) -> dict[str, dict[str, str]]:
 
 
 def _pc(rec: Conjunction) -> float:
-    return float(
-        foster_pc(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m)
-    )
+    return float(foster_pc(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m))
 
 
 SHARED = shared_cdm_dir()

@@ -135,9 +135,7 @@ def test_hbr_override_has_the_range_of_the_hbr_flag(hbr: float) -> None:
 
 
 def _pc(rec: Conjunction) -> float:
-    return float(
-        foster_pc(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m)
-    )
+    return float(foster_pc(rec.r_rel_m, rec.v_rel_m_s, rec.cov_pos_combined_eci, rec.hbr_m))
 
 
 @pytest.mark.parametrize(("key", "nth"), [("CD_AREA_OVER_MASS", 1), ("CR_AREA_OVER_MASS", 2)])

@@ -2,6 +2,7 @@
 
     python -m hybridorbit.assess tests/data/cdm                           # table
     python -m hybridorbit.assess FILE.cdm --json --pc-max 1e-4 --lead-orbits 0.5
+    python -m hybridorbit.assess DIR --method foster,nc3d,mc --confidence 0.99
 
 For each CDM (CCSDS 508.0-B-1, read by :mod:`hybridorbit.conjunction.cdm`):
 
@@ -10,7 +11,10 @@ For each CDM (CCSDS 508.0-B-1, read by :mod:`hybridorbit.conjunction.cdm`):
   position blocks summed, projected on the encounter plane):
   :func:`hybridorbit.conjunction.probability.foster_pc`;
 * whether the 2D (short-encounter) method is valid (:func:`method_validity`);
-* when Pc > pc_max, the smallest impulsive Delta-v of the primary, applied ``lead_orbits``
+* the "auto" method's Pc (Foster where the 2D assumptions are shown to hold for the event,
+  Hall's 3D-Nc otherwise; :mod:`hybridorbit.conjunction.choice`), which decides the burn, and
+  with ``--method`` any of the methods of :mod:`hybridorbit.conjunction.api`;
+* when the auto Pc > pc_max, the smallest impulsive Delta-v of the primary, applied ``lead_orbits``
   primary periods before TCA, that brings Pc to pc_max (:func:`plan_avoidance`).
 
 Avoidance model. Both objects are propagated back from TCA to the burn time and forward again
@@ -52,7 +56,9 @@ import sys
 from collections.abc import Callable, Sequence
 
 from hybridorbit.cli.common import OneLineParser, fail
-from hybridorbit.conjunction.cdm import HBR_RANGE_M, CDMError, collect_cdms
+from hybridorbit.conjunction.api import METHODS
+from hybridorbit.conjunction.cdm import HBR_RANGE_M, CDMError
+from hybridorbit.conjunction.cdm_xml import collect_cdms_any
 from hybridorbit.experiments.assess import (
     LEAD_ORBITS_DEFAULT,
     LEAD_ORBITS_RANGE,
@@ -97,7 +103,9 @@ def _parser() -> OneLineParser:
             "one assessed."
         ),
     )
-    p.add_argument("paths", nargs="+", help="CDM files (KVN) or directories of *.cdm")
+    p.add_argument(
+        "paths", nargs="+", help="CDM files (KVN or XML) or directories of *.cdm and *.xml"
+    )
     p.add_argument(
         "--json",
         action="store_true",
@@ -127,13 +135,53 @@ def _parser() -> OneLineParser:
         help=f"burn N primary orbits before TCA, [{lead_lo:g}, {lead_hi:g}] (default "
         f"{LEAD_ORBITS_DEFAULT:g}); burns above {MAX_DV_M_S:g} m/s are flagged, not converged",
     )
+    p.add_argument(
+        "--method",
+        type=_methods,
+        default=(),
+        metavar="M[,M...]",
+        help=f"also report these Pc methods, comma-separated: {', '.join(METHODS)} (the burn "
+        "decision always uses 'auto': Foster where the 2D assumptions hold, else 3D-Nc)",
+    )
+    p.add_argument(
+        "--confidence",
+        type=_ranged("--confidence", 0.0, 1.0, True, True),
+        default=0.95,
+        help="confidence level of Monte Carlo intervals, (0, 1) (default 0.95)",
+    )
     return p
+
+
+def _methods(text: str) -> tuple[str, ...]:
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    bad = [x for x in names if x not in METHODS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: unknown method(s) {', '.join(bad) or '(none given)'} "
+            f"(allowed: {', '.join(METHODS)})"
+        )
+    return names
+
+
+def _method_lines(results: list[Assessment]) -> list[str]:
+    lines = []
+    for a in results:
+        mid = a.record.message_id
+        if a.choice is not None:
+            lines.append(
+                f"method: {mid}: {a.choice.method} Pc {a.choice.pc:.4g} ({a.choice.reason})"
+            )
+        for name, x in a.methods.items():
+            iv = "" if x.interval is None else f" [{x.interval[0]:.4g}, {x.interval[1]:.4g}]"
+            lines.append(f"  {name:>14}: {x.pc:.4g}{iv} {x.detail}".rstrip())
+    return lines
 
 
 def _table(results: list[Assessment], lead_orbits: float) -> str:
     head = (
         f"{'primary':<14} {'secondary':<18} {'TCA (UTC)':<23} {'miss m':>8} {'vrel m/s':>8} "
-        f"{'HBR':>5} {'Pc':>9} {'Pc CDM':>9} {'2D':>3}  {'dv RTN mm/s':<26} {'|dv|':>6} "
+        f"{'HBR':>5} {'Pc':>9} {'Pc CDM':>9} {'2D':>3} {'Pc auto':>9} {'by':<6} "
+        f"{'dv RTN mm/s':<26} {'|dv|':>6} "
         f"{'Pc after':>9} {'miss aft':>8}"
     )
     lines = [head, "-" * len(head)]
@@ -151,7 +199,8 @@ def _table(results: list[Assessment], lead_orbits: float) -> str:
         lines.append(
             f"{r.primary.name[:14]:<14} {r.secondary.name[:18]:<18} {r.tca_iso[:23]:<23} "
             f"{a.miss_distance_m:8.0f} {a.relative_speed_m_s:8.1f} {r.hbr_m:5.1f} {a.pc:9.2e} "
-            f"{pcc} {'yes' if a.validity.valid else 'NO':>3}  {tail}"
+            f"{pcc} {'yes' if a.validity.valid else 'NO':>3} {a.pc_decision:9.2e} "
+            f"{'-' if a.choice is None else a.choice.method:<6} {tail}"
         )
     n_man = sum(a.maneuver is not None for a in results)
     lines.append("")
@@ -169,6 +218,7 @@ def _table(results: list[Assessment], lead_orbits: float) -> str:
             lines.append(f"covariance repaired: {mid}: {rep}")
         for note in a.record.notes:
             lines.append(f"read as written: {mid}: {note}")
+    lines.extend(_method_lines(results))
     return "\n".join(lines)
 
 
@@ -182,11 +232,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # The reader logs values it reads although odd: one stderr line each, nothing more.
     logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
-    records, errors = collect_cdms(list(args.paths), hbr_m=args.hbr)
+    records, errors = collect_cdms_any(list(args.paths), hbr_m=args.hbr)
     for exc in errors:
         fail(str(exc))
     try:
-        results = assess(records, pc_max=args.pc_max, lead_orbits=args.lead_orbits)
+        results = assess(
+            records,
+            pc_max=args.pc_max,
+            lead_orbits=args.lead_orbits,
+            methods=args.method,
+            confidence=args.confidence,
+        )
     except ValueError as exc:
         return fail(str(exc))
     if args.json:

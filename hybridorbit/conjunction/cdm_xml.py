@@ -33,7 +33,7 @@ from hybridorbit.conjunction.cdm import (
     read_cdm,
 )
 
-__all__ = ["MAX_XML_BYTES", "parse_cdm_xml", "read_cdm_any", "read_cdm_xml"]
+__all__ = ["MAX_XML_BYTES", "collect_cdms_any", "parse_cdm_xml", "read_cdm_any", "read_cdm_xml"]
 
 MAX_XML_BYTES: int = 4_000_000
 """Largest XML CDM accepted [bytes] (a CDM is a few tens of kB)."""
@@ -180,3 +180,23 @@ def read_cdm_any(path: str | Path, hbr_m: float | None = None) -> Conjunction:
     if head.startswith(b"<"):
         return read_cdm_xml(p, hbr_m)
     return read_cdm(p, hbr_m)
+
+
+def collect_cdms_any(
+    paths: list[str | Path], hbr_m: float | None = None
+) -> tuple[list[Conjunction], list[CDMError]]:
+    """:func:`hybridorbit.conjunction.cdm.collect_cdms` for both forms: a directory gives
+    every ``*.cdm`` and ``*.xml`` in it, sorted by name; each file is read as KVN or XML."""
+    records: list[Conjunction] = []
+    errors: list[CDMError] = []
+    for item in paths:
+        p = Path(item)
+        files = sorted([*p.glob("*.cdm"), *p.glob("*.xml")]) if p.is_dir() else [p]
+        if not files:
+            errors.append(CDMError(f"{p}: line 0: <directory>: no *.cdm files", str(p), 0))
+        for f in files:
+            try:
+                records.append(read_cdm_any(f, hbr_m))
+            except CDMError as exc:
+                errors.append(exc)
+    return records, errors

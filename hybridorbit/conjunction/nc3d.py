@@ -51,7 +51,7 @@ FCLIP: float = 1e-4
 POP_MAXITER: int = 100
 POP_TOL: float = 1e-6
 """POP convergence: squared Mahalanobis step of the overlap peak below this."""
-N_START: int = 65
+N_START: int = 17
 N_MAX: int = 4097
 REL_TOL: float = 1e-6
 """Time-integral convergence: successive Romberg estimates agree to this fraction."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
 import numpy as np
@@ -14,7 +14,9 @@ from numpy.typing import NDArray
 from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, state_derivative
 from hybridorbit.astro.frames import rtn_basis
+from hybridorbit.conjunction.api import PcResult, collision_probability_batch, conjunction_arrays
 from hybridorbit.conjunction.cdm import Conjunction
+from hybridorbit.conjunction.nc3d import nc3d_batch
 from hybridorbit.conjunction.probability import (
     closest_approach,
     collision_probability_2d,
@@ -105,6 +107,7 @@ _N_COARSE = 12
 _N_BISECT = 36
 
 
+_N_GROW_3D: int = 8
 _VERIFY_SCALES = np.array([1.0, 1.002, 1.005, 1.01, 1.02, 1.05, 1.1, 1.2, 1.5, 2.0])
 
 
@@ -168,8 +171,17 @@ class Assessment:
     """Foster 2D Pc on the message's states and covariances."""
     validity: Validity
     maneuver: Maneuver | None
-    """None when Pc <= pc_max."""
+    """None when the decision Pc <= pc_max."""
     pc_max: float
+    choice: PcResult | None = None
+    """The "auto" method's result: the decision Pc, the method used and why."""
+    methods: dict[str, PcResult] = field(default_factory=dict)
+    """Results of the methods asked for (``--method``), by name."""
+
+    @property
+    def pc_decision(self) -> float:
+        """The Pc the burn decision uses (the auto choice; Foster when none was made)."""
+        return self.pc if self.choice is None else self.choice.pc
 
     def to_json(self) -> dict[str, object]:
         """Plain-JSON view (floats, strings, lists, None)."""
@@ -212,8 +224,27 @@ class Assessment:
             },
             "covariance_repairs": list(r.repairs),
             "notes": list(r.notes),
+            "pc_decision": self.pc_decision,
+            "method": None if self.choice is None else self.choice.method,
+            "method_reason": None if self.choice is None else self.choice.reason,
+            "methods": {m: pc_result_json(x) for m, x in self.methods.items()},
             "maneuver": man,
         }
+
+
+def pc_result_json(x: PcResult) -> dict[str, object]:
+    """Plain-JSON view of one method's result."""
+    return {
+        "pc": x.pc,
+        "method": x.method,
+        "reason": x.reason,
+        "interval": None if x.interval is None else [x.interval[0], x.interval[1]],
+        "confidence": x.confidence,
+        "converged": x.converged,
+        "n_samples": x.n_samples,
+        "detail": x.detail,
+        "repairs": list(x.repairs),
+    }
 
 
 def _finite(x: float) -> float | None:
@@ -430,9 +461,23 @@ class _Events:
     """(K, 3, 3) combined position covariance at TCA, ECI [m^2]."""
     hbr_m: Array
     """(K,) hard-body radius [m]."""
+    cov1: Array
+    """(K, 6, 6) primary ECI covariance at TCA."""
+    cov2: Array
+    """(K, 6, 6) secondary ECI covariance at TCA."""
+    use_3d: NDArray[np.bool_]
+    """(K,) burns are verified with 3D-Nc (the event's chosen method), else Foster."""
+    target_2d: Array
+    """(K,) Foster Pc the linear stage aims at: pc_max times the event's Foster/chosen ratio."""
 
     @classmethod
-    def stack(cls, records: Sequence[Conjunction], lead_orbits: float) -> _Events:
+    def stack(
+        cls,
+        records: Sequence[Conjunction],
+        lead_orbits: float,
+        use_3d: NDArray[np.bool_],
+        target_2d: Array,
+    ) -> _Events:
         return cls(
             primary_tca=np.stack(
                 [np.concatenate([r.primary.r_m, r.primary.v_m_s]) for r in records]
@@ -449,6 +494,10 @@ class _Events:
             ),
             cov_pos=np.stack([r.cov_pos_combined_eci for r in records]),
             hbr_m=np.array([r.hbr_m for r in records]),
+            cov1=np.stack([r.primary.cov_eci for r in records]),
+            cov2=np.stack([r.secondary.cov_eci for r in records]),
+            use_3d=use_3d,
+            target_2d=target_2d,
         )
 
 
@@ -481,20 +530,25 @@ def _linear_burns(ev: _Events, p_nom: Array, s_nom: Array, sens: Array, pc_max: 
     c2 = bmat @ ev.cov_pos @ np.swapaxes(bmat, -1, -2)
     return np.stack(
         [
-            _min_norm_dv(amat[i], m0[i], c2[i], float(ev.hbr_m[i]), pc_max)
+            _min_norm_dv(amat[i], m0[i], c2[i], float(ev.hbr_m[i]), float(ev.target_2d[i]))
             for i in range(p_nom.shape[0])
         ]
     )
 
 
 def _verify_scaled_burns(
-    ev: _Events, p_burn: Array, s_burn: Array, q: Array, dv_lin: Array
+    ev: _Events,
+    p_burn: Array,
+    s_burn: Array,
+    q: Array,
+    dv_lin: Array,
+    scales: Array = _VERIFY_SCALES,
 ) -> tuple[Array, Array, Array, Array]:
     """True propagation of each burn times every _VERIFY_SCALES factor, closest approach
     re-found: (dv (K*S, 3) RTN [m/s], TCA shift [s], miss [m], Pc), rows event-major."""
-    k, n_sc = p_burn.shape[0], _VERIFY_SCALES.size
+    k, n_sc = p_burn.shape[0], scales.size
     b1, b2, lead = ev.ballistic_primary, ev.ballistic_secondary, ev.lead_s
-    dv_all = (dv_lin[:, None, :] * _VERIFY_SCALES[None, :, None]).reshape(-1, 3)
+    dv_all = (dv_lin[:, None, :] * scales[None, :, None]).reshape(-1, 3)
     rep = np.repeat(np.arange(k), n_sc)
     p_try = p_burn[rep].copy()
     p_try[:, 3:] += np.einsum("mji,mj->mi", q[rep], dv_all)  # RTN -> ECI: Q^T dv
@@ -505,6 +559,21 @@ def _verify_scaled_burns(
     )
     p_tca, s_tca = out[: k * n_sc], out[k * n_sc :][rep]
     shift, miss, pc = true_encounter(p_tca, s_tca, b1[rep], b2[rep], ev.cov_pos[rep], ev.hbr_m[rep])
+    rows3 = np.nonzero(ev.use_3d[rep])[0]
+    if rows3.size:
+        # Events whose 2D assumptions fail are verified with 3D-Nc on the burned states
+        # (covariances kept from the CDM), batched over every event and scale.
+        res = nc3d_batch(
+            p_tca[rows3, :3],
+            p_tca[rows3, 3:],
+            ev.cov1[rep][rows3],
+            s_tca[rows3, :3],
+            s_tca[rows3, 3:],
+            ev.cov2[rep][rows3],
+            ev.hbr_m[rep][rows3],
+        )
+        pc = pc.copy()
+        pc[rows3] = res.pc
     return dv_all, shift, miss, pc
 
 
@@ -512,6 +581,8 @@ def plan_avoidance(
     records: Sequence[Conjunction],
     pc_max: float = PC_MAX_DEFAULT,
     lead_orbits: float = LEAD_ORBITS_DEFAULT,
+    use_3d: Sequence[bool] | NDArray[np.bool_] | None = None,
+    pc_ratio: Sequence[float] | Array | None = None,
 ) -> list[Maneuver]:
     """Smallest impulsive burns of each record's primary that bring Pc to pc_max (batched).
 
@@ -520,6 +591,11 @@ def plan_avoidance(
     with the primary nominal and with FD_DV_M_S impulses along R, T and N -> S (3x3); (3) the
     linear min-norm problem (:func:`_min_norm_dv`); (4) verification by true propagation over a
     few scales of the linear dv; the smallest scale with Pc < pc_max is returned.
+
+    :param use_3d: per record, decide with 3D-Nc (the auto choice) rather than Foster: the
+        linear stage then aims at Foster Pc = pc_max / pc_ratio (the event's chosen-to-Foster
+        ratio, held fixed for a small burn) and the verification computes 3D-Nc itself.
+    :param pc_ratio: per record, chosen-method Pc / Foster Pc at the nominal states.
     """
     if not records:
         return []
@@ -529,7 +605,12 @@ def plan_avoidance(
     if not lo <= lead_orbits <= hi:
         raise ValueError(f"lead_orbits: {lead_orbits} (allowed: [{lo:g}, {hi:g}] orbits)")
     k = len(records)
-    ev = _Events.stack(records, lead_orbits)
+    flag3 = np.zeros(k, dtype=bool) if use_3d is None else np.asarray(use_3d, dtype=bool)
+    ratio = np.ones(k) if pc_ratio is None else np.asarray(pc_ratio, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        target = np.where(np.isfinite(ratio) & (ratio > 0.0), pc_max / ratio, pc_max)
+    target = np.clip(np.where(flag3, target, pc_max), 1e-300, 0.5)
+    ev = _Events.stack(records, lead_orbits, flag3, target)
     back = propagate_coast(
         np.concatenate([ev.primary_tca, ev.secondary_tca]),
         np.concatenate([ev.ballistic_primary, ev.ballistic_secondary]),
@@ -541,6 +622,25 @@ def plan_avoidance(
     dv_lin = _linear_burns(ev, p_nom, s_nom, sens, pc_max)
     dv_all, shift, miss, pc = _verify_scaled_burns(ev, p_burn, s_burn, q, dv_lin)
     n_sc = _VERIFY_SCALES.size
+    # The 2D linear stage only guesses the direction and size for 3D-decided events: where no
+    # scale is safe, keep the direction, bracket the size by doubling (2 ... 2^_N_GROW_3D, one
+    # batch), then verify the usual fine scales from the last unsafe power of two.
+    unsafe = ~(pc.reshape(k, n_sc) < pc_max).any(axis=1) & ev.use_3d
+    if unsafe.any():
+        sel = np.nonzero(unsafe)[0]
+        sub = _Events(**{f: getattr(ev, f)[sel] for f in ev.__dataclass_fields__})
+        powers = np.power(2.0, np.arange(1, _N_GROW_3D + 1), dtype=np.float64)
+        _, _, _, pcg = _verify_scaled_burns(
+            sub, p_burn[sel], s_burn[sel], q[sel], dv_lin[sel], powers
+        )
+        safe = pcg.reshape(sel.size, powers.size) < pc_max
+        first = np.where(safe.any(axis=1), np.argmax(safe, axis=1), powers.size - 1)
+        base = np.where(first > 0, powers[np.maximum(first - 1, 0)], 1.0)
+        base = np.where(safe.any(axis=1), base, powers[-1])
+        dv_lin[sel] = dv_lin[sel] * base[:, None]
+        d2, sh2, mi2, pc2 = _verify_scaled_burns(sub, p_burn[sel], s_burn[sel], q[sel], dv_lin[sel])
+        rows = (sel[:, None] * n_sc + np.arange(n_sc)).ravel()
+        dv_all[rows], shift[rows], miss[rows], pc[rows] = d2, sh2, mi2, pc2
     results = []
     for i in range(k):
         ok = np.nonzero(pc[i * n_sc : (i + 1) * n_sc] < pc_max)[0]
@@ -548,7 +648,10 @@ def plan_avoidance(
         dv = float(np.linalg.norm(dv_all[idx]))
         warning = None
         if not ok.size:
-            warning = f"Pc {float(pc[idx]):.3g} still above {pc_max:g} after 2x the linear dv"
+            warning = (
+                f"Pc {float(pc[idx]):.3g} still above {pc_max:g} after "
+                f"{2 ** (_N_GROW_3D + 1) if ev.use_3d[i] else 2}x the linear dv"
+            )
         if dv > MAX_DV_M_S:
             warning = (
                 f"|dv| {dv:.4g} m/s exceeds the {MAX_DV_M_S:g} m/s sanity limit of an avoidance "
@@ -576,8 +679,15 @@ def assess(
     records: Sequence[Conjunction],
     pc_max: float = PC_MAX_DEFAULT,
     lead_orbits: float = LEAD_ORBITS_DEFAULT,
+    methods: Sequence[str] = (),
+    confidence: float = 0.95,
 ) -> list[Assessment]:
-    """Assess every record; plan burns (batched) for those with Pc > pc_max."""
+    """Assess every record; plan burns (batched) for those whose chosen-method Pc > pc_max.
+
+    The decision Pc is the "auto" method's (Foster where the 2D assumptions hold for the event,
+    3D-Nc otherwise, :mod:`hybridorbit.conjunction.choice`); ``methods`` adds any of
+    :data:`hybridorbit.conjunction.api.METHODS` to the report, each batched over the records.
+    """
     if not records:
         return []
     r_rel = np.stack([r.r_rel_m for r in records])
@@ -585,8 +695,23 @@ def assess(
     cov = np.stack([r.cov_pos_combined_eci for r in records])
     hbr = np.array([r.hbr_m for r in records])
     pc = np.atleast_1d(foster_pc(r_rel, v_rel, cov, hbr))
-    need = [i for i in range(len(records)) if pc[i] > pc_max]
-    plans = plan_avoidance([records[i] for i in need], pc_max, lead_orbits)
+    r1, v1, c1, r2, v2, c2 = (
+        np.stack(x) for x in zip(*[conjunction_arrays(r) for r in records], strict=True)
+    )
+    auto = collision_probability_batch(r1, v1, c1, r2, v2, c2, hbr, "auto")
+    extra = {
+        m: collision_probability_batch(r1, v1, c1, r2, v2, c2, hbr, m, confidence)
+        for m in dict.fromkeys(methods)
+        if m != "auto"
+    }
+    pc_dec = np.array([a.pc for a in auto])
+    use_3d = np.array([a.method != "foster" for a in auto])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = pc_dec / pc
+    need = [i for i in range(len(records)) if pc_dec[i] > pc_max]
+    plans = plan_avoidance(
+        [records[i] for i in need], pc_max, lead_orbits, use_3d[need], ratio[need]
+    )
     by_index = dict(zip(need, plans, strict=True))
     return [
         Assessment(
@@ -597,6 +722,8 @@ def assess(
             validity=method_validity(r),
             maneuver=by_index.get(i),
             pc_max=pc_max,
+            choice=auto[i],
+            methods={m: res[i] for m, res in extra.items()},
         )
         for i, r in enumerate(records)
     ]

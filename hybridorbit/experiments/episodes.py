@@ -39,9 +39,7 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
         "message_id": record.message_id,
         "miss_cdm_m": float(np.linalg.norm(record.r_rel_m)),
         "pc_cdm_geometry": float(
-            foster_pc(
-                record.r_rel_m, record.v_rel_m_s, record.cov_pos_combined_eci, record.hbr_m
-            )
+            foster_pc(record.r_rel_m, record.v_rel_m_s, record.cov_pos_combined_eci, record.hbr_m)
         ),
         "pc_cdm_file": record.pc_cdm,
         "miss_flown_m": flown["miss_m"],

@@ -228,9 +228,11 @@ def pc_monte_carlo(
                     zs = z[sel]
                     z[sel] = zs - (zs @ g.T) @ proj.T + (y - m0) @ proj.T
             ratio = np.zeros(m)
-            for m0, g, cyy, cinv, _proj in planes:
-                y = m0 + z @ g.T
-                ratio += share * np.exp(_log_near(y, hbr) - _log_n2(y, m0, cinv, cyy))
+            # exp overflows to inf where the prior density is ~0: the weight is then 0.
+            with np.errstate(over="ignore"):
+                for m0, g, cyy, cinv, _proj in planes:
+                    y = m0 + z @ g.T
+                    ratio += share * np.exp(_log_near(y, hbr) - _log_n2(y, m0, cinv, cyy))
             w = 1.0 / (DEFENSIVE + ratio)
         else:
             w = np.ones(m)

@@ -212,6 +212,11 @@ def _print_cdm_outcome(record: Any, episode: dict) -> None:
         f"{c['miss_flown_m']:.1f} m, Pc {c['pc_cdm_geometry']:.3g} -> {c['pc_flown']:.3g} "
         f"(the CDM's covariances at TCA)"
     )
+    if "pc_method" in c:
+        print(
+            f"  Pc by {c['pc_method']} (the auto choice): {c['pc_before']:.3g} -> "
+            f"{c['pc_after']:.3g}; {c['pc_method_reason']}"
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -58,7 +58,7 @@ REL_TOL: float = 1e-6
 EDGE_REL: float = 1e-12
 """A window edge whose rate exceeds this fraction of the peak is pushed out."""
 
-QUANTILES: Array = np.array([0.05, 0.25, 0.5, 0.75, 0.95])
+QUANTILES: Array = np.linspace(0.02, 0.98, 17)
 """Fractions of Nc whose accrual times are reported (Monte Carlo proposal planes)."""
 
 _LEB_X, _LEB_W = lebedev_rule(LEBEDEV_ORDER)
@@ -83,7 +83,7 @@ class Nc3DResult:
     t_peak_s: Array
     """Time of the largest collision rate relative to TCA [s]."""
     t_quantiles_s: Array
-    """Times (B, 5) by which 5, 25, 50, 75, 95 % of Nc has accrued [s]."""
+    """Times (B, 17) by which 2, 8, ..., 98 % of Nc has accrued [s]."""
 
 
 def coppola_bounds(
@@ -284,7 +284,7 @@ def _segment_limits(e1: Array, e2: Array, taum: Array, mu: float) -> tuple[Array
 
 
 def _quantile_times(t: Array, y: Array) -> Array:
-    """Times (B, 5) at which the cumulative trapezoid integral reaches ``QUANTILES``."""
+    """Times (B, 17) at which the cumulative trapezoid integral reaches ``QUANTILES``."""
     cum = np.concatenate(
         [np.zeros((t.shape[0], 1)), np.cumsum(0.5 * (y[:, 1:] + y[:, :-1]) * np.diff(t), 1)], 1
     )

@@ -30,11 +30,33 @@ SUMMARY_KEYS = (
 
 
 def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
-    """Miss and Pc before (the CDM as written) and after (the flown trajectory)."""
+    """Miss and Pc before (the CDM as written) and after (the flown trajectory).
+
+    ``pc_before``/``pc_after`` use one method, the one "auto" picks for the CDM (Foster where
+    the 2D assumptions hold, else 3D-Nc), both on the CDM's covariances at TCA; ``pc_cdm_geometry``
+    and ``pc_flown`` stay Foster's.
+    """
+    from hybridorbit.conjunction import collision_probability, conjunction_arrays
     from hybridorbit.conjunction.probability import foster_pc
-    from hybridorbit.mission.from_cdm import flown_encounter
+    from hybridorbit.mission.from_cdm import flown_encounter, flown_states
 
     flown = flown_encounter(record, series)
+    before = collision_probability(*conjunction_arrays(record), record.hbr_m, "auto")
+    if before.method == "foster":
+        pc_after = flown["pc"]
+    else:
+        p, s = flown_states(series, flown["t_ca_s"])
+        after = collision_probability(
+            p[:3],
+            p[3:],
+            record.primary.cov_eci,
+            s[:3],
+            s[3:],
+            record.secondary.cov_eci,
+            record.hbr_m,
+            before.method,
+        )
+        pc_after = after.pc
     metrics["cdm"] = {
         "message_id": record.message_id,
         "miss_cdm_m": float(np.linalg.norm(record.r_rel_m)),
@@ -45,6 +67,10 @@ def _add_cdm_metrics(metrics: dict, record: Any, series: dict) -> None:
         "miss_flown_m": flown["miss_m"],
         "pc_flown": flown["pc"],
         "t_ca_flown_s": flown["t_ca_s"],
+        "pc_method": before.method,
+        "pc_method_reason": before.reason,
+        "pc_before": before.pc,
+        "pc_after": float(pc_after),
     }
 
 

@@ -42,7 +42,7 @@ from hybridorbit.mission.tasks import Avoid, Debris, Maintain, Mission
 
 Array = NDArray[np.float64]
 
-__all__ = ["flown_encounter", "mission_from_cdm"]
+__all__ = ["flown_encounter", "flown_states", "mission_from_cdm"]
 
 DT_S: float = 30.0
 """Decision period the mission's times are rounded to [s] (the env's, a multiple of 10 s)."""
@@ -164,3 +164,22 @@ def flown_encounter(record: Conjunction, series: dict[str, Any]) -> dict[str, fl
         "t_ca_s": float(t[k] + tau[k]),
         "relative_speed_m_s": float(np.linalg.norm(v[k])),
     }
+
+
+def flown_states(series: dict[str, Any], t_ca_s: float) -> tuple[Array, Array]:
+    """Truth (our spacecraft) and secondary ECI states (6,) at mission time ``t_ca_s``.
+
+    Taken from the last decision sample at or before ``t_ca_s`` and moved on in straight lines
+    (the same short step :func:`flown_encounter` uses to find the closest approach), so that
+    any Pc method can be evaluated on the flown geometry with the CDM's covariances.
+    """
+    t = np.asarray(series["t_s"], dtype=np.float64)
+    truth = np.asarray(series["truth_state"])[:, :6]
+    debris = np.asarray(series["debris_state"])[:, 0, :6]
+    ok = np.all(np.isfinite(debris), axis=1) & (t <= t_ca_s + 1e-9)
+    k = int(np.nonzero(ok)[0][-1])
+    tau = t_ca_s - t[k]
+    p, s = truth[k].astype(np.float64), debris[k].astype(np.float64)
+    p = np.concatenate([p[:3] + tau * p[3:], p[3:]])
+    s = np.concatenate([s[:3] + tau * s[3:], s[3:]])
+    return p, s

@@ -27,7 +27,7 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=Path("runs/fly_cdms"))
     args = p.parse_args()
     rows = [
-        "| CDM | policy | method | miss CDM m | miss flown m | Pc before | Pc after | Delta-v m/s |",
+        "| CDM | policy | method | miss CDM m | miss flown m | Pc before | Pc after | dv m/s |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for cdm in sorted(DATA.glob("*.cdm")):

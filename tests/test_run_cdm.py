@@ -37,6 +37,21 @@ def test_coasting_through_a_real_cdm_meets_the_cdm_geometry(tmp_path: Path) -> N
     assert config["cdm"] == str(HST) and config["scenario"].startswith("cdm-")
 
 
+def test_coasting_through_a_3d_event_keeps_its_3d_pc(tmp_path: Path) -> None:
+    """TROPICS vs LINCS2 (0.3 m/s, CARA Nc3D 1.3099e-6, Foster 4.5e-81): the auto choice is
+    3D-Nc, and coasting leaves it unchanged before and after (the flown Foster moves by 50
+    orders of magnitude, the 2D model being ill-posed there)."""
+    cdm_file = HST.parent / "000048901_conj_000048903_20211219_182317_20211217_232706.cdm"
+    out = tmp_path / "run"
+    argv = ["--cdm", str(cdm_file), "--policy", "coast", "--filter", "off", "--lead-orbits", "0.5"]
+    assert main([*argv, "--no-figures", "--compare", "none", "--out", str(out)]) == 0
+    cdm = json.loads((out / "ep000" / "metrics.json").read_text())["cdm"]
+    cara = _cara_row(cdm_file.stem)
+    assert cdm["pc_method"] == "nc3d"
+    assert cdm["pc_before"] == pytest.approx(float(cara["Nc3D"]), rel=1e-3)
+    assert cdm["pc_after"] == pytest.approx(cdm["pc_before"], rel=1e-3)
+
+
 @pytest.mark.parametrize(
     "extra, field",
     [(["--lead-orbits", "0"], "--lead-orbits"), (["--lead-orbits", "nan"], "--lead-orbits")],

@@ -10,6 +10,8 @@ Methods (``METHODS``):
   (:func:`hybridorbit.conjunction.probability.foster_pc`).
 - ``"circle"``: the same PcCircle-grade 2D integral after moving both states and covariances
   to the exact two-body TCA (:mod:`hybridorbit.conjunction.tca`), as NASA CARA's "Pc2D".
+- ``"elrod"``: Elrod's (2019) error-function form of the 2D Pc by Gauss-Chebyshev quadrature
+  (:mod:`hybridorbit.conjunction.elrod`), states as given.
 - ``"nc3d"``: Hall (2021) 3D-Nc (:mod:`hybridorbit.conjunction.nc3d`).
 - ``"mc"``: Monte Carlo with importance sampling (:mod:`hybridorbit.conjunction.monte_carlo`).
 - ``"maxpc_dilution"``: the largest Foster Pc over a scale factor k on both covariances
@@ -38,9 +40,15 @@ from scipy.optimize import minimize_scalar
 from hybridorbit.conjunction.cdm import Conjunction
 from hybridorbit.conjunction.cdm_xml import read_cdm_any
 from hybridorbit.conjunction.choice import choose_method
+from hybridorbit.conjunction.elrod import pc_elrod
 from hybridorbit.conjunction.monte_carlo import MC_MAX_SAMPLES, Propagator, pc_monte_carlo
 from hybridorbit.conjunction.nc3d import equinoctial_gaussians, nc3d_batch
-from hybridorbit.conjunction.probability import COV_NEG_TOL_REL, foster_pc
+from hybridorbit.conjunction.probability import (
+    COV_NEG_TOL_REL,
+    encounter_frame,
+    foster_pc,
+    remediate_covariance,
+)
 from hybridorbit.conjunction.tca import refine_tca
 
 __all__ = [
@@ -53,14 +61,15 @@ __all__ = [
 ]
 
 Array = NDArray[Any]
-Method = Literal["foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto"]
+Method = Literal["foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto"]
 
-METHODS: tuple[str, ...] = ("foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto")
+METHODS: tuple[str, ...] = ("foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto")
 """Method names accepted by :func:`collision_probability`."""
 
 _REASONS = {
     "foster": "requested: Foster 2D at the given states",
     "circle": "requested: 2D at the refined two-body TCA",
+    "elrod": "requested: Elrod 2D (Gauss-Chebyshev error-function form)",
     "nc3d": "requested: Hall 3D-Nc",
     "mc": "requested: Monte Carlo",
     "maxpc_dilution": "requested: maximum Pc over the covariance scale",
@@ -233,6 +242,15 @@ def _batch(
                 repairs=repairs[b],
                 detail=f"TCA moved by {rt.dt_s[b]:+.6f} s",
             )
+            for b in range(nb)
+        ]
+    if method == "elrod":
+        cov = remediate_covariance(c1[:, :3, :3] + c2[:, :3, :3])
+        frame = encounter_frame(r2 - r1, v2 - v1)
+        miss2 = np.einsum("bij,bj->bi", frame, r2 - r1)
+        pc = pc_elrod(miss2, frame @ cov @ np.swapaxes(frame, 1, 2), hbr)
+        return [
+            PcResult(float(pc[b]), "elrod", _REASONS["elrod"], repairs=repairs[b])
             for b in range(nb)
         ]
     if method == "maxpc_dilution":

@@ -17,17 +17,17 @@ CDM = LOCAL_CDM_DIR / "000020580_conj_000022015_20210315_212955_20210313_065123.
 
 
 def test_method_names() -> None:
-    assert set(METHODS) == {"foster", "circle", "nc3d", "mc", "maxpc_dilution", "auto"}
+    assert set(METHODS) == {"foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto"}
 
 
-@pytest.mark.parametrize("method", ["foster", "circle", "nc3d", "auto", "maxpc_dilution"])
+@pytest.mark.parametrize("method", ["foster", "circle", "elrod", "nc3d", "auto", "maxpc_dilution"])
 def test_from_cdm_result_fields(method: str) -> None:
     res = collision_probability_from_cdm(CDM, method)
     assert 0.0 < res.pc < 1.0
     assert res.method in METHODS and res.reason
     assert res.interval is None
     # HST vs DELTA 2 R/B: CARA Pc2D_NoAdj 6.1148e-4, Nc3D 6.1263e-4.
-    if method in ("foster", "circle", "auto"):
+    if method in ("foster", "circle", "elrod", "auto"):
         assert res.pc == pytest.approx(6.1148e-4, rel=1e-4)
     if method == "nc3d":
         assert res.pc == pytest.approx(6.1263e-4, rel=1e-3)

@@ -49,6 +49,16 @@ def test_foster_matches_cara_pc2d_noadj(cara: CaraSet) -> None:
     assert np.max(rel) < 3e-3
 
 
+def test_elrod_matches_foster_and_cara(cara: CaraSet) -> None:
+    # Elrod's Gauss-Chebyshev error-function form and Foster's integral are two quadratures
+    # of the same 2D integral: they agree far below CARA's own spread.
+    elrod = np.array([r.pc for r in collision_probability_batch(*cara.arrays, cara.hbr, "elrod")])
+    foster = np.array([r.pc for r in collision_probability_batch(*cara.arrays, cara.hbr, "foster")])
+    assert np.max(np.abs(elrod / foster - 1.0)) < 1e-9
+    rel = np.abs(elrod / cara.col("Pc2D_NoAdj") - 1.0)
+    assert np.median(rel) < 1e-6 and np.max(rel) < 3e-3
+
+
 def test_circle_after_tca_refinement_matches_cara_pc2d(cara: CaraSet) -> None:
     # CARA's Pc2D moves the states to the exact TCA; where that matters most (two files move
     # Pc by 2e-4 and 2e-3) the refined 2D Pc follows it to better than 1e-5.

@@ -48,7 +48,9 @@ def main() -> int:
         f"3D-Nc, {len(recs)} events: batched {best_b:.2f} s CPU, per-event loop {best_l:.2f} s CPU,"
     )
     print(f"  loop / batched = {best_l / best_b:.2f}x; max |batched/loop - 1| = {dev:.1e}")
-    methods = ["foster", "circle", "nc3d", "maxpc_dilution", "auto"] + (["mc"] if args.mc else [])
+    methods = ["foster", "circle", "elrod", "nc3d", "maxpc_dilution", "auto"] + (
+        ["mc"] if args.mc else []
+    )
     total = 0.0
     for m in methods:
         t0 = time.process_time()

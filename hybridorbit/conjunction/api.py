@@ -303,6 +303,9 @@ def _batch(
         raise _fail("method", f"{method!r} (allowed: {', '.join(METHODS)})")
     e1, q1, e2, q2 = equinoctial_gaussians(r1, v1, c1, r2, v2, c2)
     results = []
+    # One independent child stream per event (SeedSequence spawning), so that events' errors
+    # are independent and a batch's estimate of an event does not depend on its neighbours.
+    streams = rng.spawn(nb)
     for i in range(nb):
         lo, hi = float(res3.t_lo_s[i]), float(res3.t_hi_s[i])
         pad = 0.25 * (hi - lo)
@@ -314,7 +317,7 @@ def _batch(
             float(hbr[i]),
             (lo - pad, hi + pad),
             res3.t_quantiles_s[i],
-            rng,
+            streams[i],
             confidence=confidence,
             rel_goal=mc_rel_goal,
             n_max=mc_samples_max,
@@ -360,7 +363,7 @@ def collision_probability_batch(
     confidence: float = 0.95,
     *,
     rng: np.random.Generator | int | None = 0,
-    mc_samples_max: int = 1_000_000,
+    mc_samples_max: int = 200_000,
     mc_rel_goal: float = 0.1,
     propagator: Propagator = "twobody",
 ) -> list[PcResult]:
@@ -386,7 +389,7 @@ def collision_probability(
     confidence: float = 0.95,
     *,
     rng: np.random.Generator | int | None = 0,
-    mc_samples_max: int = 1_000_000,
+    mc_samples_max: int = 200_000,
     mc_rel_goal: float = 0.1,
     propagator: Propagator = "twobody",
 ) -> PcResult:

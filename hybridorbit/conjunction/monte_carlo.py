@@ -186,7 +186,7 @@ def pc_monte_carlo(
     *,
     confidence: float = 0.95,
     rel_goal: float = 0.1,
-    n_max: int = 1_000_000,
+    n_max: int = 200_000,
     importance: bool = True,
     propagator: Propagator = "twobody",
     mu: float = MU_EARTH,
@@ -204,7 +204,8 @@ def pc_monte_carlo(
         raise ValueError(f"n_max={n_max} must be in [1, {MC_MAX_SAMPLES}]")
     l1, l2 = _chol(q1), _chol(q2)
     span = window[1] - window[0]
-    n_grid = int(np.clip(np.ceil(span / 4.0), 8, 400))
+    # Cubic Hermite on 20 s steps errs by ~(n h)^4 r / 384 ~ 1e-2 m in LEO: far below any HBR.
+    n_grid = int(np.clip(np.ceil(span / 20.0), 8, 200))
     times = np.linspace(window[0], window[1], n_grid)
     planes = []
     for t in np.atleast_1d(np.asarray(t_ref, dtype=np.float64)):

@@ -64,20 +64,17 @@ def test_seeded_and_bounded() -> None:
 
 @pytest.mark.slow
 def test_cara_sdmc_inside_99_percent_interval() -> None:
-    # Goal: every file with PcSDMC > 1e-6 inside the 99 % interval. Measured (17 proposal
-    # planes, <= 200 000 draws): 17 of 20; the misses are two high-speed events 8 % low and
-    # ICESAT-2 vs CZ-4B DEB (a long, curved encounter whose weights are heavy-tailed). This
-    # test pins that state so a regression shows; the goal itself is not met.
+    # The goal: every file with PcSDMC > 1e-6 inside the 99 % interval (measured: 20 of
+    # 20, and 27 of 27 over all files, <= 200 000 draws each, about 37 s CPU for the 27).
     cara = load_cara()
     ref = cara.col("PcSDMC")
     idx = np.nonzero(ref > 1e-6)[0]
     assert idx.size == 20
     arrays = tuple(a[idx] for a in cara.arrays)
-    res = collision_probability_batch(*arrays, cara.hbr[idx], "mc", 0.99, mc_samples_max=200_000)
-    inside = [
-        x.interval is not None and x.interval[0] <= r <= x.interval[1]
-        for x, r in zip(res, ref[idx], strict=True)
+    res = collision_probability_batch(*arrays, cara.hbr[idx], "mc", 0.99)
+    outside = [
+        cara.rows[i]["Conjunction_ID"]
+        for i, x, r in zip(idx, res, ref[idx], strict=True)
+        if x.interval is None or not x.interval[0] <= r <= x.interval[1]
     ]
-    assert sum(inside) >= 16, [
-        cara.rows[i]["Conjunction_ID"] for i, ok in zip(idx, inside, strict=True) if not ok
-    ]
+    assert not outside, outside

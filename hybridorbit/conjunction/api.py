@@ -223,6 +223,7 @@ def _batch(
     mc_samples_max: int,
     mc_rel_goal: float,
     propagator: Propagator,
+    mc_importance: bool = True,
 ) -> list[PcResult]:
     nb = r1.shape[0]
     if method == "foster":
@@ -322,12 +323,14 @@ def _batch(
             rel_goal=mc_rel_goal,
             n_max=mc_samples_max,
             propagator=propagator,
+            importance=mc_importance,
         )
         results.append(
             PcResult(
                 mc.pc,
                 "mc",
-                f"{_REASONS['mc']} ({propagator}, importance sampling)",
+                f"{_REASONS['mc']} ({propagator}, "
+                + ("importance sampling)" if mc_importance else "plain draws, Clopper-Pearson)"),
                 mc.interval,
                 confidence,
                 repairs[i],
@@ -366,6 +369,7 @@ def collision_probability_batch(
     mc_samples_max: int = 200_000,
     mc_rel_goal: float = 0.1,
     propagator: Propagator = "twobody",
+    mc_importance: bool = True,
 ) -> list[PcResult]:
     """Pc of B events at once: r*, v* (B, 3), cov* (B, 6, 6), hbr_m scalar or (B,).
 
@@ -374,7 +378,16 @@ def collision_probability_batch(
     """
     gen = _common(str(method), confidence, rng, mc_samples_max, mc_rel_goal)
     args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch=True)
-    return _batch(str(method), *args, confidence, gen, int(mc_samples_max), mc_rel_goal, propagator)
+    return _batch(
+        str(method),
+        *args,
+        confidence,
+        gen,
+        int(mc_samples_max),
+        mc_rel_goal,
+        propagator,
+        mc_importance,
+    )
 
 
 def collision_probability(
@@ -392,6 +405,7 @@ def collision_probability(
     mc_samples_max: int = 200_000,
     mc_rel_goal: float = 0.1,
     propagator: Propagator = "twobody",
+    mc_importance: bool = True,
 ) -> PcResult:
     """Probability of collision of one event by ``method`` (see the module docstring).
 
@@ -406,12 +420,21 @@ def collision_probability(
     :param mc_rel_goal: Monte Carlo stops when the interval half-width is below this
         fraction of Pc.
     :param propagator: Monte Carlo motion model, "twobody" or "j2".
+    :param mc_importance: importance sampling (default); False: plain draws with a
+        Clopper-Pearson interval.
     :raises ValueError: one line naming the bad field and its allowed range.
     """
     gen = _common(str(method), confidence, rng, mc_samples_max, mc_rel_goal)
     args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch=False)
     return _batch(
-        str(method), *args, confidence, gen, int(mc_samples_max), mc_rel_goal, propagator
+        str(method),
+        *args,
+        confidence,
+        gen,
+        int(mc_samples_max),
+        mc_rel_goal,
+        propagator,
+        mc_importance,
     )[0]
 
 

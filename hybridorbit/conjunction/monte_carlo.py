@@ -27,8 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import beta as beta_dist
-from scipy.stats import norm
+from scipy.special import betaincinv, ndtri
 
 from hybridorbit.astro.constants import J2_EARTH, MU_EARTH, R_EARTH
 from hybridorbit.astro.dynamics import accel_j2
@@ -213,7 +212,7 @@ def pc_monte_carlo(
         cyy = g @ g.T
         planes.append((m0, g, cyy, np.linalg.inv(cyy), g.T @ np.linalg.inv(cyy)))
     share = (1.0 - DEFENSIVE) / len(planes)
-    zq = norm.ppf(0.5 + 0.5 * confidence)
+    zq = float(ndtri(0.5 + 0.5 * confidence))
     sum_w = sum_w2 = 0.0
     n = hits = 0
     while n < n_max:
@@ -286,8 +285,8 @@ def _interval(
     pc = sum_w / n
     if not importance:
         a = 1.0 - conf
-        lo = 0.0 if hits == 0 else float(beta_dist.ppf(a / 2, hits, n - hits + 1))
-        hi = 1.0 if hits == n else float(beta_dist.ppf(1 - a / 2, hits + 1, n - hits))
+        lo = 0.0 if hits == 0 else float(betaincinv(hits, n - hits + 1, a / 2))
+        hi = 1.0 if hits == n else float(betaincinv(hits + 1, n - hits, 1 - a / 2))
         return pc, lo, hi
     var = max(sum_w2 / n - pc * pc, 0.0) / max(n - 1, 1)
     half = zq * np.sqrt(var)

@@ -30,11 +30,15 @@ def _event(miss: float):
 def test_importance_sampling_agrees_with_plain_mc_and_nc3d() -> None:
     ev = _event(100.0)
     nc3d = collision_probability(*ev, 10.0, "nc3d").pc
-    plain = collision_probability(*ev, 10.0, "mc", 0.99, rng=1, mc_samples_max=200_000)
+    plain = collision_probability(
+        *ev, 10.0, "mc", 0.99, rng=1, mc_samples_max=200_000, mc_importance=False
+    )
+    assert "Clopper-Pearson" in plain.reason
     assert plain.interval is not None
     lo, hi = plain.interval
     assert lo <= nc3d <= hi
     isr = collision_probability(*ev, 10.0, "mc", 0.99, rng=2, mc_rel_goal=0.02)
+    assert "importance" in isr.reason
     assert isr.interval is not None and isr.interval[0] <= nc3d <= isr.interval[1]
     assert isr.n_samples is not None and isr.n_samples < 200_000
 

@@ -82,3 +82,13 @@ def test_cara_sdmc_inside_99_percent_interval() -> None:
         if x.interval is None or not x.interval[0] <= r <= x.interval[1]
     ]
     assert not outside, outside
+
+
+def test_j2_propagation_agrees_on_a_short_encounter() -> None:
+    # Over the +-0.1 s of a 7.5 km/s crossing J2 moves the pair by micrometres: both motion
+    # models must see the same draws collide (same seed, same proposal).
+    ev = _event(100.0)
+    two = collision_probability(*ev, 10.0, "mc", rng=5, mc_samples_max=8000)
+    j2 = collision_probability(*ev, 10.0, "mc", rng=5, mc_samples_max=8000, propagator="j2")
+    assert "j2" in j2.reason
+    assert j2.pc == pytest.approx(two.pc, rel=1e-3)

@@ -19,7 +19,7 @@ from hybridorbit.astro.dynamics import ForceModel, Spacecraft, rk4_step
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.cli.assess import main
 from hybridorbit.conjunction.cdm import Conjunction, read_cdm, read_cdms
-from hybridorbit.conjunction.probability import collision_probability
+from hybridorbit.conjunction.probability import foster_pc
 from hybridorbit.experiments.assess import Assessment, assess, method_validity, propagate_coast
 from tests.cdm_data import shared_cdm_dir
 from tests.cli_helpers import REPO, assert_refused, refusals, run_module
@@ -112,7 +112,7 @@ def brute_force_min_dv(rec: Conjunction, lead_orbits: float, pc_max: float) -> f
         out = _coast_fixed(rows, lead, _sc(b1))
         r_rel = s_tca[:3] - out[:, :3]
         v_rel = s_tca[3:6] - out[:, 3:6]
-        return np.atleast_1d(collision_probability(r_rel, v_rel, cov, rec.hbr_m))
+        return np.atleast_1d(foster_pc(r_rel, v_rel, cov, rec.hbr_m))
 
     mags = np.geomspace(1e-4, 3.0, 36)
     pc = pcs((dirs[:, None, :] * mags[None, :, None]).reshape(-1, 3)).reshape(300, -1)
@@ -144,12 +144,14 @@ def shared_or_local_results() -> list[Assessment]:
 def test_every_event_above_threshold_gets_a_verified_burn(
     shared_or_local_results: list[Assessment],
 ) -> None:
-    above = [a for a in shared_or_local_results if a.pc > PC_MAX]
+    # The decision uses the auto method's Pc: Foster where 2D holds, 3D-Nc otherwise, so the
+    # WORLDVIEW 2 event (Foster 4.5e-23, CARA 3D-Nc 1.5e-4) is the tenth event above 1e-4.
+    above = [a for a in shared_or_local_results if a.pc_decision > PC_MAX]
     assert above, "the test set must contain events above 1e-4"
     if SHARED is not None:
-        assert len(above) == 9
+        assert len(above) == 10
     for a in shared_or_local_results:
-        if a.pc <= PC_MAX:
+        if a.pc_decision <= PC_MAX:
             assert a.maneuver is None
             continue
         m = a.maneuver
@@ -157,7 +159,8 @@ def test_every_event_above_threshold_gets_a_verified_burn(
         assert m.pc_after < PC_MAX, (a.record.message_id, m.pc_after)
         assert m.pc_after > 0.8 * PC_MAX  # smallest burn: lands near the threshold, not far past
         assert m.dv_m_s == pytest.approx(float(np.linalg.norm(m.dv_rtn_m_s)))
-        assert m.dv_m_s <= 1.25 * m.dv_linear_m_s
+        if a.choice is not None and a.choice.method == "foster":
+            assert m.dv_m_s <= 1.25 * m.dv_linear_m_s
         assert abs((a.record.tca_utc - m.burn_time_utc).total_seconds() - m.lead_s) < 1e-3
 
 
@@ -165,8 +168,8 @@ def test_burns_within_20_percent_of_brute_force(
     shared_or_local_results: list[Assessment],
 ) -> None:
     for a in shared_or_local_results:
-        if a.maneuver is None:
-            continue
+        if a.maneuver is None or (a.choice is not None and a.choice.method != "foster"):
+            continue  # the brute force searches the Foster Pc
         bf = brute_force_min_dv(a.record, 0.5, PC_MAX)
         rel = abs(a.maneuver.dv_m_s - bf) / bf
         assert rel < 0.2, (a.record.message_id, a.maneuver.dv_m_s, bf)

@@ -45,8 +45,8 @@ PAIRED_SUCCESS = (
     ("sac", "sb3_sac"),
 )
 """Pairs whose strict success is compared per sequence (exact McNemar): what the learned planner
-adds to its own zero-planner ablation and to the traditional method, the two learned controllers against the best classic
-plan, and our SAC against Stable-Baselines3's."""
+adds to its own zero-planner ablation and to the traditional method, the two learned
+controllers against the best classic plan, and our SAC against Stable-Baselines3's."""
 
 
 _COLUMNS = [

@@ -20,8 +20,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from hybridorbit.astro.vectors import cross
-
 FloatArray = NDArray[np.float64]
 
 __all__ = [
@@ -295,7 +293,7 @@ def _perpendicular(e: FloatArray, nu: FloatArray) -> FloatArray:
         axis = np.argmin(np.abs(nu_hat[bad]), axis=1)
         ek = np.zeros((int(bad.sum()), 3))
         ek[np.arange(ek.shape[0]), axis] = 1.0
-        fb[bad] = cross(nu_hat[bad], ek)
+        fb[bad] = np.cross(nu_hat[bad], ek)
         fbn[bad] = np.linalg.norm(fb[bad], axis=1)
     return fb / np.maximum(fbn, _TINY)[:, None]
 

@@ -82,6 +82,18 @@ def _group_key(rec: dict) -> tuple:
     return (job["method"], job["scenario"], flt, job["noise_scale"], knobs)
 
 
+_GROUP_FIELDS = ("method", "scenario", "filter", "noise", "knobs")
+"""The fields of `_group_key`, in its order: the first columns of every per-group row."""
+
+
+def _grouped(records: Sequence[dict]) -> dict[tuple, list[dict]]:
+    """Records by `_group_key` (method, scenario, filter, noise, knobs)."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for rec in records:
+        groups[_group_key(rec)].append(rec)
+    return groups
+
+
 def _complete_and_safe(rec: dict) -> bool:
     """The looser criterion (the environment's training flag): every transfer done by its
     deadline, no object inside d_safe, no bad end; the maintain corridor is not judged."""
@@ -94,9 +106,7 @@ def _complete_and_safe(rec: dict) -> bool:
 
 def summary_rows(records: Sequence[dict]) -> list[dict]:
     """One row per (method, scenario, filter, noise, knobs) group with aggregate figures."""
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for rec in records:
-        groups[_group_key(rec)].append(rec)
+    groups = _grouped(records)
     rows = []
     for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
         recs = groups[key]
@@ -108,11 +118,7 @@ def summary_rows(records: Sequence[dict]) -> list[dict]:
         ratio = summarize([r["dv_total_m_s"] / r["dv_lower_bound_m_s"] for r in recs])
         rows.append(
             {
-                "method": key[0],
-                "scenario": key[1],
-                "filter": key[2],
-                "noise": key[3],
-                "knobs": key[4],
+                **dict(zip(_GROUP_FIELDS, key, strict=True)),
                 "n": len(recs),
                 "success_rate": float(np.mean(succ)),
                 "success_ci95": f"[{lo:.2f}, {hi:.2f}]",
@@ -300,20 +306,14 @@ def failure_rows(records: Sequence[dict]) -> list[dict]:
     a transfer not reached, a thrust-limit or no-thrust-window penalty, and an episode ended by
     collision, altitude floor, empty tank, a missed deadline or an error. Which objective broke
     first, and why: `first_break_rows`; this is the count."""
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for rec in records:
-        groups[_group_key(rec)].append(rec)
+    groups = _grouped(records)
     out = []
     for key, recs in sorted(groups.items(), key=lambda kv: str(kv[0])):
         failed = [r for r in recs if not r["success"]]
         pen = [r.get("constraint_penalties") or {} for r in failed]
         out.append(
             {
-                "method": key[0],
-                "scenario": key[1],
-                "filter": key[2],
-                "noise": key[3],
-                "knobs": key[4],
+                **dict(zip(_GROUP_FIELDS, key, strict=True)),
                 "n": len(recs),
                 "failed": len(failed),
                 "corridor": sum(bool(r.get("left_corridor")) for r in failed),
@@ -342,9 +342,7 @@ def first_break_rows(records: Sequence[dict]) -> list[dict]:
     Records without the key (flown before it existed) count only in ``failed``."""
     from hybridorbit.closedloop.breaks import OBJECTIVES, cause_label
 
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for rec in records:
-        groups[_group_key(rec)].append(rec)
+    groups = _grouped(records)
     out = []
     for key, recs in sorted(groups.items(), key=lambda kv: str(kv[0])):
         failed = [r for r in recs if not r["success"]]
@@ -365,11 +363,7 @@ def first_break_rows(records: Sequence[dict]) -> list[dict]:
         ranked = sorted(causes.items(), key=lambda kv: (-kv[1], kv[0]))
         out.append(
             {
-                "method": key[0],
-                "scenario": key[1],
-                "filter": key[2],
-                "noise": key[3],
-                "knobs": key[4],
+                **dict(zip(_GROUP_FIELDS, key, strict=True)),
                 "failed": len(failed),
                 "recorded": len(recorded),
                 **counts,

@@ -262,15 +262,21 @@ def test_mcnemar_exact_is_the_two_sided_binomial_test(a_only: int, b_only: int) 
 PAIRED_CSV = REPO / "benchmarks" / "closed_loop_paired.csv"
 
 
-def test_readme_mcnemar_rows_equal_the_committed_paired_csv() -> None:
-    """The README's hybrid-vs-hybrid_zero McNemar cells and the paired CSV (written by the same
-    command from the same run) give the same discordant counts' p-value and success difference."""
-    rows = {
-        (r["method"], r["reference"], r["scenario"], float(r["noise"])): r
-        for r in csv.DictReader(PAIRED_CSV.open())
-    }
+@pytest.mark.parametrize("reference", ["hybrid_zero", "traditional"])
+def test_readme_mcnemar_rows_equal_the_committed_paired_csv(reference: str) -> None:
+    """The README's hybrid-vs-hybrid_zero and hybrid-vs-traditional McNemar cells and the paired
+    CSV (written by the same command from the same run) give the same discordant counts'
+    p-value and success difference. A -200 set's rows fill its paper-sized set's column (the
+    larger sample where a run holds both)."""
+    from hybridorbit.mission.scenarios import base_set
+
+    rows: dict[tuple, dict] = {}
+    for r in csv.DictReader(PAIRED_CSV.open()):
+        key = (r["method"], r["reference"], base_set(r["scenario"]), float(r["noise"]))
+        if key not in rows or int(r["n_pairs"]) > int(rows[key]["n_pairs"]):
+            rows[key] = r
     block = _block(README.read_text())
-    (line,) = [ln for ln in block.splitlines() if ln.startswith("| hybrid vs hybrid_zero |")]
+    (line,) = [ln for ln in block.splitlines() if ln.startswith(f"| hybrid vs {reference} |")]
     cells = [c.strip() for c in line.strip("|").split("|")[1:]]
     sets = [("test", 1.0), ("high-perturbation", 1.0), ("new-threat", 1.0), ("test", 8.0)]
     checked = 0
@@ -278,7 +284,7 @@ def test_readme_mcnemar_rows_equal_the_committed_paired_csv() -> None:
         m = re.fullmatch(r"(\d+) / (\d+) of (\d+), p = ([0-9.e-]+)", cell)
         assert m is not None, cell
         a_only, b_only, n, p = int(m[1]), int(m[2]), int(m[3]), float(m[4])
-        row = rows[("hybrid", "hybrid_zero", scenario, noise)]
+        row = rows[("hybrid", reference, scenario, noise)]
         assert int(row["n_pairs"]) == n
         assert float(row["p_success"]) == pytest.approx(p, rel=0.05)  # the README rounds to 2
         assert float(row["success_diff"]) == pytest.approx((a_only - b_only) / n)

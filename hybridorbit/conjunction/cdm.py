@@ -41,6 +41,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -745,20 +746,25 @@ def read_cdm(path: str | Path, hbr_m: float | None = None) -> Conjunction:
 
 
 def collect_cdms(
-    paths: list[str | Path], hbr_m: float | None = None
+    paths: list[str | Path],
+    hbr_m: float | None = None,
+    reader: Callable[[Path, float | None], Conjunction] | None = None,
+    patterns: tuple[str, ...] = ("*.cdm",),
 ) -> tuple[list[Conjunction], list[CDMError]]:
-    """Read files and directories (every ``*.cdm`` in a directory, sorted by name), going on
-    past unreadable ones: (every record read, every file's or directory's error), in order."""
+    """Read files and directories (every file matching ``patterns`` in a directory, sorted by
+    name), going on past unreadable ones: (every record read, every file's or directory's
+    error), in order. ``reader`` reads one file (default `read_cdm`, KVN)."""
+    read = reader or read_cdm
     records: list[Conjunction] = []
     errors: list[CDMError] = []
     for item in paths:
         p = Path(item)
-        files = sorted(p.glob("*.cdm")) if p.is_dir() else [p]
+        files = sorted(f for pattern in patterns for f in p.glob(pattern)) if p.is_dir() else [p]
         if not files:
             errors.append(CDMError(f"{p}: line 0: <directory>: no *.cdm files", str(p), 0))
         for f in files:
             try:
-                records.append(read_cdm(f, hbr_m))
+                records.append(read(f, hbr_m))
             except CDMError as exc:
                 errors.append(exc)
     return records, errors

@@ -29,6 +29,7 @@ from hybridorbit.conjunction.cdm import (
     _RELATIVE,
     CDMError,
     Conjunction,
+    collect_cdms,
     parse_cdm,
     read_cdm,
 )
@@ -187,16 +188,4 @@ def collect_cdms_any(
 ) -> tuple[list[Conjunction], list[CDMError]]:
     """:func:`hybridorbit.conjunction.cdm.collect_cdms` for both forms: a directory gives
     every ``*.cdm`` and ``*.xml`` in it, sorted by name; each file is read as KVN or XML."""
-    records: list[Conjunction] = []
-    errors: list[CDMError] = []
-    for item in paths:
-        p = Path(item)
-        files = sorted([*p.glob("*.cdm"), *p.glob("*.xml")]) if p.is_dir() else [p]
-        if not files:
-            errors.append(CDMError(f"{p}: line 0: <directory>: no *.cdm files", str(p), 0))
-        for f in files:
-            try:
-                records.append(read_cdm_any(f, hbr_m))
-            except CDMError as exc:
-                errors.append(exc)
-    return records, errors
+    return collect_cdms(paths, hbr_m, reader=read_cdm_any, patterns=("*.cdm", "*.xml"))

@@ -260,8 +260,9 @@ def _refine(
     theta_half: float,
     window: tuple[float, float],
     target: tuple[float, float],
-) -> Array:
-    """Refine the best grid points (t1, tof, theta) by `batched_newton.newton_search`.
+) -> tuple[Array, float]:
+    """The best (t1, tof, theta) and its cost from the best grid points, refined by
+    `batched_newton.newton_search`.
 
     At theta = 180 deg the Lambert plane is undefined and the cost has a kink (the node-line
     transfer is often the optimum), where a Newton step cannot settle: each start is refined on
@@ -296,8 +297,7 @@ def _refine(
         return _cost_grid(mean0, t_now, x[:, 0], x[:, 1], x[:, 2], a_t, inc_t)[0]
 
     z, f_z = newton_search(cost, starts / scale, lower / scale, upper / scale)
-    best = int(np.argmin(grid_cost))
-    return z * scale if f_z < grid_cost[best] else grid[best]
+    return z * scale, f_z
 
 
 def plan_transfer(
@@ -346,8 +346,10 @@ def plan_transfer(
     best = int(np.argmin(cost))
     x0 = np.array([g_t[best], g_tof[best], g_th[best]])
     if cfg.refine:
-        x0 = _refine(cost, np.stack([g_t, g_tof, g_th], axis=-1), mean0, t_now, period, half,
-                     (t_earliest, t_latest), (a_target, inc_target))  # fmt: skip
+        x, f_x = _refine(cost, np.stack([g_t, g_tof, g_th], axis=-1), mean0, t_now, period,
+                         half, (t_earliest, t_latest), (a_target, inc_target))  # fmt: skip
+        if f_x < cost[best]:
+            x0 = x
     c, r1, v1, r2, vl1, vl2, v2c = _cost_grid(
         mean0, t_now, x0[0:1], x0[1:2], x0[2:3], a_target, inc_target
     )

@@ -13,6 +13,8 @@ Methods (``METHODS``):
 - ``"elrod"``: Elrod's (2019) error-function form of the 2D Pc by Gauss-Chebyshev quadrature
   (:mod:`hybridorbit.conjunction.elrod`), states as given.
 - ``"nc3d"``: Hall (2021) 3D-Nc (:mod:`hybridorbit.conjunction.nc3d`).
+- ``"nc2d"``: Hall, Baars & Casali (2023) 2D-Nc, the 3D-Nc with the time integral done by
+  Laplace's method about the Q0 minimum (:mod:`hybridorbit.conjunction.nc2d`).
 - ``"mc"``: Monte Carlo with importance sampling (:mod:`hybridorbit.conjunction.monte_carlo`).
 - ``"maxpc_dilution"``: the largest Foster Pc over a scale factor k on both covariances
   (k^2 C), the covariance-dilution bound of Alfano (2005, "Relating position uncertainty to
@@ -42,6 +44,7 @@ from hybridorbit.conjunction.cdm_xml import read_cdm_any
 from hybridorbit.conjunction.choice import choose_method
 from hybridorbit.conjunction.elrod import pc_elrod
 from hybridorbit.conjunction.monte_carlo import MC_MAX_SAMPLES, Propagator, pc_monte_carlo
+from hybridorbit.conjunction.nc2d import nc2d_batch
 from hybridorbit.conjunction.nc3d import equinoctial_gaussians, nc3d_batch
 from hybridorbit.conjunction.probability import (
     COV_NEG_TOL_REL,
@@ -61,9 +64,18 @@ __all__ = [
 ]
 
 Array = NDArray[Any]
-Method = Literal["foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto"]
+Method = Literal["foster", "circle", "elrod", "nc3d", "nc2d", "mc", "maxpc_dilution", "auto"]
 
-METHODS: tuple[str, ...] = ("foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto")
+METHODS: tuple[str, ...] = (
+    "foster",
+    "circle",
+    "elrod",
+    "nc3d",
+    "nc2d",
+    "mc",
+    "maxpc_dilution",
+    "auto",
+)
 """Method names accepted by :func:`collision_probability`."""
 
 _REASONS = {
@@ -71,6 +83,7 @@ _REASONS = {
     "circle": "requested: 2D at the refined two-body TCA",
     "elrod": "requested: Elrod 2D (Gauss-Chebyshev error-function form)",
     "nc3d": "requested: Hall 3D-Nc",
+    "nc2d": "requested: Hall 2D-Nc (Laplace time integral of the 3D-Nc)",
     "mc": "requested: Monte Carlo",
     "maxpc_dilution": "requested: maximum Pc over the covariance scale",
 }
@@ -286,6 +299,20 @@ def _batch(
                     converged=bool(res.converged[j]),
                 )
         return [o for o in out if o is not None]
+    if method == "nc2d":
+        res2 = nc2d_batch(r1, v1, c1, r2, v2, c2, hbr)
+        return [
+            PcResult(
+                float(res2.pc[b]),
+                "nc2d",
+                _REASONS["nc2d"],
+                repairs=repairs[b],
+                converged=bool(res2.converged[b]),
+                detail=f"t_min {res2.t_min_s[b]:+.4g} s, sigma {res2.sigma_s[b]:.4g} s, "
+                f"{int(res2.n_negative_curvature[b])} sphere points with Q'' <= 0",
+            )
+            for b in range(nb)
+        ]
     res3 = nc3d_batch(r1, v1, c1, r2, v2, c2, hbr)
     if method == "nc3d":
         return [

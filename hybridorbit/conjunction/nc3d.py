@@ -220,12 +220,38 @@ def _pop(
     return xu2[:, :3] - xu1[:, :3], xu2[:, 3:] - xu1[:, 3:], ps, mup_old, ok
 
 
-def _sphere_rate(ru: Array, vu: Array, ps: Array, hbr: Array) -> tuple[Array, Array]:
-    """Collision rate Ncdot (M,) [1/s] and Mahalanobis distance^2 of ru (M,)."""
-    floor = (FCLIP * hbr) ** 2
-    ainv, logdet = _inv_clipped(ps[:, :3, :3], floor)
+def _condition_on_position(ps: Array, hbr: Array) -> tuple[Array, Array, Array, Array]:
+    """Velocity given position of the relative Gaussian with covariance ps (M, 6, 6).
+
+    Returns A^-1 (M, 3, 3) and ln det A (M,) of the position block (eigenvalues floored at
+    (FCLIP * hbr)^2), the regression B = P_vr A^-1 (M, 3, 3) [1/s] and the conditional
+    velocity covariance P_vv - B P_rv (M, 3, 3) [m^2/s^2].
+    """
+    ainv, logdet = _inv_clipped(ps[:, :3, :3], (FCLIP * hbr) ** 2)
     bs = ps[:, 3:, :3] @ ainv
     csp = ps[:, 3:, 3:] - bs @ np.swapaxes(ps[:, 3:, :3], 1, 2)
+    return ainv, logdet, bs, csp
+
+
+def _expected_inflow(u: Array, mv: Array, csp: Array) -> Array:
+    """E[max(0, -u . v)] [m/s] for v ~ N(mv, csp) through the outward normals u (P, 3).
+
+    Shapes: mv (M, P, 3) conditional mean velocity at each sphere point, csp (M, 3, 3).
+    Returns (M, P) (Coppola 2012a eq. 36).
+    """
+    nu0 = np.sum(u[None] * mv, axis=-1)
+    sig2 = np.einsum("pi,mij,pj->mp", u, csp, u)
+    sig = np.sqrt(np.maximum(sig2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = nu0 / (sig * np.sqrt(2.0))
+        flux = sig * (np.exp(-x * x) - np.sqrt(np.pi) * x * erfc(x)) / np.sqrt(2.0 * np.pi)
+    # sigma -> 0: the flux is the deterministic inflow max(0, -u.v) (Coppola 2012a eq. 39).
+    return np.where(sig2 > 0.0, flux, np.maximum(0.0, -nu0))
+
+
+def _sphere_rate(ru: Array, vu: Array, ps: Array, hbr: Array) -> tuple[Array, Array]:
+    """Collision rate Ncdot (M,) [1/s] and Mahalanobis distance^2 of ru (M,)."""
+    ainv, logdet, bs, csp = _condition_on_position(ps, hbr)
     log_z = 1.5 * np.log(2.0 * np.pi) + 0.5 * logdet
     md2 = np.einsum("mi,mij,mj->m", ru, ainv, ru)
     out = np.empty(ru.shape[0])
@@ -237,14 +263,7 @@ def _sphere_rate(ru: Array, vu: Array, ps: Array, hbr: Array) -> tuple[Array, Ar
         q = np.einsum("mij,mpj->mpi", ainv[sl], dr)
         d2 = np.sum(dr * q, axis=-1)
         mv = vu[sl, None, :] + np.einsum("mij,mpj->mpi", bs[sl], dr)
-        nu0 = np.sum(u[None] * mv, axis=-1)
-        sig2 = np.einsum("pi,mij,pj->mp", u, csp[sl], u)
-        sig = np.sqrt(np.maximum(sig2, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = nu0 / (sig * np.sqrt(2.0))
-            flux = sig * (np.exp(-x * x) - np.sqrt(np.pi) * x * erfc(x)) / np.sqrt(2.0 * np.pi)
-        # sigma -> 0: the flux is the deterministic inflow max(0, -u.v) (Coppola 2012a eq. 39).
-        flux = np.where(sig2 > 0.0, flux, np.maximum(0.0, -nu0))
+        flux = _expected_inflow(u, mv, csp[sl])
         dens = np.exp(-log_z[sl, None] - 0.5 * d2)
         out[sl] = hbr[sl] ** 2 * np.sum(flux * dens * _LEB_W, axis=-1)
     out = np.where(out > 1e-300, out, 0.0)

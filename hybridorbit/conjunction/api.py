@@ -16,7 +16,11 @@ Methods (``METHODS``):
 - ``"mc"``: Monte Carlo with importance sampling (:mod:`hybridorbit.conjunction.monte_carlo`).
 - ``"maxpc_dilution"``: the largest Foster Pc over a scale factor k on both covariances
   (k^2 C), the covariance-dilution bound of Alfano (2005, "Relating position uncertainty to
-  maximum conjunction probability", J. Astronaut. Sci. 53(2)).
+  maximum conjunction probability", J. Astronaut. Sci. 53(2))
+  (:mod:`hybridorbit.conjunction.maxpc`).
+- ``"maxpc"``: Frisbee's (2015, AAS 15-717) maximum Pc when one object's covariance is
+  unknown (an all-zero position block marks it; with both given, each is treated as unknown
+  in turn and the larger bound returned) (:mod:`hybridorbit.conjunction.maxpc`).
 - ``"auto"``: Foster where the 2D assumptions are shown to hold for the event, 3D-Nc
   otherwise (:mod:`hybridorbit.conjunction.choice`).
 
@@ -35,12 +39,17 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import minimize_scalar
 
 from hybridorbit.conjunction.cdm import Conjunction
 from hybridorbit.conjunction.cdm_xml import read_cdm_any
 from hybridorbit.conjunction.choice import choose_method
 from hybridorbit.conjunction.elrod import pc_elrod
+from hybridorbit.conjunction.maxpc import (
+    FrisbeeBound,
+    maxpc_dilution,
+    maxpc_frisbee,
+    unknown_covariance,
+)
 from hybridorbit.conjunction.monte_carlo import MC_MAX_SAMPLES, Propagator, pc_monte_carlo
 from hybridorbit.conjunction.nc3d import equinoctial_gaussians, nc3d_batch
 from hybridorbit.conjunction.probability import (
@@ -61,9 +70,18 @@ __all__ = [
 ]
 
 Array = NDArray[Any]
-Method = Literal["foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto"]
+Method = Literal["foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "maxpc", "auto"]
 
-METHODS: tuple[str, ...] = ("foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto")
+METHODS: tuple[str, ...] = (
+    "foster",
+    "circle",
+    "elrod",
+    "nc3d",
+    "mc",
+    "maxpc_dilution",
+    "maxpc",
+    "auto",
+)
 """Method names accepted by :func:`collision_probability`."""
 
 _REASONS = {
@@ -73,6 +91,7 @@ _REASONS = {
     "nc3d": "requested: Hall 3D-Nc",
     "mc": "requested: Monte Carlo",
     "maxpc_dilution": "requested: maximum Pc over the covariance scale",
+    "maxpc": "requested: Frisbee maximum Pc, one covariance unknown",
 }
 
 
@@ -113,7 +132,9 @@ def _vec(name: str, x: ArrayLike, batch: bool) -> Array:
     return a if batch else a[None]
 
 
-def _cov(name: str, c: ArrayLike, nb: int) -> tuple[Array, list[str]]:
+def _cov(name: str, c: ArrayLike, nb: int, allow_zero: bool = False) -> tuple[Array, list[str]]:
+    """Checked (B, 6, 6) covariance; ``allow_zero`` ("maxpc"): an all-zero position block
+    (the unknown covariance) passes unchecked."""
     a = np.asarray(c, dtype=np.float64)
     if a.shape == (6, 6):
         a = a[None]
@@ -124,6 +145,8 @@ def _cov(name: str, c: ArrayLike, nb: int) -> tuple[Array, list[str]]:
     a = 0.5 * (a + np.swapaxes(a, 1, 2))
     w, q = np.linalg.eigh(a)
     wmax = w[:, -1]
+    if allow_zero:
+        wmax = np.where(unknown_covariance(a) & (wmax <= 0.0), 1.0, wmax)
     if np.any(wmax <= 0.0):
         raise _fail(name, "largest eigenvalue <= 0 (allowed: positive semi-definite, > 0)")
     ratio = w[:, 0] / wmax
@@ -154,6 +177,7 @@ def _validate(
     cov2: ArrayLike,
     hbr_m: ArrayLike,
     batch: bool,
+    allow_zero_cov: bool = False,
 ) -> tuple[Array, Array, Array, Array, Array, Array, Array, list[tuple[str, ...]]]:
     r1, v1 = _vec("r1", r1, batch), _vec("v1", v1, batch)
     r2, v2 = _vec("r2", r2, batch), _vec("v2", v2, batch)
@@ -169,8 +193,10 @@ def _validate(
     vrel = np.linalg.norm(v2 - v1, axis=1)
     if np.any(~(vrel > 0.0)):
         raise _fail("relative velocity |v2 - v1|", "0 m/s (allowed: > 0 m/s)")
-    c1, rep1 = _cov("cov1", cov1, nb)
-    c2, rep2 = _cov("cov2", cov2, nb)
+    c1, rep1 = _cov("cov1", cov1, nb, allow_zero_cov)
+    c2, rep2 = _cov("cov2", cov2, nb, allow_zero_cov)
+    if allow_zero_cov and np.any(unknown_covariance(c1) & unknown_covariance(c2)):
+        raise _fail("cov1, cov2", "both all zero (allowed: at most one unknown covariance)")
     repairs = [tuple(x for x in (a, b) if x) for a, b in zip(rep1, rep2, strict=True)]
     return r1, v1, c1, r2, v2, c2, hbr, repairs
 
@@ -180,32 +206,15 @@ def _foster(r1, v1, c1, r2, v2, c2, hbr, scale: float | Array = 1.0) -> Array:
     return np.atleast_1d(foster_pc(r2 - r1, v2 - v1, cov, hbr))
 
 
-def _maxpc_dilution(r1, v1, c1, r2, v2, c2, hbr) -> tuple[Array, Array]:
-    """Largest Foster Pc over k^2 C, k in [1e-3, 1e3]: a log grid, then Brent on log10 k.
-
-    Vectorised over the batch on the grid; returns Pc (B,) and the maximising k (B,).
-    """
-    grid = np.logspace(-3.0, 3.0, 61)
-    nb = r1.shape[0]
-    rep = np.repeat(np.arange(nb), grid.size)
-    scale = np.tile(grid**2, nb)
-    vals = _foster(r1[rep], v1[rep], c1[rep], r2[rep], v2[rep], c2[rep], hbr[rep], scale)
-    vals = vals.reshape(nb, grid.size)
-    pcs, ks = vals.max(axis=1), grid[np.argmax(vals, axis=1)]
-    for b in range(nb):
-        i = int(np.argmax(vals[b]))
-        sl = slice(b, b + 1)
-
-        def neg_pc(lk: float, sl: slice = sl) -> float:
-            k2 = 10.0 ** (2.0 * lk)
-            return -float(_foster(r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl], k2)[0])
-
-        lo = np.log10(grid[max(i - 1, 0)])
-        hi = np.log10(grid[min(i + 1, grid.size - 1)])
-        res = minimize_scalar(neg_pc, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
-        if -float(res.fun) > pcs[b]:
-            pcs[b], ks[b] = -float(res.fun), 10.0 ** float(res.x)
-    return pcs, ks
+def _frisbee_detail(fb: FrisbeeBound, b: int) -> str:
+    k = int(fb.unknown[b])
+    out = (
+        f"cov{k} treated as unknown: V={fb.v[b]:.6g} m^2 along the miss "
+        f"(small-HBR V_c={fb.v_c[b]:.6g} m^2, Ka={fb.ka[b]:.4g})"
+    )
+    if not np.isnan(fb.pc_other[b]):
+        out += f"; with cov{3 - k} unknown instead: Pc={fb.pc_other[b]:.6g}"
+    return out
 
 
 def _batch(
@@ -255,7 +264,7 @@ def _batch(
             for b in range(nb)
         ]
     if method == "maxpc_dilution":
-        pc, k = _maxpc_dilution(r1, v1, c1, r2, v2, c2, hbr)
+        pc, k = maxpc_dilution(r1, v1, c1, r2, v2, c2, hbr)
         return [
             PcResult(
                 float(pc[b]),
@@ -263,6 +272,18 @@ def _batch(
                 _REASONS["maxpc_dilution"],
                 repairs=repairs[b],
                 detail=f"at covariance scale k={k[b]:.4g}",
+            )
+            for b in range(nb)
+        ]
+    if method == "maxpc":
+        fb = maxpc_frisbee(r1, v1, c1, r2, v2, c2, hbr)
+        return [
+            PcResult(
+                float(fb.pc[b]),
+                "maxpc",
+                _REASONS["maxpc"],
+                repairs=repairs[b],
+                detail=_frisbee_detail(fb, b),
             )
             for b in range(nb)
         ]
@@ -377,7 +398,7 @@ def collision_probability_batch(
     events together and runs 3D-Nc batched over the events that need it.
     """
     gen = _common(str(method), confidence, rng, mc_samples_max, mc_rel_goal)
-    args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch=True)
+    args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, True, str(method) == "maxpc")
     return _batch(
         str(method),
         *args,
@@ -425,7 +446,7 @@ def collision_probability(
     :raises ValueError: one line naming the bad field and its allowed range.
     """
     gen = _common(str(method), confidence, rng, mc_samples_max, mc_rel_goal)
-    args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, batch=False)
+    args = _validate(r1, v1, cov1, r2, v2, cov2, hbr_m, False, str(method) == "maxpc")
     return _batch(
         str(method),
         *args,

@@ -17,7 +17,16 @@ CDM = LOCAL_CDM_DIR / "000020580_conj_000022015_20210315_212955_20210313_065123.
 
 
 def test_method_names() -> None:
-    assert set(METHODS) == {"foster", "circle", "elrod", "nc3d", "mc", "maxpc_dilution", "auto"}
+    assert set(METHODS) == {
+        "foster",
+        "circle",
+        "elrod",
+        "nc3d",
+        "mc",
+        "maxpc_dilution",
+        "maxpc",
+        "auto",
+    }
 
 
 @pytest.mark.parametrize("method", ["foster", "circle", "elrod", "nc3d", "auto", "maxpc_dilution"])

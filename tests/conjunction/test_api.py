@@ -25,6 +25,7 @@ def test_method_names() -> None:
         "nc2d",
         "mc",
         "maxpc_dilution",
+        "maxpc",
         "auto",
     }
 

@@ -721,6 +721,9 @@ def _result(m: _Member, env_cfg: EnvConfig, navigator_counters: dict[str, int]) 
     metrics = episode_metrics(m.mission, series, m.end, m.reason, env_cfg)
     metrics["navigator_counters"] = navigator_counters
     metrics["trigger_pc"] = getattr(policy, "last_trigger_pc", None)
+    # Planner decisions whose action was NaN/inf and flown as the zero action (the hybrid's
+    # `nonfinite_actions`); 0 for every policy without a planner.
+    metrics["planner_nonfinite"] = int(getattr(policy, "nonfinite_actions", 0))
     return EpisodeResult(series=series, metrics=metrics)
 
 

@@ -34,10 +34,16 @@ periods of the loop (30 s), its reward is the discounted sum of the loop's k ste
 and the successor is discounted by gamma^k (`semi_mdp_transitions`). Discounting by elapsed
 time keeps one gamma per 30 s for every decision, whether it lasted 15 minutes or one step
 (an event such as an avoidance window opening ends the current decision early).
+
+Bad planner output: an action holding NaN or inf is flown as the zero action (the classic
+plan), its decision marked ``replaced`` and counted (``nonfinite_actions``, the episode
+record's ``planner_nonfinite``); a wrongly shaped one is a programming error (ValueError).
+A checkpoint of another observation or action layout is refused at load (`from_checkpoint`).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Callable
@@ -58,11 +64,14 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "ACTION_NAMES",
     "HybridConfig",
     "HybridPolicy",
     "PlannerDecision",
+    "check_action_layout",
     "sac_planner",
     "semi_mdp_transitions",
 ]
@@ -119,7 +128,11 @@ class PlannerDecision:
     obs: NDArray[np.float32]
     """Observation the planner saw (D,)."""
     action: Array
-    """Action it returned (4,) in [-1, 1]."""
+    """Action flown (4,) in [-1, 1]: the planner's, clipped; the zero action where it
+    returned NaN or inf (``replaced``)."""
+    replaced: bool = False
+    """The planner's action was not finite and the zero action (the classic plan) was flown
+    instead (`HybridPolicy.nonfinite_actions` counts these)."""
 
 
 def _make_keeper(tracker: str, spacecraft: Spacecraft) -> Any:
@@ -171,6 +184,9 @@ class HybridPolicy(TraditionalPulsePolicy):
         super().reset(mission, seed)
         self.decisions: list[PlannerDecision] = []
         """Every planner decision of this episode, in order."""
+        self.nonfinite_actions = 0
+        """Decisions of this episode whose planner action held NaN or inf and were replaced by
+        the zero action (the episode record's ``planner_nonfinite``)."""
         self._step = 0
         self._next_decision_s = -math.inf
         self._tasks: tuple[int, int] = (-1, -1)
@@ -222,18 +238,42 @@ class HybridPolicy(TraditionalPulsePolicy):
         return np.asarray(flat, dtype=np.float32)
 
     def _decide(self, estimate: NavigationEstimate) -> None:
+        """Ask the planner and set the plan. A wrongly shaped action is a programming error
+        (ValueError); a NaN or inf in any axis is a numerical one: the zero action (the classic
+        plan) is flown instead, the decision marked ``replaced`` and counted in
+        ``nonfinite_actions`` (the first of an episode logged at WARNING)."""
+        t_s = float(estimate.t_s)
+        replaced = False
         if self.planner is None:
             action = np.zeros(len(ACTION_NAMES))
             obs = np.zeros(0, dtype=np.float32)
         else:
             obs = self.encode(estimate)
-            action = np.clip(np.asarray(self.planner(obs), dtype=np.float64).reshape(-1), -1, 1)
-            if action.shape != (len(ACTION_NAMES),) or not np.all(np.isfinite(action)):
+            raw = np.asarray(self.planner(obs), dtype=np.float64).reshape(-1)
+            if raw.shape != (len(ACTION_NAMES),):
                 raise ValueError(
-                    f"planner action: expected finite ({len(ACTION_NAMES)},), got {action!r}"
+                    f"planner action: expected shape ({len(ACTION_NAMES)},), got {raw!r}"
                 )
-        self.decisions.append(PlannerDecision(self._step, float(estimate.t_s), obs, action))
-        self.apply_action(action, float(estimate.t_s))
+            # Checked before the clip: np.clip maps inf to +-1 and would hide it.
+            replaced = not bool(np.all(np.isfinite(raw)))
+            if replaced:
+                self.nonfinite_actions += 1
+                action = np.zeros(len(ACTION_NAMES))
+                level = logging.WARNING if self.nonfinite_actions == 1 else logging.DEBUG
+                log.log(
+                    level,
+                    "%s: planner action %s not finite at step %d, t=%.1f s; flying the zero "
+                    "action (the classic plan) instead (the episode record's "
+                    "planner_nonfinite counts every such decision)",
+                    self.name,
+                    raw.tolist(),
+                    self._step,
+                    t_s,
+                )
+            else:
+                action = np.clip(raw, -1.0, 1.0)
+        self.decisions.append(PlannerDecision(self._step, t_s, obs, action, replaced))
+        self.apply_action(action, t_s)
 
     def apply_action(self, action: Array, t_s: float) -> None:
         """Set the plan parameters for ``action`` (4,) (module docstring) at time ``t_s``."""
@@ -263,7 +303,12 @@ class HybridPolicy(TraditionalPulsePolicy):
     ) -> HybridPolicy:
         """The planner of a trained checkpoint (SAC, 4 actions), deterministic (tanh(mean)).
 
+        A checkpoint of another observation layout than ``layout``, or of another action layout
+        than `ACTION_NAMES` (the stored axis names where it has them, else their count), is
+        refused with a ValueError naming the file and both layouts (`check_action_layout`).
+
         :param path: checkpoint; None = the shipped ``hybridorbit/policies/checkpoints/hybrid.pt``.
+        :param layout: the caller's observation layout; None = the checkpoint's own.
         """
         from hybridorbit.policies.learned.sac.policy import PACKAGE_CHECKPOINTS, SACPolicy
 
@@ -272,14 +317,36 @@ class HybridPolicy(TraditionalPulsePolicy):
         path = Path(path) if path is not None else PACKAGE_CHECKPOINTS / "hybrid.pt"
         learned = SACPolicy.from_checkpoint(path, layout)
         agent = learned.agent
-        if agent.act_dim != len(ACTION_NAMES):
-            raise ValueError(
-                f"{path}: act_dim={agent.act_dim}, a hybrid planner has {len(ACTION_NAMES)}"
-            )
+        check_action_layout(path, agent.act_dim, learned.extra.get("action_names"))
         config = HybridConfig(**dict(learned.extra.get("hybrid_config", {})))
         policy = cls(sac_planner(agent), config, agent.layout)
         policy.source = str(path)  # type: ignore[attr-defined]
         return policy
+
+
+def check_action_layout(path: str | os.PathLike[str], act_dim: int, names: Any = None) -> None:
+    """Refuse a planner checkpoint whose action layout is not the hybrid's (`ACTION_NAMES`).
+
+    :param path: the checkpoint (named in the message).
+    :param act_dim: its actor's action axes.
+    :param names: the axis names it stores (``extra["action_names"]``, written by the planner
+        trainer); None for a checkpoint from before they were stored: only the count is checked.
+    :raises ValueError: one message naming the file, the checkpoint's layout and the hybrid's.
+    """
+    expected = f"(hybrid) {len(ACTION_NAMES)}: {', '.join(ACTION_NAMES)}"
+    if names is None:
+        if int(act_dim) != len(ACTION_NAMES):
+            raise ValueError(
+                f"{path}: action layout mismatch: (checkpoint) act_dim={act_dim} "
+                f"(no action names stored) vs {expected}"
+            )
+        return
+    stored = (names,) if isinstance(names, str) else tuple(str(n) for n in names)
+    if stored != ACTION_NAMES or int(act_dim) != len(stored):
+        raise ValueError(
+            f"{path}: action layout mismatch: (checkpoint) act_dim={act_dim}: "
+            f"{', '.join(stored)} vs {expected}"
+        )
 
 
 def sac_planner(agent: Any, deterministic: bool = True) -> Planner:

@@ -235,6 +235,8 @@ class PlannerTrainer:
     # -- persistence -----------------------------------------------------------------------------
 
     def _extra(self) -> dict[str, Any]:
+        from hybridorbit.policies.hybrid import ACTION_NAMES
+
         return {
             **{name: getattr(self, name) for name in COUNTERS},
             "wall_s": self.wall_s,
@@ -244,6 +246,8 @@ class PlannerTrainer:
             "best_neg_dv": -self.best.validation.get("dv_mean_m_s", math.inf),
             "replay": self.replay.state_dict(),
             "hybrid_config": dataclasses.asdict(self.hybrid_config),
+            # The action layout: a loader compares these names, not only their count.
+            "action_names": list(ACTION_NAMES),
             "train_config": json.dumps(dataclasses.asdict(self.cfg)),
         }
 
@@ -254,9 +258,11 @@ class PlannerTrainer:
         return self.agent.save(self.out / name, extra)
 
     def resume(self, path: Path) -> None:
+        from hybridorbit.policies.hybrid import check_action_layout
         from hybridorbit.policies.learned.sac.agent import SAC
 
         agent, extra = SAC.load(path, layout=self.layout)
+        check_action_layout(path, agent.act_dim, extra.get("action_names"))
         self.agent = agent
         self.replay.load_state_dict(extra["replay"])
         for name, missing in COUNTERS.items():

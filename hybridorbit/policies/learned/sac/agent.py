@@ -40,6 +40,7 @@ from hybridorbit.policies.learned.sac.networks import (
     Critic,
     LayoutLike,
     TokenLayout,
+    describe_layout,
     layout_dim,
     layout_record,
     squashed_gaussian_sample,
@@ -321,7 +322,8 @@ class OffPolicyAgent:
             diff = {k: (stored.get(k), mine[k]) for k in mine if stored.get(k) != mine[k]}
             if diff:
                 raise ValueError(
-                    f"{path}: observation layout mismatch (checkpoint, env): {diff}; "
+                    f"{path}: observation layout mismatch: (checkpoint) {describe_layout(stored)}"
+                    f" vs (env) {describe_layout(mine)}; differing (checkpoint, env): {diff}; "
                     "the policy was trained on another observation layout"
                 )
         else:

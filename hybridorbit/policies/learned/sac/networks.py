@@ -37,6 +37,7 @@ each critic member is a full independent MLP on ``[obs, action]``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -120,6 +121,28 @@ def layout_record(layout: LayoutLike) -> dict[str, int | str]:
         "n_debris_max": int(layout.n_debris_max),
         "version": str(getattr(layout, "version", "unversioned")),
     }
+
+
+def describe_layout(record: Mapping[str, object]) -> str:
+    """One line naming a stored layout record (`layout_record`): version, debris slots, flat
+    dim and the block sizes, e.g. ``obs-v1 n_debris_max=5 dim=92 (own_dim=16, n_tasks=2 x
+    task_dim=11, debris_dim=12)``; a field the record lacks reads ``?`` (and so does dim)."""
+    names = ("own_dim", "task_dim", "n_tasks", "debris_dim", "n_debris_max")
+    value = {k: record.get(k, "?") for k in (*names, "version")}
+    try:
+        ints = {k: int(str(value[k])) for k in names}
+        dim: object = (
+            ints["own_dim"]
+            + ints["n_tasks"] * ints["task_dim"]
+            + ints["n_debris_max"] * (ints["debris_dim"] + 1)
+        )
+    except (TypeError, ValueError):
+        dim = "?"
+    return (
+        f"{value['version']} n_debris_max={value['n_debris_max']} dim={dim} "
+        f"(own_dim={value['own_dim']}, n_tasks={value['n_tasks']} x task_dim={value['task_dim']}, "
+        f"debris_dim={value['debris_dim']})"
+    )
 
 
 def _activation(name: str) -> nn.Module:

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from hybridorbit.mission.estimate import NavigationEstimate
 from hybridorbit.policies.learned.ddpg import DDPG
 from hybridorbit.policies.learned.sac.agent import SAC, OffPolicyAgent
-from hybridorbit.policies.learned.sac.networks import LayoutLike, layout_record
+from hybridorbit.policies.learned.sac.networks import LayoutLike, describe_layout, layout_record
 
 PACKAGE_CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
 """Folder of the shipped policies (``sac_paper.pt``, ``ddpg_paper.pt`` and their JSON cards)."""
@@ -46,10 +46,12 @@ def checkpoint_layout(path: str | os.PathLike[str], record: dict[str, Any]) -> L
             f"encoder knows, allowed {list(OBS_VERSIONS)}"
         )
     layout = ObsLayout(n_debris_max=int(record["n_debris_max"]), version=str(record["version"]))
-    diff = {k: (record.get(k), v) for k, v in layout_record(layout).items() if record.get(k) != v}
+    canonical = layout_record(layout)
+    diff = {k: (record.get(k), v) for k, v in canonical.items() if record.get(k) != v}
     if diff:
         raise ValueError(
-            f"{path}: observation layout mismatch (checkpoint, env): {diff}; "
+            f"{path}: observation layout mismatch: (checkpoint) {describe_layout(record)} vs "
+            f"(env) {describe_layout(canonical)}; differing (checkpoint, env): {diff}; "
             "the policy was trained on another observation layout"
         )
     return layout

@@ -182,9 +182,10 @@ def first_break(
     modes = series.get("policy_mode")
     mode = str(modes[k]) if modes is not None and len(modes) > k else ""
     accel = f_max_n / np.asarray(series["truth_state"])[:, 6]
-    estimate = _estimate_view(mission, series, k)
+    # No decision logged (a member that failed at its first step): no estimate to show.
+    estimate = _estimate_view(mission, series, k) if t.size else _NO_ESTIMATE
     element = None
-    if objective == "corridor":
+    if objective == "corridor" and t.size:
         element = _binding(mission, t_b, np.asarray(series["truth_mean"])[k])
     # The axes that move the broken element: T and R the mean a, N the inclination.
     axes = {"a": (0, 1), "i": (2,)}.get(element or "", (0, 1, 2))
@@ -215,6 +216,16 @@ def first_break(
     first["cause"] = cause
     record["first"] = first
     return record
+
+
+_NO_ESTIMATE: dict[str, Any] = {
+    "da_err_m": None,
+    "di_err_rad": None,
+    "use_est": None,
+    "use_truth": None,
+    "sigma_pos_m": None,
+    "sigma_vel_m_s": None,
+}
 
 
 def _estimate_view(mission: Mission, series: dict[str, np.ndarray], k: int) -> dict[str, Any]:

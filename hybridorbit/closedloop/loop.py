@@ -255,6 +255,18 @@ _ROW_KEYS = (
 """Per-decision rows, in the order the series holds them (rel_pos/rel_vel are consumed)."""
 
 
+_ROW_WIDTHS = {
+    "truth_state": 7,
+    "est_state": 7,
+    "est_sigma": 6,
+    "truth_mean": 6,
+    "cmd_nominal": 3,
+    "cmd_filtered": 3,
+}
+"""Widths of the vector rows (state with mass, sigma of the 6x6 covariance, mean elements,
+RTN commands), for an episode that ended before its first decision was logged."""
+
+
 class _EpisodeLog:
     """The per-decision rows of one episode; `series` turns them into TIMESERIES_CONTRACT arrays."""
 
@@ -312,6 +324,9 @@ class _EpisodeLog:
         rel_pos = np.asarray(rows.pop("rel_pos")).reshape(n_steps, k_obj, 3)
         rel_vel = np.asarray(rows.pop("rel_vel")).reshape(n_steps, k_obj, 3)
         series: dict[str, np.ndarray] = {k: np.asarray(v) for k, v in rows.items()}
+        if n_steps == 0:  # a member that failed at its first decision: empty, but (0, width)
+            for k, width in _ROW_WIDTHS.items():
+                series[k] = np.zeros((0, width))
         series["distance_m"] = series["distance_m"].reshape(n_steps, k_obj)
         series["min_distance_step_m"] = _min_distance_between_samples(rel_pos, rel_vel, dt_s)
         series["debris_state"] = series["debris_state"].reshape(n_steps, k_obj, 7)
@@ -927,7 +942,9 @@ def episode_metrics(
         "filter_fallbacks": int(np.sum(series["filter_fallback"])),
         "min_distance_m": min_dist,
         "d_safe_m": series["d_safe_m"].tolist(),
-        "nav_position_error_rms_m": float(np.sqrt(np.mean(pos_err**2))),
+        "nav_position_error_rms_m": (
+            float(np.sqrt(np.mean(pos_err**2))) if pos_err.size else float("nan")
+        ),
         "episode_return": float(ep["episode_return"][0]),
         "episode_reward_terms": {k: float(v[0]) for k, v in ep["episode_reward_terms"].items()},
         "steps": int(ep["episode_steps"][0]),

@@ -117,3 +117,30 @@ def test_a_member_that_raises_ends_alone_as_its_failure() -> None:
     assert failed["success"] is False and failed["steps"] == 5
     for k in (0, 2):
         _same(results[k].metrics, run_named_episode(setup, "test", indices[k]).metrics)
+
+
+def test_a_member_that_raises_at_its_first_decision_ends_alone() -> None:
+    """No decision logged: its record is still whole (a failure, 0 steps, no Delta-v)."""
+    from dataclasses import replace
+
+    from hybridorbit.closedloop.loop import LoopConfig, run_episodes
+    from hybridorbit.closedloop.parts import _scenario, build_parts, episode_seed
+    from hybridorbit.estimation import BatchNavigator, NavigatorConfig
+
+    setup = EpisodeSetup(method="traditional")
+    indices = [0, 1]
+    missions = [_scenario("test", 0)[i] for i in indices]
+    parts = [build_parts(setup, m) for m in missions]
+    parts[0] = replace(parts[0], policy=_Raises(parts[0].policy, 0))
+    results = run_episodes(
+        missions,
+        parts,
+        [episode_seed(setup, "test", i) for i in indices],
+        LoopConfig(),
+        batch_navigator=BatchNavigator(2, NavigatorConfig()),
+    )
+    failed = results[0].metrics
+    assert failed["reason"] == "error: RuntimeError: controller bug on two lines"
+    assert failed["success"] is False and failed["steps"] == 0
+    assert failed["dv_total_m_s"] == 0.0 and failed["first_break"]["first"] is not None
+    _same(results[1].metrics, run_named_episode(setup, "test", indices[1]).metrics)

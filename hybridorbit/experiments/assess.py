@@ -16,6 +16,7 @@ from hybridorbit.astro.dynamics import ForceModel, Spacecraft, state_derivative
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.conjunction.api import PcResult, collision_probability_batch, conjunction_arrays
 from hybridorbit.conjunction.cdm import Conjunction
+from hybridorbit.conjunction.decide import two_d_target
 from hybridorbit.conjunction.nc3d import nc3d_batch
 from hybridorbit.conjunction.probability import (
     closest_approach,
@@ -607,9 +608,8 @@ def plan_avoidance(
     k = len(records)
     flag3 = np.zeros(k, dtype=bool) if use_3d is None else np.asarray(use_3d, dtype=bool)
     ratio = np.ones(k) if pc_ratio is None else np.asarray(pc_ratio, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        target = np.where(np.isfinite(ratio) & (ratio > 0.0), pc_max / ratio, pc_max)
-    target = np.clip(np.where(flag3, target, pc_max), 1e-300, 0.5)
+    # pc_ratio is chosen / Foster: the shared rule of the 2D stage's aim (conjunction.decide).
+    target = np.clip(two_d_target(pc_max, ratio, np.ones(k), flag3), 1e-300, 0.5)
     ev = _Events.stack(records, lead_orbits, flag3, target)
     back = propagate_coast(
         np.concatenate([ev.primary_tca, ev.secondary_tca]),

@@ -13,6 +13,10 @@ Tasks: Maintain from t = 0 on the starting mean a and i; an Avoid window around 
 ``window_before_s`` before it (default half an orbit: where an along-track burn is most
 effective) and closing the encounter kind's tracking window after it (600 s crossing, 900 s
 proximity; proximity when |v_rel| < 100 m/s, the lower bound of the crossing class).
+
+Covariances: the object carries the CDM's primary and secondary covariances at TCA
+(`Debris.tca_covariances`); the avoidance planner decides on them, with the auto method, in
+place of the navigator's track covariance (the sensor's, which knows nothing of the CDM).
 """
 
 from __future__ import annotations
@@ -114,6 +118,9 @@ def mission_from_cdm(
         rel_speed_m_s=speed,
         d_safe_m=d_safe,
         miss_vector_rtn=np.asarray(rho, dtype=np.float64),
+        # The avoidance decision's Pc on the CDM's covariances at TCA (not the navigator's
+        # track, whose covariance is the sensor's): the same Pc `run --cdm` reports.
+        tca_covariances=np.stack([p.cov_eci, s.cov_eci]),
     )
     mean = mean_elements(x0[:3], x0[3:6], fm.mu, fm.j2, fm.r_body)
     tasks = (

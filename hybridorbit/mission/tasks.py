@@ -145,6 +145,10 @@ class Debris:
     """Safety distance for this object [m]."""
     miss_vector_rtn: Array = field(default_factory=lambda: np.zeros(3))
     """Planned miss vector (object minus spacecraft) in the spacecraft RTN frame at TCA [m]."""
+    tca_covariances: Array | None = None
+    """(2, 6, 6) ECI covariances of the spacecraft and the object at TCA [m^2, m^2/s, m^2/s^2]
+    that the avoidance planner's Pc uses instead of the navigator's track (a CDM's, as
+    `hybridorbit.mission.from_cdm` sets them); None: the track's."""
 
     def __post_init__(self) -> None:
         _check("Debris.d_safe_m", self.d_safe_m, self.d_safe_m > 0, "> 0 m")

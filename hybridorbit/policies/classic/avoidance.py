@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +46,8 @@ from hybridorbit.astro.constants import MU_EARTH
 from hybridorbit.astro.dynamics import ForceModel, Spacecraft, propagate
 from hybridorbit.astro.elements import mean_elements
 from hybridorbit.astro.frames import rtn_basis
+from hybridorbit.conjunction.api import collision_probability_batch
+from hybridorbit.conjunction.decide import first_safe_index, two_d_target
 from hybridorbit.conjunction.probability import (
     closest_approach,
     collision_probability_2d,
@@ -60,7 +63,20 @@ Array = NDArray[np.float64]
 
 _log = logging.getLogger(__name__)
 
+PC_METHODS: tuple[str, ...] = ("auto", "foster")
+"""Allowed ``AvoidanceConfig.pc_method``."""
+
+OWN_VEL_SIGMA_FLOOR_M_S: float = 1e-6
+"""Velocity sigma [m/s] of the own-state covariance (cov1) handed to the Pc methods in the
+scenario sets, where the track's relative covariance (cov2) already carries both objects'
+uncertainty. Its position block is zero (so the 2D Pc, on cov1 + cov2, is the track's alone);
+the velocity block is only there because the Pc entry point refuses an all-zero covariance,
+and tiny because over a whole encounter (~1e3 s) it grows the position by 1e-3 m, far below
+the 1 m floor of cov2."""
+
 __all__ = [
+    "OWN_VEL_SIGMA_FLOOR_M_S",
+    "PC_METHODS",
     "AvoidanceConfig",
     "AvoidancePlan",
     "AvoidancePlanner",
@@ -126,12 +142,33 @@ class AvoidanceConfig:
     reassess_every: int = 4
     """Re-predict every this many decisions while nothing is planned (every decision after a
     burn or when a new object appears)."""
+    pc_method: str = "auto"
+    """Pc of the trigger and of the plan's check: "auto" (`collision_probability_batch`: Foster
+    where the 2D assumptions hold for the encounter, Hall's 3D-Nc otherwise) or "foster" (the
+    2D Pc on every encounter, the planner before the auto choice)."""
+    auto_screen: float = 1e-3
+    """With "auto": the choice (and 3D-Nc) is evaluated only for encounters whose Foster Pc is
+    at least this fraction of ``pc_threshold`` or whose miss lies within ``auto_screen_sigma``
+    of the position covariance; the others keep Foster (their Pc cannot reach the trigger, and
+    at tens of sigma the curvature indicator flags 2D on Pc values of 1e-100 and below) [-]."""
+    auto_screen_sigma: float = 5.0
+    """Mahalanobis miss (3D, position covariance at TCA) below which the auto choice is
+    evaluated whatever the Foster Pc [-]."""
 
     def __post_init__(self) -> None:
+        if self.pc_method not in PC_METHODS:
+            raise ValueError(
+                f"AvoidanceConfig.pc_method: allowed {', '.join(PC_METHODS)}, "
+                f"got {self.pc_method!r}"
+            )
         for name in ("pc_threshold", "hard_body_m", "d_safe_m", "miss_margin", "pc_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"AvoidanceConfig.{name}: must be finite and > 0, got {v}")
+        for name in ("auto_screen", "auto_screen_sigma"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"AvoidanceConfig.{name}: must be finite and >= 0, got {v}")
         for name in ("exec_fraction", "sigma_k"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 10):
@@ -272,16 +309,37 @@ class Conjunction:
     v_rel: Array
     """Relative velocities at TCA (K, 3) [m/s]."""
     cov: Array
-    """Relative position covariances at TCA (K, 3, 3) [m^2]."""
+    """Combined relative position covariances at TCA (K, 3, 3) [m^2] (cov1 + cov2's position
+    blocks: what the 2D Pc and the plan's encounter-plane screening use)."""
     pc: Array
-    """Collision probabilities (K,)."""
+    """Collision probabilities (K,) by each encounter's method (``methods``)."""
     own_at_tca: Array
     """Own predicted state (K, 6) at each TCA (for the RTN frame there)."""
+    pc_foster: Array | None = None
+    """Foster Pc (K,) on ``cov`` (= ``pc`` where Foster is the method); None: = ``pc``."""
+    methods: tuple[str, ...] = ()
+    """Method of each ``pc`` (K,), "foster" or "nc3d"; empty: all Foster."""
+    cov1: Array | None = None
+    """Own 6x6 ECI covariance at each TCA (K, 6, 6) given to the Pc methods."""
+    cov2: Array | None = None
+    """Object's 6x6 ECI covariance at each TCA (K, 6, 6) given to the Pc methods."""
+    reasons: tuple[str, ...] = ()
+    """Why each method (the auto choice's indicators), empty for "foster"."""
 
     @property
     def distance(self) -> Array:
         """Miss distances (K,) [m]."""
         return np.linalg.norm(self.miss, axis=1)
+
+    @property
+    def use_3d(self) -> NDArray[np.bool_]:
+        """(K,) encounters whose Pc is 3D-Nc's (the auto choice found the 2D assumptions broken)."""
+        return np.array([m == "nc3d" for m in self.methods] or [False] * self.t_ca.size)
+
+    @property
+    def foster(self) -> Array:
+        """Foster Pc (K,)."""
+        return self.pc if self.pc_foster is None else self.pc_foster
 
 
 @dataclass(frozen=True, eq=False)
@@ -302,6 +360,8 @@ class AvoidancePlan:
     """Largest predicted Pc after the impulse."""
     t_ca_s: float
     """TCA of the most critical object [s]."""
+    pc_method: str = "foster"
+    """Method of the most critical object's Pc ("foster" or "nc3d")."""
     candidates: dict[str, float] = field(default_factory=dict)
     """Cheapest magnitude per direction [m/s] (inf where none restores safety)."""
     return_dv_rtn: Array = field(default_factory=lambda: np.zeros(3))
@@ -317,8 +377,23 @@ def assess(
     dt_s: float = 30.0,
     hard_body_m: float = 10.0,
     sigma_floor_m: float = 1.0,
+    pc_method: str = "auto",
+    tca_covariances: Mapping[int, Array] | None = None,
+    screen_pc: float = 0.0,
+    screen_sigma: float = math.inf,
 ) -> Conjunction:
-    """Predict TCA, miss, covariance and Pc of every tracked object (see module docstring)."""
+    """Predict TCA, miss, covariance and Pc of every tracked object (see module docstring).
+
+    :param pc_method: "auto" (Foster or 3D-Nc per encounter, `collision_probability_batch`)
+        or "foster".
+    :param tca_covariances: per object id, the (2, 6, 6) own and object ECI covariances at
+        TCA to use instead of the track's (a CDM's, `Debris.tca_covariances`).
+    :param screen_pc, screen_sigma: with "auto", only encounters with Foster Pc >= screen_pc
+        or a Mahalanobis miss < screen_sigma get the choice; the others keep Foster (default:
+        every encounter gets it).
+    """
+    if pc_method not in PC_METHODS:
+        raise ValueError(f"pc_method: allowed {', '.join(PC_METHODS)}, got {pc_method!r}")
     k = estimate.n_debris
     if k == 0:
         z = np.zeros((0, 3))
@@ -362,8 +437,72 @@ def assess(
     cov = c6[:, :3, :3] + tau * (c6[:, :3, 3:] + c6[:, 3:, :3]) + tau**2 * c6[:, 3:, 3:]
     # A perfect-knowledge track has zero covariance; a floor keeps the Gaussian proper.
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2)) + sigma_floor_m**2 * np.eye(3)
+    cov1, cov2 = _encounter_covariances(c6, tau, sigma_floor_m)
+    ids = [int(i) for i in np.asarray(estimate.debris_ids).reshape(-1)]
+    for j, oid in enumerate(ids):
+        ext = None if tca_covariances is None else tca_covariances.get(oid)
+        if ext is not None:
+            cov1[j], cov2[j] = ext[0], ext[1]
+            cov[j] = ext[0][:3, :3] + ext[1][:3, :3]
     pc = np.atleast_1d(foster_pc(miss, v_rel, cov, hard_body_m))
-    return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca)
+    if pc_method == "foster":
+        return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca, pc, ("foster",) * k, cov1, cov2)
+    maha = np.sqrt(np.einsum("ki,ki->k", miss, np.linalg.solve(cov, miss[..., None])[..., 0]))
+    near = (pc >= screen_pc) | (maha < screen_sigma)
+    pc_auto, methods, reasons = _auto_pc(own_tca, miss, v_rel, cov1, cov2, hard_body_m, pc, near)
+    return Conjunction(t_ca, miss, v_rel, cov, pc_auto, own_tca, pc, methods, cov1, cov2, reasons)
+
+
+def _encounter_covariances(c6: Array, tau: Array, sigma_floor_m: float) -> tuple[Array, Array]:
+    """(cov1, cov2) (K, 6, 6) of the scenario sets' encounters at TCA: cov2 the track's relative
+    (r, v) covariance moved rectilinearly to TCA, Phi c6 Phi^T with Phi = [[I, tau I], [0, I]]
+    (its position block is the grown covariance of the 2D Pc), plus the position floor; cov1
+    the own floor (`OWN_VEL_SIGMA_FLOOR_M_S`: zero position block, tiny velocity block), the
+    relative covariance already carrying both objects' uncertainty."""
+    k = c6.shape[0]
+    eye = np.eye(3)
+    phi = np.zeros((k, 6, 6))
+    phi[:, :3, :3] = eye
+    phi[:, 3:, 3:] = eye
+    phi[:, :3, 3:] = tau * eye
+    cov2 = phi @ c6 @ np.swapaxes(phi, 1, 2)
+    cov2 = 0.5 * (cov2 + np.swapaxes(cov2, 1, 2))
+    cov2[:, :3, :3] += sigma_floor_m**2 * eye
+    cov1 = np.zeros((k, 6, 6))
+    cov1[:, 3:, 3:] = OWN_VEL_SIGMA_FLOOR_M_S**2 * eye
+    return cov1, cov2
+
+
+def _auto_pc(
+    own_tca: Array,
+    miss: Array,
+    v_rel: Array,
+    cov1: Array,
+    cov2: Array,
+    hard_body_m: float,
+    pc_foster: Array,
+    near: NDArray[np.bool_],
+) -> tuple[Array, tuple[str, ...], tuple[str, ...]]:
+    """The auto method's Pc (K,), methods and reasons (`collision_probability_batch`) of the
+    ``near`` encounters; the others, and any the entry point refuses (zero miss or relative
+    speed), keep their Foster Pc."""
+    k = miss.shape[0]
+    pc = pc_foster.copy()
+    methods = ["foster"] * k
+    reasons = [
+        "2D kept: " + ("zero miss or relative speed" if n else "far below the trigger (screen)")
+        for n in near
+    ]
+    valid = (np.linalg.norm(miss, axis=1) > 0) & (np.linalg.norm(v_rel, axis=1) > 0)
+    rows = np.nonzero(valid & near)[0]
+    if rows.size:
+        r1, v1 = own_tca[rows, :3], own_tca[rows, 3:]
+        res = collision_probability_batch(
+            r1, v1, cov1[rows], r1 + miss[rows], v1 + v_rel[rows], cov2[rows], hard_body_m, "auto"
+        )
+        for j, x in zip(rows, res, strict=True):
+            pc[j], methods[j], reasons[j] = x.pc, x.method, x.reason
+    return pc, tuple(methods), tuple(reasons)
 
 
 def _encounter_miss_after_impulse(
@@ -449,8 +588,15 @@ class AvoidancePlanner:
         self.spacecraft = spacecraft or Spacecraft()
         self.reset()
 
-    def reset(self) -> None:
-        """Forget plans and the trigger record."""
+    def reset(self, mission: object = None) -> None:
+        """Forget plans and the trigger record; take the covariances at TCA that ``mission``'s
+        objects carry (`Debris.tca_covariances`, a CDM's) for those objects' Pc."""
+        debris = getattr(mission, "debris", ()) or ()
+        self.tca_covariances: dict[int, Array] = {
+            i: np.asarray(d.tca_covariances, dtype=np.float64)
+            for i, d in enumerate(debris)
+            if getattr(d, "tca_covariances", None) is not None
+        }
         self.last_trigger_pc = math.nan
         self.last_conjunction: Conjunction | None = None
         self.plans: list[AvoidancePlan] = []
@@ -545,7 +691,17 @@ class AvoidancePlanner:
         if not stale:
             self._since_assess += 1
             return None
-        conj = assess(estimate, end, cfg.predict_step_s, cfg.hard_body_m, cfg.sigma_floor_m)
+        conj = assess(
+            estimate,
+            end,
+            cfg.predict_step_s,
+            cfg.hard_body_m,
+            cfg.sigma_floor_m,
+            cfg.pc_method,
+            self.tca_covariances,
+            cfg.auto_screen * cfg.pc_threshold,
+            cfg.auto_screen_sigma,
+        )
         self.last_conjunction = conj
         self._ids = ids
         self._since_assess = 0
@@ -626,7 +782,9 @@ class AvoidancePlanner:
         need: float | Array = cfg.miss_margin * d_safe
         if cfg.filter_aware:
             need = np.maximum(need, self._filter_miss(estimate, conj, miss2, d_safe))
-        ok_k = (dist >= need) & (pc <= cfg.pc_margin * cfg.pc_threshold)
+        # 2D screening; a 3D-Nc encounter aims at the goal over its 3D-Nc / Foster ratio.
+        target = two_d_target(cfg.pc_margin * cfg.pc_threshold, conj.pc, conj.foster, conj.use_3d)
+        ok_k = (dist >= need) & (pc <= target)
         ok = np.all(ok_k | ~relevant, axis=-1)  # (B, D, S)
         c_use, c_use_m, c_now = self._corridor_uses(
             estimate, mean, a_ref, a_now, corridor, mean_now, burn_times - t, dirs, mags
@@ -636,7 +794,12 @@ class AvoidancePlanner:
         if not np.isfinite(use).any():
             return None
         b, d = _cheapest(use, names, prefer, prefer_ratio)
-        s, exact = self._foster_checked(int(first[b, d]), miss2[b, d], cov2, future)
+        if np.any(conj.use_3d & future):
+            s, exact = self._nc3d_checked(
+                int(first[b, d]), miss2[b, d], cov2, future, conj, n, burn_times[b], dirs[d], mags
+            )
+        else:
+            s, exact = self._foster_checked(int(first[b, d]), miss2[b, d], cov2, future)
         if s == len(mags):
             return None
         pc[b, d, s] = exact
@@ -651,6 +814,7 @@ class AvoidancePlanner:
             planned_miss_m=float(np.min(np.where(future, dist[b, d, s], np.inf))),
             planned_pc=float(np.max(np.where(future, pc[b, d, s], 0.0))),
             t_ca_s=float(conj.t_ca[crit]),
+            pc_method=conj.methods[crit] if conj.methods else "foster",
             candidates=per_dir,
             return_dv_rtn=np.array([0.0, -dv_rtn[1], 0.0]),
             corridor_use=float(c_use[b, d, s]),
@@ -734,3 +898,81 @@ class AvoidancePlanner:
                 break
             s += 1
         return s, exact
+
+    def _nc3d_checked(
+        self,
+        s: int,
+        miss_bd: Array,
+        cov2: Array,
+        future: NDArray[np.bool_],
+        conj: Conjunction,
+        n: float,
+        t_burn: float,
+        direction: Array,
+        mags: Array,
+    ) -> tuple[int, Array]:
+        """Check of the chosen magnitude index s on each encounter's own method: Foster on the
+        encounter plane, 3D-Nc on the states after the impulse (`_states_after_impulse`) with
+        the encounter's covariances; the first passing index is bracketed by doubling the step
+        up the grid (`first_safe_index`): (that index, or the grid size when none passes; its
+        Pc (K,))."""
+        cfg = self.config
+        goal = cfg.pc_margin * cfg.pc_threshold
+        k3 = np.nonzero(conj.use_3d & future)[0]
+        assert conj.cov1 is not None and conj.cov2 is not None
+        c1, c2 = conj.cov1[k3], conj.cov2[k3]
+        cache: dict[int, Array] = {}
+
+        def pcs(idx: NDArray[np.int64]) -> Array:
+            out = collision_probability_2d(miss_bd[idx], cov2, cfg.hard_body_m)  # (M, K)
+            r1, v1 = _states_after_impulse(conj, n, t_burn, direction, mags[idx], k3)
+            m = idx.size
+            own, rel = conj.own_at_tca[k3], np.concatenate([conj.miss, conj.v_rel], 1)[k3]
+            obj = np.tile(own + rel, (m, 1))
+            res = collision_probability_batch(
+                r1.reshape(-1, 3),
+                v1.reshape(-1, 3),
+                np.tile(c1, (m, 1, 1)),
+                obj[:, :3],
+                obj[:, 3:],
+                np.tile(c2, (m, 1, 1)),
+                cfg.hard_body_m,
+                "nc3d",
+            )
+            out[:, k3] = np.array([x.pc for x in res]).reshape(m, k3.size)
+            for i, row in zip(idx, out, strict=True):
+                cache[int(i)] = row
+            return out
+
+        def safe_at(idx: NDArray[np.int64]) -> NDArray[np.bool_]:
+            ok: NDArray[np.bool_] = np.all((pcs(idx) <= goal) | ~future, axis=1)
+            return ok
+
+        s = first_safe_index(safe_at, s, miss_bd.shape[0])
+        return s, cache.get(s, np.full(future.size, np.nan))
+
+
+def _states_after_impulse(
+    conj: Conjunction,
+    n: float,
+    t_burn: float,
+    direction: Array,
+    mags: Array,
+    rows: NDArray[np.int64],
+) -> tuple[Array, Array]:
+    """Own ECI position and velocity (M, R, 3) at the TCAs of objects ``rows`` (R,) after an
+    impulse of each magnitude (M,) along the RTN unit ``direction`` at ``t_burn``: the
+    unperturbed state plus the Clohessy-Wiltshire response Phi[:, 3:6](lead) dv, rotated from
+    the RTN frame at TCA (velocity with the frame's rotation n x rho added)."""
+    lead = conj.t_ca[rows] - t_burn  # (R,)
+    x = cw_stm(n, np.maximum(lead, 0.0))[..., :, 3:6] @ direction  # (R, 6) RTN per unit dv
+    x = np.where((lead > 0)[:, None], x, 0.0)  # a burn after TCA changes nothing there
+    rho, rho_dot = x[:, :3], x[:, 3:]
+    vel = rho_dot + n * np.stack([-rho[:, 1], rho[:, 0], np.zeros_like(rho[:, 0])], -1)
+    q = rtn_basis(conj.own_at_tca[rows, :3], conj.own_at_tca[rows, 3:])  # (R, 3, 3) rows R,T,N
+    d_r = np.einsum("rji,rj->ri", q, rho)
+    d_v = np.einsum("rji,rj->ri", q, vel)
+    own = conj.own_at_tca[rows]
+    r1 = own[None, :, :3] + mags[:, None, None] * d_r[None]
+    v1 = own[None, :, 3:] + mags[:, None, None] * d_v[None]
+    return r1, v1

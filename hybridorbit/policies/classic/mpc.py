@@ -235,7 +235,7 @@ class MPCPolicy:
         self.solve_times_s = []
         self.last_status = ""
         self._ff.reset(mission, seed)
-        self.avoider.reset()
+        self.avoider.reset(mission)
         self._clock = DecisionClock()
         self._last_along: tuple[float, float] | None = None  # (t [s], along-track accel [m/s^2])
 

@@ -115,7 +115,7 @@ class TraditionalPulsePolicy:
         """Start an episode of ``mission`` (None: keep the initial orbit)."""
         self.mission = mission
         self.keeper.reset(mission, seed)
-        self.avoider.reset()
+        self.avoider.reset(mission)
         self.plans: dict[int, TransferPlan] = {}
         """Transfer plans by task index."""
         self._executors: dict[int, TransferExecutor] = {}

@@ -8,9 +8,14 @@ Per decision, for every tracked object (`NavigationEstimate.debris_*`):
    coefficient nor a 1 h drag drift of metres matters here) on the decision grid up to the end
    of the track; the grid minimum of the distance is refined with the rectilinear closest
    approach (`astro.conjunction.closest_approach`), exact enough for crossing speeds.
-2. Risk. Pc = `astro.conjunction.collision_probability` (Foster) with the track's relative
-   position covariance grown rectilinearly to TCA, P_rr + dt (P_rv + P_vr) + dt^2 P_vv (an
-   upper bound on growth for the ~hour horizons here), hard-body radius 10 m. A manoeuvre is
+2. Risk. Pc by ``pc_method``: "auto" (`collision_probability_batch`: Foster where the 2D
+   assumptions hold for the encounter, Hall's 3D-Nc otherwise; only encounters near the
+   trigger get the choice, ``auto_screen``) or "foster". The object's covariance is the
+   track's relative (r, v) covariance moved rectilinearly to TCA, Phi c6 Phi^T (position
+   block P_rr + dt (P_rv + P_vr) + dt^2 P_vv, an upper bound on growth for the ~hour horizons
+   here) plus a floor, the own one zero in position (`_encounter_covariances`); a CDM's
+   covariances at TCA replace both where the mission carries them (`Debris.tca_covariances`).
+   Hard-body radius 10 m. A manoeuvre is
    triggered when Pc > ``pc_threshold`` (1e-4) or the predicted miss < d_safe; ``last_trigger_pc``
    records the Pc that triggered it.
 3. Plan. Candidates: impulse directions +-T and +-R of the own RTN frame, at every decision
@@ -19,7 +24,9 @@ Per decision, for every tracked object (`NavigationEstimate.debris_*`):
    RTN frame of the unperturbed orbit at TCA); the new miss is the old one minus that, projected
    on the encounter plane. For each candidate the smallest magnitude that restores miss >=
    margin * d_safe and Pc <= pc_margin * threshold for ALL tracked objects is found on a
-   geometric grid (batched Pc), and the cheapest candidate of the best corridor tier wins.
+   geometric grid (batched Pc), and the cheapest candidate of the best corridor tier wins;
+   its magnitude is checked with each encounter's method (3D-Nc on the impulse's CW states,
+   bracketed by doubling, `conjunction.decide`).
    Corridor: each impulse's change of the mean a, e-vector and i (Gauss's equations at the
    burn's argument of latitude, `impulse_element_change`: a T impulse moves a by 2 dv / n,
    1.8 km per m/s at 500 km) is judged against the mission's corridor (`Corridor.of_task`)

@@ -46,6 +46,7 @@ from hybridorbit.conjunction.cdm import Conjunction
 from hybridorbit.conjunction.cdm_xml import read_cdm_any
 from hybridorbit.conjunction.choice import choose_method
 from hybridorbit.conjunction.elrod import pc_elrod
+from hybridorbit.conjunction.equinoctial import cartesian_to_equinoctial, reorient_retrograde
 from hybridorbit.conjunction.maxpc import (
     FrisbeeBound,
     maxpc_dilution,
@@ -224,6 +225,26 @@ def _frisbee_detail(fb: FrisbeeBound, b: int) -> str:
     return out
 
 
+_EQUINOCTIAL_METHODS = ("circle", "nc3d", "nc2d", "mc", "auto")
+
+
+def _check_elements(r1: Array, v1: Array, c1: Array, r2: Array, v2: Array, c2: Array) -> None:
+    """Every event's two orbits must have equinoctial elements (after the retrograde frame
+    reorientation): an unbound or degenerate state is refused here, by name, rather than
+    reaching an eigen-solver as NaN."""
+    rr1, vv1, _, rr2, vv2, _, _ = reorient_retrograde(r1, v1, c1, r2, v2, c2)
+    for name, r, v in (("r1, v1", rr1, vv1), ("r2, v2", rr2, vv2)):
+        e = cartesian_to_equinoctial(np.concatenate([r, v], axis=1))
+        bad = ~np.isfinite(e).all(axis=1)
+        if bad.any():
+            b = int(np.nonzero(bad)[0][0])
+            raise _fail(
+                name,
+                f"event {b}: no equinoctial elements (needs a bound orbit, a > 0 and e < 1; "
+                "the methods circle, nc3d, nc2d, mc and auto propagate in them)",
+            )
+
+
 def _batch(
     method: str,
     r1: Array,
@@ -242,6 +263,8 @@ def _batch(
     mc_importance: bool = True,
 ) -> list[PcResult]:
     nb = r1.shape[0]
+    if method in _EQUINOCTIAL_METHODS:
+        _check_elements(r1, v1, c1, r2, v2, c2)
     if method == "foster":
         pc = _foster(r1, v1, c1, r2, v2, c2, hbr)
         return [

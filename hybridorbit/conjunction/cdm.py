@@ -32,6 +32,15 @@ own state (``hybridorbit.astro.frames.rtn_basis``): C_eci = R^T C_rtn R with R =
 and Q the RTN rows. The plain rotation (no omega x r term in the velocity block) is what CARA
 uses; Pc only ever uses the position block.
 
+Two anomalies of NASA CARA's sample files (the Alfano 2009 and Frisbee cases), which CARA
+reads, are read here too and listed in ``Conjunction.notes``; nothing else is relaxed:
+``RELATIVE_VELOCITY_R/T/N`` labelled ``[m]`` instead of ``[m/s]`` (the values are m/s; the
+project never uses them, it works from the two states), and ``NaN`` as the value of an
+optional OD or additional parameter (``_NAN_AS_ABSENT``: RECOMMENDED_OD_SPAN ... SEDR), read
+as if the line were absent (``cd_area_over_mass_m2_kg`` then is None, as for a missing line).
+``NaN`` anywhere else (state, covariance, MISS_DISTANCE, HBR, ...) stays an error naming the
+keyword.
+
 Hard-body radius: the CARA files carry it as ``COMMENT HBR = 10 [m]`` in the relative-data
 section; ``hbr_m=`` overrides it.
 """
@@ -191,6 +200,20 @@ _OBJ_REQUIRED_META = (
     "REF_FRAME",
 )
 _STATE_KEYS = ("X", "Y", "Z", "X_DOT", "Y_DOT", "Z_DOT")
+# Optional keywords whose NaN is read as "not given" (CARA's writer fills unknown values with
+# NaN): the OD and additional parameters of table 3-4, none of which enters a Pc.
+_NAN_AS_ABSENT = frozenset(
+    (
+        "RECOMMENDED_OD_SPAN", "ACTUAL_OD_SPAN", "OBS_AVAILABLE", "OBS_USED",
+        "TRACKS_AVAILABLE", "TRACKS_USED", "RESIDUALS_ACCEPTED", "WEIGHTED_RMS", "AREA_PC",
+        "AREA_DRG", "AREA_SRP", "MASS", "CD_AREA_OVER_MASS", "CR_AREA_OVER_MASS",
+        "THRUST_ACCELERATION", "SEDR",
+    )
+)  # fmt: skip
+# Keywords whose unit label [m] is read as the standard's [m/s] (CARA's sample files).
+_METRE_LABEL_READ_AS_M_S = frozenset(
+    ("RELATIVE_VELOCITY_R", "RELATIVE_VELOCITY_T", "RELATIVE_VELOCITY_N")
+)
 
 # Covariance: row names and column names of the lower triangle (sec. 5.2.7, table 3-4).
 _COV_ROWS = ("R", "T", "N", "RDOT", "TDOT", "NDOT", "DRG", "SRP", "THR")
@@ -387,6 +410,8 @@ def _split_sections(
     comments: list[tuple[str, int]] = []
     objects: list[dict[str, _Entry]] = []
     current = top
+    relabelled: list[tuple[str, int]] = []
+    nans: dict[int, list[tuple[str, int]]] = {}
     allowed_top = {**_HEADER, **_RELATIVE}
     allowed_obj = {**_OBJ_META, **_OBJ_DATA}
     for n, raw in enumerate(text.splitlines(), start=1):
@@ -416,6 +441,16 @@ def _split_sections(
         if not value:
             raise ctx.error(key, n, "empty value (sec. 6.2.2.1: obligatory values are nonempty)")
         expected = allowed[key]
+        if unit == "m" and key in _METRE_LABEL_READ_AS_M_S:
+            relabelled.append((key, n))
+            unit = expected
+        if value.lower() == "nan" and key in _NAN_AS_ABSENT:
+            nans.setdefault(len(objects), []).append((key, n))
+            if unit is not None and unit != expected:
+                raise ctx.error(
+                    key, n, f"unit [{unit}] (allowed: [{expected}] per CCSDS 508.0-B-1)"
+                )
+            continue
         if unit is not None and unit != expected:
             raise ctx.error(
                 key,
@@ -425,6 +460,19 @@ def _split_sections(
                 else f"unit [{unit}] given for a unitless keyword (allowed: none)",
             )
         current[key] = _Entry(value, unit, n)
+    if relabelled:
+        ctx.note(
+            "/".join(k for k, _ in relabelled),
+            relabelled[0][1],
+            "unit [m] (CCSDS 508.0-B-1: [m/s]) read as m/s (CARA sample-file convention)",
+        )
+    for section, found in nans.items():
+        where = f"OBJECT{section}" if section else "the header/relative data"
+        ctx.note(
+            ", ".join(k for k, _ in found),
+            found[0][1],
+            f"NaN in optional field(s) of {where} not used by the project; read as not given",
+        )
     return top, comments, objects
 
 
@@ -432,6 +480,8 @@ def _number(
     ctx: _Ctx, key: str, e: _Entry, lo: float = -math.inf, hi: float = math.inf, unit: str = ""
 ) -> float:
     """The entry's finite value, refused (naming [lo, hi] and the unit) outside [lo, hi]."""
+    if e.value.lower() == "nan":
+        raise ctx.error(key, e.line, "value NaN (a finite number is required here)")
     if not _NUM_RE.match(e.value):
         raise ctx.error(key, e.line, f"value {e.value!r} is not a number")
     x = float(e.value.replace("d", "e").replace("D", "e"))

@@ -11,6 +11,15 @@ equinoctial Kepler equation lM = F + ag cos F - af sin F. Jacobians dX(t)/dE0 co
 complex-step differentiation (Martins et al. 2003): every step is analytic, so the derivative
 is exact to round-off with no step-size tuning.
 
+The prograde set is singular at inclination 180 deg (chi, psi = tan(i/2) (...) diverge; an
+exactly retrograde-equatorial state gives 0/0 = NaN) and ill-conditioned near it. Retrograde
+conjunctions (several of Alfano's 2009 test cases) are therefore computed in a rotated inertial
+frame (:func:`reorient_retrograde`, NASA CARA's ``RetrogradeReorientation``): Pc is invariant
+under a rotation of the frame when states and covariances are rotated together (the Gaussians,
+the hard-body sphere and two-body motion all are), so the rotation changes the conditioning
+of the elements and nothing else. Events whose orbits are both below ``RETROGRADE_INCL_DEG``
+are passed through untouched.
+
 Shapes: batch-first, E (..., 6), X = (r, v) (..., 6) [m, m/s].
 """
 
@@ -21,10 +30,21 @@ from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import MU_EARTH
 
-__all__ = ["cartesian_to_equinoctial", "equinoctial_jacobian", "equinoctial_to_cartesian"]
+__all__ = [
+    "RETROGRADE_INCL_DEG",
+    "cartesian_to_equinoctial",
+    "equinoctial_jacobian",
+    "equinoctial_to_cartesian",
+    "reorient_retrograde",
+]
 
 _CSTEP: float = 1e-30
 _KEPLER_ITERS: int = 12
+RETROGRADE_INCL_DEG: float = 150.0
+"""An orbit inclined more than this [deg] is reoriented (tan(i/2) > 3.7: the tilt elements grow
+as 1 / cos(i/2) and their Jacobian loses digits as i -> 180 deg). CARA reorients only within
+1e-6 of 180 deg; a wider margin costs nothing, since the rotation leaves Pc unchanged, and no
+event of the 27 shared CARA CDMs (all below 100 deg) reaches it."""
 
 
 def _frame(chi: NDArray, psi: NDArray) -> tuple[NDArray, NDArray]:
@@ -114,3 +134,47 @@ def equinoctial_jacobian(
     xc = equinoctial_to_cartesian(pert, dt_[..., None], mu)
     jac = np.swapaxes(xc.imag / _CSTEP, -1, -2)
     return np.ascontiguousarray(np.real(xc[..., 0, :])), jac
+
+
+def _unit(x: NDArray) -> NDArray:
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def reorient_retrograde(
+    r1: NDArray, v1: NDArray, cov1: NDArray, r2: NDArray, v2: NDArray, cov2: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """States and covariances in an inertial frame where neither orbit is near retrograde.
+
+    Shapes: r*, v* (B, 3) [m, m/s], cov* (B, 6, 6). For each event with an orbit inclined more
+    than ``RETROGRADE_INCL_DEG`` the frame is rotated (a proper rotation M, r -> M r,
+    v -> M v, C -> blockdiag(M, M) C blockdiag(M, M)^T) so that its z axis lies along
+    w1 + w2 (the sum of the unit angular momenta): both orbits then have inclination
+    <= 90 deg. Where w1 + w2 nearly vanishes (head-on orbits) the new z axis is r1 / |r1|,
+    normal to both orbit planes at the conjunction (inclinations near 90 deg). Other events
+    are returned unchanged (bit for bit). Returns the six arrays and M (B, 3, 3), the identity
+    for the events left as they were (x_old = M^T x_new).
+    """
+    w1 = _unit(np.cross(r1, v1))
+    w2 = _unit(np.cross(r2, v2))
+    cos_max = np.cos(np.radians(RETROGRADE_INCL_DEG))
+    need = (w1[:, 2] < cos_max) | (w2[:, 2] < cos_max)
+    if not need.any():
+        return r1, v1, cov1, r2, v2, cov2, np.broadcast_to(np.eye(3), (r1.shape[0], 3, 3))
+    s = w1 + w2
+    ns = np.linalg.norm(s, axis=-1, keepdims=True)
+    z = np.where(ns > 0.1, s / np.where(ns > 0.0, ns, 1.0), _unit(r1))
+    a = np.where(np.abs(z[:, :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    x = _unit(a - np.sum(a * z, axis=-1, keepdims=True) * z)
+    y = np.cross(z, x)
+    m = np.stack([x, y, z], axis=1)  # rows: the new axes in the old frame
+    m = np.where(need[:, None, None], m, np.eye(3))
+    m6 = np.zeros((m.shape[0], 6, 6))
+    m6[:, :3, :3] = m6[:, 3:, 3:] = m
+
+    def rot(v: NDArray) -> NDArray:
+        return np.where(need[:, None], np.einsum("bij,bj->bi", m, v), v)
+
+    def rot_c(c: NDArray) -> NDArray:
+        return np.where(need[:, None, None], m6 @ c @ np.swapaxes(m6, 1, 2), c)
+
+    return rot(r1), rot(v1), rot_c(cov1), rot(r2), rot(v2), rot_c(cov2), m

@@ -36,6 +36,7 @@ from hybridorbit.conjunction.equinoctial import (
     cartesian_to_equinoctial,
     equinoctial_jacobian,
     equinoctial_to_cartesian,
+    reorient_retrograde,
 )
 
 __all__ = ["Nc3DResult", "coppola_bounds", "nc3d_batch"]
@@ -53,6 +54,9 @@ POP_TOL: float = 1e-6
 """POP convergence: squared Mahalanobis step of the overlap peak below this."""
 N_START: int = 17
 N_MAX: int = 4097
+N_START_LIMIT: int = 1025
+"""Start grid over a given time limit (``nc3d_batch(t_limit_s=...)``)."""
+N_MAX_LIMIT: int = 16385
 REL_TOL: float = 1e-6
 """Time-integral convergence: successive Romberg estimates agree to this fraction."""
 EDGE_REL: float = 1e-12
@@ -124,10 +128,15 @@ def coppola_bounds(
 
 def _inv_clipped(a: Array, floor: Array) -> tuple[Array, Array]:
     """Inverse and log-determinant of symmetric (..., 3, 3) with eigenvalues >= floor (...)."""
+    # A non-finite matrix (a POP iterate whose elements failed: unbound orbit) would stop the
+    # eigen-solver for the whole batch; it gets NaN out instead, which the callers flag.
+    bad: NDArray[np.bool_] = np.asarray(~np.isfinite(a).all(axis=(-1, -2)))
+    a = np.where(bad[..., None, None], np.eye(3), a)
     w, q = np.linalg.eigh(a)
     w = np.maximum(w, floor[..., None])
     inv = (q / w[..., None, :]) @ np.swapaxes(q, -1, -2)
-    return inv, np.sum(np.log(w), axis=-1)
+    logdet = np.sum(np.log(w), axis=-1)
+    return np.where(bad[..., None, None], np.nan, inv), np.where(bad, np.nan, logdet)
 
 
 def _sym(a: Array) -> Array:
@@ -326,14 +335,22 @@ def nc3d_batch(
     cov2: Array,
     hbr: Array,
     mu: float = MU_EARTH,
+    t_limit_s: Array | float | None = None,
 ) -> Nc3DResult:
     """Hall (2021) 3D-Nc for B events at once.
 
     Shapes: r* (B, 3) [m], v* (B, 3) [m/s], cov* (B, 6, 6) ECI [m^2, m^2/s, m^2/s^2],
     hbr (B,) [m]. States are each object's mean at the nominal TCA; inputs are assumed
-    validated (see :mod:`hybridorbit.conjunction.api`).
+    validated (see :mod:`hybridorbit.conjunction.api`). ``t_limit_s`` (scalar or (B,)) bounds
+    the integration to [-t_limit_s, t_limit_s] about the nominal TCA (CARA's
+    ``Tmin_limit``/``Tmax_limit``; Alfano's 2009 cases are defined over such intervals): the
+    whole interval is integrated from a dense start (``N_START_LIMIT`` points, as CARA's
+    ``Neph = 1000``), so that repeated close approaches inside it (slow GEO pairs drift apart
+    and return) are all counted; default: the one encounter segment between the
+    mean-separation maxima, found adaptively.
     """
     nb = r1.shape[0]
+    r1, v1, cov1, r2, v2, cov2, _ = reorient_retrograde(r1, v1, cov1, r2, v2, cov2)
     x1 = np.concatenate([r1, v1], axis=1)
     x2 = np.concatenate([r2, v2], axis=1)
     e1 = cartesian_to_equinoctial(x1, mu)
@@ -357,6 +374,9 @@ def nc3d_batch(
         k = t.shape[1]
         rows = np.repeat(idx, k)
         out, ok = _rate(t.ravel(), e1[rows], q1[rows], e2[rows], q2[rows], hbr[rows], mu)
+        # A rate that could not be formed counts 0 and marks the event not converged.
+        bad = ~np.isfinite(out)
+        out, ok = np.where(bad, 0.0, out), ok & ~bad
         return out.reshape(len(idx), k), ok.reshape(len(idx), k)
 
     pc = np.zeros(nb)
@@ -364,10 +384,17 @@ def nc3d_batch(
     n_times = np.zeros(nb, dtype=np.int64)
     t_peak = np.zeros(nb)
     t_q = np.zeros((nb, QUANTILES.size))
+    n = N_START
+    n_max = N_MAX
+    todo = np.arange(nb)
+    if t_limit_s is not None:
+        tl = np.broadcast_to(np.asarray(t_limit_s, dtype=np.float64), (nb,))
+        lo, hi = -tl.copy(), tl.copy()
+        n, n_max = N_START_LIMIT, N_MAX_LIMIT
+        todo = todo[:0]  # no adaptive window
     # Stage 1: push each window's edges out while the rate there is not negligible.
     s = np.linspace(0.0, 1.0, N_START)
-    todo = np.arange(nb)
-    for _ in range(12):
+    for _ in range(12 if todo.size else 0):
         t = lo[todo, None] + (hi - lo)[todo, None] * s
         y, _ok = rates(todo, t)
         peak = y.max(axis=1)
@@ -387,14 +414,13 @@ def nc3d_batch(
         if todo.size == 0:
             break
     # Stage 2: halve the step until successive Romberg (Simpson) estimates agree.
-    n = N_START
     todo = np.arange(nb)
     t = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n)
     y, ok = rates(todo, t)
     prev_trap = _trapz(t, y)
     prev_est = prev_trap.copy()
     all_ok = np.asarray(ok.all(axis=1), dtype=bool)
-    while todo.size and n < N_MAX:
+    while todo.size and n < n_max:
         n2 = 2 * n - 1
         mid = 0.5 * (t[:, 1:] + t[:, :-1])
         ym, okm = rates(todo, mid)
@@ -430,7 +456,10 @@ def nc3d_batch(
 def equinoctial_gaussians(
     r1: Array, v1: Array, cov1: Array, r2: Array, v2: Array, cov2: Array, mu: float = MU_EARTH
 ) -> tuple[Array, Array, Array, Array]:
-    """Mean elements (B, 6) and element covariances (B, 6, 6) of both objects at TCA."""
+    """Mean elements (B, 6) and element covariances (B, 6, 6) of both objects at TCA, in the
+    frame of :func:`~hybridorbit.conjunction.equinoctial.reorient_retrograde` (the input
+    frame unless an orbit is near retrograde)."""
+    r1, v1, cov1, r2, v2, cov2, _ = reorient_retrograde(r1, v1, cov1, r2, v2, cov2)
     out = []
     for r, v, c in ((r1, v1, cov1), (r2, v2, cov2)):
         e = cartesian_to_equinoctial(np.concatenate([r, v], axis=1), mu)

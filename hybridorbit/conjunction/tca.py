@@ -20,7 +20,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hybridorbit.astro.constants import MU_EARTH
-from hybridorbit.conjunction.equinoctial import cartesian_to_equinoctial, equinoctial_jacobian
+from hybridorbit.conjunction.equinoctial import (
+    cartesian_to_equinoctial,
+    equinoctial_jacobian,
+    reorient_retrograde,
+)
 
 __all__ = ["RefinedTCA", "refine_tca"]
 
@@ -48,7 +52,12 @@ class RefinedTCA:
 def refine_tca(
     r1: Array, v1: Array, cov1: Array, r2: Array, v2: Array, cov2: Array, mu: float = MU_EARTH
 ) -> RefinedTCA:
-    """Propagate both objects to the two-body TCA nearest the nominal one."""
+    """Propagate both objects to the two-body TCA nearest the nominal one.
+
+    Near-retrograde orbits are propagated in the frame of :func:`reorient_retrograde`; the
+    results are rotated back to the input frame.
+    """
+    r1, v1, cov1, r2, v2, cov2, m = reorient_retrograde(r1, v1, cov1, r2, v2, cov2)
     e1 = cartesian_to_equinoctial(np.concatenate([r1, v1], axis=-1), mu)
     e2 = cartesian_to_equinoctial(np.concatenate([r2, v2], axis=-1), mu)
     _, j10 = equinoctial_jacobian(e1, 0.0, mu)
@@ -70,6 +79,18 @@ def refine_tca(
     phi2 = j2 @ np.linalg.inv(j20)
     c1 = phi1 @ cov1 @ np.swapaxes(phi1, -1, -2)
     c2 = phi2 @ cov2 @ np.swapaxes(phi2, -1, -2)
+    # Back to the input frame (M^T; exact identity where nothing was rotated).
+    mt = np.swapaxes(m, -1, -2)
+    m6t = np.zeros((mt.shape[0], 6, 6))
+    m6t[:, :3, :3] = m6t[:, 3:, 3:] = mt
+    x1 = np.concatenate(
+        [np.einsum("bij,bj->bi", mt, x1[:, :3]), np.einsum("bij,bj->bi", mt, x1[:, 3:])], axis=1
+    )
+    x2 = np.concatenate(
+        [np.einsum("bij,bj->bi", mt, x2[:, :3]), np.einsum("bij,bj->bi", mt, x2[:, 3:])], axis=1
+    )
+    c1 = m6t @ c1 @ np.swapaxes(m6t, -1, -2)
+    c2 = m6t @ c2 @ np.swapaxes(m6t, -1, -2)
     return RefinedTCA(
         dt_s=t,
         x1=x1,

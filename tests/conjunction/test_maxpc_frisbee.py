@@ -10,19 +10,17 @@ and ``PcElrod_UnitTest.m`` / ``Pc2D_Foster_UnitTest.m`` test01 (Alfano case 1).
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.conjunction import (
     collision_probability,
     collision_probability_batch,
     conjunction_arrays,
 )
-from hybridorbit.conjunction.cdm import CDMError, read_cdm
+from hybridorbit.conjunction.cdm import read_cdm
 from hybridorbit.conjunction.maxpc import maxpc_frisbee
 from hybridorbit.conjunction.probability import collision_probability_2d, encounter_frame
 
@@ -31,42 +29,10 @@ FRISBEE = DATA / "cara_frisbee"
 ALFANO = DATA / "cara_alfano"
 ZERO = np.zeros((6, 6))
 
-_COV_KEYS = {
-    "CR_R": (0, 0), "CT_R": (1, 0), "CT_T": (1, 1), "CN_R": (2, 0), "CN_T": (2, 1),
-    "CN_N": (2, 2), "CRDOT_R": (3, 0), "CRDOT_T": (3, 1), "CRDOT_N": (3, 2),
-    "CRDOT_RDOT": (3, 3), "CTDOT_R": (4, 0), "CTDOT_T": (4, 1), "CTDOT_N": (4, 2),
-    "CTDOT_RDOT": (4, 3), "CTDOT_TDOT": (4, 4), "CNDOT_R": (5, 0), "CNDOT_T": (5, 1),
-    "CNDOT_N": (5, 2), "CNDOT_RDOT": (5, 3), "CNDOT_TDOT": (5, 4), "CNDOT_NDOT": (5, 5),
-}  # fmt: skip
-
 
 def _kvn_states(path: Path) -> tuple[np.ndarray, ...]:
-    """(r1, v1, cov1, r2, v2, cov2) ECI SI from the state and covariance lines only.
-
-    For the CARA files the project's reader refuses (RELATIVE_VELOCITY_* in [m], see
-    test_reader_refuses_files_with_velocity_in_metres): the rest of each file is not used.
-    """
-    objs: list[dict[str, float]] = []
-    for line in path.read_text().splitlines():
-        m = re.match(r"^\s*(\w+)\s*=\s*(\S+)", line)
-        if m is None:
-            continue
-        key, val = m.groups()
-        if key == "OBJECT":
-            objs.append({})
-        elif objs and (key in _COV_KEYS or key in ("X", "Y", "Z", "X_DOT", "Y_DOT", "Z_DOT")):
-            objs[-1][key] = float(val)
-    out: list[np.ndarray] = []
-    for o in objs:
-        r = np.array([o["X"], o["Y"], o["Z"]]) * 1e3
-        v = np.array([o["X_DOT"], o["Y_DOT"], o["Z_DOT"]]) * 1e3
-        c = np.zeros((6, 6))
-        for k, (i, j) in _COV_KEYS.items():
-            c[i, j] = c[j, i] = o[k]
-        rot = np.zeros((6, 6))
-        rot[:3, :3] = rot[3:, 3:] = rtn_basis(r, v)
-        out += [r, v, rot.T @ c @ rot]
-    return tuple(out)
+    """(r1, v1, cov1, r2, v2, cov2) ECI SI through the project's CDM reader."""
+    return conjunction_arrays(read_cdm(path, hbr_m=1.0))  # HBR given per test
 
 
 def _hbr_over_sigma_min(r1, v1, c1, r2, v2, c2, hbr: float) -> float:
@@ -80,12 +46,15 @@ def _hbr_over_sigma_min(r1, v1, c1, r2, v2, c2, hbr: float) -> float:
     return hbr / math.sqrt(float(np.linalg.eigvalsh(comb)[0]))
 
 
-def test_reader_refuses_files_with_velocity_in_metres() -> None:
-    # CCSDS 508.0-B-1 requires [m/s]; these CARA files write RELATIVE_VELOCITY_* in [m] (and
-    # NaN in several optional fields). The refusal is right; the tests read them by hand.
+def test_reader_reads_cara_files_with_velocity_in_metres() -> None:
+    # These CARA files write RELATIVE_VELOCITY_* in [m] (CCSDS 508.0-B-1: [m/s]) and NaN in
+    # optional OD fields; both are read, and said so in the record's notes.
     for path in (FRISBEE / "FrisbeeMaxPcTestCase_Test01.cdm", ALFANO / "AlfanoTestCase01.cdm"):
-        with pytest.raises(CDMError, match="RELATIVE_VELOCITY_R: unit"):
-            read_cdm(path, hbr_m=10.0)
+        conj = read_cdm(path, hbr_m=10.0)
+        assert any("unit [m]" in n and "read as m/s" in n for n in conj.notes)
+    conj = read_cdm(ALFANO / "AlfanoTestCase01.cdm")
+    assert any("NaN in optional field(s) of OBJECT1" in n for n in conj.notes)
+    assert conj.primary.cd_area_over_mass_m2_kg is None  # NaN read as not given
 
 
 @pytest.mark.parametrize(("hbr", "expected"), [(5.0, 4.3e-5), (10.0, 1.71e-4)])

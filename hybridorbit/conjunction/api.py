@@ -6,7 +6,8 @@ interval where the method is statistical (Monte Carlo).
 
 Methods (``METHODS``):
 
-- ``"foster"``: Foster & Estes (1992) 2D Pc from the states as given
+- ``"foster"``: Foster & Estes (1992) 2D Pc from the states as given, the whole miss
+  |r2 - r1| in the encounter plane as CARA takes it at a CDM's TCA (`miss_at_nominal_tca`)
   (:func:`hybridorbit.conjunction.probability.foster_pc`).
 - ``"circle"``: the same PcCircle-grade 2D integral after moving both states and covariances
   to the exact two-body TCA (:mod:`hybridorbit.conjunction.tca`), as NASA CARA's "Pc2D".
@@ -59,7 +60,8 @@ from hybridorbit.conjunction.nc3d import equinoctial_gaussians, nc3d_batch
 from hybridorbit.conjunction.probability import (
     COV_NEG_TOL_REL,
     encounter_frame,
-    foster_pc,
+    foster_at_tca,
+    miss_at_nominal_tca,
     remediate_covariance,
 )
 from hybridorbit.conjunction.tca import refine_tca
@@ -209,11 +211,6 @@ def _validate(
     return r1, v1, c1, r2, v2, c2, hbr, repairs
 
 
-def _foster(r1, v1, c1, r2, v2, c2, hbr, scale: float | Array = 1.0) -> Array:
-    cov = (c1[:, :3, :3] + c2[:, :3, :3]) * np.asarray(scale)[..., None, None]
-    return np.atleast_1d(foster_pc(r2 - r1, v2 - v1, cov, hbr))
-
-
 def _frisbee_detail(fb: FrisbeeBound, b: int) -> str:
     k = int(fb.unknown[b])
     out = (
@@ -266,14 +263,16 @@ def _batch(
     if method in _EQUINOCTIAL_METHODS:
         _check_elements(r1, v1, c1, r2, v2, c2)
     if method == "foster":
-        pc = _foster(r1, v1, c1, r2, v2, c2, hbr)
+        pc = foster_at_tca(r1, v1, c1, r2, v2, c2, hbr)
         return [
             PcResult(float(pc[b]), "foster", _REASONS["foster"], repairs=repairs[b])
             for b in range(nb)
         ]
     if method == "circle":
         rt = refine_tca(r1, v1, c1, r2, v2, c2)
-        pc = _foster(rt.x1[:, :3], rt.x1[:, 3:], rt.cov1, rt.x2[:, :3], rt.x2[:, 3:], rt.cov2, hbr)
+        pc = foster_at_tca(
+            rt.x1[:, :3], rt.x1[:, 3:], rt.cov1, rt.x2[:, :3], rt.x2[:, 3:], rt.cov2, hbr
+        )
         return [
             PcResult(
                 float(pc[b]),
@@ -287,7 +286,7 @@ def _batch(
     if method == "elrod":
         cov = remediate_covariance(c1[:, :3, :3] + c2[:, :3, :3])
         frame = encounter_frame(r2 - r1, v2 - v1)
-        miss2 = np.einsum("bij,bj->bi", frame, r2 - r1)
+        miss2 = np.einsum("bij,bj->bi", frame, miss_at_nominal_tca(r2 - r1, v2 - v1))
         pc = pc_elrod(miss2, frame @ cov @ np.swapaxes(frame, 1, 2), hbr)
         return [
             PcResult(float(pc[b]), "elrod", _REASONS["elrod"], repairs=repairs[b])
@@ -323,7 +322,9 @@ def _batch(
         idx2 = np.nonzero(ch.use_2d)[0]
         idx3 = np.nonzero(~ch.use_2d)[0]
         if idx2.size:
-            pc2 = _foster(r1[idx2], v1[idx2], c1[idx2], r2[idx2], v2[idx2], c2[idx2], hbr[idx2])
+            pc2 = foster_at_tca(
+                r1[idx2], v1[idx2], c1[idx2], r2[idx2], v2[idx2], c2[idx2], hbr[idx2]
+            )
             for j, b in enumerate(idx2):
                 out[b] = PcResult(float(pc2[j]), "foster", ch.reasons[b], repairs=repairs[b])
         if idx3.size:

@@ -38,7 +38,8 @@ from scipy.optimize import minimize_scalar
 from hybridorbit.conjunction.probability import (
     collision_probability_2d,
     encounter_frame,
-    foster_pc,
+    foster_at_tca,
+    miss_at_nominal_tca,
     remediate_covariance,
 )
 
@@ -57,11 +58,6 @@ def unknown_covariance(cov: Array) -> Array:
 # ---------------------------------------------------------------------------------------------
 
 
-def _foster_scaled(r1, v1, c1, r2, v2, c2, hbr, scale: float | Array) -> Array:
-    cov = (c1[:, :3, :3] + c2[:, :3, :3]) * np.asarray(scale)[..., None, None]
-    return np.atleast_1d(foster_pc(r2 - r1, v2 - v1, cov, hbr))
-
-
 def maxpc_dilution(
     r1: Array, v1: Array, c1: Array, r2: Array, v2: Array, c2: Array, hbr: Array
 ) -> tuple[Array, Array]:
@@ -74,7 +70,7 @@ def maxpc_dilution(
     nb = r1.shape[0]
     rep = np.repeat(np.arange(nb), grid.size)
     scale = np.tile(grid**2, nb)
-    vals = _foster_scaled(r1[rep], v1[rep], c1[rep], r2[rep], v2[rep], c2[rep], hbr[rep], scale)
+    vals = foster_at_tca(r1[rep], v1[rep], c1[rep], r2[rep], v2[rep], c2[rep], hbr[rep], scale)
     vals = vals.reshape(nb, grid.size)
     pcs, ks = vals.max(axis=1), grid[np.argmax(vals, axis=1)]
     for b in range(nb):
@@ -84,7 +80,7 @@ def maxpc_dilution(
         def neg_pc(lk: float, sl: slice = sl) -> float:
             k2 = 10.0 ** (2.0 * lk)
             args = (r1[sl], v1[sl], c1[sl], r2[sl], v2[sl], c2[sl], hbr[sl])
-            return -float(_foster_scaled(*args, k2)[0])
+            return -float(foster_at_tca(*args, k2)[0])
 
         lo = np.log10(grid[max(i - 1, 0)])
         hi = np.log10(grid[min(i + 1, grid.size - 1)])
@@ -179,7 +175,7 @@ def maxpc_frisbee(
     if np.any(z1 & z2):
         raise ValueError("cov1, cov2: both all zero (allowed: at most one unknown covariance)")
     frame = encounter_frame(r2 - r1, v2 - v1)
-    miss = np.einsum("bij,bj->bi", frame, r2 - r1)
+    miss = np.einsum("bij,bj->bi", frame, miss_at_nominal_tca(r2 - r1, v2 - v1))
     ft = np.swapaxes(frame, 1, 2)
     # Object 1 unknown: the known covariance is object 2's, and the reverse.
     pcs, vs, vcs, kas = [], [], [], []

@@ -38,7 +38,9 @@ __all__ = [
     "closest_approach",
     "collision_probability_2d",
     "encounter_frame",
+    "foster_at_tca",
     "foster_pc",
+    "miss_at_nominal_tca",
     "remediate_covariance",
 ]
 
@@ -123,6 +125,22 @@ def encounter_frame(r_rel: ArrayLike, v_rel: ArrayLike) -> NDArray[np.float64]:
 # ---------------------------------------------------------------------------------------------
 # Covariance checks
 # ---------------------------------------------------------------------------------------------
+
+
+def miss_at_nominal_tca(r_rel: ArrayLike, v_rel: ArrayLike) -> NDArray[np.float64]:
+    """The miss a CDM's 2D Pc integrates: |r_rel| along the encounter-plane direction.
+
+    Shapes (..., 3) -> (..., 3), perpendicular to v_rel. NASA CARA's 2D methods (PcCircle,
+    Pc2D_Foster, PcElrod, FrisbeeMaxPc) take the message's TCA as the time of closest approach
+    and put the whole miss distance |r2 - r1| in the plane; a projection of r_rel instead moves
+    the states to the rectilinear TCA, which differs where the states are not exactly at TCA
+    (AQUA vs NOAA 16 DEB of the shared CDMs: r_rel 1.2 deg off the plane, 72.6 m miss, Pc
+    2.2e-3 apart). ``foster_pc`` of this vector is CARA's Pc2D_NoAdj (27 shared CDMs within
+    2.4e-8); at an exact TCA both conventions give the same vector.
+    """
+    r = np.asarray(r_rel, dtype=np.float64)
+    e_miss = encounter_frame(r, v_rel)[..., 1, :]  # the plane's axis along the miss
+    return e_miss * np.linalg.norm(r, axis=-1)[..., None]
 
 
 def remediate_covariance(
@@ -339,3 +357,19 @@ def foster_pc(
     miss_2d = np.einsum("...ij,...j->...i", b, r)
     cov_2d = b @ c @ np.swapaxes(b, -1, -2)
     return collision_probability_2d(miss_2d, cov_2d, hard_body_radius, method=method)
+
+
+def foster_at_tca(
+    r1: NDArray[np.float64],
+    v1: NDArray[np.float64],
+    c1: NDArray[np.float64],
+    r2: NDArray[np.float64],
+    v2: NDArray[np.float64],
+    c2: NDArray[np.float64],
+    hbr: ArrayLike,
+    scale: ArrayLike = 1.0,
+) -> NDArray[np.float64]:
+    """Foster Pc (B,) of B events at a CDM's TCA as CARA integrates it (`miss_at_nominal_tca`),
+    both position covariances summed and scaled by ``scale`` (scalar or (B,))."""
+    cov = (c1[:, :3, :3] + c2[:, :3, :3]) * np.asarray(scale)[..., None, None]
+    return np.atleast_1d(foster_pc(miss_at_nominal_tca(r2 - r1, v2 - v1), v2 - v1, cov, hbr))

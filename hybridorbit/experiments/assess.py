@@ -23,6 +23,7 @@ from hybridorbit.conjunction.probability import (
     collision_probability_2d,
     encounter_frame,
     foster_pc,
+    miss_at_nominal_tca,
 )
 
 Array = NDArray[np.float64]
@@ -694,7 +695,8 @@ def assess(
     v_rel = np.stack([r.v_rel_m_s for r in records])
     cov = np.stack([r.cov_pos_combined_eci for r in records])
     hbr = np.array([r.hbr_m for r in records])
-    pc = np.atleast_1d(foster_pc(r_rel, v_rel, cov, hbr))
+    # The 2D Pc as CARA computes it from a CDM (the whole miss in the plane): "foster".
+    pc = np.atleast_1d(foster_pc(miss_at_nominal_tca(r_rel, v_rel), v_rel, cov, hbr))
     r1, v1, c1, r2, v2, c2 = (
         np.stack(x) for x in zip(*[conjunction_arrays(r) for r in records], strict=True)
     )

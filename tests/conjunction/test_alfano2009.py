@@ -150,3 +150,13 @@ def test_no_reorientation_for_prograde_orbits() -> None:
         assert x is y  # untouched, bit for bit
     rot = reorient_retrograde(*_batch(_arrays(1)))[6]
     assert not np.allclose(rot[0], np.eye(3))
+
+
+def test_monte_carlo_case_7_holds_alfanos_value() -> None:
+    # Alfano (2009) Table 3, case 7: Monte Carlo of 1e8 trials, Pc = 1.61462e-4 (quoted in
+    # CARA's Pc3D_Hall_UnitTest.m). Measured: 1.546e-4 [1.424e-4, 1.667e-4] at 99 % with
+    # 8000 importance-sampled draws, 1.2 s of CPU.
+    r = collision_probability(*_arrays(7), _hbr(7), "mc", 0.99)
+    assert r.interval is not None
+    assert r.interval[0] <= 1.61462e-4 <= r.interval[1]
+    assert (r.interval[1] - r.interval[0]) / 2 <= 0.1 * r.pc

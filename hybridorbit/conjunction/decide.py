@@ -8,7 +8,8 @@ cheap enough to search, and verified with the event's chosen method.
   small burn); for a Foster event the goal itself.
 - :func:`first_safe_index`: the first index of a monotone grid (burn magnitudes) at which an
   expensive check passes, bracketed by doubling the step from a guess (one batched call) and
-  then resolved inside the bracket (one more batched call).
+  then resolved inside the bracket (one more batched call); or ``lazy``, the same candidates
+  one at a time.
 """
 
 from __future__ import annotations
@@ -44,7 +45,10 @@ def two_d_target(
 
 
 def first_safe_index(
-    safe_at: Callable[[NDArray[np.int64]], NDArray[np.bool_]], start: int, n: int
+    safe_at: Callable[[NDArray[np.int64]], NDArray[np.bool_]],
+    start: int,
+    n: int,
+    lazy: bool = False,
 ) -> int:
     """First index i in [start, n) with ``safe_at`` true, assuming safety is monotone in i
     (larger burns are safer) beyond the first unsafe guess; n when none is safe.
@@ -52,6 +56,11 @@ def first_safe_index(
     ``safe_at(idx)`` evaluates a batch of indices at once. Calls: start alone (the guess is
     usually right); else start + 1, 2, 4, 8, ... (clipped to n - 1) together, then every index
     strictly between the last unsafe and the first safe one of those.
+
+    ``lazy``: the same candidates, in the same order, one index per call, stopping at the
+    first safe one of each stage: the same index (only the first safe candidate counts), with
+    fewer evaluations where each costs more than a call (3D-Nc, whose first doubling step
+    usually passes).
     """
     if start >= n:
         return n
@@ -59,14 +68,27 @@ def first_safe_index(
         return start
     steps = [2**j for j in range(int(np.ceil(np.log2(max(n - start, 1)))) + 1)]
     idx = np.unique(np.minimum(start + np.array(steps, dtype=np.int64), n - 1))
-    ok = np.asarray(safe_at(idx), dtype=bool)
-    if not ok.any():
+    j = _first_true(safe_at, idx, lazy)
+    if j is None:
         return n
-    j = int(np.argmax(ok))
     last_unsafe = start if j == 0 else int(idx[j - 1])
     between = np.arange(last_unsafe + 1, int(idx[j]), dtype=np.int64)
     if between.size:
-        ok2 = np.asarray(safe_at(between), dtype=bool)
-        if ok2.any():
-            return int(between[int(np.argmax(ok2))])
+        k = _first_true(safe_at, between, lazy)
+        if k is not None:
+            return int(between[k])
     return int(idx[j])
+
+
+def _first_true(
+    safe_at: Callable[[NDArray[np.int64]], NDArray[np.bool_]], idx: NDArray[np.int64], lazy: bool
+) -> int | None:
+    """Position of the first index of ``idx`` that ``safe_at`` passes (None: none): all in one
+    call, or with ``lazy`` one at a time until one passes."""
+    if not lazy:
+        ok = np.asarray(safe_at(idx), dtype=bool)
+        return int(np.argmax(ok)) if ok.any() else None
+    for j in range(idx.size):
+        if bool(np.asarray(safe_at(idx[j : j + 1]), dtype=bool)[0]):
+            return j
+    return None

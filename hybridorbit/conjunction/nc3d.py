@@ -63,6 +63,10 @@ QUANTILES: Array = np.linspace(0.02, 0.98, 17)
 
 _LEB_X, _LEB_W = lebedev_rule(LEBEDEV_ORDER)
 _LEB_U: Array = np.ascontiguousarray(_LEB_X.T)
+_LEB_F: Array = np.ascontiguousarray(
+    np.concatenate([(_LEB_U[:, :, None] * _LEB_U[:, None, :]).reshape(-1, 9), _LEB_U], 1).T
+)
+"""Features (12, P) of the sphere points: u_i u_j (row-major 3 x 3), then u_i."""
 _CHUNK: int = 64
 
 
@@ -162,56 +166,58 @@ def _pop(
     mup_old2 = np.full((m, 3), np.nan)
     done = np.zeros(m, dtype=bool)
     ok = np.zeros(m, dtype=bool)
+    # Each iteration works on the rows still iterating (``a``) only: a row's numbers depend
+    # on its own inputs alone, and a finished row's state is left as it was.
     for it in range(POP_MAXITER + 1):
-        act = ~done
-        if not act.any():
+        a = np.nonzero(~done)[0]
+        if a.size == 0:
             break
-        d1 = np.concatenate([e1[:, :5] - es1[:, :5], _lm_diff(e1[:, 5:], es1[:, 5:])], axis=1)
-        d2 = np.concatenate([e2[:, :5] - es2[:, :5], _lm_diff(e2[:, 5:], es2[:, 5:])], axis=1)
-        xu1 = xs1 + _mv(js1, d1)
-        xu2 = xs2 + _mv(js2, d2)
-        p1 = _sym(js1 @ q1 @ np.swapaxes(js1, 1, 2))
-        p2 = _sym(js2 @ q2 @ np.swapaxes(js2, 1, 2))
-        a1inv, _ = _inv_clipped(p1[:, :3, :3], floor)
-        a2inv, _ = _inv_clipped(p2[:, :3, :3], floor)
+        ea1, ea2, sa1, sa2 = e1[a], e2[a], es1[a], es2[a]
+        d1 = np.concatenate([ea1[:, :5] - sa1[:, :5], _lm_diff(ea1[:, 5:], sa1[:, 5:])], axis=1)
+        d2 = np.concatenate([ea2[:, :5] - sa2[:, :5], _lm_diff(ea2[:, 5:], sa2[:, 5:])], axis=1)
+        j1, j2 = js1[a], js2[a]
+        xu1 = xs1[a] + _mv(j1, d1)
+        xu2 = xs2[a] + _mv(j2, d2)
+        p1 = _sym(j1 @ q1[a] @ np.swapaxes(j1, 1, 2))
+        p2 = _sym(j2 @ q2[a] @ np.swapaxes(j2, 1, 2))
+        a1inv, _ = _inv_clipped(p1[:, :3, :3], floor[a])
+        a2inv, _ = _inv_clipped(p2[:, :3, :3], floor[a])
         sigp = np.linalg.inv(a1inv + a2inv)
         mup = _mv(sigp, _mv(a1inv, xu1[:, :3]) + _mv(a2inv, xu2[:, :3]))
+        old, old2 = mup_old[a], mup_old2[a]
         if it > 35:
-            mup = 0.5 * (mup + mup_old)
-        sig_rem_inv = np.linalg.inv(sigp + rem)
+            mup = 0.5 * (mup + old)
+        sig_rem_inv = np.linalg.inv(sigp + rem[a])
         v1p = xu1[:, 3:] + _mv(p1[:, 3:, :3] @ a1inv, mup - xu1[:, :3])
         v2p = xu2[:, 3:] + _mv(p2[:, 3:, :3] @ a2inv, mup - xu2[:, :3])
         if it > 0:
-            dm = mup_old - mup
+            dm = old - mup
             dmd2 = np.einsum("mi,mij,mj->m", dm, sig_rem_inv, dm)
-            dmo = mup_old2 - mup
+            dmo = old2 - mup
             dmd2o = np.einsum("mi,mij,mj->m", dmo, sig_rem_inv, dmo)
             # Slow or oscillating iterations are accepted at a looser tolerance, as in Hall's
             # reference implementation (1e-6 until 25 iterations, 1e-3 from 35).
             frac = np.clip((it - 25) / 10.0, 0.0, 1.0)
             tol = np.exp((1.0 - frac) * np.log(POP_TOL) + frac * np.log(1e-3))
             conv = (dmd2 <= POP_TOL) | ((it > 15) & ((dmd2o <= POP_TOL) | (dmd2 <= tol)))
-            newly = act & conv
-            ok |= newly
-            done |= newly
+            ok[a[conv]] = True
+            done[a[conv]] = True
         if it == POP_MAXITER:
             done[:] = True
         new1 = cartesian_to_equinoctial(np.concatenate([mup, v1p], axis=1), mu)
         new2 = cartesian_to_equinoctial(np.concatenate([mup, v2p], axis=1), mu)
         bad = ~(np.isfinite(new1).all(axis=1) & np.isfinite(new2).all(axis=1))
-        fail = act & bad
-        done |= fail
-        ok &= ~fail
-        upd = act & ~bad
-        new1[:, 5] = np.mod(new1[:, 5] - new1[:, 0] * t, 2.0 * np.pi)
-        new2[:, 5] = np.mod(new2[:, 5] - new2[:, 0] * t, 2.0 * np.pi)
-        es1 = np.where(upd[:, None], new1, es1)
-        es2 = np.where(upd[:, None], new2, es2)
-        xn1, jn1 = equinoctial_jacobian(es1[upd], t[upd], mu)
-        xn2, jn2 = equinoctial_jacobian(es2[upd], t[upd], mu)
-        xs1[upd], js1[upd], xs2[upd], js2[upd] = xn1, jn1, xn2, jn2
-        mup_old2 = np.where(act[:, None], mup_old, mup_old2)
-        mup_old = np.where(act[:, None], mup, mup_old)
+        done[a[bad]] = True
+        ok[a[bad]] = False
+        u, tu = a[~bad], t[a[~bad]]
+        n1, n2 = new1[~bad], new2[~bad]
+        n1[:, 5] = np.mod(n1[:, 5] - n1[:, 0] * tu, 2.0 * np.pi)
+        n2[:, 5] = np.mod(n2[:, 5] - n2[:, 0] * tu, 2.0 * np.pi)
+        es1[u], es2[u] = n1, n2
+        xs1[u], js1[u] = equinoctial_jacobian(n1, tu, mu)
+        xs2[u], js2[u] = equinoctial_jacobian(n2, tu, mu)
+        mup_old2[a] = old
+        mup_old[a] = mup
     d1 = np.concatenate([e1[:, :5] - es1[:, :5], _lm_diff(e1[:, 5:], es1[:, 5:])], axis=1)
     d2 = np.concatenate([e2[:, :5] - es2[:, :5], _lm_diff(e2[:, 5:], es2[:, 5:])], axis=1)
     xu1 = xs1 + _mv(js1, d1)
@@ -241,6 +247,11 @@ def _expected_inflow(u: Array, mv: Array, csp: Array) -> Array:
     """
     nu0 = np.sum(u[None] * mv, axis=-1)
     sig2 = np.einsum("pi,mij,pj->mp", u, csp, u)
+    return _inflow(nu0, sig2)
+
+
+def _inflow(nu0: Array, sig2: Array) -> Array:
+    """E[max(0, -n)] for n ~ N(nu0, sig2), elementwise (Coppola 2012a eq. 36)."""
     sig = np.sqrt(np.maximum(sig2, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         x = nu0 / (sig * np.sqrt(2.0))
@@ -250,21 +261,34 @@ def _expected_inflow(u: Array, mv: Array, csp: Array) -> Array:
 
 
 def _sphere_rate(ru: Array, vu: Array, ps: Array, hbr: Array) -> tuple[Array, Array]:
-    """Collision rate Ncdot (M,) [1/s] and Mahalanobis distance^2 of ru (M,)."""
+    """Collision rate Ncdot (M,) [1/s] and Mahalanobis distance^2 of ru (M,).
+
+    At the sphere point r = h u (dr = h u - ru) the integrand needs three quadratic forms in
+    u, each a 12-term polynomial in the point's features (u_i u_j, u_i) (`_LEB_F`):
+    dr^T A^-1 dr = h^2 u^T A^-1 u - 2 h u^T A^-1 ru + ru^T A^-1 ru, the inflow mean
+    u . (vu + B dr) = h u^T B u + u . (vu - B ru) and its variance u^T Csp u; one product
+    per chunk gives them at every point (the sums of forming dr and B dr point by point, in
+    another order: equal to round-off).
+    """
     ainv, logdet, bs, csp = _condition_on_position(ps, hbr)
     log_z = 1.5 * np.log(2.0 * np.pi) + 0.5 * logdet
     md2 = np.einsum("mi,mij,mj->m", ru, ainv, ru)
-    out = np.empty(ru.shape[0])
-    u = _LEB_U
-    for s in range(0, ru.shape[0], _CHUNK):
+    m = ru.shape[0]
+    h = hbr[:, None]
+    coef = np.zeros((3, m, 12))
+    coef[0, :, :9] = h**2 * ainv.reshape(m, 9)
+    coef[0, :, 9:] = -2.0 * h * _mv(ainv, ru)
+    coef[1, :, :9] = h * bs.reshape(m, 9)
+    coef[1, :, 9:] = vu - _mv(bs, ru)
+    coef[2, :, :9] = csp.reshape(m, 9)
+    out = np.empty(m)
+    for s in range(0, m, _CHUNK):
         sl = slice(s, s + _CHUNK)
-        h = hbr[sl, None, None]
-        dr = h * u[None] - ru[sl, None, :]
-        q = np.einsum("mij,mpj->mpi", ainv[sl], dr)
-        d2 = np.sum(dr * q, axis=-1)
-        mv = vu[sl, None, :] + np.einsum("mij,mpj->mpi", bs[sl], dr)
-        flux = _expected_inflow(u, mv, csp[sl])
-        dens = np.exp(-log_z[sl, None] - 0.5 * d2)
+        # einsum, not matmul: no BLAS threads contending in the closed loop, and each
+        # point's sums in a fixed order whatever the batch.
+        d2, nu0, sig2 = np.einsum("nmk,kp->nmp", coef[:, sl], _LEB_F)
+        flux = _inflow(nu0, sig2)
+        dens = np.exp(-log_z[sl, None] - 0.5 * (d2 + md2[sl, None]))
         out[sl] = hbr[sl] ** 2 * np.sum(flux * dens * _LEB_W, axis=-1)
     out = np.where(out > 1e-300, out, 0.0)
     return out, md2
@@ -367,6 +391,11 @@ def nc3d_batch(
     # Stage 1: push each window's edges out while the rate there is not negligible.
     s = np.linspace(0.0, 1.0, N_START)
     todo = np.arange(nb)
+    # An event whose trimmed window is its last grid keeps that grid's rates for stage 2.
+    reuse = np.zeros(nb, dtype=bool)
+    t_reuse = np.zeros((nb, N_START))
+    y_reuse = np.zeros((nb, N_START))
+    ok_reuse = np.zeros((nb, N_START), dtype=bool)
     for _ in range(12):
         t = lo[todo, None] + (hi - lo)[todo, None] * s
         y, _ok = rates(todo, t)
@@ -383,6 +412,9 @@ def nc3d_batch(
             nz = np.nonzero(sig[i])[0]
             a, b = max(nz[0] - 1, 0), min(nz[-1] + 1, N_START - 1)
             lo[todo[i]], hi[todo[i]] = t[i, a], t[i, b]
+            if a == 0 and b == N_START - 1:
+                reuse[todo[i]] = True
+                t_reuse[todo[i]], y_reuse[todo[i]], ok_reuse[todo[i]] = t[i], y[i], _ok[i]
         todo = todo[~keep & (peak > 0.0)]
         if todo.size == 0:
             break
@@ -390,7 +422,13 @@ def nc3d_batch(
     n = N_START
     todo = np.arange(nb)
     t = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n)
-    y, ok = rates(todo, t)
+    # Stage 1's grid of a reused event is this one (lo + (hi - lo) s on the same lo, hi, to
+    # the round-off of hi = lo + (hi - lo)): its rates, not a second evaluation.
+    t[reuse] = t_reuse[reuse]
+    y, ok = y_reuse.copy(), ok_reuse.copy()
+    fresh = np.nonzero(~reuse)[0]
+    if fresh.size:
+        y[fresh], ok[fresh] = rates(fresh, t[fresh])
     prev_trap = _trapz(t, y)
     prev_est = prev_trap.copy()
     all_ok = np.asarray(ok.all(axis=1), dtype=bool)

@@ -146,3 +146,18 @@ def test_first_safe_index_brackets_by_doubling() -> None:
     assert len(calls) == 3  # the guess, the doubling, the bracket
     assert first_safe_index(lambda i: i >= 0, 5, 160) == 5
     assert first_safe_index(lambda i: i > 1000, 5, 160) == 160
+
+
+def test_encounters_too_close_to_act_on_keep_foster() -> None:
+    """The planner neither triggers on nor plans for an encounter within ``min_lead_s``, so
+    ``choice_after_s`` leaves it Foster's (no choice, no 3D-Nc) and the others as they were."""
+    est = _slow_estimate()
+    conj = assess(est, 3000.0, 60.0, pc_method="auto")
+    t_ca = float(conj.t_ca[0])
+    late = assess(est, 3000.0, 60.0, pc_method="auto", choice_after_s=t_ca)
+    assert late.methods == ("foster",)
+    assert "too close to act on" in late.reasons[0]
+    assert late.pc[0] == late.foster[0] == conj.foster[0]
+    early = assess(est, 3000.0, 60.0, pc_method="auto", choice_after_s=t_ca - 1.0)
+    assert early.methods == ("nc3d",)
+    assert early.pc[0] == conj.pc[0]

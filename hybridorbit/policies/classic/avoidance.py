@@ -388,6 +388,7 @@ def assess(
     tca_covariances: Mapping[int, Array] | None = None,
     screen_pc: float = 0.0,
     screen_sigma: float = math.inf,
+    choice_after_s: float = -math.inf,
 ) -> Conjunction:
     """Predict TCA, miss, covariance and Pc of every tracked object (see module docstring).
 
@@ -398,6 +399,9 @@ def assess(
     :param screen_pc, screen_sigma: with "auto", only encounters with Foster Pc >= screen_pc
         or a Mahalanobis miss < screen_sigma get the choice; the others keep Foster (default:
         every encounter gets it).
+    :param choice_after_s: with "auto", encounters whose TCA is at or before this [s, mission
+        time] keep Foster too (the planner passes now + ``min_lead_s``: it neither triggers on
+        nor plans for those, so their Pc decides nothing).
     """
     if pc_method not in PC_METHODS:
         raise ValueError(f"pc_method: allowed {', '.join(PC_METHODS)}, got {pc_method!r}")
@@ -456,7 +460,14 @@ def assess(
         return Conjunction(t_ca, miss, v_rel, cov, pc, own_tca, pc, ("foster",) * k, cov1, cov2)
     maha = np.sqrt(np.einsum("ki,ki->k", miss, np.linalg.solve(cov, miss[..., None])[..., 0]))
     near = (pc >= screen_pc) | (maha < screen_sigma)
-    pc_auto, methods, reasons = _auto_pc(own_tca, miss, v_rel, cov1, cov2, hard_body_m, pc, near)
+    soon = t_ca <= choice_after_s
+    pc_auto, methods, reasons = _auto_pc(
+        own_tca, miss, v_rel, cov1, cov2, hard_body_m, pc, near & ~soon
+    )
+    reasons = tuple(
+        "2D kept: TCA too close to act on (no decision)" if x else r
+        for x, r in zip(soon, reasons, strict=True)
+    )
     return Conjunction(t_ca, miss, v_rel, cov, pc_auto, own_tca, pc, methods, cov1, cov2, reasons)
 
 
@@ -708,6 +719,7 @@ class AvoidancePlanner:
             self.tca_covariances,
             cfg.auto_screen * cfg.pc_threshold,
             cfg.auto_screen_sigma,
+            t + cfg.min_lead_s,  # the `future` below: the others' Pc decides nothing
         )
         self.last_conjunction = conj
         self._ids = ids
@@ -955,7 +967,9 @@ class AvoidancePlanner:
             ok: NDArray[np.bool_] = np.all((pcs(idx) <= goal) | ~future, axis=1)
             return ok
 
-        s = first_safe_index(safe_at, s, miss_bd.shape[0])
+        # Lazy: each 3D-Nc evaluation costs far more than a call, and the first doubling
+        # step usually passes (the rest of a batched bracket would be wasted).
+        s = first_safe_index(safe_at, s, miss_bd.shape[0], lazy=True)
         return s, cache.get(s, np.full(future.size, np.nan))
 
 

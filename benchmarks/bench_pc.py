@@ -51,7 +51,7 @@ def main() -> int:
         f"3D-Nc, {len(recs)} events: batched {best_b:.2f} s CPU, per-event loop {best_l:.2f} s CPU,"
     )
     print(f"  loop / batched = {best_l / best_b:.2f}x; max |batched/loop - 1| = {dev:.1e}")
-    methods = ["foster", "circle", "elrod", "nc3d", "nc2d", "maxpc_dilution", "auto"] + (
+    methods = ["foster", "circle", "elrod", "nc3d", "nc2d", "maxpc_dilution", "maxpc", "auto"] + (
         ["mc"] if args.mc else []
     )
     cpu: dict[str, float] = {}

@@ -35,6 +35,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from hybridorbit.closedloop.loop import LoopConfig, run_episodes
 from hybridorbit.closedloop.metrics import success_interval
@@ -68,9 +69,12 @@ def _constant(action: tuple[float, ...]):
     return lambda obs: a
 
 
-def fly(scenario: str, noise: float, indices: list[int], action: tuple[float, ...]) -> list[dict]:
-    """Per-episode metrics of ``indices`` of ``scenario`` with the hybrid held at ``action``."""
-    setup = EpisodeSetup(method="hybrid_zero", noise_scale=noise)
+def fly(
+    scenario: str, noise: float, indices: list[int], action: tuple[float, ...], seed: int = 0
+) -> list[dict]:
+    """Per-episode metrics of ``indices`` of ``scenario`` (set seed ``seed``) with the hybrid
+    held at ``action``."""
+    setup = EpisodeSetup(method="hybrid_zero", noise_scale=noise, seed=seed)
     missions = _missions(setup, scenario, indices, ())
     shipped = HybridPolicy.from_checkpoint()
     # The shipped hybrid's config and observation layout, its planner replaced by a constant
@@ -123,6 +127,9 @@ def main() -> int:
     p.add_argument("--scenarios", nargs="+", default=["high-perturbation", "new-threat"])
     p.add_argument("--noise", type=float, default=1.0, help="sensor noise scale (>= 0)")
     p.add_argument("--episodes", type=int, default=20, help="first N missions of each set")
+    p.add_argument(
+        "--seed", type=int, default=0, help="scenario-set seed (another seed: unseen missions)"
+    )
     p.add_argument("--out", type=Path, default=None, help="folder for per-episode records")
     p.add_argument(
         "--failures-of", type=Path, default=None, help="sweep folder: fly hybrid_zero's failures"
@@ -138,6 +145,8 @@ def main() -> int:
     if bad:
         p.error(f"--actions: unknown {bad} (allowed: {', '.join(ACTIONS)})")
     chosen = {"zero": ACTIONS["zero"], **{a: ACTIONS[a] for a in args.actions}}
+    if args.failures_of is not None and args.seed != 0:
+        p.error("--failures-of: the sweep records are of set seed 0 (drop --seed)")
     if not args.noise >= 0:
         p.error(f"--noise: must be >= 0, got {args.noise}")
     if not 1 <= args.episodes <= 200:
@@ -153,14 +162,22 @@ def main() -> int:
             print(f"\n{scenario}: hybrid_zero {n_ok_before}/{n_set} in {args.failures_of}")
             if not indices:
                 continue
-        records = {name: fly(scenario, args.noise, indices, a) for name, a in chosen.items()}
+        records = {
+            name: fly(scenario, args.noise, indices, a, args.seed) for name, a in chosen.items()
+        }
         ok = {name: np.array([bool(m["success"]) for m in r]) for name, r in records.items()}
         oracle = np.any(np.stack(list(ok.values())), axis=0)
         print(f"\n{scenario} at noise x{args.noise:g}, {len(indices)} missions")
+        dv = {name: np.array([m["dv_total_m_s"] for m in r]) for name, r in records.items()}
         for name, flags in ok.items():
             only, lost_ = int((flags & ~ok["zero"]).sum()), int((~flags & ok["zero"]).sum())
             p_mc = mcnemar_exact(only, lost_)
-            print(f"  {name:<13} {_rate(flags)}  vs zero: +{only} -{lost_} McNemar p={p_mc:.3g}")
+            d = dv[name] - dv["zero"]
+            p_dv = float(stats.wilcoxon(dv[name], dv["zero"]).pvalue) if np.any(d) else 1.0
+            print(
+                f"  {name:<13} {_rate(flags)}  vs zero: +{only} -{lost_} McNemar p={p_mc:.3g};"
+                f" Delta-v {dv[name].mean():.2f} m/s ({d.mean():+.2f}, Wilcoxon p={p_dv:.3g})"
+            )
         print(f"  {'oracle':<13} {_rate(oracle)}")
         saved = int((oracle & ~ok["zero"]).sum())
         lost = int((~ok["zero"]).sum())

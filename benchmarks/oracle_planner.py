@@ -99,6 +99,7 @@ def fly(
 def _rate(flags: np.ndarray) -> str:
     k, n = int(flags.sum()), flags.size
     lo, hi = success_interval(list(flags))
+    lo, hi = max(lo, 0.0), min(hi, 1.0)  # round-off at 0/n and n/n
     return f"{k / n:.2f} [{lo:.2f}, {hi:.2f}] ({k}/{n})"
 
 

@@ -106,8 +106,13 @@ class AvoidanceConfig:
     """Combined hard-body radius [m]."""
     d_safe_m: float = 1000.0
     """Default safety distance [m] when the mission gives none."""
-    miss_margin: float = 1.15
-    """Plan for this multiple of d_safe (prediction error margin)."""
+    miss_margin: float = 2.3
+    """Plan for this multiple of d_safe. 2.3 (was 1.15): a plan that clears d_safe by a wide
+    margin leaves the safety filter nothing to push, and the filter's R/N push was the first
+    break of most failures. Chosen on the failures of the seed-0 200-sequence sets
+    (`benchmarks/oracle_planner.py`), confirmed on the unseen seed-1 sets against 1.15: high
+    perturbation +15 -3 sequences (exact McNemar p = 0.0075), new-threat +22 -3 (p = 0.00016),
+    for 0.2-0.5 m/s more Delta-v (benchmarks/RESULTS.md)."""
     pc_margin: float = 0.3
     """Plan for this fraction of the Pc threshold."""
     min_lead_s: float = 120.0

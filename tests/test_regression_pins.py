@@ -41,11 +41,16 @@ SET_PINS = {
 # 60.21724198602863), steps and success unchanged; runs/sweep_v10 predates it. Together with
 # the batched transfer search (module docstring) traditional and hybrid_zero moved by 4e-6
 # relative, hybrid by -3e-6, traditional_smc by 2e-6; runs/sweep_m200 is flown with both.
+# Re-pinned (issue 36): the avoidance miss margin is 2.3 d_safe (was 1.15; AvoidanceConfig,
+# confirmed on unseen sets): on this mission the four methods that fly the shared avoidance
+# spend 1.7-2.6 m/s more and take one more step (was traditional and hybrid_zero
+# 56.20373695707882, 288; hybrid 56.877490723271094, 480; traditional_smc 56.22554321959536,
+# 288); runs/sweep_m200b is flown with it.
 EPISODE_PINS = {
-    "traditional": (56.20373695707882, True, 288),
-    "hybrid": (56.877490723271094, True, 480),
-    "hybrid_zero": (56.20373695707882, True, 288),
-    "traditional_smc": (56.22554321959536, True, 288),
+    "traditional": (57.938544993499576, True, 289),
+    "hybrid": (59.512533292528616, True, 481),
+    "hybrid_zero": (57.938544993499576, True, 289),
+    "traditional_smc": (57.91795355606532, True, 289),
     "smc": (67.94921676099524, True, 522),
     "sac": (89.22682759397301, True, 350),
     "coast": (1.3374722010259215, False, 822),

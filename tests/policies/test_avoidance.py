@@ -84,9 +84,11 @@ def test_typical_encounter_is_avoided_with_a_small_impulse():
     assert miss_d >= d.d_safe_m
     pc = float(foster_pc(miss_v, v_rel, COV[:3, :3], 10.0))
     assert pc < 1e-4
-    # The impulse is within a small factor of the linearised lower bound for that lead time.
+    # The impulse is within a small factor of the linearised lower bound for that lead time,
+    # to the miss the plan aims at (miss_margin x d_safe).
     lead = plan.t_ca_s - plan.t_burn_s
-    bound = float(avoidance_dv_lower_bound(d.miss_m, d.d_safe_m, lead, mission.tasks[0].a_ref_m))
+    aim = planner.config.miss_margin * d.d_safe_m
+    bound = float(avoidance_dv_lower_bound(d.miss_m, aim, lead, mission.tasks[0].a_ref_m))
     dv_burn = float(np.linalg.norm(plan.dv_rtn))
     assert bound <= dv_burn < 2.5 * bound
     assert plan.dv_rtn[2] == 0.0  # along-track or radial only

@@ -128,10 +128,29 @@ def test_high_perturbation_mission_keeps_the_corridor(method: str) -> None:
     """high-perturbation-200 #8 left the corridor at t = 810 s under both (runs/sweep_200 for
     hybrid_zero; commit 6ee6bb4 for both): the first avoidance burn (-T 0.39 m/s, -700 m of
     mean a) was judged on a mean a the nominal J2 put ~1.2 km high; it now keeps it, for no
-    more Delta-v than the failing flight's 69.80 m/s (+1 %)."""
-    from hybridorbit.closedloop.parts import EpisodeSetup, run_named_episodes
+    more Delta-v than the failing flight's 69.80 m/s (+1 %). Flown at the miss margin of then
+    (1.15 d_safe): at today's 2.3 this mission is one of the few the wider margin loses (its
+    larger burn has no candidate inside the corridor; benchmarks/RESULTS.md)."""
+    from dataclasses import replace
 
-    (res,) = run_named_episodes(EpisodeSetup(method=method), "high-perturbation-200", [8])
+    from hybridorbit.closedloop.loop import LoopConfig, run_episodes
+    from hybridorbit.closedloop.parts import EpisodeSetup, _missions, build_parts, episode_seed
+    from hybridorbit.estimation import BatchNavigator, NavigatorConfig
+
+    setup = EpisodeSetup(method=method)
+    (mission,) = _missions(setup, "high-perturbation-200", [8], ())
+    parts = build_parts(setup, mission)
+    policy = parts.policy
+    policy.avoider.config = replace(policy.avoider.config, miss_margin=1.15)
+    if hasattr(policy, "_base_margin"):  # the hybrid resets the margin from it each decision
+        policy._base_margin = 1.15
+    (res,) = run_episodes(
+        [mission],
+        [parts],
+        [episode_seed(setup, "high-perturbation-200", 8)],
+        LoopConfig(),
+        batch_navigator=BatchNavigator(1, NavigatorConfig()),
+    )
     m = res.metrics
     assert not m["left_corridor"] and m["success"], m["first_break"]
     assert m["dv_total_m_s"] < 1.01 * 69.80

@@ -32,7 +32,13 @@ from numpy.typing import NDArray
 from scipy.special import erfcinv
 
 from hybridorbit.astro.constants import MU_EARTH
-from hybridorbit.conjunction.nc3d import FCLIP, GAMMA, curvilinear_q, equinoctial_gaussians
+from hybridorbit.conjunction.nc3d import (
+    FCLIP,
+    GAMMA,
+    _inv_clipped,
+    curvilinear_q,
+    equinoctial_gaussians,
+)
 
 __all__ = ["EXTENDED_MAX", "INACCURATE_MAX", "OFFSET_MAX", "MethodChoice", "choose_method"]
 
@@ -67,10 +73,7 @@ def choose_method(
     """2D or 3D-Nc for each of B events (shapes as in :func:`nc3d_batch`)."""
     r, v = r2 - r1, v2 - v1
     a = cov1[:, :3, :3] + cov2[:, :3, :3]
-    w, q = np.linalg.eigh(0.5 * (a + np.swapaxes(a, 1, 2)))
-    w = np.maximum(w, ((FCLIP * hbr) ** 2)[:, None])
-    ainv = (q / w[:, None, :]) @ np.swapaxes(q, 1, 2)
-    logdet = np.sum(np.log(w), axis=1)
+    ainv, logdet = _inv_clipped(0.5 * (a + np.swapaxes(a, 1, 2)), (FCLIP * hbr) ** 2)
     r_ai_r = np.einsum("bi,bij,bj->b", r, ainv, r)
     r_ai_v = np.einsum("bi,bij,bj->b", r, ainv, v)
     v_ai_v = np.einsum("bi,bij,bj->b", v, ainv, v)

@@ -93,7 +93,9 @@ class _Raises:
         return self.inner.act(estimate)
 
 
-def test_a_member_that_raises_ends_alone_as_its_failure() -> None:
+def _fly_with_a_raising_member(indices: list[int], member: int, calls: int):  # type: ignore[no-untyped-def]
+    """Test missions ``indices`` in lockstep, member ``member``'s policy raising after ``calls``
+    decisions; the results and the setup they were flown with."""
     from dataclasses import replace
 
     from hybridorbit.closedloop.loop import LoopConfig, run_episodes
@@ -101,17 +103,22 @@ def test_a_member_that_raises_ends_alone_as_its_failure() -> None:
     from hybridorbit.estimation import BatchNavigator, NavigatorConfig
 
     setup = EpisodeSetup(method="traditional")
-    indices = [0, 1, 2]
     missions = [_scenario("test", 0)[i] for i in indices]
     parts = [build_parts(setup, m) for m in missions]
-    parts[1] = replace(parts[1], policy=_Raises(parts[1].policy, 5))
+    parts[member] = replace(parts[member], policy=_Raises(parts[member].policy, calls))
     results = run_episodes(
         missions,
         parts,
         [episode_seed(setup, "test", i) for i in indices],
         LoopConfig(),
-        batch_navigator=BatchNavigator(3, NavigatorConfig()),
+        batch_navigator=BatchNavigator(len(indices), NavigatorConfig()),
     )
+    return results, setup
+
+
+def test_a_member_that_raises_ends_alone_as_its_failure() -> None:
+    indices = [0, 1, 2]
+    results, setup = _fly_with_a_raising_member(indices, 1, 5)
     failed = results[1].metrics
     assert failed["reason"] == "error: RuntimeError: controller bug on two lines"
     assert failed["success"] is False and failed["steps"] == 5
@@ -121,24 +128,8 @@ def test_a_member_that_raises_ends_alone_as_its_failure() -> None:
 
 def test_a_member_that_raises_at_its_first_decision_ends_alone() -> None:
     """No decision logged: its record is still whole (a failure, 0 steps, no Delta-v)."""
-    from dataclasses import replace
-
-    from hybridorbit.closedloop.loop import LoopConfig, run_episodes
-    from hybridorbit.closedloop.parts import _scenario, build_parts, episode_seed
-    from hybridorbit.estimation import BatchNavigator, NavigatorConfig
-
-    setup = EpisodeSetup(method="traditional")
     indices = [0, 1]
-    missions = [_scenario("test", 0)[i] for i in indices]
-    parts = [build_parts(setup, m) for m in missions]
-    parts[0] = replace(parts[0], policy=_Raises(parts[0].policy, 0))
-    results = run_episodes(
-        missions,
-        parts,
-        [episode_seed(setup, "test", i) for i in indices],
-        LoopConfig(),
-        batch_navigator=BatchNavigator(2, NavigatorConfig()),
-    )
+    results, setup = _fly_with_a_raising_member(indices, 0, 0)
     failed = results[0].metrics
     assert failed["reason"] == "error: RuntimeError: controller bug on two lines"
     assert failed["success"] is False and failed["steps"] == 0

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from hybridorbit.astro.constants import MU_EARTH
-from hybridorbit.astro.dynamics import propagate
 from hybridorbit.astro.frames import rtn_basis
 from hybridorbit.conjunction import collision_probability_batch
 from hybridorbit.conjunction.cdm import read_cdm
@@ -20,6 +19,7 @@ from hybridorbit.mission.scenarios import get_scenario_set
 from hybridorbit.policies.classic.avoidance import AvoidanceConfig, AvoidancePlanner, assess
 from hybridorbit.policies.classic.relative_motion import cw_stm
 from tests.cdm_data import LOCAL_CDM_DIR
+from tests.policies.test_avoidance import _estimate_at_appearance
 
 HST = "000020580_conj_000022015_20210315_212955_20210313_065123"
 COV = np.diag([200.0**2] * 3 + [0.02**2] * 3)
@@ -28,19 +28,7 @@ COV = np.diag([200.0**2] * 3 + [0.02**2] * 3)
 def _crossing_estimate() -> tuple[NavigationEstimate, float]:
     """The typical mission's crossing (~km/s) when its object appears, track covariance COV."""
     mission = get_scenario_set("typical")[0]
-    d = mission.debris[0]
-    fm, sc = mission.truth_force_model(), mission.truth_spacecraft()
-    own = propagate(mission.initial_state[None], None, d.appear_s, round(d.appear_s / 10), fm, sc)
-    est = NavigationEstimate(
-        t_s=d.appear_s,
-        state=own[0],
-        covariance=np.eye(6),
-        debris_ids=np.array([0]),
-        debris_rel_position=d.state0[None, :3] - own[:, :3],
-        debris_rel_velocity=d.state0[None, 3:6] - own[:, 3:6],
-        debris_covariance=COV[None],
-    )
-    return est, d.depart_s
+    return _estimate_at_appearance(mission, COV), mission.debris[0].depart_s
 
 
 def _slow_estimate(v_rel: float = 10.0, lead_s: float = 1500.0) -> NavigationEstimate:

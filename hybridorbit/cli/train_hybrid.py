@@ -32,7 +32,9 @@ derive from (seed, episode), and ``last.pt`` (agent, optimiser, replay, counters
 atomically every ``checkpoint_every`` episodes: ``--resume`` continues bit for bit, with the
 run's own settings (config.json); of the flags it takes only ``--episodes``, ``--max-wall-s``,
 ``--validate-every`` and ``--n-validation`` that differ from them, and refuses another
-``--seed`` or ``--tracker``, naming the flag.
+``--seed``, ``--tracker`` or ``--obs-version``, naming the flag. ``--obs-version obs-v4`` (the
+default) gives the planner the estimate's uncertainty and the avoidance planner's assessment,
+and a decision before every avoidance plan (`hybridorbit.policies.hybrid`).
 """
 
 from __future__ import annotations
@@ -82,6 +84,11 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"training episodes flown in lockstep per collection step, [1, 256], default "
         f"{d.rollouts}",
     )
+    p.add_argument(
+        "--obs-version",
+        help=f"the planner's observation layout, obs-v4 or obs-v1 (the shipped hybrid-v2's), "
+        f"default {d.obs_version}",
+    )
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--export", type=Path, default=None, help="ship this checkpoint (best.pt)")
@@ -112,6 +119,8 @@ def _config(args: argparse.Namespace, folder: RunFolder) -> HybridTrainConfig:
     stored: dict[str, Any] = {}
     if args.resume:
         stored = folder.read_json("config.json").get("train", {})
+        # Runs from before the layout was a setting trained on obs-v1.
+        stored.setdefault("obs_version", "obs-v1")
         check_resume_compatible(stored, given, RESUMABLE_FIELDS)
     try:
         return HybridTrainConfig(**{**stored, **given})

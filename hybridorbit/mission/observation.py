@@ -1,8 +1,8 @@
-"""Observation layouts "obs-v1" / "obs-v2" / "obs-v3" and their batched encoder (paper eq. 2,
-docs/OBS_CONTRACT.md).
+"""Observation layouts "obs-v1" / "obs-v2" / "obs-v3" / "obs-v4" and their batched encoder
+(paper eq. 2, docs/OBS_CONTRACT.md).
 
-    flat = [ own (16; 18 in obs-v3) | task_cur (11) | task_next (11) | debris_0..4 (12 each)
-             | mask (5) ]
+    flat = [ own (16; 18 in obs-v3, 21 in obs-v4) | task_cur (11) | task_next (11)
+             | debris_0..4 (12 each) | mask (5) ]
 
 obs-v1 and obs-v2 differ in four own features only (OWN_FEATURES_V2): obs-v2 gives the
 e-vector in the local frame (e . r_hat, e . t_hat) instead of the node frame, and in place of
@@ -12,7 +12,10 @@ i toward its target to -sign(i - i_t) cos(u). In obs-v1 those laws are products 
 that a network has to learn; in obs-v2 they are linear in one feature each. obs-v3 is obs-v2
 plus two own features (OWN_FEATURES_V3_EXTRA): the error of the mean a averaged over the last
 orbital period, which a J2 model error does not ripple (`orbit_average`), and how much of the
-period that average covers yet.
+period that average covers yet. obs-v4 is the hybrid planner's layout (`PLANNER_VERSIONS`):
+obs-v2 plus five features of the navigator's estimate and the avoidance planner's latest
+conjunction assessment (PLAN_FEATURES, from a `PlanContext`), which only the closed loop has;
+the envs refuse it.
 
 Mean elements in the observation always use the controller's model (nominal J2), in the env as
 in the closed loop: the truth's J2 scale judges tasks, it is never observed.
@@ -55,12 +58,20 @@ OBS_VERSION = "obs-v1"
 shipped SAC (v10) and the shipped SB3 baseline (sb3v10-s2) on obs-v3; a checkpoint loaded without a
 layout encodes with its own version."""
 OBS_VERSIONS: tuple[str, ...] = ("obs-v1", "obs-v2", "obs-v3")
+"""The layouts an env can encode (every feature from the state, the mission and the tracks)."""
+PLANNER_VERSIONS: tuple[str, ...] = ("obs-v4",)
+"""The layouts only the closed loop can encode (features of the estimate's covariance and of the
+avoidance planner's assessment): the hybrid planner's."""
+LAYOUT_VERSIONS: tuple[str, ...] = OBS_VERSIONS + PLANNER_VERSIONS
+"""Every layout version a checkpoint may store."""
 
 
-def check_obs_version(name: str, value: object) -> None:
-    """ValueError naming ``name`` unless ``value`` is one of OBS_VERSIONS."""
-    if value not in OBS_VERSIONS:
-        raise ValueError(f"{name}: got {value!r}, allowed {list(OBS_VERSIONS)}")
+def check_obs_version(
+    name: str, value: object, allowed: tuple[str, ...] = OBS_VERSIONS
+) -> None:
+    """ValueError naming ``name`` unless ``value`` is one of ``allowed`` (default: the env's)."""
+    if value not in allowed:
+        raise ValueError(f"{name}: got {value!r}, allowed {list(allowed)}")
 
 
 N_TASKS_MAX: int = 12
@@ -113,10 +124,23 @@ OWN_FEATURES_V3_EXTRA: tuple[str, ...] = (
 )
 """The own features obs-v3 appends to obs-v2's (`orbit_average`): a J2 model error leaves a
 once-per-revolution ripple in the nominal mean a that the period average removes."""
+PLAN_FEATURES: tuple[str, ...] = (
+    "sigma_a = log10(1-sigma of the estimate's mean a / 10 m) / 2, clipped [-3, 3]",
+    "sigma_i = log10(1-sigma of the estimate's mean i / 1e-4 deg) / 2, clipped [-3, 3]",
+    "risk = (log10(largest Pc of the latest assessment) + 4) / 3, clipped [-2, 1] "
+    "(0 at the 1e-4 trigger; -2 without an assessment)",
+    "time to that encounter's TCA / 6000 s, clipped [-1, 5] (5 without an assessment)",
+    "miss = log10(that encounter's predicted miss / d_safe) / 3, clipped [-2, 3] "
+    "(3 without an assessment)",
+)
+"""The own features obs-v4 appends to obs-v2's (`PlanContext`): what a planner of the avoidance
+margin needs to know that the tracks' tokens do not say: how uncertain the own orbit is, and how
+risky, how soon and how close the most critical predicted encounter is."""
 OWN_DIMS: dict[str, int] = {
     "obs-v1": len(OWN_FEATURES),
     "obs-v2": len(OWN_FEATURES),
     "obs-v3": len(OWN_FEATURES) + len(OWN_FEATURES_V3_EXTRA),
+    "obs-v4": len(OWN_FEATURES) + len(PLAN_FEATURES),
 }
 """Own-block size per layout version."""
 
@@ -164,10 +188,10 @@ class ObsLayout:
     n_debris_max: int = 5
     """Debris slots (new-threat has 5)."""
     version: str = OBS_VERSION
-    """Layout version stored in checkpoints, one of OBS_VERSIONS."""
+    """Layout version stored in checkpoints, one of LAYOUT_VERSIONS."""
 
     def __post_init__(self) -> None:
-        check_obs_version("ObsLayout.version", self.version)
+        check_obs_version("ObsLayout.version", self.version, LAYOUT_VERSIONS)
         want = OWN_DIMS[self.version]
         if self.own_dim == 0:
             object.__setattr__(self, "own_dim", want)
@@ -207,6 +231,42 @@ def split_tokens(flat: Array, layout: ObsLayout = DEFAULT_LAYOUT) -> tuple[Array
         x[..., i1:i2].reshape(*lead, layout.n_debris_max, layout.debris_dim),
         x[..., i2:],
     )
+
+
+@dataclass(frozen=True)
+class PlanContext:
+    """What obs-v4's PLAN_FEATURES encode, per member (N,) each; NaN where there is none (no
+    conjunction assessment yet: the features take their "none" values)."""
+
+    sigma_a_m: Array
+    """1-sigma of the estimate's mean a [m] (`policies.classic.avoidance.element_sigmas`)."""
+    sigma_i_rad: Array
+    """1-sigma of the estimate's mean i [rad]."""
+    pc: Array
+    """Largest Pc of the latest conjunction assessment [-]."""
+    time_to_tca_s: Array
+    """Time from now to that encounter's TCA [s]."""
+    miss_over_dsafe: Array
+    """That encounter's predicted miss over its safety distance [-]."""
+
+
+PLAN_SIGMA_A_M = 10.0
+PLAN_SIGMA_I_RAD = 1e-4 * DEG
+
+
+def _plan_features(out: Array, ctx: PlanContext) -> None:
+    """Fill PLAN_FEATURES (N, 5) in place from ``ctx``; NaN inputs take the "none" values."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sig_a = np.log10(np.maximum(np.asarray(ctx.sigma_a_m, float), 1e-9) / PLAN_SIGMA_A_M)
+        sig_i = np.log10(np.maximum(np.asarray(ctx.sigma_i_rad, float), 1e-15) / PLAN_SIGMA_I_RAD)
+        risk = (np.log10(np.maximum(np.asarray(ctx.pc, float), 1e-300)) + 4.0) / 3.0
+        tca = np.asarray(ctx.time_to_tca_s, float) / T_TASK_S
+        miss = np.log10(np.maximum(np.asarray(ctx.miss_over_dsafe, float), 1e-9)) / 3.0
+    out[:, 0] = np.clip(np.nan_to_num(sig_a / 2.0, nan=0.0), -3.0, 3.0)
+    out[:, 1] = np.clip(np.nan_to_num(sig_i / 2.0, nan=0.0), -3.0, 3.0)
+    out[:, 2] = np.clip(np.nan_to_num(risk, nan=-2.0), -2.0, 1.0)
+    out[:, 3] = np.clip(np.nan_to_num(tca, nan=5.0), -1.0, 5.0)
+    out[:, 4] = np.clip(np.nan_to_num(miss, nan=3.0), -2.0, 3.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -447,12 +507,13 @@ def _own_features(
     spacecraft: Spacecraft,
     version: str = OBS_VERSION,
     orbit_average: tuple[Array, Array] | None = None,
+    plan_context: PlanContext | None = None,
 ) -> None:
-    """Fill the own block (N, own_dim) in place (OWN_FEATURES, with OWN_FEATURES_V2 in obs-v2
-    and obs-v3, and OWN_FEATURES_V3_EXTRA from ``orbit_average`` = (a_orbit (N,) [m], fill
-    (N,)) in obs-v3): mean elements (N, 6) against the orbit task's reference (the member's own
-    elements where it has none), propellant, altitude, previous command. ``cols`` are the
-    table's stacked task columns."""
+    """Fill the own block (N, own_dim) in place (OWN_FEATURES, with OWN_FEATURES_V2 in obs-v2,
+    obs-v3 and obs-v4, OWN_FEATURES_V3_EXTRA from ``orbit_average`` = (a_orbit (N,) [m], fill
+    (N,)) in obs-v3, PLAN_FEATURES from ``plan_context`` in obs-v4): mean elements (N, 6)
+    against the orbit task's reference (the member's own elements where it has none),
+    propellant, altitude, previous command. ``cols`` are the table's stacked task columns."""
     a, ex, ey, inc, raan, u = mean.T
     ecc = np.hypot(ex, ey)
     g = cols[np.arange(own.shape[0]), np.maximum(orbit, 0)]
@@ -477,7 +538,7 @@ def _own_features(
     )
     own[:, 12] = (a - R_EARTH - ALT_REF_M) / ALT_SCALE_M
     own[:, 13:16] = prev_command
-    if version in ("obs-v2", "obs-v3"):
+    if version in ("obs-v2", "obs-v3", "obs-v4"):
         cos_u, sin_u = own[:, 8], own[:, 7]
         e_radial = ex * cos_u + ey * sin_u
         own[:, 2] = e_radial / E_COARSE
@@ -490,6 +551,13 @@ def _own_features(
         a_orbit, fill = orbit_average
         own[:, 16] = np.tanh((a_orbit - a_t) / A_FINE_M)
         own[:, 17] = fill
+    if version == "obs-v4":
+        if plan_context is None:
+            raise ValueError(
+                "plan_context: obs-v4 (the hybrid planner's layout) needs the estimate's sigmas "
+                "and the latest conjunction assessment, got None"
+            )
+        _plan_features(own[:, len(OWN_FEATURES) :], plan_context)
 
 
 def _task_token(tok: Array, cols: Array, idx: NDArray[np.int64], t: Array, mean: Array) -> None:
@@ -565,6 +633,7 @@ def encode_batch(
     layout: ObsLayout = DEFAULT_LAYOUT,
     indices: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None = None,
     orbit_average: tuple[Array, Array] | None = None,
+    plan_context: PlanContext | None = None,
 ) -> NDArray[np.float32]:
     """Flat observations (N, dim) float32 from batched quantities.
 
@@ -572,7 +641,8 @@ def encode_batch(
     elements of ``state`` (N, 7); rel_pos / rel_vel (N, K, 3) are object-minus-spacecraft in ECI,
     ``mask`` (N, K) marks visible objects (K = layout.n_debris_max). ``indices`` are
     `task_indices(table, t)` when the caller has them already. ``orbit_average`` = (a_orbit
-    (N,) [m], fill (N,)) from `OrbitAverage.average`, needed by obs-v3 only.
+    (N,) [m], fill (N,)) from `OrbitAverage.average`, needed by obs-v3 only; ``plan_context``
+    by obs-v4 only.
     """
     n = state.shape[0]
     out = np.zeros((n, layout.dim), dtype=np.float64)
@@ -588,6 +658,7 @@ def encode_batch(
         spacecraft,
         layout.version,
         orbit_average,
+        plan_context,
     )
     base = layout.own_dim
     for slot, idx in enumerate((current, nxt)[: layout.n_tasks]):
@@ -612,6 +683,7 @@ def encode_observation(
     table: MissionTable | None = None,
     orbit_average: tuple[float, float] | None = None,
     mean: Array | None = None,
+    plan_context: PlanContext | None = None,
 ) -> NDArray[np.float32]:
     """Flat obs (dim,) float32 from a navigation estimate: the closed loop's entry point.
 
@@ -620,7 +692,8 @@ def encode_observation(
     (`compile_missions([mission])`) to skip recompiling the mission each call; obs-v3 needs
     ``orbit_average`` = (a_orbit [m], fill) of the estimate's history (`OrbitAverage`).
     ``mean`` (1, 6): `mean_elements_fast` of ``estimate.state`` where the caller has it already
-    (obs-v3's caller needs it for the orbit average); computed here when None.
+    (obs-v3's caller needs it for the orbit average); computed here when None. obs-v4 needs
+    ``plan_context`` (one member's, arrays of shape (1,)).
     """
     tbl = table if table is not None else compile_missions([mission], layout.n_debris_max)
     state = np.asarray(estimate.state, dtype=np.float64)[None, :]
@@ -653,4 +726,5 @@ def encode_observation(
         orbit_average=None
         if orbit_average is None
         else (np.array([orbit_average[0]]), np.array([orbit_average[1]])),
+        plan_context=plan_context,
     )[0]

@@ -198,6 +198,12 @@ class HybridPolicy(TraditionalPulsePolicy):
             self._table = compile_missions([mission], int(self.layout.n_debris_max))  # type: ignore[list-item]
         self.action = np.zeros(len(ACTION_NAMES))
         """The plan offsets in force (4,)."""
+        self._estimate: NavigationEstimate | None = None
+        self._assessment: tuple[Any, float] | None = None
+        """(conjunction, d_safe [m]) the avoidance planner last planned a burn for."""
+        # obs-v4 planners also decide just before each avoidance plan (module docstring).
+        plans_per_encounter = self.planner is not None and self._sees_assessments()
+        self.avoider.before_plan = self._decide_before_plan if plans_per_encounter else None
 
     def observe_applied(self, command: Array) -> None:
         """The command that reached the thrusters (the observation's previous-command feature)."""
@@ -206,10 +212,25 @@ class HybridPolicy(TraditionalPulsePolicy):
     def act(self, estimate: NavigationEstimate) -> Array:
         """Normalised RTN command (3,) in [-1, 1]; plans first when a decision is due."""
         t = float(estimate.t_s)
+        self._estimate = estimate
         if self._decision_due(t):
             self._decide(estimate)
-        self._step += 1
-        return super().act(estimate)
+        try:
+            return super().act(estimate)
+        finally:
+            self._step += 1
+
+    def _decide_before_plan(self, conjunction: Any, t_s: float, d_safe_m: float) -> None:
+        """The avoidance planner is about to plan a burn for ``conjunction`` (obs-v4 planners
+        only, `AvoidancePlanner.before_plan`): decide again with that assessment in the
+        observation, so the miss margin is this encounter's. A decision taken earlier in the
+        same step is taken back (it saw no assessment) rather than left as a zero-length one."""
+        self._assessment = (conjunction, float(d_safe_m))
+        if self.decisions and self.decisions[-1].step == self._step:
+            dropped = self.decisions.pop()
+            self.nonfinite_actions -= int(dropped.replaced)
+        self._next_decision_s = t_s + self.config.period_s
+        self._decide(self._estimate)
 
     # -- planning ------------------------------------------------------------------------------
 
@@ -227,15 +248,51 @@ class HybridPolicy(TraditionalPulsePolicy):
             return True
         return False
 
+    def _sees_assessments(self) -> bool:
+        """Whether the planner's layout carries the estimate's sigmas and the conjunction
+        assessment (obs-v4, `observation.PLANNER_VERSIONS`)."""
+        from hybridorbit.mission.observation import PLANNER_VERSIONS
+
+        return getattr(self.layout, "version", None) in PLANNER_VERSIONS
+
     def encode(self, estimate: NavigationEstimate) -> NDArray[np.float32]:
-        """The planner's observation: the learned policies' encoder (obs-v1, tokens)."""
+        """The planner's observation: the learned policies' encoder (tokens), in the planner's
+        layout (obs-v4: with `plan_context`; the shipped obs-v1 planner: without)."""
         from hybridorbit.mission.observation import encode_observation
 
         mission = cast("Mission", self.mission)  # set by reset; the protocol types it object
+        context = self.plan_context(estimate) if self._sees_assessments() else None
         flat = encode_observation(
-            estimate, mission, self._prev_command, layout=self.layout, table=self._table
+            estimate,
+            mission,
+            self._prev_command,
+            layout=self.layout,
+            table=self._table,
+            plan_context=context,
         )
         return np.asarray(flat, dtype=np.float32)
+
+    def plan_context(self, estimate: NavigationEstimate) -> Any:
+        """obs-v4's `PlanContext` (one member): the estimate's 1-sigma of mean a and i, and of
+        the encounters of the latest assessment the avoidance planner planned for that are
+        still ahead, the one of largest Pc: its Pc, time to TCA and miss over d_safe (NaN
+        before any)."""
+        from hybridorbit.mission.observation import PlanContext
+        from hybridorbit.policies.classic.avoidance import element_sigmas
+
+        state = np.asarray(estimate.state, dtype=np.float64)
+        sigmas = element_sigmas(state[:6], np.asarray(estimate.covariance, dtype=np.float64))
+        pc = tca = miss = math.nan
+        t = float(estimate.t_s)
+        if self._assessment is not None:
+            conj, d_safe = self._assessment
+            ahead = np.asarray(conj.t_ca) > t
+            if np.any(ahead):
+                k = int(np.argmax(np.where(ahead, conj.pc, -1.0)))
+                pc = float(conj.pc[k])
+                tca = float(conj.t_ca[k]) - t
+                miss = float(conj.distance[k]) / d_safe
+        return PlanContext(*(np.array([v]) for v in (sigmas[0], sigmas[2], pc, tca, miss)))
 
     def _decide(self, estimate: NavigationEstimate) -> None:
         """Ask the planner and set the plan. A wrongly shaped action is a programming error

@@ -89,6 +89,10 @@ class HybridTrainConfig:
     tracker: str = "lqr"
     """The hybrid's keeping tracker: "smc" or "lqr"
     (`hybridorbit.policies.hybrid.HybridConfig.tracker`)."""
+    obs_version: str = "obs-v4"
+    """The planner's observation layout: "obs-v4" (the estimate's sigmas and the avoidance
+    assessment, a decision before every avoidance plan) or "obs-v1" (the shipped hybrid-v2
+    planner's: tokens only, decisions on the clock and at task changes)."""
 
     def __post_init__(self) -> None:
         ints = ("episodes", "batch_size", "learning_starts", "replay_capacity", "d_model", "hidden")
@@ -111,6 +115,10 @@ class HybridTrainConfig:
             )
         if self.tracker not in ("smc", "lqr"):
             raise ValueError(f"HybridTrainConfig.tracker: 'smc' or 'lqr', got {self.tracker!r}")
+        if self.obs_version not in ("obs-v1", "obs-v4"):
+            raise ValueError(
+                f"HybridTrainConfig.obs_version: 'obs-v4' or 'obs-v1', got {self.obs_version!r}"
+            )
         if not (isinstance(self.dr_ramp_episodes, int) and self.dr_ramp_episodes >= 0):
             raise ValueError(
                 "HybridTrainConfig.dr_ramp_episodes: must be an int >= 0, "
@@ -204,7 +212,7 @@ class PlannerTrainer:
         self.cfg = cfg
         self.out = out
         self.folder = RunFolder(out, marker="last.pt")
-        self.layout = ObsLayout()
+        self.layout = ObsLayout(version=cfg.obs_version)
         self.hybrid_config = HybridConfig(tracker=cfg.tracker)
         net = NetworkConfig(d_model=cfg.d_model, hidden=cfg.hidden, share_encoder=True)
         # One learning rate for the actor, the critics and the temperature.
@@ -511,6 +519,7 @@ FLAG_FIELDS = (
     "tracker",
     "n_validation",
     "rollouts",
+    "obs_version",
 )
 """HybridTrainConfig fields set by the flag of the same name (``--max-wall-s`` -> max_wall_s)."""
 

@@ -36,7 +36,7 @@ def _tiny_trainer(tmp_path: Path) -> PlannerTrainer:
 def test_the_trainer_stores_the_action_names_and_its_checkpoint_loads(tmp_path: Path) -> None:
     trainer = _tiny_trainer(tmp_path)
     path = trainer.save("planner.pt", with_replay=False)
-    policy = HybridPolicy.from_checkpoint(path, layout=ObsLayout())
+    policy = HybridPolicy.from_checkpoint(path, layout=trainer.layout)
     assert policy.source == str(path)  # type: ignore[attr-defined]
     _, extra = SAC.load(path)
     assert tuple(extra["action_names"]) == ACTION_NAMES

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -604,11 +604,16 @@ class AvoidancePlanner:
     avoidance burn is due or running, else None (the caller keeps its reference).
     ``last_trigger_pc`` is the Pc that triggered the latest manoeuvre (NaN before any),
     ``plans`` every plan made this episode.
+
+    ``before_plan``, when set, is called with the risky conjunction, the decision time [s] and
+    d_safe [m] just before each plan is made, and may replace ``config``: the hybrid's planner
+    chooses the miss margin of each encounter there, with the assessment in its observation.
     """
 
     def __init__(self, config: AvoidanceConfig | None = None, spacecraft: Spacecraft | None = None):
         self.config = config or AvoidanceConfig()
         self.spacecraft = spacecraft or Spacecraft()
+        self.before_plan: Callable[[Conjunction, float, float], None] | None = None
         self.reset()
 
     def reset(self, mission: object = None) -> None:
@@ -680,6 +685,8 @@ class AvoidancePlanner:
             conj = self._risky_conjunction(estimate, t, d_safe, horizon_end_s)
             if conj is None:
                 return None
+            if self.before_plan is not None:
+                self.before_plan(conj, t, d_safe)
             plan = self.plan(
                 estimate, conj, d_safe, a_ref, prefer, prefer_ratio, a_now, corridor, mean_now
             )

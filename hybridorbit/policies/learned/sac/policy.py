@@ -38,12 +38,12 @@ def checkpoint_layout(path: str | os.PathLike[str], record: dict[str, Any]) -> L
     """The env package's ``ObsLayout`` of a checkpoint's stored layout record: the canonical
     layout of its version and debris slots. An unknown version, or sizes other than that
     version's, raise ValueError naming the fields."""
-    from hybridorbit.mission.observation import OBS_VERSIONS, ObsLayout
+    from hybridorbit.mission.observation import LAYOUT_VERSIONS, ObsLayout
 
-    if record.get("version") not in OBS_VERSIONS:
+    if record.get("version") not in LAYOUT_VERSIONS:
         raise ValueError(
             f"{path}: observation layout version {record.get('version')!r} is not one the "
-            f"encoder knows, allowed {list(OBS_VERSIONS)}"
+            f"encoder knows, allowed {list(LAYOUT_VERSIONS)}"
         )
     layout = ObsLayout(n_debris_max=int(record["n_debris_max"]), version=str(record["version"]))
     canonical = layout_record(layout)

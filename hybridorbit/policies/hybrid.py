@@ -29,11 +29,20 @@ instead of every 30 s. The zero-action planner is the ablation (policy name ``hy
 the shipped hybrid with its planner off), so the learned planner's own share is measurable;
 ``traditional_smc`` is the zero planner over the sliding-mode tracker.
 
+What the planner sees: its layout's tokens (`hybridorbit.mission.observation`). A planner of
+layout obs-v4 (the planner trainer's default) also sees the estimate's 1-sigma of mean a and i
+and, of the latest conjunction assessment the avoidance planner planned a burn for, the largest
+Pc of the encounters still ahead, its time to TCA and its miss over d_safe (`plan_context`), and
+it decides once more just before every avoidance plan (`AvoidancePlanner.before_plan`): the
+miss margin is chosen per encounter, with that encounter in view. The shipped obs-v1 planner
+(hybrid-v2) decides on the clock and at task changes only, as it was trained.
+
 Planner decisions form a semi-MDP (Sutton, Precup & Singh 1999): a decision lasts k base
 periods of the loop (30 s), its reward is the discounted sum of the loop's k step rewards,
 and the successor is discounted by gamma^k (`semi_mdp_transitions`). Discounting by elapsed
 time keeps one gamma per 30 s for every decision, whether it lasted 15 minutes or one step
-(an event such as an avoidance window opening ends the current decision early).
+(an event such as an avoidance window opening, or an avoidance plan for an obs-v4 planner, ends
+the current decision early).
 
 Bad planner output: an action holding NaN or inf is flown as the zero action (the classic
 plan), its decision marked ``replaced`` and counted (``nonfinite_actions``, the episode

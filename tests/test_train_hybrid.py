@@ -64,6 +64,7 @@ def test_short_run_then_resume_continues_the_episode_count(tmp_path: Path) -> No
         rows = list(csv.DictReader(fh))
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
     assert all(int(r["decisions"]) >= 1 for r in rows)
+    assert all(r["planner_nonfinite"] == "0" for r in rows)  # a finite planner: none replaced
     with (out / "validation.csv").open() as fh:
         assert [int(r["episode"]) for r in csv.DictReader(fh)] == [0, 2]
     # The totals survive the resume: decisions are the three logged episodes', and each

@@ -17,12 +17,21 @@ import torch
 
 
 class CsvLog:
-    """Append-only CSV with a fixed header; on resume, rows beyond the checkpoint are dropped."""
+    """Append-only CSV with a fixed header; on resume, rows beyond the checkpoint are dropped.
+
+    An existing file keeps its own header: a run resumed by a version that logs more columns
+    goes on writing the columns it started with (the new ones are dropped), so no row is ever
+    misaligned with its header."""
 
     def __init__(self, path: Path, columns: Sequence[str]) -> None:
         self.path = path
         self.columns = list(columns)
-        new = not path.exists()
+        new = not path.exists() or path.stat().st_size == 0
+        if not new:
+            with open(path, newline="") as f:
+                header = next(csv.reader(f), None)
+            if header:
+                self.columns = header
         self._f = open(path, "a", newline="")
         self._w = csv.DictWriter(self._f, fieldnames=self.columns, extrasaction="ignore")
         if new:

@@ -362,6 +362,7 @@ class PlannerTrainer:
                 "success": bool(res.metrics["success"]),
                 "dv_m_s": float(res.metrics["dv_total_m_s"]),
                 "reason": str(res.metrics["reason"]),
+                "planner_nonfinite": int(res.metrics["planner_nonfinite"]),
                 "updates": self.updates,
                 "critic_loss": losses.get("critic_loss", float("nan")),
                 "alpha": losses.get("alpha", float("nan")),
@@ -454,12 +455,14 @@ EPISODE_COLUMNS = (
     "success",
     "dv_m_s",
     "reason",
+    "planner_nonfinite",
     "updates",
     "critic_loss",
     "alpha",
     "wall_s",
 )
-"""episodes.csv: one row per training episode (``episode`` = its 0-based index)."""
+"""episodes.csv: one row per training episode (``episode`` = its 0-based index;
+``planner_nonfinite``: its planner actions that held NaN or inf, flown as the zero action)."""
 
 
 VALIDATION_COLUMNS = (

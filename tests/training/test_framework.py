@@ -5,6 +5,8 @@ goes through them, so their contracts are tested once here."""
 
 from __future__ import annotations
 
+import csv
+
 import hashlib
 import json
 import math
@@ -149,6 +151,21 @@ def test_truncate_logs_drops_the_rows_after_the_checkpoint(tmp_path: Path) -> No
     log.close()
     RunFolder(tmp_path, marker="checkpoint.pt").truncate_logs(25, ["episodes.csv", "absent.csv"])
     assert (tmp_path / "episodes.csv").read_text().splitlines() == ["step,v", "10,0.5", "20,0.5"]
+
+
+def test_a_log_reopened_by_a_wider_version_keeps_its_own_header(tmp_path: Path) -> None:
+    """A run started before a column existed is resumed by code that logs it: the rows stay
+    aligned with the file's header (the new column is dropped), read back by csv.DictReader."""
+    path = tmp_path / "episodes.csv"
+    old = CsvLog(path, ("step", "v"))
+    old.write({"step": 1, "v": 0.5})
+    old.close()
+    wider = CsvLog(path, ("step", "new", "v"))
+    wider.write({"step": 2, "new": 7, "v": 0.25})
+    wider.close()
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows == [{"step": "1", "v": "0.5"}, {"step": "2", "v": "0.25"}]
 
 
 # -- the logs' statistics and the policy card -----------------------------------------------

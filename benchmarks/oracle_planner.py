@@ -21,7 +21,11 @@ Printed per set: the zero action's success, each action's success, the oracle's,
 per-episode records, filter on, no knobs): the zero action is in the set, so the oracle
 succeeds wherever it did, and the ceiling over the whole set is (successes + missions some
 action saves) / n. The zero action is flown again on those missions as a check that today's
-code reproduces the run's failures. With ``--out`` each
+code reproduces the run's failures. ``--setting FIELD=VALUE ...`` also flies the zero action with
+those `AvoidanceConfig` fields changed: one candidate setting of the classic plan, paired against
+the zero action on the same missions and noise draws. ``--reference RUN`` takes the zero
+action's episodes from hybrid_zero's records in a sweep folder instead of flying them again
+(the sweep flew the same missions, parts and noise draws). With ``--out`` each
 action's per-episode records go to ``OUT/<scenario>-x<noise>.json`` (written atomically).
 """
 
@@ -70,21 +74,27 @@ def _constant(action: tuple[float, ...]):
 
 
 def fly(
-    scenario: str, noise: float, indices: list[int], action: tuple[float, ...], seed: int = 0
+    scenario: str,
+    noise: float,
+    indices: list[int],
+    action: tuple[float, ...],
+    seed: int = 0,
+    avoidance: dict[str, object] | None = None,
 ) -> list[dict]:
     """Per-episode metrics of ``indices`` of ``scenario`` (set seed ``seed``) with the hybrid
-    held at ``action``."""
+    held at ``action``, its avoidance planner's settings replaced by ``avoidance``
+    (`AvoidanceConfig` fields) where given."""
     setup = EpisodeSetup(method="hybrid_zero", noise_scale=noise, seed=seed)
     missions = _missions(setup, scenario, indices, ())
     shipped = HybridPolicy.from_checkpoint()
     # The shipped hybrid's config and observation layout, its planner replaced by a constant
     # (the zero action is hybrid_zero's plan exactly).
+    policies = [HybridPolicy(_constant(action), shipped.config, shipped.layout) for _ in missions]
+    for policy in policies:
+        policy.avoider.config = replace(policy.avoider.config, **(avoidance or {}))
     parts = [
-        replace(
-            build_parts(setup, m),
-            policy=HybridPolicy(_constant(action), shipped.config, shipped.layout),
-        )
-        for m in missions
+        replace(build_parts(setup, m), policy=policy)
+        for m, policy in zip(missions, policies, strict=True)
     ]
     results = run_episodes(
         missions,
@@ -111,16 +121,35 @@ def _write_atomic(path: Path, obj: object) -> None:
     os.replace(tmp, path)
 
 
-def _recorded_success(run: Path, scenario: str, noise: float) -> dict[int, bool]:
-    """hybrid_zero's success per mission index in a sweep folder (filter on, nominal knobs)."""
+def _recorded(run: Path, scenario: str, noise: float, flag: str) -> dict[int, dict]:
+    """hybrid_zero's per-episode records by mission index in a sweep folder (filter on, nominal
+    knobs, set seed 0); ``flag`` names the option in the error."""
     folder = run / "episodes" / "hybrid_zero" / scenario / "filter-on" / f"noise={noise:g}"
     files = sorted((folder / "nominal").glob("seed0_ep*.json"))
     if not files:
-        raise SystemExit(f"--failures-of: no hybrid_zero records in {folder / 'nominal'}")
-    out = {}
-    for f in files:
-        out[int(f.stem.split("_ep")[1])] = bool(json.loads(f.read_text())["success"])
-    return out
+        raise SystemExit(f"{flag}: no hybrid_zero records in {folder / 'nominal'}")
+    return {int(f.stem.split("_ep")[1]): json.loads(f.read_text()) for f in files}
+
+
+def _setting(text: str) -> tuple[str, object]:
+    """``FIELD=VALUE`` of `AvoidanceConfig` -> (field, value of the field's type)."""
+    from dataclasses import fields
+
+    from hybridorbit.policies.classic.avoidance import AvoidanceConfig
+
+    name, _, value = text.partition("=")
+    types = {f.name: type(getattr(AvoidanceConfig(), f.name)) for f in fields(AvoidanceConfig)}
+    if name not in types or not value:
+        raise SystemExit(f"--setting: {text!r} is not FIELD=VALUE of AvoidanceConfig ({', '.join(types)})")
+    kind = types[name]
+    if kind is bool:
+        if value.lower() not in ("true", "false"):
+            raise SystemExit(f"--setting {name}: true or false, got {value!r}")
+        return name, value.lower() == "true"
+    try:
+        return name, kind(value)
+    except ValueError:
+        raise SystemExit(f"--setting {name}: not a {kind.__name__}: {value!r}") from None
 
 
 def main() -> int:
@@ -141,13 +170,30 @@ def main() -> int:
         default=list(ACTIONS),
         help=f"constant actions to fly (the zero action always): {', '.join(ACTIONS)}",
     )
+    p.add_argument(
+        "--setting",
+        nargs="+",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="also fly the zero action with these AvoidanceConfig fields changed (one "
+        "candidate setting of the classic plan, e.g. filter_aware=true)",
+    )
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="sweep folder: take the zero action's episodes from its hybrid_zero records "
+        "instead of flying them (set seed 0)",
+    )
     args = p.parse_args()
     bad = [a for a in args.actions if a not in ACTIONS]
     if bad:
         p.error(f"--actions: unknown {bad} (allowed: {', '.join(ACTIONS)})")
     chosen = {"zero": ACTIONS["zero"], **{a: ACTIONS[a] for a in args.actions}}
-    if args.failures_of is not None and args.seed != 0:
-        p.error("--failures-of: the sweep records are of set seed 0 (drop --seed)")
+    settings = dict(_setting(text) for text in args.setting)
+    variant = "zero, " + ", ".join(f"{k}={v}" for k, v in settings.items()) if settings else None
+    if (args.failures_of is not None or args.reference is not None) and args.seed != 0:
+        p.error("--failures-of, --reference: the sweep records are of set seed 0 (drop --seed)")
     if not args.noise >= 0:
         p.error(f"--noise: must be >= 0, got {args.noise}")
     if not 1 <= args.episodes <= 200:
@@ -157,15 +203,26 @@ def main() -> int:
         n_set, n_ok_before = args.episodes, 0
         indices = list(range(args.episodes))
         if args.failures_of is not None:
-            flags = _recorded_success(args.failures_of, scenario, args.noise)
+            recorded = _recorded(args.failures_of, scenario, args.noise, "--failures-of")
+            flags = {i: bool(r["success"]) for i, r in recorded.items()}
             n_set, n_ok_before = len(flags), sum(flags.values())
             indices = sorted(i for i, ok in flags.items() if not ok)
             print(f"\n{scenario}: hybrid_zero {n_ok_before}/{n_set} in {args.failures_of}")
             if not indices:
                 continue
         records = {
-            name: fly(scenario, args.noise, indices, a, args.seed) for name, a in chosen.items()
+            name: fly(scenario, args.noise, indices, a, args.seed)
+            for name, a in chosen.items()
+            if not (name == "zero" and args.reference is not None)
         }
+        if args.reference is not None:
+            reference = _recorded(args.reference, scenario, args.noise, "--reference")
+            missing = [i for i in indices if i not in reference]
+            if missing:
+                raise SystemExit(f"--reference: no hybrid_zero record of {scenario} #{missing[0]}")
+            records = {"zero": [reference[i] for i in indices], **records}
+        if variant is not None:
+            records[variant] = fly(scenario, args.noise, indices, ACTIONS["zero"], args.seed, settings)
         ok = {name: np.array([bool(m["success"]) for m in r]) for name, r in records.items()}
         oracle = np.any(np.stack(list(ok.values())), axis=0)
         print(f"\n{scenario} at noise x{args.noise:g}, {len(indices)} missions")

@@ -140,7 +140,9 @@ def _setting(text: str) -> tuple[str, object]:
     name, _, value = text.partition("=")
     types = {f.name: type(getattr(AvoidanceConfig(), f.name)) for f in fields(AvoidanceConfig)}
     if name not in types or not value:
-        raise SystemExit(f"--setting: {text!r} is not FIELD=VALUE of AvoidanceConfig ({', '.join(types)})")
+        raise SystemExit(
+            f"--setting: {text!r} is not FIELD=VALUE of AvoidanceConfig ({', '.join(types)})"
+        )
     kind = types[name]
     if kind is bool:
         if value.lower() not in ("true", "false"):
@@ -222,7 +224,9 @@ def main() -> int:
                 raise SystemExit(f"--reference: no hybrid_zero record of {scenario} #{missing[0]}")
             records = {"zero": [reference[i] for i in indices], **records}
         if variant is not None:
-            records[variant] = fly(scenario, args.noise, indices, ACTIONS["zero"], args.seed, settings)
+            records[variant] = fly(
+                scenario, args.noise, indices, ACTIONS["zero"], args.seed, settings
+            )
         ok = {name: np.array([bool(m["success"]) for m in r]) for name, r in records.items()}
         oracle = np.any(np.stack(list(ok.values())), axis=0)
         print(f"\n{scenario} at noise x{args.noise:g}, {len(indices)} missions")

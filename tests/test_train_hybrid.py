@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from hybridorbit.cli.train_hybrid import main
 from hybridorbit.experiments.seeds import training_totals
@@ -84,6 +85,18 @@ def test_short_run_then_resume_continues_the_episode_count(tmp_path: Path) -> No
     assert card["train_config"]["tracker"] == "lqr"
     policy = HybridPolicy.from_checkpoint(ship)
     assert policy.config.tracker == "lqr"  # the planner is shipped with the tracker it trained on
+    # A last.pt ships without its replay: the same actor, none of the transitions.
+    from hybridorbit.policies.learned.sac.agent import SAC
+
+    shipped_last = tmp_path / "hybrid_last.pt"
+    assert main(["--export", str(out / "last.pt"), "--ship-as", str(shipped_last)]) == 0
+    (agent_last, extra_last), (agent_run, _) = SAC.load(shipped_last), SAC.load(out / "last.pt")
+    assert (
+        "replay" not in extra_last
+        and shipped_last.stat().st_size < (out / "last.pt").stat().st_size
+    )
+    for a, b in zip(agent_last.actor.parameters(), agent_run.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
     assert main(["--export", str(out / "missing.pt"), "--ship-as", str(ship)]) == 2
 
 

@@ -66,9 +66,7 @@ LAYOUT_VERSIONS: tuple[str, ...] = OBS_VERSIONS + PLANNER_VERSIONS
 """Every layout version a checkpoint may store."""
 
 
-def check_obs_version(
-    name: str, value: object, allowed: tuple[str, ...] = OBS_VERSIONS
-) -> None:
+def check_obs_version(name: str, value: object, allowed: tuple[str, ...] = OBS_VERSIONS) -> None:
     """ValueError naming ``name`` unless ``value`` is one of ``allowed`` (default: the env's)."""
     if value not in allowed:
         raise ValueError(f"{name}: got {value!r}, allowed {list(allowed)}")

@@ -239,6 +239,7 @@ class HybridPolicy(TraditionalPulsePolicy):
             dropped = self.decisions.pop()
             self.nonfinite_actions -= int(dropped.replaced)
         self._next_decision_s = t_s + self.config.period_s
+        assert self._estimate is not None  # set by act, which runs the avoidance planner
         self._decide(self._estimate)
 
     # -- planning ------------------------------------------------------------------------------

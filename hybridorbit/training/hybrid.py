@@ -479,7 +479,8 @@ VALIDATION_COLUMNS = (
 
 
 def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
-    """Ship the planner checkpoint ``src`` (a run's ``best.pt``) as ``dst`` with a JSON card.
+    """Ship the planner checkpoint ``src`` (a run's ``best.pt``, or its ``last.pt`` without the
+    replay) as ``dst`` with a JSON card.
 
     The card records where it came from (run folder, its config, the validation history, the
     file's sha256); closed-loop numbers are added by whoever evaluates it, with their command.
@@ -488,6 +489,7 @@ def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
 
     from hybridorbit.io import atomic_write
     from hybridorbit.policies.hybrid import HybridPolicy
+    from hybridorbit.policies.learned.sac.agent import SAC
     from hybridorbit.training.export import write_card
 
     HybridPolicy.from_checkpoint(src)  # refuses a foreign, mismatched or non-finite file
@@ -497,8 +499,13 @@ def export_planner(src: Path, dst: Path, command: str) -> dict[str, Any]:
     if (run.path / "validation.csv").is_file():
         with (run.path / "validation.csv").open(newline="") as fh:
             validation = list(csv.DictReader(fh))
-    with src.open("rb") as fh:
-        atomic_write(dst, lambda out: shutil.copyfileobj(fh, out))
+    agent, extra = SAC.load(src)
+    if "replay" in extra:
+        # A last.pt: the shipped file is the same agent without the replay it trained from.
+        agent.save(dst, {k: v for k, v in extra.items() if k != "replay"})
+    else:
+        with src.open("rb") as fh:
+            atomic_write(dst, lambda out: shutil.copyfileobj(fh, out))
     commands = run_commands(config)
     # Run folders from before the run record kept only the argv of their last start.
     commands["train_command"] = commands["train_command"] or " ".join(config.get("argv", []))

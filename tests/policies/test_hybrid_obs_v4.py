@@ -34,7 +34,9 @@ def _estimate_and_mission():  # type: ignore[no-untyped-def]
 
     mission = scenario("test", 0)[0]
     none = np.zeros((0, 3))
-    estimate = NavigationEstimate.from_truth(0.0, mission.initial_state, none, none, np.zeros(0, bool))
+    estimate = NavigationEstimate.from_truth(
+        0.0, mission.initial_state, none, none, np.zeros(0, bool)
+    )
     return estimate, mission
 
 

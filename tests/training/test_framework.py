@@ -6,7 +6,6 @@ goes through them, so their contracts are tested once here."""
 from __future__ import annotations
 
 import csv
-
 import hashlib
 import json
 import math

@@ -185,6 +185,6 @@ def test_shipped_planner_and_its_zero_ablation() -> None:
     zero = build_policy("hybrid_zero")
     assert shipped.config.tracker == card["train_config"]["tracker"] == zero.config.tracker
     assert shipped.planner is not None and zero.planner is None
-    obs = np.zeros(ObsLayout().dim, dtype=np.float32)
+    obs = np.zeros(shipped.layout.dim, dtype=np.float32)
     action = shipped.planner(obs)
     assert action.shape == (len(ACTION_NAMES),) and np.all(np.abs(action) <= 1.0)

@@ -43,13 +43,17 @@ def test_the_trainer_stores_the_action_names_and_its_checkpoint_loads(tmp_path: 
     trainer.resume(trainer.save("last.pt"))  # the trainer's own resume checks them too
 
 
-def test_the_shipped_checkpoint_without_names_still_loads() -> None:
-    from hybridorbit.policies.learned.sac.policy import PACKAGE_CHECKPOINTS
-
-    _, extra = SAC.load(PACKAGE_CHECKPOINTS / "hybrid.pt")
-    assert "action_names" not in extra  # written before the names were stored: count check
-    policy = HybridPolicy.from_checkpoint(layout=ObsLayout())
+def test_a_checkpoint_without_names_still_loads(tmp_path: Path) -> None:
+    """Planners saved before the action names were stored (hybrid-v2, shipped until the obs-v4
+    planner) hold four axes and no names: the count is checked and they load."""
+    path = SAC(ObsLayout(), len(ACTION_NAMES), SACConfig(net=SMALL), seed=0).save(
+        tmp_path / "v2-style.pt", {"hybrid_config": asdict(CONFIG)}
+    )
+    _, extra = SAC.load(path)
+    assert "action_names" not in extra
+    policy = HybridPolicy.from_checkpoint(path, layout=ObsLayout())
     assert policy.planner is not None and policy.layout == ObsLayout()
+    assert policy.config == CONFIG
 
 
 def test_another_act_dim_is_refused_naming_both_layouts(tmp_path: Path) -> None:

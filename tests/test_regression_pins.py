@@ -46,9 +46,11 @@ SET_PINS = {
 # spend 1.7-2.6 m/s more and take one more step (was traditional and hybrid_zero
 # 56.20373695707882, 288; hybrid 56.877490723271094, 480; traditional_smc 56.22554321959536,
 # 288); runs/sweep_m200b is flown with it.
+# Re-pinned (issue 36): the shipped hybrid is the obs-v4 planner hybrid-v4-s1 (was hybrid-v2-s1:
+# 59.512533292528616, True, 481); runs/sweep_m200b's hybrid rows are flown with it.
 EPISODE_PINS = {
     "traditional": (57.938544993499576, True, 289),
-    "hybrid": (59.512533292528616, True, 481),
+    "hybrid": (58.40109960172639, True, 289),
     "hybrid_zero": (57.938544993499576, True, 289),
     "traditional_smc": (57.91795355606532, True, 289),
     "smc": (67.94921676099524, True, 522),

@@ -52,6 +52,7 @@ from hybridorbit.closedloop.parts import (
 from hybridorbit.estimation import BatchNavigator, NavigatorConfig
 from hybridorbit.experiments.tables import mcnemar_exact
 from hybridorbit.mission import EnvConfig
+from hybridorbit.policies.classic.avoidance import AvoidanceConfig
 from hybridorbit.policies.hybrid import ACTION_NAMES, HybridPolicy
 
 ACTIONS: dict[str, tuple[float, ...]] = {
@@ -89,9 +90,13 @@ def fly(
     shipped = HybridPolicy.from_checkpoint()
     # The shipped hybrid's config and observation layout, its planner replaced by a constant
     # (the zero action is hybrid_zero's plan exactly).
-    policies = [HybridPolicy(_constant(action), shipped.config, shipped.layout) for _ in missions]
-    for policy in policies:
-        policy.avoider.config = replace(policy.avoider.config, **(avoidance or {}))
+    # The setting goes in at construction: the hybrid scales the miss margin it was built with
+    # at every decision, so a margin set on its avoider afterwards would be overwritten.
+    settings = replace(AvoidanceConfig(), **(avoidance or {}))
+    policies = [
+        HybridPolicy(_constant(action), shipped.config, shipped.layout, avoidance=settings)
+        for _ in missions
+    ]
     parts = [
         replace(build_parts(setup, m), policy=policy)
         for m, policy in zip(missions, policies, strict=True)
@@ -134,8 +139,6 @@ def _recorded(run: Path, scenario: str, noise: float, flag: str) -> dict[int, di
 def _setting(text: str) -> tuple[str, object]:
     """``FIELD=VALUE`` of `AvoidanceConfig` -> (field, value of the field's type)."""
     from dataclasses import fields
-
-    from hybridorbit.policies.classic.avoidance import AvoidanceConfig
 
     name, _, value = text.partition("=")
     types = {f.name: type(getattr(AvoidanceConfig(), f.name)) for f in fields(AvoidanceConfig)}

@@ -66,6 +66,7 @@ from numpy.typing import NDArray
 from hybridorbit.astro.constants import DEG
 from hybridorbit.astro.dynamics import Spacecraft
 from hybridorbit.mission.estimate import NavigationEstimate
+from hybridorbit.policies.classic.avoidance import AvoidanceConfig
 from hybridorbit.policies.classic.pulse import TraditionalPulsePolicy
 
 if TYPE_CHECKING:
@@ -163,6 +164,8 @@ class HybridPolicy(TraditionalPulsePolicy):
     :param spacecraft: nominal spacecraft.
     :param name: policy name in reports ("hybrid"; "hybrid_zero" / "traditional_smc" for a
         zero planner).
+    :param avoidance: the classic plan's avoidance settings (None: `AvoidanceConfig`'s
+        defaults); the planner's ``avoid_margin`` scales this config's miss margin.
     """
 
     name = "hybrid"
@@ -174,6 +177,7 @@ class HybridPolicy(TraditionalPulsePolicy):
         layout: Any = None,
         spacecraft: Spacecraft | None = None,
         name: str = "hybrid",
+        avoidance: AvoidanceConfig | None = None,
     ) -> None:
         self.config = config or HybridConfig()
         self.planner = planner
@@ -181,7 +185,9 @@ class HybridPolicy(TraditionalPulsePolicy):
         self.name = name
         spacecraft = spacecraft or Spacecraft()
         super().__init__(
-            spacecraft=spacecraft, keeper=_make_keeper(self.config.tracker, spacecraft)
+            avoidance=avoidance,
+            spacecraft=spacecraft,
+            keeper=_make_keeper(self.config.tracker, spacecraft),
         )
         self._base_margin = self.avoider.config.miss_margin
         self._base_delay_s = self.plan_delay_s

@@ -188,3 +188,19 @@ def test_shipped_planner_and_its_zero_ablation() -> None:
     obs = np.zeros(shipped.layout.dim, dtype=np.float32)
     action = shipped.planner(obs)
     assert action.shape == (len(ACTION_NAMES),) and np.all(np.abs(action) <= 1.0)
+
+
+def test_the_margin_axis_scales_the_avoidance_settings_it_was_built_with() -> None:
+    """A classic plan built with another miss margin keeps it under the zero action, and the
+    margin axis scales that one (x 2 at +1 with the default range), not the default's."""
+    from hybridorbit.policies.classic.avoidance import AvoidanceConfig
+
+    policy = HybridPolicy(
+        None, HybridConfig(tracker="lqr"), avoidance=AvoidanceConfig(miss_margin=3.0)
+    )
+    policy.apply_action(np.zeros(len(ACTION_NAMES)), 0.0)
+    assert policy.avoider.config.miss_margin == 3.0
+    wider = np.zeros(len(ACTION_NAMES))
+    wider[ACTION_NAMES.index("avoid_margin")] = 1.0
+    policy.apply_action(wider, 0.0)
+    assert policy.avoider.config.miss_margin == pytest.approx(6.0)

@@ -4,7 +4,6 @@ decision the planner takes before every avoidance plan."""
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from hybridorbit.mission.observation import (
     encode_observation,
 )
 from hybridorbit.policies.hybrid import ACTION_NAMES, HybridConfig, HybridPolicy
+from tests.policies.test_hybrid import _closed_loop
 
 V4 = ObsLayout(version="obs-v4")
 PLAN = slice(len(OWN_FEATURES), len(OWN_FEATURES) + len(PLAN_FEATURES))
@@ -71,15 +71,6 @@ def test_obs_v4_needs_the_plan_context_and_no_env_encodes_it() -> None:
     with pytest.raises(ValueError, match="obs_version"):
         EnvConfig(obs_version="obs-v4")
     assert V4.own_dim == len(OWN_FEATURES) + len(PLAN_FEATURES)
-
-
-def _closed_loop(policy, index: int):  # type: ignore[no-untyped-def]
-    from hybridorbit.closedloop.parts import EpisodeSetup, build_parts, run_named_episode
-    from hybridorbit.closedloop.parts import _scenario as scenario
-
-    setup = EpisodeSetup(method="coast")
-    parts = replace(build_parts(setup, scenario("test", 0)[index]), policy=policy)
-    return run_named_episode(setup, "test", index, parts=parts)
 
 
 def test_an_obs_v4_planner_decides_before_every_avoidance_plan() -> None:
